@@ -1,0 +1,162 @@
+"""Host-side builder: Config -> mesh (numpy) -> the arrays a body is made of.
+
+Nothing here touches Taichi; :class:`crushfx.physics.model.Model` turns a :class:`BodyArrays` into fields.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from warnings import warn
+
+import numpy as np
+
+from crushfx import geometry as geo
+from crushfx.config import Config
+from crushfx.errors import MeshError
+
+
+@dataclass
+class BodyArrays:
+    """Everything a body needs, as numpy arrays (float64 / int64).
+
+    positions (N, 3) m; masses (N,) kg; springs (S, 2) particle indices i < j; spring_ring (S,) the
+    neighbour ring each spring came from (0 for user-given edges); rest_lengths (S,) m; stiffness (S,) N/m;
+    triangles (T, 3) in particle indices; display_to_particle (V,) maps each display vertex to its particle;
+    display_triangles (T, 3) in display-vertex indices; rest_display (V, 3) the display vertices at rest.
+    """
+
+    positions: np.ndarray
+    masses: np.ndarray
+    springs: np.ndarray
+    spring_ring: np.ndarray
+    rest_lengths: np.ndarray
+    stiffness: np.ndarray
+    triangles: np.ndarray
+    display_to_particle: np.ndarray
+    display_triangles: np.ndarray
+
+    @property
+    def n_particles(self) -> int:
+        return len(self.positions)
+
+    @property
+    def n_springs(self) -> int:
+        return len(self.springs)
+
+
+def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """The display mesh of ``cfg.body``: (vertices (V, 3) float64, triangles (T, 3) int64), placed in the scene."""
+    body = cfg.body
+    if body.mesh in geo.PRIMITIVES:
+        vertices, triangles = geo.make_primitive(body.mesh, body.params)
+        vertices = geo.place(vertices, body.scale, body.position, body.rotation)
+    else:
+        if body.params:
+            raise MeshError(f"body.params: only procedural meshes take parameters, {body.mesh} is a file")
+        path = Path(body.mesh)
+        if not path.suffix:
+            raise MeshError(
+                f"body.mesh: {body.mesh!r} is neither a procedural mesh ({', '.join(sorted(geo.PRIMITIVES))}) "
+                "nor a mesh file path"
+            )
+        vertices, triangles = geo.load_mesh(path)
+        if body.fit:
+            vertices = geo.fit(vertices, body.size, body.position, body.rotation)
+        else:
+            vertices = geo.place(vertices, body.scale, body.position, body.rotation)
+    return vertices, triangles
+
+
+def spring_stiffness(cfg: Config, ring: np.ndarray) -> np.ndarray:
+    """Per-spring stiffness (S,) N/m: ring r gets ``stiffness * bending_scale**(r - 1)``; user edges (ring 0) get
+    the edge stiffness."""
+    r = np.maximum(ring.astype(np.float64), 1.0)
+    return cfg.springs.stiffness * cfg.springs.bending_scale ** (r - 1.0)
+
+
+def build_from_surface(
+    cfg: Config, vertices: np.ndarray, triangles: np.ndarray | None, edges: np.ndarray | None = None,
+    weld: bool = True,
+) -> BodyArrays:
+    """Weld, clean, and make springs and masses for a surface.
+
+    ``edges`` given: exactly those springs (ring 0), no welding. Otherwise springs come from the n-ring rule on the
+    welded triangles. Degenerate triangles are dropped with a warning that says how many.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise MeshError(f"vertices: expected an (N, 3) array with N > 0, got shape {vertices.shape}")
+    if not np.all(np.isfinite(vertices)):
+        raise MeshError("vertices: contain NaN or Inf")
+    tris = np.zeros((0, 3), np.int64) if triangles is None else np.asarray(triangles, dtype=np.int64)
+    if tris.size and (tris.ndim != 2 or tris.shape[1] != 3):
+        raise MeshError(f"triangles: expected a (T, 3) integer array, got shape {tris.shape}")
+    tris = tris.reshape(-1, 3)
+    if tris.size and (tris.min() < 0 or tris.max() >= len(vertices)):
+        raise MeshError(f"triangles: index out of range [0, {len(vertices)})")
+    if edges is None and weld:
+        points, display_to_particle = geo.weld(vertices)
+        particle_tris = geo.weld_triangles(tris, display_to_particle)
+    else:
+        points, display_to_particle, particle_tris = vertices, np.arange(len(vertices), dtype=np.int64), tris
+    keep_mask = _nondegenerate_mask(points, particle_tris)
+    n_dropped = int((~keep_mask).sum())
+    if n_dropped:
+        warn(f"dropped {n_dropped} degenerate triangle(s) (zero area, repeated or duplicate vertices)", stacklevel=2)
+    particle_tris, tris = particle_tris[keep_mask], tris[keep_mask]
+    if edges is not None:
+        springs = _clean_edges(np.asarray(edges), len(points))
+        ring = np.zeros(len(springs), np.int64)
+    else:
+        if len(particle_tris) == 0:
+            raise MeshError("mesh: no usable triangles, so no springs can be made")
+        springs, ring = geo.ring_springs(len(points), particle_tris, cfg.springs.bending_rings)
+        springs, ring = springs.astype(np.int64), ring.astype(np.int64)
+    masses = _masses(cfg, points, particle_tris)
+    rest = np.linalg.norm(points[springs[:, 1]] - points[springs[:, 0]], axis=1) if len(springs) else np.zeros(0)
+    return BodyArrays(
+        positions=points, masses=masses, springs=springs, spring_ring=ring, rest_lengths=rest,
+        stiffness=spring_stiffness(cfg, ring), triangles=particle_tris.astype(np.int64),
+        display_to_particle=display_to_particle.astype(np.int64), display_triangles=tris.astype(np.int64),
+    )
+
+
+def build_body(cfg: Config) -> BodyArrays:
+    """The body of a scene: its surface from ``cfg.body`` turned into particles and springs."""
+    vertices, triangles = load_surface(cfg)
+    return build_from_surface(cfg, vertices, triangles)
+
+
+def _nondegenerate_mask(points: np.ndarray, tris: np.ndarray, rel_area: float = 1e-12) -> np.ndarray:
+    """(T,) bool: True for triangles with distinct indices, area above ``rel_area * diag**2`` and no earlier
+    duplicate (same vertex set)."""
+    if len(tris) == 0:
+        return np.zeros(0, bool)
+    diag = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))) or 1.0
+    area = 0.5 * np.linalg.norm(
+        np.cross(points[tris[:, 1]] - points[tris[:, 0]], points[tris[:, 2]] - points[tris[:, 0]]), axis=1
+    )
+    distinct = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])
+    first = np.zeros(len(tris), bool)
+    first[np.unique(np.sort(tris, axis=1), axis=0, return_index=True)[1]] = True
+    return distinct & (area > rel_area * diag * diag) & first
+
+
+def _clean_edges(edges: np.ndarray, n: int) -> np.ndarray:
+    if edges.size == 0:
+        return np.zeros((0, 2), np.int64)
+    if edges.ndim != 2 or edges.shape[1] != 2 or not np.issubdtype(edges.dtype, np.integer):
+        raise MeshError(f"edges: expected an (S, 2) integer array, got shape {edges.shape} of {edges.dtype}")
+    if edges.min() < 0 or edges.max() >= n:
+        raise MeshError(f"edges: index out of range [0, {n})")
+    if np.any(edges[:, 0] == edges[:, 1]):
+        raise MeshError("edges: a spring joins a particle to itself")
+    return np.sort(edges.astype(np.int64), axis=1)
+
+
+def _masses(cfg: Config, points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    total = cfg.body.mass
+    if cfg.body.mass_distribution == "area" and len(tris):
+        return geo.lumped_masses(points, tris, total, "area")
+    return np.full(len(points), total / len(points))

@@ -1,0 +1,96 @@
+"""Command line: ``python main.py [SCENE.toml] [--headless] [--frames N] [--out FILE] [--set KEY=VALUE ...]``.
+
+Exit codes: 0 done, 2 bad input (one line naming the file, key or option), 3 the simulation went non-finite.
+"""
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_SCENE = ROOT / "configs" / "can_crush.toml"
+EXPORT_FORMATS = ("ply", "obj", "vtu")
+
+
+class BadInput(Exception):
+    """A problem with what the user gave: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        raise BadInput(f"{self.prog}: {message} (see --help)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="crushfx", description="CrushFX soft-body sandbox: open a scene in a window or render it.")
+    p.add_argument("scene", nargs="?", help="scene TOML file (default: configs/can_crush.toml)")
+    p.add_argument("--headless", action="store_true", help="render to a video instead of opening a window")
+    p.add_argument("--frames", type=int, help="frames to render headless (default: render.frames of the scene)")
+    p.add_argument("--out", help="output video, .mp4 or .gif (default: recordings/<scene>.mp4)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key with a TOML value, e.g. --set springs.stiffness=2e4 (repeatable)")
+    p.add_argument("--export", metavar="DIR", help="write the deformed surface of every frame to DIR")
+    p.add_argument("--export-format", choices=EXPORT_FORMATS, default="ply", help="mesh format for --export")
+    p.add_argument("--trace", metavar="FILE.jsonl", help="write one JSON line of state per frame")
+    p.add_argument("--arch", choices=("cpu", "gpu", "auto"), default="cpu", help="Taichi backend (default cpu)")
+    p.add_argument("--threads", type=int, help="CPU threads for Taichi (default: all cores)")
+    p.add_argument("--record", metavar="FILE.mp4", help="interactive: record the session as shown")
+    p.add_argument("--no-progress", action="store_true", help="headless: no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return _run(build_parser().parse_args(argv))
+    except BadInput as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
+    from crushfx import runtime
+    from crushfx.config import load_config
+    from crushfx.errors import ConfigError, MeshError, UnstableError
+
+    if args.frames is not None and args.frames < 1:
+        raise BadInput(f"--frames: must be >= 1, got {args.frames}")
+    if args.threads is not None and args.threads < 1:
+        raise BadInput(f"--threads: must be >= 1, got {args.threads}")
+    if args.out and Path(args.out).suffix.lower() not in (".mp4", ".gif"):
+        raise BadInput(f"--out {args.out}: must end in .mp4 or .gif")
+    scene = Path(args.scene) if args.scene else DEFAULT_SCENE
+    try:
+        cfg = load_config(scene, args.overrides)
+        headless = args.headless or not os.environ.get("DISPLAY")
+        if not headless:
+            from crushfx.render import window
+
+            problem = window.display_problem()
+            if problem:
+                raise BadInput(f"{problem}; render headless instead: python main.py {scene} --headless")
+        runtime.init(args.arch, threads=args.threads)
+        from crushfx.simulation import Simulation
+
+        sim = Simulation(cfg)
+        if headless:
+            from crushfx.headless import render_headless
+
+            if not args.headless:
+                print("no display: rendering headless (use --headless to say so)", file=sys.stderr)
+            out = Path(args.out) if args.out else ROOT / "recordings" / f"{scene.stem}.mp4"
+            render_headless(sim, out, frames=args.frames or cfg.render.frames, export_dir=args.export,
+                            export_format=args.export_format, trace=args.trace, progress=not args.no_progress)
+        else:
+            from crushfx.render import window
+
+            window.run_interactive(sim, scene, record=args.record, trace=args.trace)
+    except (ConfigError, MeshError) as exc:
+        raise BadInput(str(exc)) from None
+    except UnstableError as exc:
+        print(f"unstable: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return 0

@@ -1,0 +1,385 @@
+"""Scene configuration: frozen dataclasses, TOML loading, ``--set`` overrides and validation.
+
+Every key of a scene file is a field below; unknown keys, wrong types and out-of-range values raise
+:class:`ConfigError` naming the dotted key. A key left out takes the default written here, so a dict
+with a few keys is a complete config. Units are SI (m, kg, s, N/m).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from enum import Enum, StrEnum
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+from crushfx.errors import ConfigError
+
+
+class Integrator(StrEnum):
+    SYMPLECTIC_EULER = "symplectic_euler"
+
+
+class WallType(StrEnum):
+    PLANE = "plane"
+    BOX = "box"
+    PRESS = "press"
+
+
+class WallResponse(StrEnum):
+    PROJECT = "project"  # place on the wall, restitution on the normal part, Coulomb friction on the tangent
+    REVERT = "revert"  # the seed's response: back to the previous position
+
+
+class Model(StrEnum):
+    SPRINGS = "springs"
+    DIRECT = "direct"
+
+
+def _f(default, **limits):
+    """A field with validation limits: gt, ge, lt, le (numbers), choices (strings), length (vectors)."""
+    if isinstance(default, list | tuple | dict):
+        return field(default_factory=lambda: type(default)(default), metadata=limits)
+    return field(default=default, metadata=limits)
+
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    integrator: Integrator = Integrator.SYMPLECTIC_EULER
+    dt: float | str = _f(1e-4)  # seconds, or "auto": safety * the explicit stability limit
+    substeps: int = _f(20, ge=1, le=100_000)  # solver steps per rendered frame
+    safety: float = _f(0.5, gt=0.0, le=1.0)  # fraction of the stable dt that "auto" takes
+    precision: str = _f("f32", choices=("f32", "f64"))
+    check_every: int = _f(1, ge=1)  # frames between non-finite checks
+
+
+@dataclass(frozen=True)
+class SpringConfig:
+    stiffness: float = _f(2000.0, ge=0.0)  # N/m of an edge (ring-1) spring
+    damping: float = _f(0.05, ge=0.0)  # N s/m along the spring
+    bending_rings: int = _f(2, ge=1, le=6)  # springs to the 1st..n-th neighbour ring (seed 000)
+    bending_scale: float = _f(1.0, ge=0.0)  # ring-r spring stiffness = stiffness * bending_scale**(r-1)
+    max_strain: float = _f(0.5, gt=0.0, lt=1.0)  # strain limit: L stays within Lr (1 +- max_strain)
+    strain_iterations: int = _f(4, ge=0, le=200)  # strain-limit relaxation sweeps per step (0: off)
+
+
+@dataclass(frozen=True)
+class PlasticityConfig:
+    enabled: bool = False
+    yield_strain: float = _f(0.02, gt=0.0, lt=0.9)
+    hardening: float = _f(0.0, ge=0.0)  # yield grows by hardening * accumulated plastic strain
+
+
+@dataclass(frozen=True)
+class FractureConfig:
+    enabled: bool = False
+    lam: float = _f(1e4, ge=0.0)  # Lame lambda (dilation), Pa*m (membrane)
+    mu: float = _f(1e4, ge=0.0)  # Lame mu (rigidity)
+    phi: float = _f(0.0, ge=0.0)  # viscous dilation
+    psi: float = _f(0.0, ge=0.0)  # viscous rigidity
+    toughness: float = _f(10.0, gt=0.0)  # N, threshold on the separation tensor's largest eigenvalue
+
+
+@dataclass(frozen=True)
+class BodyConfig:
+    mesh: str = "can"  # a procedural name or a path to any mesh file meshio reads
+    mass: float = _f(0.05, gt=0.0)  # kg, total
+    mass_distribution: str = _f("uniform", choices=("uniform", "area"))
+    position: Vec3 = _f((0.0, 0.0, 0.0))
+    rotation: Vec3 = _f((0.0, 0.0, 0.0))  # XYZ Euler angles, degrees
+    scale: float = _f(1.0, gt=0.0)  # procedural meshes: multiply coordinates
+    size: float = _f(0.2, gt=0.0)  # loaded meshes with fit: largest extent in m
+    fit: bool = True  # loaded meshes: scale and centre to size at position
+    velocity: Vec3 = _f((0.0, 0.0, 0.0))  # initial velocity, m/s
+    params: dict = _f({})  # procedural parameters, e.g. {n_around = 32}
+
+
+@dataclass(frozen=True)
+class WallConfig:
+    type: WallType = WallType.PLANE
+    point: Vec3 = _f((0.0, 0.0, 0.0))  # plane / press: a point on the plane at t = 0
+    normal: Vec3 = _f((0.0, 1.0, 0.0))  # plane / press: points to the side the body lives on
+    min: Vec3 = _f((-1.0, -1.0, -1.0))  # box: the body lives inside [min, max]
+    max: Vec3 = _f((1.0, 1.0, 1.0))
+    velocity: Vec3 = _f((0.0, 0.0, 0.0))  # press: m/s
+    travel: float = _f(0.0, ge=0.0)  # press: distance before it stops (or retracts), m
+    retract: bool = False  # press: move back to the start after the travel
+    friction: float = _f(0.3, ge=0.0)  # Coulomb coefficient
+    restitution: float = _f(0.0, ge=0.0, le=1.0)
+    response: WallResponse = WallResponse.PROJECT
+    size: float = _f(0.0, ge=0.0)  # plane / press: drawn half-extent, m (0: a default)
+
+
+@dataclass(frozen=True)
+class PinConfig:
+    min: Vec3 = _f((0.0, 0.0, 0.0))  # particles whose initial position lies in [min, max] are pinned
+    max: Vec3 = _f((0.0, 0.0, 0.0))
+    velocity: Vec3 = _f((0.0, 0.0, 0.0))  # m/s, the pinned particles move at this velocity
+
+
+@dataclass(frozen=True)
+class ControlsConfig:
+    acceleration: float = _f(20.0, ge=0.0)  # m/s^2 of a WASD push
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    width: int = _f(960, ge=16, le=8192)
+    height: int = _f(540, ge=16, le=8192)
+    fps: int = _f(30, ge=1, le=240)  # video frame rate
+    frames: int = _f(120, ge=1)  # default headless frame count
+    camera_position: Vec3 = _f((0.35, 0.25, 0.45))
+    camera_lookat: Vec3 = _f((0.0, 0.0, 0.0))
+    fov: float = _f(45.0, gt=1.0, lt=179.0)
+    background: Vec3 = _f((0.08, 0.09, 0.11))
+    color: Vec3 = _f((0.75, 0.78, 0.82))  # body colour at zero plastic strain
+    plastic_color_scale: float = _f(0.2, gt=0.0)  # plastic strain shown at full red
+    show_walls: bool = True
+
+
+@dataclass(frozen=True)
+class Config:
+    gravity: Vec3 = _f((0.0, -9.81, 0.0))
+    model: Model = Model.SPRINGS
+    seed: int = _f(0, ge=0)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    springs: SpringConfig = field(default_factory=SpringConfig)
+    plasticity: PlasticityConfig = field(default_factory=PlasticityConfig)
+    fracture: FractureConfig = field(default_factory=FractureConfig)
+    body: BodyConfig = field(default_factory=BodyConfig)
+    walls: tuple[WallConfig, ...] = ()
+    pins: tuple[PinConfig, ...] = ()
+    controls: ControlsConfig = field(default_factory=ControlsConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    source: str = field(default="<dict>", compare=False)  # where it came from, for messages
+
+    def to_dict(self) -> dict:
+        """The config as plain TOML-style values (enums as strings, tuples as lists)."""
+        return _to_plain(self)
+
+
+# TOML key -> dataclass attribute where Python forbids the name.
+_KEY_ALIASES = {"lambda": "lam"}
+_ATTR_ALIASES = {v: k for k, v in _KEY_ALIASES.items()}
+
+
+def _to_plain(obj):
+    if dataclasses.is_dataclass(obj):
+        out = {}
+        for f in dataclasses.fields(obj):
+            if f.name == "source":
+                continue
+            out[_ATTR_ALIASES.get(f.name, f.name)] = _to_plain(getattr(obj, f.name))
+        return out
+    if isinstance(obj, Enum):
+        return obj.value
+    if isinstance(obj, tuple | list):
+        return [_to_plain(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _to_plain(v) for k, v in obj.items()}
+    return obj
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _check_number(key: str, value, meta: dict, want_int: bool):
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{key}: expected {'an integer' if want_int else 'a number'}, got {value!r}")
+    if want_int and not (isinstance(value, int) or float(value).is_integer()):
+        raise ConfigError(f"{key}: expected an integer, got {value!r}")
+    value = int(value) if want_int else float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"{key}: must be finite, got {value!r}")
+    for op, test, word in (("gt", lambda a, b: a > b, ">"), ("ge", lambda a, b: a >= b, ">="),
+                           ("lt", lambda a, b: a < b, "<"), ("le", lambda a, b: a <= b, "<=")):
+        if op in meta and not test(value, meta[op]):
+            raise ConfigError(f"{key}: must be {word} {meta[op]}, got {value!r}")
+    return value
+
+
+def _convert(key: str, value, tp, meta: dict):
+    """Convert a TOML value to the annotated type ``tp``, raising ConfigError naming ``key``."""
+    origin = get_origin(tp)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if tp is int or tp is float:
+        return _check_number(key, value, meta, want_int=tp is int)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        if "choices" in meta and value not in meta["choices"]:
+            raise ConfigError(f"{key}: must be one of {', '.join(meta['choices'])}; got {value!r}")
+        return value
+    if isinstance(tp, type) and issubclass(tp, Enum):
+        valid = [m.value for m in tp]
+        if not isinstance(value, str) or value not in valid:
+            raise ConfigError(f"{key}: must be one of {', '.join(valid)}; got {value!r}")
+        return tp(value)
+    if tp == Vec3:
+        if not isinstance(value, list | tuple) or len(value) != 3:
+            raise ConfigError(f"{key}: expected a list of 3 numbers, got {value!r}")
+        return tuple(_check_number(f"{key}[{i}]", v, {}, want_int=False) for i, v in enumerate(value))
+    if tp is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a table, got {value!r}")
+        return dict(value)
+    if origin is tuple:  # tuple[WallConfig, ...]
+        item_tp = get_args(tp)[0]
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: expected a list of tables, got {value!r}")
+        return tuple(_convert(f"{key}[{i}]", v, item_tp, {}) for i, v in enumerate(value))
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, key)
+    args = get_args(tp)
+    if float in args and str in args:  # float | str: a number or one of the known words
+        if isinstance(value, str):
+            if value != "auto":
+                raise ConfigError(f"{key}: expected a number or \"auto\", got {value!r}")
+            return value
+        return _check_number(key, value, {"gt": 0.0}, want_int=False)
+    raise ConfigError(f"{key}: unsupported type {_type_name(tp)}")
+
+
+def _build(cls, data, prefix: str = ""):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'}: expected a table, got {data!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source"}
+    kwargs = {}
+    for raw_key, value in data.items():
+        name = _KEY_ALIASES.get(raw_key, raw_key)
+        key = f"{prefix}.{raw_key}" if prefix else raw_key
+        if name not in fields:
+            valid = ", ".join(sorted(_ATTR_ALIASES.get(n, n) for n in fields))
+            raise ConfigError(f"unknown key {key!r} (valid keys here: {valid})")
+        kwargs[name] = _convert(key, value, hints[name], dict(fields[name].metadata))
+    return cls(**kwargs)
+
+
+def _set_dotted(data: dict, dotted: str, value) -> None:
+    parts = dotted.split(".")
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ConfigError(f"--set {dotted}: {'.'.join(parts[:i])} has no item {part}")
+            node = node[int(part)]
+            continue
+        nxt = node.get(part)
+        if nxt is None:
+            nxt = node[part] = {}
+        if not isinstance(nxt, dict | list):
+            raise ConfigError(f"--set {dotted}: {'.'.join(parts[: i + 1])} is not a table")
+        node = nxt
+    last = parts[-1]
+    if isinstance(node, list):
+        if not last.isdigit() or int(last) >= len(node):
+            raise ConfigError(f"--set {dotted}: no item {last}")
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Split ``KEY=VALUE``; VALUE is parsed as TOML, and taken as a string when it is not valid TOML."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not p for p in key.split(".")):
+        raise ConfigError(f"--set {text!r}: empty key")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def _validate(cfg: Config) -> None:
+    """Cross-field checks that a single field's limits cannot express."""
+    for i, w in enumerate(cfg.walls):
+        key = f"walls[{i}]"
+        if w.type in (WallType.PLANE, WallType.PRESS) and math.hypot(*w.normal) < 1e-12:
+            raise ConfigError(f"{key}.normal: must be a non-zero vector")
+        if w.type is WallType.BOX and any(lo >= hi for lo, hi in zip(w.min, w.max, strict=True)):
+            raise ConfigError(f"{key}: box min must be below max on every axis, got {w.min} and {w.max}")
+        if w.type is WallType.PRESS and w.travel > 0 and math.hypot(*w.velocity) == 0:
+            raise ConfigError(f"{key}.velocity: a press with travel needs a non-zero velocity")
+    for i, p in enumerate(cfg.pins):
+        if any(lo > hi for lo, hi in zip(p.min, p.max, strict=True)):
+            raise ConfigError(f"pins[{i}]: min must not exceed max")
+    if not cfg.body.mesh:
+        raise ConfigError("body.mesh: must name a procedural mesh or a file")
+
+
+def load_config(source: str | Path | dict | Config | None = None, overrides: list[str] | None = None) -> Config:
+    """Build a validated :class:`Config` from a TOML path, a dict with the same keys, or defaults.
+
+    ``overrides`` are ``KEY=VALUE`` strings as given to ``--set``. Raises ConfigError naming the file or key.
+    """
+    if isinstance(source, Config):
+        data, name = source.to_dict(), source.source
+    elif source is None:
+        data, name = {}, "<defaults>"
+    elif isinstance(source, dict):
+        data, name = _deep_copy(source), "<dict>"
+    else:
+        path = Path(source)
+        name = str(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: no such scene file") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{path}: cannot read scene file ({exc.__class__.__name__})") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+        mesh = data.get("body", {}).get("mesh") if isinstance(data.get("body"), dict) else None
+        if isinstance(mesh, str) and ("/" in mesh or "." in mesh) and not Path(mesh).is_absolute():
+            # A relative mesh path in a scene file is relative to the scene file, when it exists there.
+            candidate = path.parent / mesh
+            if candidate.exists():
+                data["body"]["mesh"] = str(candidate)
+    for text in overrides or []:
+        key, value = parse_override(text)
+        _set_dotted(data, key, value)
+    try:
+        cfg = _build(Config, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{name}: {exc}") from None
+    try:
+        _validate(cfg)
+    except ConfigError as exc:
+        raise ConfigError(f"{name}: {exc}") from None
+    return dataclasses.replace(cfg, source=name)
+
+
+def _deep_copy(data):
+    if isinstance(data, dict):
+        return {k: _deep_copy(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [_deep_copy(v) for v in data]
+    return data
+
+
+def replace(cfg: Config, **sections) -> Config:
+    """Return a copy of ``cfg`` with whole sections or nested fields replaced, e.g.
+    ``replace(cfg, springs={"stiffness": 1e4})`` (validated like a loaded config)."""
+    data = cfg.to_dict()
+    for section, value in sections.items():
+        if isinstance(value, dict) and isinstance(data.get(section), dict):
+            data[section].update(value)
+        else:
+            data[section] = value
+    return load_config(data)

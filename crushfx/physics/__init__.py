@@ -1,0 +1,1 @@
+"""Taichi side of CrushFX: body fields, forces, integrators, constraints, colliders, the solver."""

@@ -1,0 +1,181 @@
+"""Walls: every particle's path from its previous to its new position is raycast against every wall.
+
+Colliders are pluggable host-side objects (:class:`Plane`, :class:`Box`, :class:`Press`) that each contribute
+half-spaces to one :class:`WallSet`; a single kernel tests every particle against all of them. A half-space is
+a point p(t), a unit normal n pointing to the side the body lives on, and a velocity u(t) (presses move).
+
+A path x_prev -> x crosses a wall when its end lies behind it: d1 = (x - p) . n < 0 (the ray enters the wall at
+t = d0 / (d0 - d1) of its length). Because the test is on where the path *ends*, no speed or dt can carry a
+particle through: it is always put back on the body's side. Responses:
+  project (default): x <- x - d1 n (the hit point plus the tangential part of the motion); the velocity
+                     relative to the wall loses its inward normal part (times restitution it bounces) and
+                     Coulomb friction removes up to friction * |delta v_n| of its tangential part.
+  revert (seed 000): x <- x_prev when x_prev is on the body's side of the wall now, else projected; same
+                     velocity response.
+"""
+
+
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from crushfx.config import WallConfig, WallResponse, WallType
+
+
+@dataclass
+class HalfSpace:
+    """Host description of one wall plane: point (3,), unit normal (3,), velocity (3,) m/s, travel m."""
+
+    point: np.ndarray
+    normal: np.ndarray
+    velocity: np.ndarray
+    travel: float
+    retract: bool
+    friction: float
+    restitution: float
+    response: WallResponse
+
+
+def press_displacement(velocity: np.ndarray, travel: float, retract: bool, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Displacement (m) and velocity (m/s) at time t of a press moving at ``velocity`` over ``travel`` metres
+    (travel 0: it never stops); with ``retract`` it goes back to its start at the same speed, then rests."""
+    speed = float(np.linalg.norm(velocity))
+    if speed == 0.0:
+        return np.zeros(3), np.zeros(3)
+    if travel <= 0.0:
+        return velocity * t, velocity.copy()
+    t_end = travel / speed
+    if t <= t_end:
+        return velocity * t, velocity.copy()
+    if retract and t <= 2 * t_end:
+        return velocity * (2 * t_end - t), -velocity
+    return (np.zeros(3), np.zeros(3)) if retract else (velocity * t_end, np.zeros(3))
+
+
+class Plane:
+    def __init__(self, cfg: WallConfig):
+        self.cfg = cfg
+
+    def half_spaces(self) -> list[HalfSpace]:
+        n = np.asarray(self.cfg.normal, float)
+        return [_half_space(self.cfg, np.asarray(self.cfg.point, float), n / np.linalg.norm(n))]
+
+
+class Press(Plane):
+    """A plane that moves with ``velocity`` over ``travel`` (and back, with ``retract``)."""
+
+
+class Box:
+    """Six inward planes: the body lives inside [min, max] (the seed's four walls, plus floor and ceiling)."""
+
+    def __init__(self, cfg: WallConfig):
+        self.cfg = cfg
+
+    def half_spaces(self) -> list[HalfSpace]:
+        lo, hi = np.asarray(self.cfg.min, float), np.asarray(self.cfg.max, float)
+        out = []
+        for axis in range(3):
+            n = np.zeros(3)
+            n[axis] = 1.0
+            out.append(_half_space(self.cfg, lo, n))
+            out.append(_half_space(self.cfg, hi, -n))
+        return out
+
+
+COLLIDERS = {WallType.PLANE: Plane, WallType.PRESS: Press, WallType.BOX: Box}
+
+
+def _half_space(cfg: WallConfig, point: np.ndarray, normal: np.ndarray) -> HalfSpace:
+    moving = cfg.type is WallType.PRESS
+    return HalfSpace(
+        point=point, normal=normal, velocity=np.asarray(cfg.velocity, float) if moving else np.zeros(3),
+        travel=cfg.travel if moving else 0.0, retract=cfg.retract if moving else False,
+        friction=cfg.friction, restitution=cfg.restitution, response=cfg.response,
+    )
+
+
+@ti.data_oriented
+class WallSet:
+    """All half-spaces of a scene in fields (W = their number), and the raycast kernel."""
+
+    PASSES = 2  # a second pass settles particles pushed behind one wall by projecting onto another (corners)
+
+    def __init__(self, walls: list[WallConfig], real):
+        self.colliders = [COLLIDERS[w.type](w) for w in walls]
+        self.planes = [h for c in self.colliders for h in c.half_spaces()]
+        w = max(len(self.planes), 1)
+        self.n_planes = len(self.planes)
+        self.plane_point0 = ti.Vector.field(3, real, w)
+        self.plane_normal = ti.Vector.field(3, real, w)
+        self.plane_velocity = ti.Vector.field(3, real, w)
+        self.plane_travel = ti.field(real, w)
+        self.plane_retract = ti.field(ti.i32, w)
+        self.plane_friction = ti.field(real, w)
+        self.plane_restitution = ti.field(real, w)
+        self.plane_revert = ti.field(ti.i32, w)
+        for k, h in enumerate(self.planes):
+            self.plane_point0[k] = h.point.tolist()
+            self.plane_normal[k] = h.normal.tolist()
+            self.plane_velocity[k] = h.velocity.tolist()
+            self.plane_travel[k] = h.travel
+            self.plane_retract[k] = int(h.retract)
+            self.plane_friction[k] = h.friction
+            self.plane_restitution[k] = h.restitution
+            self.plane_revert[k] = int(h.response is WallResponse.REVERT)
+
+    def plane_at(self, k: int, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Host copy of plane k at time t: (point, normal)."""
+        h = self.planes[k]
+        return h.point + press_displacement(h.velocity, h.travel, h.retract, t)[0], h.normal
+
+    def apply(self, model, state, t: float) -> None:
+        """Raycast every particle's step x_prev -> x (ending at time t) against every wall."""
+        if self.n_planes:
+            self._apply(model, state, t)
+
+    @ti.func
+    def _motion(self, k, t):
+        """Point and velocity of plane k at time t (the kernel twin of :func:`press_displacement`)."""
+        vel = self.plane_velocity[k]
+        speed = vel.norm()
+        travel = self.plane_travel[k]
+        disp = vel * 0
+        u = vel * 0
+        if speed > 0:
+            t_end = travel / speed
+            if travel <= 0 or t <= t_end:
+                disp, u = vel * t, vel
+            elif self.plane_retract[k] and t <= 2 * t_end:
+                disp, u = vel * (2 * t_end - t), -vel
+            elif not self.plane_retract[k]:
+                disp = vel * t_end
+        return self.plane_point0[k] + disp, u
+
+    @ti.kernel
+    def _apply(self, model: ti.template(), state: ti.template(), t: ti.f64):
+        tr = ti.cast(t, model.real)
+        for i in range(model.n_particles):
+            if not state.particle_pinned[i]:
+                x, v, x_prev = state.particle_x[i], state.particle_v[i], state.particle_x_prev[i]
+                for _pass in ti.static(range(self.PASSES)):
+                    for k in range(self.n_planes):
+                        p, u = self._motion(k, tr)
+                        n = self.plane_normal[k]
+                        d1 = (x - p).dot(n)
+                        if d1 < 0:  # the path ends behind the wall: it hit it
+                            if self.plane_revert[k] and (x_prev - p).dot(n) >= 0:
+                                x = x_prev
+                            else:
+                                x -= d1 * n
+                            v_rel = v - u
+                            vn = v_rel.dot(n)
+                            if vn < 0:
+                                vt = v_rel - vn * n
+                                dvn = -(1 + self.plane_restitution[k]) * vn
+                                vt_len = vt.norm()
+                                if vt_len > 0:
+                                    vt *= ti.max(0.0, 1 - self.plane_friction[k] * dvn / vt_len)
+                                v = u + vt - self.plane_restitution[k] * vn * n
+                state.particle_x[i] = x
+                state.particle_v[i] = v

@@ -1,0 +1,41 @@
+"""Reductions over the body for stats and safety checks (called once per frame, never per particle in Python)."""
+
+
+import taichi as ti
+
+LARGE = 1e30  # a coordinate or speed beyond this is treated as non-finite (float32 overflows near 3e38)
+
+
+@ti.func
+def _finite3(a) -> ti.i32:
+    return ti.abs(a[0]) < LARGE and ti.abs(a[1]) < LARGE and ti.abs(a[2]) < LARGE  # False for NaN too
+
+
+@ti.kernel
+def first_nonfinite(model: ti.template(), state: ti.template()) -> ti.i32:
+    """Lowest particle index whose position or velocity is not finite, or -1."""
+    worst = model.n_particles
+    for i in range(model.n_particles):
+        if not (_finite3(state.particle_x[i]) and _finite3(state.particle_v[i])):
+            ti.atomic_min(worst, i)
+    return -1 if worst == model.n_particles else worst
+
+
+@ti.kernel
+def spring_strain_stats(model: ti.template(), state: ti.template()) -> ti.types.vector(3, ti.f64):
+    """(max |L - Lr| / Lr, max |L - L0| / L0, number of springs that have yielded)."""
+    elastic = ti.cast(0.0, ti.f64)
+    total = ti.cast(0.0, ti.f64)
+    yielded = ti.cast(0.0, ti.f64)
+    for s in range(model.n_springs):
+        ij = model.spring_ends[s]
+        length = ti.cast((state.particle_x[ij[1]] - state.particle_x[ij[0]]).norm(), ti.f64)
+        lr = ti.cast(state.spring_rest_length[s], ti.f64)
+        l0 = ti.cast(model.spring_rest_length0[s], ti.f64)
+        if lr > 1e-12:
+            ti.atomic_max(elastic, ti.abs(length - lr) / lr)
+        if l0 > 1e-12:
+            ti.atomic_max(total, ti.abs(length - l0) / l0)
+        if state.spring_plastic_strain[s] > 0:
+            yielded += 1.0
+    return ti.Vector([elastic, total, yielded])

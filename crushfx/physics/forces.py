@@ -1,0 +1,71 @@
+"""Internal and external forces, as Taichi functions the integrator inlines.
+
+Spring force (DESIGN.md contract), on particle i from spring (i, j) with unit d = (x_i - x_j) / L:
+    f_i = -k (L - Lr) d - c ((v_i - v_j) . d) d
+gathered per particle over the CSR adjacency: each spring is evaluated at both ends, no atomics.
+"""
+
+
+import taichi as ti
+
+
+@ti.data_oriented
+class ExternalForces:
+    """Uniform acceleration (gravity + the user's push, m/s^2) and one picked particle pulled by a spring toward
+    a target point (the mouse drag: a force, not a teleport)."""
+
+    def __init__(self, real):
+        self.accel = ti.Vector.field(3, real, ())  # gravity + push, m/s^2
+        self.pick_index = ti.field(ti.i32, ())  # -1: nothing picked
+        self.pick_target = ti.Vector.field(3, real, ())  # m
+        self.pick_stiffness = ti.field(real, ())  # N/m
+        self.pick_damping = ti.field(real, ())  # N s/m
+        self.pick_index[None] = -1
+
+    @ti.func
+    def force(self, i, x, v, mass):
+        """External force (N) on particle i at position x with velocity v."""
+        f = mass * self.accel[None]
+        if i == self.pick_index[None]:
+            f += self.pick_stiffness[None] * (self.pick_target[None] - x) - self.pick_damping[None] * v
+        return f
+
+
+@ti.func
+def spring_force(model: ti.template(), state: ti.template(), damping, i):
+    """Sum of spring forces (N) on particle i, gathered over its adjacency list."""
+    xi = state.particle_x[i]
+    vi = state.particle_v[i]
+    f = ti.Vector.zero(model.real, 3)
+    for a in range(model.adj_start[i], model.adj_start[i + 1]):
+        s = model.adj_spring[a]
+        j = model.adj_other[a]
+        d = state.particle_x[j] - xi  # points from i to j
+        length = d.norm()
+        if length > 1e-12:
+            n = d / length
+            stretch = length - state.spring_rest_length[s]
+            f += (model.spring_stiffness[s] * stretch + damping * (state.particle_v[j] - vi).dot(n)) * n
+    return f
+
+
+@ti.kernel
+def elastic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
+    """Sum over springs of 1/2 k (L - Lr)^2, J."""
+    e = ti.cast(0.0, ti.f64)
+    for s in range(model.n_springs):
+        ij = model.spring_ends[s]
+        length = (state.particle_x[ij[1]] - state.particle_x[ij[0]]).norm()
+        stretch = ti.cast(length - state.spring_rest_length[s], ti.f64)
+        e += 0.5 * ti.cast(model.spring_stiffness[s], ti.f64) * stretch * stretch
+    return e
+
+
+@ti.kernel
+def kinetic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
+    """Sum over particles of 1/2 m |v|^2, J."""
+    e = ti.cast(0.0, ti.f64)
+    for i in range(model.n_particles):
+        e += 0.5 * ti.cast(model.particle_mass[i] * state.particle_v[i].norm_sqr(), ti.f64)
+    return e
+

@@ -1,0 +1,107 @@
+"""Body fields, grouped by lifetime (Warp's Model / State split).
+
+:class:`Model` holds what a step never changes: masses, spring topology, the CSR adjacency that the force
+gather walks, stiffness and rest data. :class:`State` holds what a step moves: positions, velocities,
+previous positions (for raycasts) and per-spring plastic rest lengths. Both are built from a
+:class:`crushfx.builder.BodyArrays` once; nothing is copied back to numpy while stepping.
+"""
+
+
+import numpy as np
+import taichi as ti
+
+from crushfx.builder import BodyArrays
+
+
+def csr_from_springs(n: int, springs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-particle adjacency of a spring list: (start (n+1,), spring index (2S,), other particle (2S,)), int32.
+
+    Particle i's springs are ``spring[start[i]:start[i+1]]``; each spring appears once at each of its ends, so
+    the force gather evaluates it twice and needs no atomics (deterministic, DESIGN.md performance facts)."""
+    s = len(springs)
+    ends = np.concatenate([springs[:, 0], springs[:, 1]]) if s else np.zeros(0, np.int64)
+    others = np.concatenate([springs[:, 1], springs[:, 0]]) if s else np.zeros(0, np.int64)
+    ids = np.concatenate([np.arange(s), np.arange(s)])
+    order = np.lexsort((others, ends))
+    start = np.zeros(n + 1, np.int64)
+    np.add.at(start, ends + 1, 1)
+    return np.cumsum(start).astype(np.int32), ids[order].astype(np.int32), others[order].astype(np.int32)
+
+
+def _field(dtype, n, dim=None):
+    n = max(int(n), 1)  # no zero-size fields (DESIGN.md style 5)
+    return ti.field(dtype, n) if dim is None else ti.Vector.field(dim, dtype, n)
+
+
+def _fill(f, array, dtype):
+    if len(array):
+        pad = np.zeros((f.shape[0],) + array.shape[1:], dtype)
+        pad[: len(array)] = array
+        f.from_numpy(pad)
+
+
+@ti.data_oriented
+class Model:
+    """Static body data. Shapes: N particles, S springs, T triangles; ``real`` is ti.f32 or ti.f64."""
+
+    def __init__(self, arrays: BodyArrays, real):
+        self.real = real
+        self.np_real = np.float64 if real == ti.f64 else np.float32
+        self.n_particles = arrays.n_particles
+        self.n_springs = arrays.n_springs
+        self.n_triangles = len(arrays.triangles)
+        n, s = self.n_particles, self.n_springs
+        self.particle_mass = _field(real, n)  # kg
+        self.particle_inv_mass = _field(real, n)  # 1/kg
+        self.spring_ends = _field(ti.i32, s, 2)
+        self.spring_rest_length0 = _field(real, s)  # m, the rest length of the undeformed mesh
+        self.spring_stiffness = _field(real, s)  # N/m
+        self.adj_start = _field(ti.i32, n + 1)
+        self.adj_spring = _field(ti.i32, 2 * s)
+        self.adj_other = _field(ti.i32, 2 * s)
+        self.tri_indices = _field(ti.i32, self.n_triangles, 3)
+        r = self.np_real
+        _fill(self.particle_mass, arrays.masses, r)
+        _fill(self.particle_inv_mass, 1.0 / arrays.masses, r)
+        _fill(self.spring_ends, arrays.springs, np.int32)
+        _fill(self.spring_rest_length0, arrays.rest_lengths, r)
+        _fill(self.spring_stiffness, arrays.stiffness, r)
+        start, spring, other = csr_from_springs(n, arrays.springs)
+        _fill(self.adj_start, start, np.int32)
+        _fill(self.adj_spring, spring, np.int32)
+        _fill(self.adj_other, other, np.int32)
+        _fill(self.tri_indices, arrays.triangles, np.int32)
+
+    def set_stiffness(self, stiffness: np.ndarray) -> None:
+        """Replace every spring's stiffness (S,) N/m (a live parameter change, not a per-step copy)."""
+        _fill(self.spring_stiffness, np.asarray(stiffness), self.np_real)
+
+
+@ti.data_oriented
+class State:
+    """Dynamic body data: positions x (N, 3) m, velocities v (N, 3) m/s, previous positions, the velocity
+    buffer the force gather writes, pins, and the plastic rest length and accumulated plastic strain per spring."""
+
+    def __init__(self, arrays: BodyArrays, real):
+        n, s = arrays.n_particles, arrays.n_springs
+        self.particle_x = _field(real, n, 3)
+        self.particle_x_prev = _field(real, n, 3)
+        self.particle_v = _field(real, n, 3)
+        self.particle_v_next = _field(real, n, 3)
+        self.particle_pinned = _field(ti.i32, n)  # 1: kinematic, moves at particle_pin_velocity
+        self.particle_pin_velocity = _field(real, n, 3)
+        self.spring_rest_length = _field(real, s)  # m, Lr: moves when the spring yields
+        self.spring_plastic_strain = _field(real, s)  # accumulated |plastic strain|
+        self.np_real = np.float64 if real == ti.f64 else np.float32
+        self.reset(arrays)
+
+    def reset(self, arrays: BodyArrays) -> None:
+        r = self.np_real
+        _fill(self.particle_x, arrays.positions, r)
+        _fill(self.particle_x_prev, arrays.positions, r)
+        self.particle_v.fill(0)
+        self.particle_v_next.fill(0)
+        self.particle_pinned.fill(0)
+        self.particle_pin_velocity.fill(0)
+        _fill(self.spring_rest_length, arrays.rest_lengths, r)
+        self.spring_plastic_strain.fill(0)

@@ -1,0 +1,146 @@
+"""The solver: one step is a short script of named phases, each doing nothing when the scene has none of it.
+
+    external + internal forces -> integrate -> strain limit -> plasticity -> wall raycasts
+
+A phase the scene does not enable allocates no fields and launches no kernel (DESIGN.md "One step").
+"""
+
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from crushfx.builder import BodyArrays
+from crushfx.config import Config, Integrator
+from crushfx.errors import UnstableError
+from crushfx.physics import diagnostics
+from crushfx.physics.colliders import WallSet
+from crushfx.physics.constraints import Plasticity, StrainLimit
+from crushfx.physics.forces import ExternalForces
+from crushfx.physics.integrators import SymplecticEuler
+from crushfx.physics.model import Model, State
+
+INTEGRATORS = {Integrator.SYMPLECTIC_EULER: SymplecticEuler}
+
+
+def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float) -> float:
+    """Largest stable explicit dt (s) for the springs, from a Gershgorin bound per particle i:
+
+        w_i^2 = sum_s k_s (1/m_i + 1/sqrt(m_i m_j)),   g_i = sum_s c (1/m_i + 1/sqrt(m_i m_j))
+
+    and symplectic Euler on  x'' = -w^2 x - g x'  being stable for  w^2 dt^2 + 2 g dt < 4, i.e.
+    dt < (sqrt(g^2 + 4 w^2) - g) / w^2  (2 / w without damping, 2 / g without stiffness). For one spring between
+    two particles, w^2 = k (1/m_i + 1/m_j): the oscillator's own frequency. Pinned particles count as free
+    (conservative). Returns inf when there are no springs."""
+    if arrays.n_springs == 0:
+        return math.inf
+    m = arrays.masses
+    i, j = arrays.springs[:, 0], arrays.springs[:, 1]
+    cross = 1.0 / np.sqrt(m[i] * m[j])
+    w2 = np.zeros(len(m))
+    np.add.at(w2, i, stiffness * (1.0 / m[i] + cross))
+    np.add.at(w2, j, stiffness * (1.0 / m[j] + cross))
+    g = np.zeros(len(m))
+    np.add.at(g, i, damping * (1.0 / m[i] + cross))
+    np.add.at(g, j, damping * (1.0 / m[j] + cross))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        damped = (np.sqrt(g * g + 4 * w2) - g) / np.where(w2 > 0, w2, 1.0)
+        limit = np.where(w2 > 0, damped, np.where(g > 0, 2.0 / g, np.inf))
+    return float(np.min(limit))
+
+
+class Solver:
+    """Owns the body's fields and the phases a scene enabled. ``step()`` advances one dt."""
+
+    def __init__(self, cfg: Config, arrays: BodyArrays):
+        self.cfg = cfg
+        self.arrays = arrays
+        self.real = ti.f64 if cfg.solver.precision == "f64" else ti.f32
+        self.model = Model(arrays, self.real)
+        self.state = State(arrays, self.real)
+        self.external = ExternalForces(self.real)
+        self.damping = cfg.springs.damping
+        self.integrator = INTEGRATORS[cfg.solver.integrator](self.model, self.state, self.external)
+        sl = cfg.springs
+        self.strain_limit = StrainLimit(self.model, self.state, sl.max_strain, sl.strain_iterations) \
+            if sl.strain_iterations > 0 and arrays.n_springs else None
+        pc = cfg.plasticity
+        self.plasticity = Plasticity(self.model, self.state, pc.yield_strain, pc.hardening) \
+            if pc.enabled and arrays.n_springs else None
+        self.walls = WallSet(list(cfg.walls), self.real) if cfg.walls else None
+        self.stiffness = arrays.stiffness.copy()
+        self.gravity = np.asarray(cfg.gravity, float)
+        self.push = np.zeros(3)
+        self._update_accel()
+        self.dt_stable = stable_dt(arrays, self.stiffness, self.damping)
+        self.dt = self._choose_dt(cfg.solver.dt)
+        self.time = 0.0
+        self.n_steps = 0
+
+    # -- parameters ---------------------------------------------------------------------------------
+    def _choose_dt(self, dt) -> float:
+        if dt == "auto":
+            if not math.isfinite(self.dt_stable):
+                return 1e-3
+            return self.cfg.solver.safety * self.dt_stable
+        return float(dt)
+
+    def _update_accel(self) -> None:
+        self.external.accel[None] = (self.gravity + self.push).tolist()
+
+    def set_push(self, accel) -> None:
+        """Uniform push acceleration (3,) m/s^2 on the whole body, added to gravity (what WASD does)."""
+        self.push = np.asarray(accel, float).reshape(3)
+        self._update_accel()
+
+    def set_gravity(self, gravity) -> None:
+        self.gravity = np.asarray(gravity, float).reshape(3)
+        self._update_accel()
+
+    def set_stiffness(self, stiffness: np.ndarray) -> None:
+        """New per-spring stiffness (S,) N/m; re-derives the stable dt and, with dt = "auto", dt itself."""
+        self.stiffness = np.asarray(stiffness, float)
+        self.model.set_stiffness(self.stiffness)
+        self._refresh_dt()
+
+    def set_damping(self, damping: float) -> None:
+        self.damping = float(damping)
+        self._refresh_dt()
+
+    def _refresh_dt(self) -> None:
+        self.dt_stable = stable_dt(self.arrays, self.stiffness, self.damping)
+        if self.cfg.solver.dt == "auto":
+            self.dt = self._choose_dt("auto")
+
+    def set_pick(self, index: int, target, stiffness: float = 0.0, damping: float = 0.0) -> None:
+        """Pull particle ``index`` toward ``target`` (3,) m with a spring of ``stiffness`` N/m; index -1 releases."""
+        self.external.pick_index[None] = int(index)
+        self.external.pick_target[None] = list(map(float, target))
+        self.external.pick_stiffness[None] = float(stiffness)
+        self.external.pick_damping[None] = float(damping)
+
+    # -- the step -----------------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        """n solver steps of ``self.dt``; checks for non-finite state once at the end."""
+        dt = self.dt
+        for _ in range(n):
+            self.integrator.step(dt, self.damping)
+            self.time += dt
+            if self.strain_limit is not None:
+                self.strain_limit.apply(dt)
+            if self.plasticity is not None:
+                self.plasticity.apply()
+            if self.walls is not None:
+                self.walls.apply(self.model, self.state, self.time)
+            self.n_steps += 1
+
+    def check_finite(self) -> None:
+        """Raise :class:`UnstableError` if any position or velocity is NaN/Inf, naming where and a stable dt."""
+        bad = diagnostics.first_nonfinite(self.model, self.state)
+        if bad >= 0:
+            raise UnstableError(
+                f"simulation became non-finite at t = {self.time:.6g} s (step {self.n_steps}, particle {bad}) "
+                f"with dt = {self.dt:.3g} s; the explicit stable dt for this scene is about {self.dt_stable:.3g} s "
+                f"(try --set solver.dt={0.5 * self.dt_stable:.3g} or solver.dt=\"auto\")"
+            )

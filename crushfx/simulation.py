@@ -1,0 +1,183 @@
+"""The public Python API: :class:`Simulation` builds geometry -> body -> solver phases from a Config."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from crushfx import builder, runtime
+from crushfx.config import Config, Model, load_config
+from crushfx.errors import ConfigError, MeshError
+from crushfx.physics import diagnostics
+from crushfx.physics.forces import elastic_energy, kinetic_energy
+from crushfx.physics.solver import Solver
+
+
+class Simulation:
+    """A soft body in a scene. ``cfg`` is a :class:`Config`, a dict with the TOML keys, or a path to a scene.
+
+    Positions are metres, velocities m/s, time seconds. Arrays returned are float64 numpy copies."""
+
+    def __init__(self, cfg: Config | dict | str | None = None, *, _arrays: builder.BodyArrays | None = None):
+        self.cfg = cfg if isinstance(cfg, Config) else load_config(cfg)
+        if self.cfg.model is Model.DIRECT:
+            raise ConfigError(f"{self.cfg.source}: model: \"direct\" is not available in this build; use \"springs\"")
+        if not runtime.initialized():
+            runtime.init("cpu")
+        self.arrays = _arrays if _arrays is not None else builder.build_body(self.cfg)
+        self.solver = Solver(self.cfg, self.arrays)
+        self._apply_pins_from_config()
+        self._set_initial_velocity()
+
+    @classmethod
+    def from_mesh(cls, vertices, triangles=None, edges=None, config: Config | dict | None = None, weld: bool = False):
+        """A body from arrays: vertices (N, 3) m; triangles (T, 3) int, optional; edges (S, 2) int, optional.
+
+        ``edges`` given: exactly those springs. Triangles only: springs from the n-ring rule. Vertices become
+        particles one to one unless ``weld`` merges coincident ones (then ``positions()`` has the welded count)."""
+        cfg = config if isinstance(config, Config) else load_config(config or {})
+        if triangles is None and edges is None:
+            raise MeshError("from_mesh: give triangles, edges, or both")
+        arrays = builder.build_from_surface(cfg, vertices, triangles, edges, weld=weld)
+        return cls(cfg, _arrays=arrays)
+
+    # -- stepping -----------------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.solver.dt
+
+    @property
+    def time(self) -> float:
+        return self.solver.time
+
+    @property
+    def frame_dt(self) -> float:
+        """Simulated seconds per rendered frame: dt * solver.substeps."""
+        return self.solver.dt * self.cfg.solver.substeps
+
+    def step(self, n: int = 1) -> None:
+        """Advance n solver steps of ``dt``; raises UnstableError if the state became non-finite."""
+        self.solver.step(int(n))
+        self.solver.check_finite()
+
+    def step_frame(self) -> None:
+        """Advance one rendered frame: ``solver.substeps`` steps."""
+        self.step(self.cfg.solver.substeps)
+
+    def apply_acceleration(self, a) -> None:
+        """A uniform acceleration (3,) m/s^2 on the whole body, on top of gravity, until changed (WASD)."""
+        self.solver.set_push(a)
+
+    # -- state access -------------------------------------------------------------------------------
+    @property
+    def n_particles(self) -> int:
+        return self.arrays.n_particles
+
+    def positions(self) -> np.ndarray:
+        return self.solver.state.particle_x.to_numpy()[: self.n_particles].astype(np.float64)
+
+    def velocities(self) -> np.ndarray:
+        return self.solver.state.particle_v.to_numpy()[: self.n_particles].astype(np.float64)
+
+    def set_positions(self, x) -> None:
+        x = self._check_array(x, "positions")
+        self.solver.state.particle_x.from_numpy(x)
+        self.solver.state.particle_x_prev.from_numpy(x)
+
+    def set_velocities(self, v) -> None:
+        self.solver.state.particle_v.from_numpy(self._check_array(v, "velocities"))
+
+    def _check_array(self, a, name: str) -> np.ndarray:
+        a = np.asarray(a, dtype=np.float64)
+        if a.shape != (self.n_particles, 3):
+            raise ValueError(f"{name}: expected shape ({self.n_particles}, 3), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name}: contain NaN or Inf")
+        return a.astype(self.solver.model.np_real)
+
+    def pin(self, indices, velocity=(0.0, 0.0, 0.0)) -> None:
+        """Make particles kinematic: they move at ``velocity`` (3,) m/s whatever the forces."""
+        idx = self._check_indices(indices)
+        st = self.solver.state
+        pinned, pin_v, v = st.particle_pinned.to_numpy(), st.particle_pin_velocity.to_numpy(), st.particle_v.to_numpy()
+        pinned[idx] = 1
+        pin_v[idx] = np.asarray(velocity, float).reshape(3)
+        v[idx] = pin_v[idx]
+        st.particle_pinned.from_numpy(pinned)
+        st.particle_pin_velocity.from_numpy(pin_v)
+        st.particle_v.from_numpy(v)
+
+    def unpin(self, indices) -> None:
+        idx = self._check_indices(indices)
+        pinned = self.solver.state.particle_pinned.to_numpy()
+        pinned[idx] = 0
+        self.solver.state.particle_pinned.from_numpy(pinned)
+
+    def pinned(self) -> np.ndarray:
+        """Indices of the pinned particles."""
+        return np.nonzero(self.solver.state.particle_pinned.to_numpy()[: self.n_particles])[0]
+
+    def _check_indices(self, indices) -> np.ndarray:
+        idx = np.atleast_1d(np.asarray(indices, dtype=np.int64))
+        if idx.size and (idx.min() < 0 or idx.max() >= self.n_particles):
+            raise IndexError(f"particle index out of range [0, {self.n_particles})")
+        return idx
+
+    def springs(self) -> np.ndarray:
+        """(S, 2) int64 particle pairs."""
+        return self.arrays.springs.copy()
+
+    def rest_lengths(self) -> np.ndarray:
+        """(S,) float64 current rest lengths Lr, m (they move when springs yield)."""
+        return self.solver.state.spring_rest_length.to_numpy()[: self.arrays.n_springs].astype(np.float64)
+
+    def plastic_strain(self) -> np.ndarray:
+        """(S,) float64 accumulated plastic strain per spring."""
+        return self.solver.state.spring_plastic_strain.to_numpy()[: self.arrays.n_springs].astype(np.float64)
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """The current surface: (particle positions (N, 3), triangles (T, 3) in particle indices)."""
+        return self.positions(), self.arrays.triangles.copy()
+
+    def stats(self) -> dict:
+        """Scalars of the current state: time (s), kinetic_energy and elastic_energy (J), plastic_springs (count),
+        fractures (count), max_strain (max |L - Lr| / Lr), finite (bool), dt and dt_stable (s), steps."""
+        model, state = self.solver.model, self.solver.state
+        strain = diagnostics.spring_strain_stats(model, state) if self.arrays.n_springs else np.zeros(3)
+        finite = diagnostics.first_nonfinite(model, state) < 0
+        return {
+            "time": self.time, "steps": self.solver.n_steps,
+            "kinetic_energy": float(kinetic_energy(model, state)),
+            "elastic_energy": float(elastic_energy(model, state)) if self.arrays.n_springs else 0.0,
+            "plastic_springs": int(strain[2]), "fractures": 0,
+            "max_strain": float(strain[0]), "max_total_strain": float(strain[1]),
+            "finite": bool(finite), "dt": self.solver.dt, "dt_stable": self.solver.dt_stable,
+            "particles": self.n_particles, "springs": self.arrays.n_springs, "triangles": len(self.arrays.triangles),
+        }
+
+    def center_of_mass(self) -> np.ndarray:
+        return np.average(self.positions(), axis=0, weights=self.arrays.masses)
+
+    # -- scene set-up -------------------------------------------------------------------------------
+    def _apply_pins_from_config(self) -> None:
+        x = self.arrays.positions
+        for pin in self.cfg.pins:
+            inside = np.all((x >= np.asarray(pin.min)) & (x <= np.asarray(pin.max)), axis=1)
+            if not inside.any():
+                raise ConfigError(f"{self.cfg.source}: pins: the box {pin.min}..{pin.max} holds no particle")
+            self.pin(np.nonzero(inside)[0], pin.velocity)
+
+    def _set_initial_velocity(self) -> None:
+        v0 = np.asarray(self.cfg.body.velocity, float)
+        if np.any(v0):
+            v = np.tile(v0, (self.n_particles, 1))
+            pinned = self.pinned()
+            v[pinned] = self.solver.state.particle_pin_velocity.to_numpy()[pinned]
+            self.set_velocities(v)
+
+    def reset(self) -> None:
+        """Back to the initial state (same springs, rest lengths restored, pins from the config)."""
+        self.solver.state.reset(self.arrays)
+        self.solver.time = 0.0
+        self.solver.n_steps = 0
+        self._apply_pins_from_config()
+        self._set_initial_velocity()
