@@ -40,6 +40,18 @@ class Simulation:
         arrays = builder.build_from_surface(cfg, vertices, triangles, edges, weld=weld)
         return cls(cfg, _arrays=arrays)
 
+    def close(self) -> None:
+        """Free the Taichi fields of this simulation; it cannot be stepped afterwards."""
+        if getattr(self, "solver", None) is not None:
+            self.solver.destroy()
+            self.solver = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
     # -- stepping -----------------------------------------------------------------------------------
     @property
     def dt(self) -> float:

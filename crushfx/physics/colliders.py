@@ -21,6 +21,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.config import WallConfig, WallResponse, WallType
+from crushfx.physics.fields import FieldGroup
 
 
 @dataclass
@@ -106,14 +107,16 @@ class WallSet:
         self.planes = [h for c in self.colliders for h in c.half_spaces()]
         w = max(len(self.planes), 1)
         self.n_planes = len(self.planes)
-        self.plane_point0 = ti.Vector.field(3, real, w)
-        self.plane_normal = ti.Vector.field(3, real, w)
-        self.plane_velocity = ti.Vector.field(3, real, w)
-        self.plane_travel = ti.field(real, w)
-        self.plane_retract = ti.field(ti.i32, w)
-        self.plane_friction = ti.field(real, w)
-        self.plane_restitution = ti.field(real, w)
-        self.plane_revert = ti.field(ti.i32, w)
+        g = self.fields = FieldGroup()
+        self.plane_point0 = g.vector(3, real, w)
+        self.plane_normal = g.vector(3, real, w)
+        self.plane_velocity = g.vector(3, real, w)
+        self.plane_travel = g.scalar(real, w)
+        self.plane_retract = g.scalar(ti.i32, w)
+        self.plane_friction = g.scalar(real, w)
+        self.plane_restitution = g.scalar(real, w)
+        self.plane_revert = g.scalar(ti.i32, w)
+        g.finalize()
         for k, h in enumerate(self.planes):
             self.plane_point0[k] = h.point.tolist()
             self.plane_normal[k] = h.normal.tolist()

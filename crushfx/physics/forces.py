@@ -8,6 +8,8 @@ gathered per particle over the CSR adjacency: each spring is evaluated at both e
 
 import taichi as ti
 
+from crushfx.physics.fields import FieldGroup
+
 
 @ti.data_oriented
 class ExternalForces:
@@ -15,11 +17,13 @@ class ExternalForces:
     a target point (the mouse drag: a force, not a teleport)."""
 
     def __init__(self, real):
-        self.accel = ti.Vector.field(3, real, ())  # gravity + push, m/s^2
-        self.pick_index = ti.field(ti.i32, ())  # -1: nothing picked
-        self.pick_target = ti.Vector.field(3, real, ())  # m
-        self.pick_stiffness = ti.field(real, ())  # N/m
-        self.pick_damping = ti.field(real, ())  # N s/m
+        g = self.fields = FieldGroup()
+        self.accel = g.vector(3, real)  # gravity + push, m/s^2
+        self.pick_index = g.scalar(ti.i32)  # -1: nothing picked
+        self.pick_target = g.vector(3, real)  # m
+        self.pick_stiffness = g.scalar(real)  # N/m
+        self.pick_damping = g.scalar(real)  # N s/m
+        g.finalize()
         self.pick_index[None] = -1
 
     @ti.func

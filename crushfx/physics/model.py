@@ -11,6 +11,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.builder import BodyArrays
+from crushfx.physics.fields import FieldGroup
 
 
 def csr_from_springs(n: int, springs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -26,11 +27,6 @@ def csr_from_springs(n: int, springs: np.ndarray) -> tuple[np.ndarray, np.ndarra
     start = np.zeros(n + 1, np.int64)
     np.add.at(start, ends + 1, 1)
     return np.cumsum(start).astype(np.int32), ids[order].astype(np.int32), others[order].astype(np.int32)
-
-
-def _field(dtype, n, dim=None):
-    n = max(int(n), 1)  # no zero-size fields (DESIGN.md style 5)
-    return ti.field(dtype, n) if dim is None else ti.Vector.field(dim, dtype, n)
 
 
 def _fill(f, array, dtype):
@@ -51,15 +47,17 @@ class Model:
         self.n_springs = arrays.n_springs
         self.n_triangles = len(arrays.triangles)
         n, s = self.n_particles, self.n_springs
-        self.particle_mass = _field(real, n)  # kg
-        self.particle_inv_mass = _field(real, n)  # 1/kg
-        self.spring_ends = _field(ti.i32, s, 2)
-        self.spring_rest_length0 = _field(real, s)  # m, the rest length of the undeformed mesh
-        self.spring_stiffness = _field(real, s)  # N/m
-        self.adj_start = _field(ti.i32, n + 1)
-        self.adj_spring = _field(ti.i32, 2 * s)
-        self.adj_other = _field(ti.i32, 2 * s)
-        self.tri_indices = _field(ti.i32, self.n_triangles, 3)
+        g = self.fields = FieldGroup()
+        self.particle_mass = g.scalar(real, n)  # kg
+        self.particle_inv_mass = g.scalar(real, n)  # 1/kg
+        self.spring_ends = g.vector(2, ti.i32, s)
+        self.spring_rest_length0 = g.scalar(real, s)  # m, the rest length of the undeformed mesh
+        self.spring_stiffness = g.scalar(real, s)  # N/m
+        self.adj_start = g.scalar(ti.i32, n + 1)
+        self.adj_spring = g.scalar(ti.i32, 2 * s)
+        self.adj_other = g.scalar(ti.i32, 2 * s)
+        self.tri_indices = g.vector(3, ti.i32, self.n_triangles)
+        g.finalize()
         r = self.np_real
         _fill(self.particle_mass, arrays.masses, r)
         _fill(self.particle_inv_mass, 1.0 / arrays.masses, r)
@@ -84,14 +82,16 @@ class State:
 
     def __init__(self, arrays: BodyArrays, real):
         n, s = arrays.n_particles, arrays.n_springs
-        self.particle_x = _field(real, n, 3)
-        self.particle_x_prev = _field(real, n, 3)
-        self.particle_v = _field(real, n, 3)
-        self.particle_v_next = _field(real, n, 3)
-        self.particle_pinned = _field(ti.i32, n)  # 1: kinematic, moves at particle_pin_velocity
-        self.particle_pin_velocity = _field(real, n, 3)
-        self.spring_rest_length = _field(real, s)  # m, Lr: moves when the spring yields
-        self.spring_plastic_strain = _field(real, s)  # accumulated |plastic strain|
+        g = self.fields = FieldGroup()
+        self.particle_x = g.vector(3, real, n)
+        self.particle_x_prev = g.vector(3, real, n)
+        self.particle_v = g.vector(3, real, n)
+        self.particle_v_next = g.vector(3, real, n)
+        self.particle_pinned = g.scalar(ti.i32, n)  # 1: kinematic, moves at particle_pin_velocity
+        self.particle_pin_velocity = g.vector(3, real, n)
+        self.spring_rest_length = g.scalar(real, s)  # m, Lr: moves when the spring yields
+        self.spring_plastic_strain = g.scalar(real, s)  # accumulated |plastic strain|
+        g.finalize()
         self.np_real = np.float64 if real == ti.f64 else np.float32
         self.reset(arrays)
 

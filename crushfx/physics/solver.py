@@ -78,6 +78,12 @@ class Solver:
         self.time = 0.0
         self.n_steps = 0
 
+    def destroy(self) -> None:
+        """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
+        for owner in (self.model, self.state, self.external, self.walls):
+            if owner is not None:
+                owner.fields.destroy()
+
     # -- parameters ---------------------------------------------------------------------------------
     def _choose_dt(self, dt) -> float:
         if dt == "auto":

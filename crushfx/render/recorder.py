@@ -46,6 +46,7 @@ class Offscreen:
         return frame_from_window(self.window)
 
     def close(self) -> None:
+        self.view.destroy()
         self.window.destroy()
 
 

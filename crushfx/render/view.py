@@ -8,6 +8,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.config import RenderConfig, WallType
+from crushfx.physics.fields import FieldGroup
 from crushfx.render.colors import strain_color
 
 WALL_COLOR = (0.36, 0.40, 0.46)
@@ -27,14 +28,16 @@ class SceneView:
         self.n_triangles = len(arrays.display_triangles)
         self.n_particles = arrays.n_particles
         v, t, n = max(self.n_vertices, 1), max(self.n_triangles, 1), max(self.n_particles, 1)
-        self.vertex_position = ti.Vector.field(3, ti.f32, v)
-        self.vertex_normal = ti.Vector.field(3, ti.f32, v)
-        self.vertex_color = ti.Vector.field(3, ti.f32, v)
-        self.vertex_particle = ti.field(ti.i32, v)
-        self.indices = ti.field(ti.i32, 3 * t)
-        self.particle_normal = ti.Vector.field(3, ti.f32, n)
-        self.particle_position = ti.Vector.field(3, ti.f32, n)  # drawn as points when the body has no triangles
-        self.particle_damage = ti.field(ti.f32, n)
+        g = self.fields = FieldGroup()
+        self.vertex_position = g.vector(3, ti.f32, v)
+        self.vertex_normal = g.vector(3, ti.f32, v)
+        self.vertex_color = g.vector(3, ti.f32, v)
+        self.vertex_particle = g.scalar(ti.i32, v)
+        self.indices = g.scalar(ti.i32, 3 * t)
+        self.particle_normal = g.vector(3, ti.f32, n)
+        self.particle_position = g.vector(3, ti.f32, n)  # drawn as points when the body has no triangles
+        self.particle_damage = g.scalar(ti.f32, n)
+        g.finalize()
         if self.n_vertices:
             self.vertex_particle.from_numpy(arrays.display_to_particle.astype(np.int32))
         if self.n_triangles:
@@ -74,6 +77,10 @@ class SceneView:
             self.vertex_normal[vtx] = n / ti.max(n.norm(), 1e-20)
             self.vertex_color[vtx] = strain_color(self.base_color, self.particle_damage[p] / color_scale)
 
+    def destroy(self) -> None:
+        self.fields.destroy()
+        self.walls.fields.destroy()
+
     def draw(self, scene) -> None:
         """Add the body and walls to a GGUI scene (camera and lights are the caller's)."""
         if self.n_triangles:
@@ -108,19 +115,17 @@ class WallGeometry:
                     half = c.cfg.size or 1.5 * extent
                     self.plates.append((k, half, PRESS_COLOR if c.cfg.type is WallType.PRESS else WALL_COLOR))
                 k += count
-        self.plate_fields = []
-        for _k, _half, _color in self.plates:
-            verts = ti.Vector.field(3, ti.f32, 4)
-            normals = ti.Vector.field(3, ti.f32, 4)
-            idx = ti.field(ti.i32, 6)
+        g = self.fields = FieldGroup()
+        self.plate_fields = [(g.vector(3, ti.f32, 4), g.vector(3, ti.f32, 4), g.scalar(ti.i32, 6)) for _ in self.plates]
+        corners = []
+        for lo, hi in self.boxes:
+            for a, b in _BOX_EDGES:
+                corners += [np.where(_CORNERS[a], hi, lo), np.where(_CORNERS[b], hi, lo)]
+        self.box_lines = g.vector(3, ti.f32, len(corners)) if corners else None
+        g.finalize()
+        for _verts, _normals, idx in self.plate_fields:
             idx.from_numpy(np.array([0, 1, 2, 0, 2, 3], np.int32))
-            self.plate_fields.append((verts, normals, idx))
-        if self.boxes:
-            corners = []
-            for lo, hi in self.boxes:
-                for a, b in _BOX_EDGES:
-                    corners += [np.where(_CORNERS[a], hi, lo), np.where(_CORNERS[b], hi, lo)]
-            self.box_lines = ti.Vector.field(3, ti.f32, len(corners))
+        if corners:
             self.box_lines.from_numpy(np.asarray(corners, np.float32))
 
     def update(self, t: float) -> None:
@@ -138,7 +143,7 @@ class WallGeometry:
     def draw(self, scene) -> None:
         for (_k, _half, color), (verts, normals, idx) in zip(self.plates, self.plate_fields, strict=True):
             scene.mesh(verts, idx, normals=normals, color=color, two_sided=True)
-        if self.boxes:
+        if self.box_lines is not None:
             scene.lines(self.box_lines, width=2.0, color=BOX_COLOR)
 
 
