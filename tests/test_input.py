@@ -1,0 +1,173 @@
+"""The window's input handling as pure functions: keys -> push acceleration, camera orbit / zoom, pick ray.
+
+Oracles come from Taichi's own camera (``ti.ui.Camera`` view and projection matrices, the ones GGUI draws
+with), not from the functions under test: the view matrix's columns are the camera's right / up / backward
+axes, and projecting a point with it gives the screen position a click on that point has.
+"""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from crushfx.render import input as inp
+
+POS = np.array([0.35, 0.25, 0.45])
+LOOK = np.array([0.0, 0.02, 0.0])
+FOV = 45.0
+SIZE = (960, 540)
+EPS = 1e-6  # float64 vector algebra on O(1) numbers; Taichi's matrices are float32 (1e-7 relative), so 1e-6
+
+
+def taichi_camera(pos=POS, look=LOOK, fov=FOV):
+    cam = ti.ui.Camera()
+    cam.position(*pos)
+    cam.lookat(*look)
+    cam.up(0.0, 1.0, 0.0)
+    cam.fov(fov)
+    view = np.array(cam.get_view_matrix(), float)  # row-vector convention: clip = p @ V @ P
+    proj = np.array(cam.get_projection_matrix(SIZE[0] / SIZE[1]), float)
+    return view, proj
+
+
+def project(points, view, proj):
+    """World points (N, 3) -> cursor coordinates (N, 2) in [0, 1]^2, origin bottom-left (GGUI's convention)."""
+    h = np.c_[points, np.ones(len(points))] @ view @ proj
+    ndc = h[:, :2] / h[:, 3:4]
+    return 0.5 * (ndc + 1.0)
+
+
+def ground(v):
+    v = np.array(v, float)
+    v[1] = 0.0
+    return v / np.linalg.norm(v)
+
+
+def test_d_pushes_along_camera_right_on_the_ground():
+    view, _ = taichi_camera()
+    right = view[:3, 0]  # the camera's right axis, as GGUI renders it
+    assert abs(right[1]) < EPS  # a level camera's right axis already lies in the ground plane
+    a = inp.push_acceleration({"d"}, POS, LOOK, 7.0)
+    np.testing.assert_allclose(a, 7.0 * right, atol=7.0 * EPS)
+    np.testing.assert_allclose(inp.push_acceleration({"a"}, POS, LOOK, 7.0), -7.0 * right, atol=7.0 * EPS)
+
+
+def test_w_pushes_forward_projected_on_the_ground():
+    view, _ = taichi_camera()
+    forward = ground(-view[:3, 2])  # GGUI looks down -z of view space
+    a = inp.push_acceleration(["w"], POS, LOOK, 3.0)
+    np.testing.assert_allclose(a, 3.0 * forward, atol=3.0 * EPS)
+    assert abs(a[1]) == 0.0  # no vertical part although the camera looks down
+    np.testing.assert_allclose(inp.push_acceleration(["s"], POS, LOOK, 3.0), -3.0 * forward, atol=3.0 * EPS)
+
+
+def test_q_e_are_vertical_and_opposite_keys_cancel():
+    np.testing.assert_allclose(inp.push_acceleration({"e"}, POS, LOOK, 2.0), [0.0, 2.0, 0.0], atol=EPS)
+    np.testing.assert_allclose(inp.push_acceleration({"q"}, POS, LOOK, 2.0), [0.0, -2.0, 0.0], atol=EPS)
+    for pair in ({"a", "d"}, {"w", "s"}, {"q", "e"}, {"w", "a", "s", "d", "q", "e"}):
+        assert np.all(inp.push_acceleration(pair, POS, LOOK, 5.0) == 0.0), pair
+    assert np.all(inp.push_acceleration(set(), POS, LOOK, 5.0) == 0.0)
+
+
+def test_every_key_combination_has_the_configured_magnitude():
+    view, _ = taichi_camera()
+    axes = {"d": view[:3, 0], "a": -view[:3, 0], "w": ground(-view[:3, 2]), "s": -ground(-view[:3, 2]),
+            "e": np.array([0.0, 1.0, 0.0]), "q": np.array([0.0, -1.0, 0.0])}
+    for n in range(1, 7):
+        for keys in itertools.combinations("wasdqe", n):
+            expected = sum(axes[k] for k in keys)
+            a = inp.push_acceleration(keys, POS, LOOK, 4.0)
+            if np.linalg.norm(expected) < 1e-9:
+                assert np.all(a == 0.0), keys
+            else:
+                np.testing.assert_allclose(a, 4.0 * expected / np.linalg.norm(expected), atol=4.0 * EPS)
+                assert math.isclose(np.linalg.norm(a), 4.0, rel_tol=1e-12), keys
+
+
+def test_pick_ray_through_screen_centre_is_the_view_direction():
+    view, _ = taichi_camera()
+    origin, d = inp.pick_ray((0.5, 0.5), SIZE, POS, LOOK, fov=FOV)
+    np.testing.assert_allclose(origin, POS)
+    np.testing.assert_allclose(d, -view[:3, 2], atol=EPS)
+    np.testing.assert_allclose(d, (LOOK - POS) / np.linalg.norm(LOOK - POS), atol=1e-12)
+
+
+def fibonacci_sphere(n, radius, centre):
+    k = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * k / n)
+    azimuth = math.pi * (1.0 + 5.0**0.5) * k
+    unit = np.c_[np.cos(azimuth) * np.sin(polar), np.cos(polar), np.sin(azimuth) * np.sin(polar)]
+    return centre + radius * unit
+
+
+def test_ray_through_a_projected_particle_picks_it():
+    view, proj = taichi_camera()
+    points = fibonacci_sphere(400, 0.05, LOOK)
+    spacing = 0.05 * math.sqrt(4.0 * math.pi / 400)  # mean distance between neighbours on the sphere
+    facing = (points - LOOK) @ (POS - LOOK) / np.linalg.norm(POS - LOOK) > 0.3 * 0.05  # the visible cap
+    cursors = project(points, view, proj)
+    picked = 0
+    for k in np.nonzero(facing)[0]:
+        origin, d = inp.pick_ray(cursors[k], SIZE, POS, LOOK, fov=FOV)
+        t, perp = inp.ray_distances(points[k : k + 1], origin, d)
+        assert perp[0] < 1e-6 * t[0]  # the ray passes through the particle (float32 projection round-off)
+        assert inp.nearest_on_ray(points, origin, d, radius=spacing, layer=0.05) == k  # layer: the radius
+        picked += 1
+    assert picked > 50
+
+
+def test_a_ray_that_misses_picks_nothing():
+    points = fibonacci_sphere(200, 0.05, LOOK)
+    origin, d = inp.pick_ray((0.02, 0.98), SIZE, POS, LOOK, fov=FOV)  # the top-left corner: empty space
+    assert inp.nearest_on_ray(points, origin, d, radius=0.01) == -1
+    origin, d = inp.pick_ray((0.5, 0.5), SIZE, POS, LOOK, fov=FOV)
+    assert inp.nearest_on_ray(points, origin, -d, radius=0.01) == -1  # everything is behind this ray
+
+
+def test_grazing_ray_picks_the_front_not_the_back():
+    # Two particles on the view line: the one nearer the camera is picked even though the far one is on the ray.
+    origin, d = inp.pick_ray((0.5, 0.5), SIZE, POS, LOOK, fov=FOV)
+    offset = np.cross(d, [0.0, 1.0, 0.0])
+    offset *= 0.004 / np.linalg.norm(offset)
+    points = np.array([origin + 0.4 * d + offset, origin + 0.6 * d])
+    assert inp.nearest_on_ray(points, origin, d, radius=0.005) == 0
+    assert inp.nearest_on_ray(points, origin, d, radius=0.005, layer=0.3) == 1  # one layer: the closer to the ray
+
+
+@pytest.mark.parametrize("yaw, pitch", [(0.3, 0.0), (-1.2, 0.4), (2.0, -0.7), (0.0, 3.0), (5.0, -3.0)])
+def test_orbit_keeps_the_distance_to_lookat(yaw, pitch):
+    cam = inp.OrbitCamera(POS.copy(), LOOK.copy(), FOV)
+    r0 = cam.distance
+    cam.orbit(yaw, pitch)
+    assert math.isclose(cam.distance, r0, rel_tol=1e-12)
+    np.testing.assert_array_equal(cam.lookat, LOOK)
+    # Pitch is clamped short of the pole, so the view direction never becomes parallel to up.
+    v = (cam.lookat - cam.position) / cam.distance
+    assert abs(v[1]) <= 1.0 - 1e-4
+
+
+def test_orbit_yaw_is_a_rotation_about_up():
+    p = inp.orbit(POS, LOOK, 2.0 * math.pi, 0.0)
+    np.testing.assert_allclose(p, POS, atol=1e-12)
+    p = inp.orbit(POS, LOOK, math.pi, 0.0)  # half a turn: mirrored through the vertical axis of lookat
+    np.testing.assert_allclose(p - LOOK, [-(POS - LOOK)[0], (POS - LOOK)[1], -(POS - LOOK)[2]], atol=1e-12)
+
+
+def test_zoom_scales_the_distance_along_the_view_line():
+    cam = inp.OrbitCamera(POS.copy(), LOOK.copy(), FOV)
+    r0 = cam.distance
+    d0 = (cam.position - cam.lookat) / r0
+    cam.zoom(0.5)
+    assert math.isclose(cam.distance, 0.5 * r0, rel_tol=1e-12)
+    np.testing.assert_allclose((cam.position - cam.lookat) / cam.distance, d0, atol=1e-12)
+    cam.zoom(1e-9)
+    assert math.isclose(cam.distance, 1e-3, rel_tol=1e-9)  # never through lookat
+
+
+def test_arrow_keys_move_camera_and_lookat_together_on_the_ground():
+    p, look = inp.move(POS, LOOK, forward=0.1, right=-0.05)
+    np.testing.assert_allclose(p - POS, look - LOOK, atol=1e-15)
+    assert (p - POS)[1] == 0.0
+    assert math.isclose(np.linalg.norm(p - POS), math.hypot(0.1, 0.05), rel_tol=1e-12)
