@@ -1,0 +1,71 @@
+"""Render the README's pictures: ``python -m crushfx.gallery [SCENE.toml ...]``.
+
+For each scene (default: every file in configs/), a strip of four frames spread over the run is written to
+recordings/gallery/<scene>.png, and with ``--gif`` a small animated GIF as well. Everything comes from the
+project's own offscreen renderer.
+"""
+
+import argparse
+import os
+from pathlib import Path
+
+import imageio.v2 as imageio
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def render_strip(scene: Path, out_dir: Path, frames: int | None, gif: bool, width: int, height: int) -> Path:
+    import crushfx
+    from crushfx.render.recorder import Offscreen, VideoWriter
+
+    cfg = crushfx.load_config(scene, [f"render.width={width}", f"render.height={height}"])
+    sim = crushfx.Simulation(cfg)
+    n = frames or cfg.render.frames
+    picks = set(np.linspace(0, n - 1, 4).astype(int).tolist())
+    offscreen = Offscreen(sim, cfg.render)
+    writer = VideoWriter(out_dir / f"{scene.stem}.gif", min(cfg.render.fps, 20)) if gif else None
+    shots = []
+    try:
+        for frame in range(n):
+            image = offscreen.frame()
+            if frame in picks:
+                shots.append(image)
+            if writer is not None and frame % 2 == 0:
+                writer.append(image)
+            sim.step_frame()
+    finally:
+        offscreen.close()
+        sim.close()
+    if writer is not None:
+        writer.finish()
+    strip = np.concatenate(shots, axis=1)
+    path = out_dir / f"{scene.stem}.png"
+    tmp = path.with_name(f".{path.stem}.partial.png")
+    imageio.imwrite(tmp, strip)
+    os.replace(tmp, path)
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="crushfx.gallery", description=__doc__.splitlines()[0])
+    p.add_argument("scenes", nargs="*", help="scene files (default: configs/*.toml)")
+    p.add_argument("--out", default=str(ROOT / "recordings" / "gallery"))
+    p.add_argument("--frames", type=int, help="frames per scene (default: render.frames)")
+    p.add_argument("--gif", action="store_true", help="also write an animated GIF per scene")
+    p.add_argument("--width", type=int, default=480)
+    p.add_argument("--height", type=int, default=270)
+    args = p.parse_args(argv)
+    import crushfx
+
+    crushfx.init("cpu")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scenes = [Path(s) for s in args.scenes] or sorted((ROOT / "configs").glob("*.toml"))
+    for scene in scenes:
+        print(render_strip(scene, out, args.frames, args.gif, args.width, args.height))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
