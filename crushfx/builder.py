@@ -65,7 +65,22 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
             vertices = geo.fit(vertices, body.size, body.position, body.rotation)
         else:
             vertices = geo.place(vertices, body.scale, body.position, body.rotation)
+    if body.subdivide:
+        vertices, triangles = subdivide_surface(vertices, triangles, body.subdivide)
     return vertices, triangles
+
+
+def subdivide_surface(vertices: np.ndarray, triangles: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """``body.subdivide``: weld, drop degenerate triangles, ``iterations`` Catmull-Clark steps, split the quads.
+
+    Returns (points (N', 3) float64, triangles (2Q, 3) int64) of a welded mesh: the result has one display
+    vertex per point (duplicated seam vertices are merged before subdividing, so no seam can open)."""
+    points, to_point = geo.weld(vertices)
+    tris, _ = geo.drop_degenerate(points, geo.weld_triangles(triangles, to_point))
+    if len(tris) == 0:
+        raise MeshError("body.subdivide: the mesh has no usable triangles to subdivide")
+    points, quads = geo.catmull_clark(points, tris, iterations)
+    return points, geo.quads_to_triangles(quads)
 
 
 def spring_stiffness(cfg: Config, ring: np.ndarray) -> np.ndarray:

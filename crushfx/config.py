@@ -20,6 +20,8 @@ from crushfx.errors import ConfigError
 
 class Integrator(StrEnum):
     SYMPLECTIC_EULER = "symplectic_euler"
+    VERLET = "verlet"  # position (Stoermer) Verlet, second order
+    IMPLICIT_EULER = "implicit_euler"  # linearised backward Euler (Baraff-Witkin), matrix-free CG
 
 
 class WallType(StrEnum):
@@ -36,6 +38,13 @@ class WallResponse(StrEnum):
 class Model(StrEnum):
     SPRINGS = "springs"
     DIRECT = "direct"
+
+
+class Remesh(StrEnum):
+    """How a fracture changes the mesh (physics/remesh.py)."""
+
+    SPLIT = "split"  # O'Brien-Hodgins: duplicate the node, cut the elements the plane crosses at new edge nodes
+    SNAP = "snap"  # the crack follows the existing edges nearest the plane: no new elements, cheaper, jaggier
 
 
 def _f(default, **limits):
@@ -56,6 +65,8 @@ class SolverConfig:
     safety: float = _f(0.5, gt=0.0, le=1.0)  # fraction of the stable dt that "auto" takes
     precision: str = _f("f32", choices=("f32", "f64"))
     check_every: int = _f(1, ge=1)  # frames between non-finite checks
+    cg_iterations: int = _f(100, ge=1, le=10_000)  # implicit_euler: most conjugate-gradient iterations per step
+    cg_tolerance: float = _f(1e-5, gt=0.0, lt=1.0)  # implicit_euler: stop at |r|_M^-1 <= tol |r0|_M^-1
 
 
 @dataclass(frozen=True)
@@ -83,6 +94,12 @@ class FractureConfig:
     phi: float = _f(0.0, ge=0.0)  # viscous dilation
     psi: float = _f(0.0, ge=0.0)  # viscous rigidity
     toughness: float = _f(10.0, gt=0.0)  # N, threshold on the separation tensor's largest eigenvalue
+    remesh: Remesh = Remesh.SPLIT
+    max_new_particles: int = _f(2000, ge=0, le=10_000_000)  # preallocated headroom; running out is an error
+    max_new_triangles: int = _f(4000, ge=0, le=10_000_000)
+    max_events_per_step: int = _f(8, ge=1, le=10_000)  # cracked nodes handled per step (the rest wait a step)
+    snap_fraction: float = _f(0.15, ge=0.0, lt=0.5)  # split: an edge cut nearer an end than this snaps to it
+    crack_color: Vec3 = _f((0.1, 0.85, 1.0))  # render colour of particles on a crack
 
 
 @dataclass(frozen=True)
@@ -97,6 +114,7 @@ class BodyConfig:
     fit: bool = True  # loaded meshes: scale and centre to size at position
     velocity: Vec3 = _f((0.0, 0.0, 0.0))  # initial velocity, m/s
     params: dict = _f({})  # procedural parameters, e.g. {n_around = 32}
+    subdivide: int = _f(0, ge=0, le=6)  # Catmull-Clark iterations on the welded mesh at load time
 
 
 @dataclass(frozen=True)
@@ -142,6 +160,45 @@ class RenderConfig:
     show_walls: bool = True
 
 
+class Clamp(StrEnum):
+    """Direct model: f(x) in display = original + max_deviation * f(|r| / max_deviation) * r / |r|."""
+
+    SQRT = "sqrt"  # x / sqrt(c + x^2) (seed 000)
+    TANH = "tanh"  # tanh(x / sqrt(c)), same slope at 0 as sqrt
+    SIN = "sin"  # sin(c x): the seed's "bobbing cube"
+
+
+class DirectFilter(StrEnum):
+    NONE = "none"  # show the whole residual
+    ALONG = "along"  # show only its part along the current force direction, (r . d) d
+
+
+@dataclass(frozen=True)
+class DirectKey:
+    time: float = _f(0.0, ge=0.0)  # s: from this time on the force points along direction
+    direction: Vec3 = _f((0.0, -1.0, 0.0))
+
+
+@dataclass(frozen=True)
+class DirectConfig:
+    """``model = "direct"``: the seed's Approach 2, vertices moved directly (crushfx/direct)."""
+
+    force: Vec3 = _f((0.0, -1.0, 0.0))  # force direction at t = 0 (normalised)
+    strength: float = _f(0.05, ge=0.0)  # m/s: speed of the deformed buffer where the push weight is 1
+    radius: float = _f(0.05, gt=0.0)  # m: radius of impact around the force axis through the centroid
+    max_deviation: float = _f(0.02, gt=0.0)  # m: the display never leaves the original by more
+    clamp: Clamp = Clamp.SQRT
+    c: float = _f(1.0, gt=0.0)  # clamp parameter (dimensionless; x is |r| / max_deviation)
+    bulge: float = _f(0.3, ge=0.0)  # sideways push per unit of push along the force
+    noise: float = _f(0.3, ge=0.0)  # seeded random push per unit of push along the force
+    noise_smoothing: int = _f(2, ge=0, le=50)  # 1-ring averaging passes of the noise vectors
+    seed: int = _f(0, ge=0)
+    axes: Vec3 = _f((1.0, 1.0, 1.0))  # per-axis mask (0 or 1) of the displayed residual
+    filter: DirectFilter = DirectFilter.NONE
+    autostart: bool = True  # crush from the first frame (the window's left mouse toggles it)
+    timeline: tuple[DirectKey, ...] = ()  # scripted direction changes, by ascending time
+
+
 @dataclass(frozen=True)
 class Config:
     gravity: Vec3 = _f((0.0, -9.81, 0.0))
@@ -156,6 +213,7 @@ class Config:
     pins: tuple[PinConfig, ...] = ()
     controls: ControlsConfig = field(default_factory=ControlsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    direct: DirectConfig = field(default_factory=DirectConfig)
     source: str = field(default="<dict>", compare=False)  # where it came from, for messages
 
     def to_dict(self) -> dict:
@@ -319,6 +377,22 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(f"pins[{i}]: min must not exceed max")
     if not cfg.body.mesh:
         raise ConfigError("body.mesh: must name a procedural mesh or a file")
+    _validate_direct(cfg.direct)
+    if cfg.fracture.enabled and any(not 0.0 <= c <= 1.0 for c in cfg.fracture.crack_color):
+        raise ConfigError(f"fracture.crack_color: components in [0, 1], got {list(cfg.fracture.crack_color)}")
+
+
+def _validate_direct(d: DirectConfig) -> None:
+    if math.hypot(*d.force) < 1e-12:
+        raise ConfigError("direct.force: must be a non-zero vector")
+    if any(a not in (0.0, 1.0) for a in d.axes) or not any(d.axes):
+        raise ConfigError(f"direct.axes: a mask of 0s and 1s with at least one 1, got {list(d.axes)}")
+    for i, k in enumerate(d.timeline):
+        if math.hypot(*k.direction) < 1e-12:
+            raise ConfigError(f"direct.timeline[{i}].direction: must be a non-zero vector")
+        if i and k.time <= d.timeline[i - 1].time:
+            raise ConfigError(f"direct.timeline[{i}].time: times must increase, got {k.time} after "
+                              f"{d.timeline[i - 1].time}")
 
 
 def load_config(source: str | Path | dict | Config | None = None, overrides: list[str] | None = None) -> Config:

@@ -17,10 +17,18 @@ class Simulation:
 
     Positions are metres, velocities m/s, time seconds. Arrays returned are float64 numpy copies."""
 
+    def __new__(cls, cfg: Config | dict | str | None = None, *, _arrays: builder.BodyArrays | None = None):
+        """``model = "direct"`` gives a :class:`crushfx.direct.DirectSimulation` (same surface, seed 000 Approach 2)."""
+        if cls is Simulation:
+            cfg = cfg if isinstance(cfg, Config) else load_config(cfg)
+            if cfg.model is Model.DIRECT:
+                from crushfx.direct import DirectSimulation
+
+                return DirectSimulation(cfg, _arrays=_arrays)
+        return super().__new__(cls)
+
     def __init__(self, cfg: Config | dict | str | None = None, *, _arrays: builder.BodyArrays | None = None):
         self.cfg = cfg if isinstance(cfg, Config) else load_config(cfg)
-        if self.cfg.model is Model.DIRECT:
-            raise ConfigError(f"{self.cfg.source}: model: \"direct\" is not available in this build; use \"springs\"")
         if not runtime.initialized():
             runtime.init("cpu")
         self.arrays = _arrays if _arrays is not None else builder.build_body(self.cfg)
