@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=("cpu", "gpu", "auto"), default="cpu", help="Taichi backend (default cpu)")
     p.add_argument("--threads", type=int, help="CPU threads for Taichi (default: all cores)")
     p.add_argument("--record", metavar="FILE.mp4", help="interactive: record the session as shown")
+    p.add_argument("--benchmark-frames", type=int, help=argparse.SUPPRESS)  # interactive: quit after N frames
     p.add_argument("--no-progress", action="store_true", help="headless: no progress bar")
     return p
 
@@ -84,7 +85,8 @@ def _run(args) -> int:
         else:
             from crushfx.render import window
 
-            window.run_interactive(sim, scene, record=args.record, trace=args.trace)
+            window.run_interactive(sim, scene, record=args.record, trace=args.trace,
+                                   max_frames=args.benchmark_frames)
     except (ConfigError, MeshError) as exc:
         raise BadInput(str(exc)) from None
     except UnstableError as exc:
