@@ -57,6 +57,7 @@ class DirectSolver:
         self.model = DirectModel(arrays, noise, self.real)
         self.state = DirectState(arrays.n_particles, self.real)
         self.walls = None  # the direct model collides with nothing
+        self.plasticity = self.strain_limit = None  # nor has springs: the window's spring panel sees no such phase
         self.direction = _unit(d.force, "direct.force")
         self.strength = d.strength
         kernels.reset(self.model, self.state)
@@ -67,6 +68,9 @@ class DirectSolver:
         """(3,) the current push, strength (m/s) along the force direction (the trace's ``accel``)."""
         return self.strength * self.direction
 
+    def set_pick(self, index: int, target, stiffness: float = 0.0, damping: float = 0.0) -> None:
+        """The spring model's mouse drag; the direct model moves no particle by hand, so this does nothing."""
+
     def destroy(self) -> None:
         self.model.destroy()
         self.state.destroy()
@@ -75,7 +79,9 @@ class DirectSolver:
 class DirectSimulation:
     """A body deformed directly. ``cfg`` is a Config, a dict with the TOML keys, or a path, with model = "direct".
 
-    One update per rendered frame, of ``dt = 1 / render.fps`` s. ``positions()`` is the display buffer."""
+    A rendered frame is ``solver.substeps`` updates of ``dt = 1 / (render.fps * solver.substeps)`` s, as for the
+    springs (so ``step(cfg.solver.substeps)``, what the window runs, is one frame). ``positions()`` is the display
+    buffer."""
 
     def __init__(self, cfg: Config | dict | str | None = None, *, _arrays: BodyArrays | None = None):
         self.cfg = cfg if isinstance(cfg, Config) else load_config(cfg)
@@ -142,11 +148,11 @@ class DirectSimulation:
     # -- stepping -------------------------------------------------------------------------------------
     @property
     def dt(self) -> float:
-        return 1.0 / self.cfg.render.fps
+        return 1.0 / (self.cfg.render.fps * self.cfg.solver.substeps)
 
     @property
     def frame_dt(self) -> float:
-        return self.dt
+        return 1.0 / self.cfg.render.fps
 
     def step(self, n: int = 1) -> None:
         """``n`` updates of ``dt``; paused, nothing moves and time stands still."""
@@ -165,7 +171,7 @@ class DirectSimulation:
         self.refresh()
 
     def step_frame(self) -> None:
-        self.step(1)
+        self.step(self.cfg.solver.substeps)
 
     def refresh(self) -> None:
         """Recompute the display buffer from the deformed one with the current clamp settings (read only)."""
