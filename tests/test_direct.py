@@ -209,3 +209,41 @@ def test_scene_renders(make_sim, scene):
     assert not frame_is_blank(first) and not frame_is_blank(last)
     assert np.abs(first.astype(int) - last.astype(int)).max() > 30  # the crush shows
     assert sim.stats()["finite"] and sim.stats()["max_deviation"] <= cfg.direct.max_deviation * (1 + 1e-5)
+
+
+class _FakeGui:
+    """Stands in for GGUI's gui: every slider returns ``scale`` times its value; buttons are not pressed."""
+
+    def __init__(self, scale):
+        self.scale = scale
+
+    def sub_window(self, *args):
+        import contextlib
+
+        return contextlib.nullcontext(self)
+
+    def text(self, *args, **kwargs):
+        pass
+
+    def slider_float(self, label, value, lo, hi):
+        return min(max(value * self.scale, lo), hi)
+
+    def button(self, label):
+        return False
+
+
+def test_panel_and_mouse_controls(make_sim):
+    import taichi as ti
+
+    from crushfx.direct.controls import DirectPanel, on_mouse_press
+
+    sim = make_sim(direct_cfg(strength=0.3, max_deviation=0.01))
+    for _ in range(10):
+        sim.step_frame()
+    dev0 = np.linalg.norm(sim.positions() - sim.original(), axis=1).max()
+    DirectPanel(sim).draw(_FakeGui(0.5))  # halves every slider: max_deviation 0.01 -> 0.005, shown at once
+    assert sim.max_deviation == pytest.approx(0.005) and sim.strength == pytest.approx(0.15)
+    dev1 = np.linalg.norm(sim.positions() - sim.original(), axis=1).max()
+    assert dev1 <= 0.005 + tol("f32", 0.07) < dev0
+    assert on_mouse_press(sim, ti.ui.LMB) and not sim.running
+    assert on_mouse_press(sim, ti.ui.RMB) and np.array_equal(sim.positions(), sim.original())
