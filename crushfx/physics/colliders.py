@@ -159,26 +159,32 @@ class WallSet:
     def _apply(self, model: ti.template(), state: ti.template(), t: ti.f64):
         tr = ti.cast(t, model.real)
         for i in range(model.n_particles):
-            if not state.particle_pinned[i]:
-                x, v, x_prev = state.particle_x[i], state.particle_v[i], state.particle_x_prev[i]
-                for _pass in ti.static(range(self.PASSES)):
-                    for k in range(self.n_planes):
-                        p, u = self._motion(k, tr)
-                        n = self.plane_normal[k]
-                        d1 = (x - p).dot(n)
-                        if d1 < 0:  # the path ends behind the wall: it hit it
-                            if self.plane_revert[k] and (x_prev - p).dot(n) >= 0:
-                                x = x_prev
-                            else:
-                                x -= d1 * n
-                            v_rel = v - u
-                            vn = v_rel.dot(n)
-                            if vn < 0:
-                                vt = v_rel - vn * n
-                                dvn = -(1 + self.plane_restitution[k]) * vn
-                                vt_len = vt.norm()
-                                if vt_len > 0:
-                                    vt *= ti.max(0.0, 1 - self.plane_friction[k] * dvn / vt_len)
-                                v = u + vt - self.plane_restitution[k] * vn * n
-                state.particle_x[i] = x
-                state.particle_v[i] = v
+            self.collide(state, i, tr)
+
+    @ti.func
+    def collide(self, state: ti.template(), i, tr):
+        """Raycast particle i's step x_prev -> x (ending at time tr) against every wall; the fused explicit step
+        calls this right after the particle's own drift."""
+        if not state.particle_pinned[i]:
+            x, v, x_prev = state.particle_x[i], state.particle_v[i], state.particle_x_prev[i]
+            for _pass in ti.static(range(self.PASSES)):
+                for k in range(self.n_planes):
+                    p, u = self._motion(k, tr)
+                    n = self.plane_normal[k]
+                    d1 = (x - p).dot(n)
+                    if d1 < 0:  # the path ends behind the wall: it hit it
+                        if self.plane_revert[k] and (x_prev - p).dot(n) >= 0:
+                            x = x_prev
+                        else:
+                            x -= d1 * n
+                        v_rel = v - u
+                        vn = v_rel.dot(n)
+                        if vn < 0:
+                            vt = v_rel - vn * n
+                            dvn = -(1 + self.plane_restitution[k]) * vn
+                            vt_len = vt.norm()
+                            if vt_len > 0:
+                                vt *= ti.max(0.0, 1 - self.plane_friction[k] * dvn / vt_len)
+                            v = u + vt - self.plane_restitution[k] * vn * n
+            state.particle_x[i] = x
+            state.particle_v[i] = v

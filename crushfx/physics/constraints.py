@@ -31,20 +31,25 @@ class StrainLimit:
         ti.loop_config(serialize=True)
         for _sweep in range(sweeps):
             for s in range(model.n_springs):
-                ij = model.spring_ends[s]
-                i, j = ij[0], ij[1]
-                d = state.particle_x[j] - state.particle_x[i]
-                length = d.norm()
-                lr = state.spring_rest_length[s]
-                target = ti.math.clamp(length, lr * (1 - ms), lr * (1 + ms))
-                wi = model.particle_inv_mass[i] * (1 - state.particle_pinned[i])
-                wj = model.particle_inv_mass[j] * (1 - state.particle_pinned[j])
-                if target != length and length > 1e-12 and wi + wj > 0:
-                    corr = (length - target) / (length * (wi + wj)) * d
-                    state.particle_x[i] += wi * corr
-                    state.particle_x[j] -= wj * corr
-                    state.particle_v[i] += wi * corr * inv_h
-                    state.particle_v[j] -= wj * corr * inv_h
+                self.project(model, state, s, inv_h, ms)
+
+    @ti.func
+    def project(self, model: ti.template(), state: ti.template(), s, inv_h, ms):
+        """Bring spring s back inside Lr (1 +- ms), velocities changed by the displacement * inv_h (1/s)."""
+        ij = model.spring_ends[s]
+        i, j = ij[0], ij[1]
+        d = state.particle_x[j] - state.particle_x[i]
+        length = d.norm()
+        lr = state.spring_rest_length[s]
+        target = ti.math.clamp(length, lr * (1 - ms), lr * (1 + ms))
+        wi = model.particle_inv_mass[i] * (1 - state.particle_pinned[i])
+        wj = model.particle_inv_mass[j] * (1 - state.particle_pinned[j])
+        if target != length and length > 1e-12 and wi + wj > 0:
+            corr = (length - target) / (length * (wi + wj)) * d
+            state.particle_x[i] += wi * corr
+            state.particle_x[j] -= wj * corr
+            state.particle_v[i] += wi * corr * inv_h
+            state.particle_v[j] -= wj * corr * inv_h
 
 
 @ti.data_oriented
@@ -69,19 +74,24 @@ class Plasticity:
         y = ti.cast(yield_strain, model.real)
         h = ti.cast(hardening, model.real)
         for s in range(model.n_springs):
-            ij = model.spring_ends[s]
-            length = (state.particle_x[ij[1]] - state.particle_x[ij[0]]).norm()
-            lr = state.spring_rest_length[s]
-            l0 = model.spring_rest_length0[s]
-            p = state.spring_plastic_strain[s]
-            ey = y + h * p
-            strain = (length - lr) / lr
-            if ti.abs(strain) > ey and l0 > 1e-12:
-                sign = 1.0 if strain > 0 else -1.0
-                a = 1.0 + sign * ey - h * lr / l0
-                b = h / l0
-                new_lr = length / a
-                if b > 0:
-                    new_lr = 2.0 * length / (a + ti.sqrt(a * a + 4.0 * b * length))  # stable quadratic root
-                state.spring_plastic_strain[s] = p + ti.abs(new_lr - lr) / l0
-                state.spring_rest_length[s] = new_lr
+            self.yield_spring(model, state, s, y, h)
+
+    @ti.func
+    def yield_spring(self, model: ti.template(), state: ti.template(), s, y, h):
+        """Spring s past its yield strain y + h p: move its rest length Lr so that |e| = ey (the quadratic above)."""
+        ij = model.spring_ends[s]
+        length = (state.particle_x[ij[1]] - state.particle_x[ij[0]]).norm()
+        lr = state.spring_rest_length[s]
+        l0 = model.spring_rest_length0[s]
+        p = state.spring_plastic_strain[s]
+        ey = y + h * p
+        strain = (length - lr) / lr
+        if ti.abs(strain) > ey and l0 > 1e-12:
+            sign = 1.0 if strain > 0 else -1.0
+            a = 1.0 + sign * ey - h * lr / l0
+            b = h / l0
+            new_lr = length / a
+            if b > 0:
+                new_lr = 2.0 * length / (a + ti.sqrt(a * a + 4.0 * b * length))  # stable quadratic root
+            state.spring_plastic_strain[s] = p + ti.abs(new_lr - lr) / l0
+            state.spring_rest_length[s] = new_lr

@@ -40,12 +40,14 @@ def _fill(f, array, dtype):
 class Model:
     """Static body data. Shapes: N particles, S springs, T triangles; ``real`` is ti.f32 or ti.f64."""
 
-    def __init__(self, arrays: BodyArrays, real):
+    def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None):
+        """``capacity`` (particles, springs, triangles): fracture's headroom; the slots past the live counts hold
+        zero mass / inverse mass, springs (0, 0) of zero rest length and stiffness, triangles (0, 0, 0), so every
+        loop over them is a no-op there (physics/fracture.py). None: sized exactly to ``arrays``."""
         self.real = real
         self.np_real = np.float64 if real == ti.f64 else np.float32
-        self.n_particles = arrays.n_particles
-        self.n_springs = arrays.n_springs
-        self.n_triangles = len(arrays.triangles)
+        self.n_particles, self.n_springs, self.n_triangles = capacity or (
+            arrays.n_particles, arrays.n_springs, len(arrays.triangles))
         n, s = self.n_particles, self.n_springs
         g = self.fields = FieldGroup()
         self.particle_mass = g.scalar(real, n)  # kg
@@ -64,11 +66,16 @@ class Model:
         _fill(self.spring_ends, arrays.springs, np.int32)
         _fill(self.spring_rest_length0, arrays.rest_lengths, r)
         _fill(self.spring_stiffness, arrays.stiffness, r)
-        start, spring, other = csr_from_springs(n, arrays.springs)
+        start, spring, other = csr_from_springs(arrays.n_particles, arrays.springs)
         _fill(self.adj_start, start, np.int32)
         _fill(self.adj_spring, spring, np.int32)
         _fill(self.adj_other, other, np.int32)
         _fill(self.tri_indices, arrays.triangles, np.int32)
+
+    def set_masses(self, masses: np.ndarray) -> None:
+        """Replace every particle's mass (N,) kg, > 0 (a live parameter change)."""
+        _fill(self.particle_mass, np.asarray(masses), self.np_real)
+        _fill(self.particle_inv_mass, 1.0 / np.asarray(masses), self.np_real)
 
     def set_stiffness(self, stiffness: np.ndarray) -> None:
         """Replace every spring's stiffness (S,) N/m (a live parameter change, not a per-step copy)."""
@@ -80,8 +87,8 @@ class State:
     """Dynamic body data: positions x (N, 3) m, velocities v (N, 3) m/s, previous positions, the velocity
     buffer the force gather writes, pins, and the plastic rest length and accumulated plastic strain per spring."""
 
-    def __init__(self, arrays: BodyArrays, real):
-        n, s = arrays.n_particles, arrays.n_springs
+    def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None):
+        n, s = (capacity[0], capacity[1]) if capacity else (arrays.n_particles, arrays.n_springs)
         g = self.fields = FieldGroup()
         self.particle_x = g.vector(3, real, n)
         self.particle_x_prev = g.vector(3, real, n)

@@ -14,17 +14,24 @@ import taichi as ti
 from crushfx.builder import BodyArrays
 from crushfx.config import Config, Integrator
 from crushfx.errors import UnstableError
-from crushfx.physics import diagnostics
+from crushfx.physics import diagnostics, fracture, frame
 from crushfx.physics.colliders import WallSet
 from crushfx.physics.constraints import Plasticity, StrainLimit
 from crushfx.physics.forces import ExternalForces
-from crushfx.physics.integrators import SymplecticEuler
+from crushfx.physics.implicit import ImplicitEuler
+from crushfx.physics.integrators import SymplecticEuler, Verlet
 from crushfx.physics.model import Model, State
 
-INTEGRATORS = {Integrator.SYMPLECTIC_EULER: SymplecticEuler}
+INTEGRATORS = {Integrator.SYMPLECTIC_EULER: SymplecticEuler, Integrator.VERLET: Verlet,
+               Integrator.IMPLICIT_EULER: ImplicitEuler}
+# dt = "auto" for implicit Euler is accuracy-limited, not stability-limited: safety * IMPLICIT_DT_FACTOR times the
+# explicit stable dt (the stiffest spring mode then has omega dt ~ 10 safety and is damped away, as it is invisible
+# anyway, while CG iterations grow ~ omega dt), and never above IMPLICIT_DT_MAX (gravity and contact motion).
+IMPLICIT_DT_FACTOR = 10.0
+IMPLICIT_DT_MAX = 2e-3  # s
 
 
-def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float) -> float:
+def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=None) -> float:
     """Largest stable explicit dt (s) for the springs, from a Gershgorin bound per particle i:
 
         w_i^2 = sum_s k_s (1/m_i + 1/sqrt(m_i m_j)),   g_i = sum_s c (1/m_i + 1/sqrt(m_i m_j))
@@ -32,16 +39,17 @@ def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float) -> floa
     and symplectic Euler on  x'' = -w^2 x - g x'  being stable for  w^2 dt^2 + 2 g dt < 4, i.e.
     dt < (sqrt(g^2 + 4 w^2) - g) / w^2  (2 / w without damping, 2 / g without stiffness). For one spring between
     two particles, w^2 = k (1/m_i + 1/m_j): the oscillator's own frequency. Pinned particles count as free
-    (conservative). Returns inf when there are no springs."""
-    if arrays.n_springs == 0:
+    (conservative). ``extra``: per-particle (w2 (N,), g (N,)) of other internal forces added to the springs' (the
+    fracture elements, physics/fracture.py element_stability). Returns inf when there is neither."""
+    if arrays.n_springs == 0 and extra is None:
         return math.inf
     m = arrays.masses
     i, j = arrays.springs[:, 0], arrays.springs[:, 1]
     cross = 1.0 / np.sqrt(m[i] * m[j])
-    w2 = np.zeros(len(m))
+    w2 = np.zeros(len(m)) if extra is None else extra[0].copy()
     np.add.at(w2, i, stiffness * (1.0 / m[i] + cross))
     np.add.at(w2, j, stiffness * (1.0 / m[j] + cross))
-    g = np.zeros(len(m))
+    g = np.zeros(len(m)) if extra is None else extra[1].copy()
     np.add.at(g, i, damping * (1.0 / m[i] + cross))
     np.add.at(g, j, damping * (1.0 / m[j] + cross))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -57,11 +65,12 @@ class Solver:
         self.cfg = cfg
         self.arrays = arrays
         self.real = ti.f64 if cfg.solver.precision == "f64" else ti.f32
-        self.model = Model(arrays, self.real)
-        self.state = State(arrays, self.real)
+        cap = fracture.capacity(cfg, arrays) if cfg.fracture.enabled else None  # headroom only with fracture
+        self.model = Model(arrays, self.real, cap)
+        self.state = State(arrays, self.real, cap)
         self.external = ExternalForces(self.real)
+        self.fracture = fracture.Fracture(cfg, arrays, self.model, self.state) if cfg.fracture.enabled else None
         self.damping = cfg.springs.damping
-        self.integrator = INTEGRATORS[cfg.solver.integrator](self.model, self.state, self.external)
         sl = cfg.springs
         self.strain_limit = StrainLimit(self.model, self.state, sl.max_strain, sl.strain_iterations) \
             if sl.strain_iterations > 0 and arrays.n_springs else None
@@ -69,19 +78,32 @@ class Solver:
         self.plasticity = Plasticity(self.model, self.state, pc.yield_strain, pc.hardening) \
             if pc.enabled and arrays.n_springs else None
         self.walls = WallSet(list(cfg.walls), self.real) if cfg.walls else None
+        # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
+        # Any phase that does (strain limit, plasticity, fracture) must be listed here.
+        fusable = self.strain_limit is None and self.plasticity is None and self.fracture is None
+        kind = INTEGRATORS[cfg.solver.integrator]
+        self.fused_walls = fusable and kind.explicit and self.walls is not None
+        self.integrator = kind(self.model, self.state, self.external, walls=self.walls if self.fused_walls else None,
+                               extra_force=self.fracture.elements.particle_force if self.fracture else None,
+                               cg_iterations=cfg.solver.cg_iterations, cg_tolerance=cfg.solver.cg_tolerance)
+        self.fused = fusable and (self.walls is None or self.fused_walls)  # one advance(n) runs all of a step(n)
+        self.launches = 0  # kernel launches by step(), for the bench's launches-per-step figure
+        # Small explicit scenes: every phase of every substep in one serialized kernel (physics/frame.py).
+        self.frame = frame.SerialFrame(self.integrator, self.strain_limit, self.plasticity, self.walls) \
+            if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None else None
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)
         self._update_accel()
-        self.dt_stable = stable_dt(arrays, self.stiffness, self.damping)
+        self.dt_stable = stable_dt(arrays, self.stiffness, self.damping, self._element_terms())
         self.dt = self._choose_dt(cfg.solver.dt)
         self.time = 0.0
         self.n_steps = 0
 
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
-        for owner in (self.model, self.state, self.external, self.walls):
-            if owner is not None:
+        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture):
+            if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 
     # -- parameters ---------------------------------------------------------------------------------
@@ -89,8 +111,13 @@ class Solver:
         if dt == "auto":
             if not math.isfinite(self.dt_stable):
                 return 1e-3
+            if not self.integrator.explicit:
+                return min(self.cfg.solver.safety * IMPLICIT_DT_FACTOR * self.dt_stable, IMPLICIT_DT_MAX)
             return self.cfg.solver.safety * self.dt_stable
         return float(dt)
+
+    def _element_terms(self):
+        return fracture.element_stability(self.arrays, self.cfg) if self.fracture is not None else None
 
     def _update_accel(self) -> None:
         self.external.accel[None] = (self.gravity + self.push).tolist()
@@ -110,12 +137,21 @@ class Solver:
         self.model.set_stiffness(self.stiffness)
         self._refresh_dt()
 
+    def set_masses(self, masses: np.ndarray) -> None:
+        """New per-particle masses (N,) kg (all > 0); re-derives the stable dt and, with dt = "auto", dt itself."""
+        m = np.asarray(masses, float).reshape(-1)
+        if m.shape != (self.arrays.n_particles,) or not np.all(np.isfinite(m) & (m > 0)):
+            raise ValueError(f"masses: expected ({self.arrays.n_particles},) positive finite values")
+        self.arrays.masses = m
+        self.model.set_masses(m)
+        self._refresh_dt()
+
     def set_damping(self, damping: float) -> None:
         self.damping = float(damping)
         self._refresh_dt()
 
     def _refresh_dt(self) -> None:
-        self.dt_stable = stable_dt(self.arrays, self.stiffness, self.damping)
+        self.dt_stable = stable_dt(self.arrays, self.stiffness, self.damping, self._element_terms())
         if self.cfg.solver.dt == "auto":
             self.dt = self._choose_dt("auto")
 
@@ -130,8 +166,17 @@ class Solver:
     def step(self, n: int = 1) -> None:
         """n solver steps of ``self.dt``; checks for non-finite state once at the end."""
         dt = self.dt
+        if self.frame is not None or self.fused:
+            runner = self.frame if self.frame is not None else self.integrator
+            self.launches += runner.advance(n, dt, self.damping, self.time, self.n_steps == 0)
+            for _ in range(n):
+                self.time += dt
+            self.n_steps += n
+            return
         for _ in range(n):
-            self.integrator.step(dt, self.damping)
+            if self.fracture is not None:
+                self.fracture.forces()  # element forces (the integrator adds them) and crack candidates
+            self.launches += self.integrator.advance(1, dt, self.damping, self.time, self.n_steps == 0)
             self.time += dt
             if self.strain_limit is not None:
                 self.strain_limit.apply(dt)
@@ -139,6 +184,11 @@ class Solver:
                 self.plasticity.apply()
             if self.walls is not None:
                 self.walls.apply(self.model, self.state, self.time)
+            if self.fracture is not None and self.fracture.remesh():
+                self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
+                self._refresh_dt()
+                dt = self.dt
+            self.launches += (self.strain_limit is not None) + (self.plasticity is not None) + (self.walls is not None)
             self.n_steps += 1
 
     def check_finite(self) -> None:

@@ -1,0 +1,65 @@
+"""All n substeps of a step(n), every phase, in one serialized Taichi kernel: for small scenes.
+
+A parallel top-level loop costs about 15-20 us of thread wake-up and a kernel call about 15-26 us from Python
+(DESIGN.md "Performance facts"); an explicit step of kick + drift + strain limit + plasticity + walls is then
+4 launches and 5 parallel loops, which drowns a scene of a few thousand springs. Here the phases run in the
+solver's order, with the same ti.func bodies as their own kernels, inside one serial loop over the substeps:
+one launch per step(n), no wake-ups, and the serial loop's adds need no atomics. Two threads pay only above
+about 100k springs, so the solver uses this below :data:`SERIAL_SPRINGS`.
+"""
+
+
+import taichi as ti
+
+SERIAL_SPRINGS = 30_000  # fewer springs than this: the serialized frame is faster than parallel phase kernels
+
+
+@ti.data_oriented
+class SerialFrame:
+    """Runs ``integrator`` (an explicit one, its walls fused or not) then the optional phases, n times."""
+
+    def __init__(self, integrator, strain_limit=None, plasticity=None, walls=None):
+        self.integrator, self.strain_limit, self.plasticity, self.walls = integrator, strain_limit, plasticity, walls
+        # compile-time switches; walls here only when the integrator's drift does not already raycast
+        self.has_strain = strain_limit is not None
+        self.has_plastic = plasticity is not None
+        self.has_walls = walls is not None and not integrator.has_walls
+        self.sweeps = strain_limit.iterations if self.has_strain else 0
+        self.max_strain = strain_limit.max_strain if self.has_strain else 0.0
+        self.yield_strain = plasticity.yield_strain if self.has_plastic else 0.0
+        self.hardening = plasticity.hardening if self.has_plastic else 0.0
+
+    def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
+        """n steps of dt (s) from time t0; returns the kernel launches (1)."""
+        kick0 = self.integrator.START_KICK if restart else 1.0
+        it = self.integrator
+        self._frame(it.model, it.state, it.external, dt, damping, t0, n, kick0,
+                    self.max_strain, self.yield_strain, self.hardening)
+        return 1
+
+    @ti.kernel
+    def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
+               t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
+        # parameters come in as f64 arguments: a Python float baked into a kernel would be an f32 literal
+        h, c = ti.cast(dt, model.real), ti.cast(damping, model.real)
+        inv_h = ti.cast(1.0 / dt, model.real)
+        ms = ti.cast(max_strain, model.real)
+        y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
+        ti.loop_config(serialize=True)
+        for step in range(n):
+            kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
+            for i in range(model.n_particles):
+                self.integrator._kick(model, state, ext, i, h, c, kick)
+            t = ti.cast(t0 + (step + 1) * dt, model.real)
+            for i in range(model.n_particles):
+                self.integrator._drift(state, i, h, t)
+            if ti.static(self.has_strain):
+                for _sweep in range(self.sweeps):
+                    for s in range(model.n_springs):
+                        self.strain_limit.project(model, state, s, inv_h, ms)
+            if ti.static(self.has_plastic):
+                for s in range(model.n_springs):
+                    self.plasticity.yield_spring(model, state, s, y, hard)
+            if ti.static(self.has_walls):
+                for i in range(model.n_particles):
+                    self.walls.collide(state, i, t)
