@@ -27,6 +27,11 @@ class FieldGroup:
         self._place(f, n)
         return f
 
+    def matrix(self, rows: int, cols: int, dtype, n=None):
+        f = ti.Matrix.field(rows, cols, dtype)
+        self._place(f, n)
+        return f
+
     def _place(self, f, n) -> None:
         if self._tree is not None:
             raise RuntimeError("FieldGroup: already finalized")

@@ -1,0 +1,248 @@
+"""O'Brien & Hodgins (1999) triangle elements: strain, stress, nodal forces and the separation tensor.
+
+Every equation number below is that of seed 001 (``/work/shared/seeds/001_*.txt``), the triangle form of the
+tetrahedral paper. Choices made for triangles in 3D:
+
+- Material coordinates (eq. 3): each triangle's rest shape in its own orthonormal 2D frame (u, v), with
+  homogeneous coordinates, beta = [[u1 u2 u3], [v1 v2 v3], [1 1 1]]^-1 (3x3; the triangle version of the 4x4
+  tetrahedral beta). Only its first two columns enter eqs. (7)-(8) and (15)-(16) (delta_i for i = 1, 2): they are
+  stored as ``tri_beta`` (T, 3x2). With P = [p1 p2 p3] and V = [v1 v2 v3] (eqs. 1-2, 3x3, world m and m/s),
+  dx/du_i = P beta delta_i (eq. 7) and dx'/du_i = V beta delta_i (eq. 8) are the two tangent columns of
+  F = P beta[:, :2] (3x2) and F' = V beta[:, :2].
+- Green strain (eq. 4) eps = F^T F - I and strain rate (eq. 5) nu = F^T F' + F'^T F are 2x2, in material space.
+  (eps is twice the usual Green-Lagrange strain E, as in the paper.)
+- Stress (eqs. 10-11): sigma = lambda tr(eps) I + 2 mu eps + phi tr(nu) I + 2 psi nu, 2x2, N/m (a membrane:
+  lambda, mu, phi, psi are per unit thickness: ``fracture.lambda``, ``.mu`` in N/m, ``.phi``, ``.psi`` in N s/m).
+- Eigen-split (eqs. 12-14) of the symmetric 2x2 sigma in closed form: eigenvalues mean +- sqrt(((a-d)/2)^2 + b^2),
+  eigenvectors at angle theta = atan2(2b, a - d) / 2; sigma+ = sum max(0, v_i) m(n_i), sigma- = sum min(0, v_i) m(n_i)
+  with m(a) = a a^T / |a| (eq. 14; for unit eigenvectors n n^T).
+- Nodal forces (eqs. 15-16): f+_i = -(area / 2) sum_j p_j sum_kl beta_jl beta_ik sigma+_kl, i.e. the columns of the
+  3x3 matrix -(area / 2) F sigma+ beta2^T (beta2 = beta[:, :2]); the same with sigma- for f-. Their sum is the
+  element's force on node i in world coordinates (N); it is the exact gradient of the St Venant-Kirchhoff energy
+  area (mu E:E + lambda/2 tr(E)^2) with E = eps / 2, so a rigid motion gives zero elastic force (patch test).
+- Separation tensor (eq. 17) per node from the sets {f+}, {f-} of its triangles' forces on it:
+  zeta = 1/2 (-m(sum f+) + sum m(f+) + m(sum f-) - sum m(f-)), 3x3 symmetric, N. Its eigen-decomposition uses
+  cyclic Jacobi rotations (robust for repeated eigenvalues, float32-safe). A node cracks when the largest
+  eigenvalue exceeds ``fracture.toughness``, on the plane normal to its eigenvector; when the second eigenvalue
+  also exceeds it, a second plane is recorded and the remesher cracks along both (seed's open item: "more than
+  one plane"). Pinned (kinematic) particles never crack: their forces are a clamp's reactions, not the material's.
+- With ``plasticity.enabled`` the elements also yield (the ductile extension of O'Brien, Bargteil & Hodgins 2002):
+  a plastic strain eps_p (2x2 per triangle) is subtracted from eps; when the deviatoric part of E_e = (eps - eps_p)/2
+  exceeds ``yield_strain + hardening * p`` in Frobenius norm, eps_p takes the excess (p accumulates it).
+
+The forces are computed per triangle into a per-corner buffer, then gathered per particle over a particle ->
+(triangle, corner) CSR: no atomics, deterministic. Candidate cracks go to a bounded buffer through an atomic
+counter; the host reads the 0-D counter once per step and remeshes only when it is non-zero (physics/fracture.py).
+"""
+
+import numpy as np
+import taichi as ti
+
+from crushfx.physics.fields import FieldGroup
+
+JACOBI_SWEEPS = 6  # cyclic sweeps of 3 rotations: converged to float32 round-off for any 3x3 symmetric matrix
+TINY = 1e-30
+
+
+@ti.func
+def m_of(a):
+    """eq. 14: m(a) = a a^T / |a|, and 0 for a = 0 (the outer product is 0 there, so no branch)."""
+    return a.outer_product(a) / ti.max(a.norm(), TINY)
+
+
+@ti.func
+def split_stress(s):
+    """eqs. 12-13 for a symmetric 2x2 stress s: (sigma+, sigma-), each sum_i max/min(0, v_i) n_i n_i^T."""
+    a, b, d = s[0, 0], s[0, 1], s[1, 1]
+    mean = 0.5 * (a + d)
+    r = ti.sqrt(0.25 * (a - d) * (a - d) + b * b)
+    theta = 0.5 * ti.atan2(2.0 * b, a - d)
+    n1 = ti.Vector([ti.cos(theta), ti.sin(theta)])
+    n2 = ti.Vector([-n1[1], n1[0]])
+    l1, l2 = mean + r, mean - r
+    plus = ti.max(l1, 0.0) * n1.outer_product(n1) + ti.max(l2, 0.0) * n2.outer_product(n2)
+    minus = ti.min(l1, 0.0) * n1.outer_product(n1) + ti.min(l2, 0.0) * n2.outer_product(n2)
+    return plus, minus
+
+
+@ti.func
+def sym_eig3(a):
+    """Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations: (eigenvalues (3,), eigenvectors
+    as the columns of a 3x3 orthonormal matrix), unsorted."""
+    v = ti.Matrix.identity(ti.f32, 3)
+    for _sweep in range(JACOBI_SWEEPS):
+        for pq in ti.static([(0, 1), (0, 2), (1, 2)]):
+            p, q = ti.static(pq[0], pq[1])
+            theta = 0.5 * ti.atan2(2.0 * a[p, q], a[q, q] - a[p, p])  # zeroes a[p, q]
+            c, s = ti.cos(theta), ti.sin(theta)
+            j = ti.Matrix.identity(ti.f32, 3)
+            j[p, p], j[q, q], j[p, q], j[q, p] = c, c, s, -s
+            a = j.transpose() @ a @ j
+            v = v @ j
+    return ti.Vector([a[0, 0], a[1, 1], a[2, 2]]), v
+
+
+@ti.data_oriented
+class ElementForces:
+    """Per-triangle O'Brien-Hodgins forces and per-node separation tensors for a body with fracture.
+
+    Fields (capacities: T triangles, N particles, E events): tri_beta (T, 3x2) 1/m, tri_area (T,) m^2 (0: an empty
+    slot), tri_fplus / tri_fminus (3T, 3) N per (triangle, corner), inc_start (N+1,) / inc_entry (3T,) the particle
+    -> 3 t + corner CSR, particle_force (N, 3) N (the integrator's ``extra_force``), particle_crack (N,) 1 on a
+    crack (render colour), event_count 0-D, event_node / event_value / event_normal / event_value2 / event_normal2
+    (E,) the candidate cracks of the last step. With ``plastic``: tri_plastic (T, 2x2) and tri_plastic_acc (T,)."""
+
+    def __init__(self, real, n_cap: int, t_cap: int, max_events: int, plastic: bool):
+        self.real, self.n_cap, self.t_cap, self.max_events, self.plastic = real, n_cap, t_cap, max_events, plastic
+        g = self.fields = FieldGroup()
+        self.tri_beta = g.matrix(3, 2, real, t_cap)
+        self.tri_area = g.scalar(real, t_cap)
+        self.tri_fplus = g.vector(3, real, 3 * t_cap)
+        self.tri_fminus = g.vector(3, real, 3 * t_cap)
+        self.inc_start = g.scalar(ti.i32, n_cap + 1)
+        self.inc_entry = g.scalar(ti.i32, 3 * t_cap)
+        self.particle_force = g.vector(3, real, n_cap)
+        self.particle_crack = g.scalar(ti.i32, n_cap)
+        self.event_count = g.scalar(ti.i32)
+        self.event_node = g.scalar(ti.i32, max_events)
+        self.event_value = g.scalar(real, max_events)
+        self.event_normal = g.vector(3, real, max_events)
+        self.event_value2 = g.scalar(real, max_events)
+        self.event_normal2 = g.vector(3, real, max_events)
+        if plastic:
+            self.tri_plastic = g.matrix(2, 2, real, t_cap)
+            self.tri_plastic_acc = g.scalar(real, t_cap)
+        g.finalize()
+
+    def compute(self, model, state, lam, mu, phi, psi, toughness, yield_strain=0.0, hardening=0.0) -> None:
+        """Element forces into ``particle_force`` and crack candidates into the event buffer (one kernel)."""
+        self._compute(model, state, lam, mu, phi, psi, toughness, yield_strain, hardening)
+
+    def events(self) -> tuple[int, dict]:
+        """(candidates found in the last compute, host copies of the first min(count, E) event rows)."""
+        count = int(self.event_count[None])
+        k = min(count, self.max_events)
+        rows = {"node": self.event_node.to_numpy()[:k], "value": self.event_value.to_numpy()[:k].astype(np.float64),
+                "normal": self.event_normal.to_numpy()[:k].astype(np.float64),
+                "value2": self.event_value2.to_numpy()[:k].astype(np.float64),
+                "normal2": self.event_normal2.to_numpy()[:k].astype(np.float64)}
+        return count, rows
+
+    @ti.func
+    def _element(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
+        """eqs. 1-16 for triangle t: writes its tensile and compressive forces on its three corners."""
+        idx = model.tri_indices[t]
+        p = ti.Matrix.cols([state.particle_x[idx[0]], state.particle_x[idx[1]], state.particle_x[idx[2]]])  # eq. 1
+        vel = ti.Matrix.cols([state.particle_v[idx[0]], state.particle_v[idx[1]], state.particle_v[idx[2]]])  # eq. 2
+        beta = self.tri_beta[t]  # eq. 3, first two columns
+        f = p @ beta  # eq. 7: columns dx/du_1, dx/du_2
+        fd = vel @ beta  # eq. 8
+        eye = ti.Matrix.identity(self.real, 2)
+        eps = f.transpose() @ f - eye  # eq. 4
+        nu = f.transpose() @ fd + fd.transpose() @ f  # eq. 5
+        if ti.static(self.plastic):
+            ee = eps - self.tri_plastic[t]
+            dev = ee - 0.5 * ee.trace() * eye
+            limit = 2.0 * (ys + hard * self.tri_plastic_acc[t])  # eps = 2 E
+            norm = dev.norm()
+            if norm > limit:
+                step = (norm - limit) / norm * dev
+                self.tri_plastic[t] += step
+                self.tri_plastic_acc[t] += 0.5 * step.norm()
+            eps = eps - self.tri_plastic[t]
+        sigma = lam * eps.trace() * eye + 2.0 * mu * eps + phi * nu.trace() * eye + 2.0 * psi * nu  # eqs. 10-11
+        plus, minus = split_stress(sigma)  # eqs. 12-14
+        g = -0.5 * self.tri_area[t] * f
+        fp = g @ plus @ beta.transpose()  # eq. 15: column i is f+ on corner i
+        fm = g @ minus @ beta.transpose()  # eq. 16
+        for k in ti.static(range(3)):
+            self.tri_fplus[3 * t + k] = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
+            self.tri_fminus[3 * t + k] = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
+
+    @ti.func
+    def _node(self, state: ti.template(), i, toughness):
+        """Gather particle i's element forces, build its separation tensor (eq. 17), record a crack candidate."""
+        sp = ti.Vector.zero(self.real, 3)
+        sm = ti.Vector.zero(self.real, 3)
+        mp = ti.Matrix.zero(self.real, 3, 3)
+        mm = ti.Matrix.zero(self.real, 3, 3)
+        for a in range(self.inc_start[i], self.inc_start[i + 1]):
+            e = self.inc_entry[a]
+            fp, fm = self.tri_fplus[e], self.tri_fminus[e]
+            sp += fp
+            sm += fm
+            mp += m_of(fp)
+            mm += m_of(fm)
+        self.particle_force[i] = sp + sm
+        zeta = 0.5 * (-m_of(sp) + mp + m_of(sm) - mm)  # eq. 17
+        bound = ti.max(zeta[0, 0] + ti.abs(zeta[0, 1]) + ti.abs(zeta[0, 2]),
+                       zeta[1, 1] + ti.abs(zeta[0, 1]) + ti.abs(zeta[1, 2]),
+                       zeta[2, 2] + ti.abs(zeta[0, 2]) + ti.abs(zeta[1, 2]))  # Gershgorin: >= every eigenvalue
+        if bound > toughness and not state.particle_pinned[i]:
+            w, vec = sym_eig3(ti.cast(zeta, ti.f32))
+            k1 = 0 if w[0] >= w[1] and w[0] >= w[2] else (1 if w[1] >= w[2] else 2)
+            k2 = (k1 + 1) % 3 if w[(k1 + 1) % 3] >= w[(k1 + 2) % 3] else (k1 + 2) % 3
+            if w[k1] > toughness:
+                slot = ti.atomic_add(self.event_count[None], 1)
+                if slot < self.max_events:
+                    self.event_node[slot] = i
+                    self.event_value[slot] = w[k1]
+                    self.event_normal[slot] = ti.Vector([vec[0, k1], vec[1, k1], vec[2, k1]])
+                    self.event_value2[slot] = w[k2]
+                    self.event_normal2[slot] = ti.Vector([vec[0, k2], vec[1, k2], vec[2, k2]])
+
+    @ti.kernel
+    def _compute(self, model: ti.template(), state: ti.template(), lam: ti.f64, mu: ti.f64, phi: ti.f64,
+                 psi: ti.f64, toughness: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
+        self.event_count[None] = 0
+        r = self.real
+        for t in range(self.t_cap):
+            if self.tri_area[t] > 0:
+                self._element(model, state, t, ti.cast(lam, r), ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r),
+                              ti.cast(yield_strain, r), ti.cast(hardening, r))
+        for i in range(self.n_cap):
+            self._node(state, i, ti.cast(toughness, r))
+
+    @ti.kernel
+    def paint(self, view: ti.template(), color: ti.types.vector(3, ti.f32)):
+        """Render: display vertices of particles on a crack take ``color`` (reads fracture fields, writes the view)."""
+        for vtx in range(view.n_vertices):
+            if self.particle_crack[view.vertex_particle[vtx]]:
+                view.vertex_color[vtx] = color
+
+
+@ti.kernel
+def _split_kernel(sig: ti.template(), plus: ti.template(), minus: ti.template(), n: ti.i32):
+    for i in range(n):
+        plus[i], minus[i] = split_stress(sig[i])
+
+
+@ti.kernel
+def _eig_kernel(a: ti.template(), w: ti.template(), v: ti.template(), n: ti.i32):
+    for i in range(n):
+        w[i], v[i] = sym_eig3(a[i])
+
+
+def _run_matrix_kernel(kernel, inputs: np.ndarray, out_shapes: list[tuple]) -> list[np.ndarray]:
+    """Run ``kernel`` over a batch of f32 matrices (tests and diagnostics), freeing its fields after."""
+    n = len(inputs)
+    g = FieldGroup()
+    src = g.matrix(inputs.shape[1], inputs.shape[2], ti.f32, n)
+    outs = [g.matrix(*shape, ti.f32, n) if len(shape) == 2 else g.vector(shape[0], ti.f32, n) for shape in out_shapes]
+    g.finalize()
+    try:
+        src.from_numpy(inputs.astype(np.float32))
+        kernel(src, *outs, n)
+        return [o.to_numpy().astype(np.float64)[:n] for o in outs]
+    finally:
+        g.destroy()
+
+
+def eigen_split(sigmas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """eqs. 12-13 on a batch of symmetric 2x2 stresses (K, 2, 2) through the kernel code: (sigma+, sigma-)."""
+    return tuple(_run_matrix_kernel(_split_kernel, np.asarray(sigmas), [(2, 2), (2, 2)]))
+
+
+def jacobi_eig3(matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's 3x3 symmetric eigen-decomposition on a batch (K, 3, 3): (eigenvalues (K, 3), vectors (K, 3, 3))."""
+    return tuple(_run_matrix_kernel(_eig_kernel, np.asarray(matrices), [(3,), (3, 3)]))

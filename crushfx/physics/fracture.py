@@ -1,0 +1,311 @@
+"""The fracture phase: O'Brien-Hodgins element forces every step, remeshing when a node cracks.
+
+Built only when ``fracture.enabled``; a scene without it allocates none of this and launches none of its kernels
+(the integrator's ``extra_force`` switch is compiled out). Per step:
+
+1. ``forces()`` (before integrating): one kernel computes every triangle's forces (physics/fem.py, eqs. 1-16),
+   gathers them per particle into ``particle_force`` (the integrator adds it: the stress that cracks is the
+   stress that moves), builds each node's separation tensor (eq. 17) and writes nodes whose largest eigenvalue
+   exceeds ``fracture.toughness`` into a bounded event buffer.
+2. ``remesh()`` (after the walls): reads the 0-D event counter; when non-zero, downloads the live state once,
+   cracks up to ``fracture.max_events_per_step`` nodes in numpy (physics/remesh.py, largest eigenvalue first,
+   skipping nodes next to one already cracked this step; they are seen again next step), rebuilds springs (cut
+   across the crack: ring springs are re-derived from the cracked triangles, keeping the rest length and
+   plastic state of every spring that survives), both CSR adjacencies, masses and the display mesh, and uploads
+   them into the preallocated capacity. Running out of capacity raises ConfigError naming the key to raise.
+
+Capacity: the Model and State are allocated with ``fracture.max_new_particles`` / ``max_new_triangles`` headroom
+(springs: the mesh's springs per particle, doubled, times the particle headroom). Slots past the live counts are
+inert: zero mass and inverse mass, pinned at rest, springs (0, 0) of zero length, triangles of zero area. The
+live counts are the host-side ``BodyArrays`` (mutated in place, so ``Simulation.arrays`` and ``Solver.arrays``
+follow), which is what ``sim.positions()``, ``sim.mesh()`` and the view read.
+"""
+
+import copy
+import math
+
+import numpy as np
+import taichi as ti
+
+from crushfx.builder import BodyArrays, spring_stiffness
+from crushfx.config import Config, Remesh
+from crushfx.errors import ConfigError, MeshError
+from crushfx.geometry import ring_springs
+from crushfx.physics import remesh
+from crushfx.physics.fem import ElementForces
+from crushfx.physics.model import csr_from_springs
+
+COOLDOWN_STEPS = 10  # a candidate whose fan could not be separated is not retried for this many steps
+
+
+def capacity(cfg: Config, arrays: BodyArrays) -> tuple[int, int, int]:
+    """(particles, springs, triangles) to allocate for a body that may fracture."""
+    fc = cfg.fracture
+    n, s, t = arrays.n_particles, arrays.n_springs, len(arrays.triangles)
+    per_particle = math.ceil(2.0 * s / max(n, 1))
+    return n + fc.max_new_particles, s + per_particle * fc.max_new_particles + 8, t + fc.max_new_triangles
+
+
+def element_stability(arrays: BodyArrays, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """Per-particle Gershgorin terms (w2 (N,) 1/s^2, g (N,) 1/s) of the element forces for the explicit stable dt.
+
+    Linearised at rest, a triangle's stiffness block between corners a, b is bounded by area (lambda + 2 mu)
+    |grad N_a| |grad N_b| and its viscous block by area (phi + 2 psi) |grad N_a| |grad N_b| (grad N = rows of beta);
+    with the mass scaling of the spring bound, w2_a = sum area (lambda + 2 mu) |gN_a| |gN_b| / sqrt(m_a m_b). St
+    Venant-Kirchhoff stiffens in tension: at a stretch 1 + e the tangent stiffness grows by about (3 (1+e)^2 - 1)/2
+    and the viscous term by (1+e)^2; both factors are taken at e = springs.max_strain (the strain the scene
+    allows), so the bound still holds for a sheet pulled that far."""
+    fc = cfg.fracture
+    uv = remesh.rest_frames(arrays.positions, arrays.triangles)
+    beta, area = remesh.beta_area(uv)
+    grad = np.linalg.norm(beta, axis=2)  # (T, 3): |grad N_a|
+    m = arrays.masses[arrays.triangles]  # (T, 3)
+    scaled = grad / np.sqrt(m)
+    coupling = scaled * scaled.sum(axis=1, keepdims=True)  # |gN_a| / sqrt(m_a) * sum_b |gN_b| / sqrt(m_b)
+    stretch2 = (1.0 + cfg.springs.max_strain) ** 2
+    w2, g = np.zeros(arrays.n_particles), np.zeros(arrays.n_particles)
+    np.add.at(w2, arrays.triangles, area[:, None] * (fc.lam + 2 * fc.mu) * 0.5 * (3 * stretch2 - 1) * coupling)
+    np.add.at(g, arrays.triangles, area[:, None] * (fc.phi + 2 * fc.psi) * stretch2 * coupling)
+    return w2, g
+
+
+class Fracture:
+    """Owns the element fields and the host topology of a fracturing body; see the module docstring."""
+
+    def __init__(self, cfg: Config, arrays: BodyArrays, model, state):
+        if len(arrays.triangles) == 0:
+            raise MeshError("fracture.enabled: the body has no triangles to crack")
+        self.cfg, self.fc = cfg, cfg.fracture
+        self.arrays, self.model, self.state = arrays, model, state
+        self.original = copy.deepcopy(arrays)
+        self.ring_springs = bool(arrays.n_springs) and bool(np.all(arrays.spring_ring > 0))
+        self.n_cap, self.s_cap, self.t_cap = model.n_particles, model.n_springs, model.n_triangles
+        buffer = max(64, 4 * self.fc.max_events_per_step)
+        self.elements = ElementForces(model.real, self.n_cap, self.t_cap, buffer, cfg.plasticity.enabled)
+        self.n0 = arrays.n_particles
+        self.original_boundary = remesh.boundary_keys(arrays.triangles, self.n0)
+        self.fractures = 0  # nodes cracked so far
+        self.version = 0  # bumps at every topology change (the view rebuilds its buffers)
+        self.n_steps = 0
+        self._cooldown: dict[int, int] = {}
+        self._reset_topology()
+
+    def destroy(self) -> None:
+        self.elements.fields.destroy()
+
+    @property
+    def fields(self):
+        return self.elements.fields
+
+    # -- set-up -------------------------------------------------------------------------------------
+    def _reset_topology(self) -> None:
+        a = self.arrays
+        uv = remesh.rest_frames(a.positions, a.triangles)
+        plastic = self.cfg.plasticity.enabled
+        particle_display = np.zeros(a.n_particles, np.int64)
+        particle_display[a.display_to_particle[::-1]] = np.arange(len(a.display_to_particle))[::-1]
+        self.topo = remesh.Topology(
+            rest_x=a.positions.copy(), masses=a.masses.copy(), triangles=a.triangles.copy(), tri_uv=uv,
+            tri_plastic=np.zeros((len(uv), 2, 2)) if plastic else None,
+            tri_plastic_acc=np.zeros(len(uv)) if plastic else None,
+            display_to_particle=a.display_to_particle.copy(), display_triangles=a.display_triangles.copy(),
+            particle_display=particle_display, origin=np.arange(a.n_particles), parent=np.arange(a.n_particles),
+            state={})
+        self.spring_l0 = a.rest_lengths.copy()
+        self.crack = np.zeros(a.n_particles, np.int32)
+        self._upload_elements()
+        self._pin_padding()
+
+    def reset(self) -> None:
+        """Back to the uncracked body: arrays, model and state (headroom pinned)."""
+        o = self.original
+        for name in ("positions", "masses", "springs", "spring_ring", "rest_lengths", "stiffness", "triangles",
+                     "display_to_particle", "display_triangles"):
+            setattr(self.arrays, name, getattr(o, name).copy())
+        self.fractures, self.n_steps, self._cooldown = 0, 0, {}
+        self._upload_model()
+        self.state.reset(self.arrays)
+        self._reset_topology()
+        self.version += 1
+
+    def _pin_padding(self) -> None:
+        """Slots past the live particle count are pinned at rest (walls and integrators leave them alone)."""
+        n = self.arrays.n_particles
+        pinned = self.state.particle_pinned.to_numpy()
+        pinned[n:] = 1
+        self.state.particle_pinned.from_numpy(pinned)
+
+    # -- per step -----------------------------------------------------------------------------------
+    def forces(self) -> None:
+        """Element forces into ``elements.particle_force`` and crack candidates into the event buffer."""
+        fc, pc = self.fc, self.cfg.plasticity
+        self.elements.compute(self.model, self.state, fc.lam, fc.mu, fc.phi, fc.psi, fc.toughness,
+                              pc.yield_strain, pc.hardening)
+
+    def remesh(self) -> bool:
+        """Crack the candidate nodes of this step; True when the topology changed."""
+        self.n_steps += 1
+        if self.elements.event_count[None] == 0:
+            return False
+        _count, ev = self.elements.events()
+        order = np.lexsort((ev["node"], -ev["value"]))
+        candidates = [int(i) for i in order if self._cooldown.get(int(ev["node"][i]), -1) < self.n_steps]
+        if not candidates:
+            return False
+        self._download()
+        touched: set = set()
+        cracked = 0
+        split = self.fc.remesh is Remesh.SPLIT
+        for i in candidates:
+            if cracked >= self.fc.max_events_per_step:
+                break
+            p = int(ev["node"][i])
+            if p in touched:
+                continue
+            changed = self._crack(p, ev["normal"][i], split)
+            if not changed:
+                self._cooldown[p] = self.n_steps + COOLDOWN_STEPS
+                continue
+            cracked += 1
+            touched |= changed
+            if ev["value2"][i] > self.fc.toughness:  # a second plane (eq. 17's second eigenvalue): both halves
+                for node in (p, self.topo.n - 1):
+                    touched |= self._crack(node, ev["normal2"][i], split)
+        if cracked == 0:
+            return False
+        self.fractures += cracked
+        self._commit()
+        return True
+
+    def _crack(self, p: int, normal, split: bool) -> set:
+        if self.topo.n + 3 > self.n_cap:
+            raise ConfigError(f"fracture.max_new_particles = {self.fc.max_new_particles} is used up after "
+                              f"{self.fractures} fractures; raise it")
+        if len(self.topo.triangles) + 4 > self.t_cap:
+            raise ConfigError(f"fracture.max_new_triangles = {self.fc.max_new_triangles} is used up after "
+                              f"{self.fractures} fractures; raise it")
+        return remesh.crack_node(self.topo, p, normal, split, self.fc.snap_fraction)
+
+    # -- host <-> device (only in a step that cracked) ------------------------------------------------
+    def _download(self) -> None:
+        n, st = self.topo.n, self.state
+        self.topo.state = {
+            "x": st.particle_x.to_numpy()[:n].astype(np.float64),
+            "x_prev": st.particle_x_prev.to_numpy()[:n].astype(np.float64),
+            "v": st.particle_v.to_numpy()[:n].astype(np.float64),
+            "pin_v": st.particle_pin_velocity.to_numpy()[:n].astype(np.float64),
+            "pinned": st.particle_pinned.to_numpy()[:n].astype(np.int64),
+        }
+        self.topo.parent = np.arange(n)
+        s = self.arrays.n_springs
+        self._old_springs = self.arrays.springs.copy()
+        self._old_rest = st.spring_rest_length.to_numpy()[:s].astype(np.float64)
+        self._old_plastic = st.spring_plastic_strain.to_numpy()[:s].astype(np.float64)
+        if self.topo.tri_plastic is not None:
+            t = len(self.topo.triangles)
+            self.topo.tri_plastic = self.elements.tri_plastic.to_numpy()[:t].astype(np.float64)
+            self.topo.tri_plastic_acc = self.elements.tri_plastic_acc.to_numpy()[:t].astype(np.float64)
+
+    def _commit(self) -> None:
+        """New topology -> BodyArrays (in place) -> every field it feeds."""
+        topo, a = self.topo, self.arrays
+        springs, ring, rest, plastic, l0 = self._new_springs()
+        if len(springs) > self.s_cap:
+            raise ConfigError(f"fracture.max_new_particles = {self.fc.max_new_particles}: the spring headroom "
+                              f"({self.s_cap}) is used up after {self.fractures} fractures; raise it")
+        a.positions, a.masses, a.triangles = topo.rest_x.copy(), topo.masses.copy(), topo.triangles.copy()
+        a.springs, a.spring_ring, a.rest_lengths = springs, ring, l0
+        a.stiffness = spring_stiffness(self.cfg, ring) if self.ring_springs else self._old_stiffness(springs)
+        a.display_to_particle, a.display_triangles = topo.display_to_particle.copy(), topo.display_triangles.copy()
+        self.spring_l0 = l0
+        self._upload_model()
+        st, r = self.state, self.model.np_real
+        _put(st.particle_x, topo.state["x"], r)
+        _put(st.particle_x_prev, topo.state["x_prev"], r)
+        _put(st.particle_v, topo.state["v"], r)
+        _put(st.particle_pin_velocity, topo.state["pin_v"], r)
+        pinned = np.ones(self.n_cap, np.int32)
+        pinned[: topo.n] = topo.state["pinned"]
+        st.particle_pinned.from_numpy(pinned)
+        _put(st.spring_rest_length, rest, r)
+        _put(st.spring_plastic_strain, plastic, r)
+        self.crack = remesh.crack_particles(topo, self.original_boundary)
+        self._upload_elements()
+        self.version += 1
+
+    def _old_stiffness(self, springs: np.ndarray) -> np.ndarray:
+        idx = remesh.inherit_springs(springs, self.topo.parent, self._old_springs)
+        return np.where(idx >= 0, self.arrays.stiffness[np.maximum(idx, 0)], self.cfg.springs.stiffness)
+
+    def _new_springs(self):
+        """(springs (S', 2), ring (S',), Lr (S',), plastic strain (S',), L0 (S',)) after the cracks of this step."""
+        topo = self.topo
+        if self.ring_springs:
+            springs, ring = ring_springs(topo.n, topo.triangles, self.cfg.springs.bending_rings)
+            springs, ring = springs.astype(np.int64), ring.astype(np.int64)
+        else:  # user-given springs: an end on a duplicated node follows the side the other end is on
+            springs, ring = self._remap_user_springs(), self.arrays.spring_ring.copy()
+        idx = remesh.inherit_springs(springs, topo.parent, self._old_springs)
+        fresh = np.linalg.norm(topo.rest_x[springs[:, 1]] - topo.rest_x[springs[:, 0]], axis=1) if len(springs) \
+            else np.zeros(0)
+        keep = idx >= 0
+        j = np.maximum(idx, 0)
+        l0 = np.where(keep, self.spring_l0[j] if len(self.spring_l0) else 0.0, fresh)
+        rest = np.where(keep, self._old_rest[j] if len(self._old_rest) else 0.0, fresh)
+        plastic = np.where(keep, self._old_plastic[j] if len(self._old_plastic) else 0.0, 0.0)
+        return springs, ring, rest, plastic, l0
+
+    def _remap_user_springs(self) -> np.ndarray:
+        topo = self.topo
+        springs = self._old_springs.copy()
+        for child in np.nonzero(topo.parent[: topo.n] != np.arange(topo.n))[0]:
+            p = topo.parent[child]
+            if p < 0:
+                continue
+            tri_of_child = np.unique(topo.triangles[(topo.triangles == child).any(axis=1)])
+            for end in (0, 1):
+                hit = (springs[:, end] == p) & np.isin(springs[:, 1 - end], tri_of_child)
+                springs[hit, end] = child
+        return np.sort(springs, axis=1)
+
+    def _upload_model(self) -> None:
+        a, m, r = self.arrays, self.model, self.model.np_real
+        _put(m.particle_mass, a.masses, r)
+        _put(m.particle_inv_mass, 1.0 / a.masses, r)
+        _put(m.spring_ends, a.springs, np.int32)
+        _put(m.spring_rest_length0, a.rest_lengths, r)
+        _put(m.spring_stiffness, a.stiffness, r)
+        start, spring, other = csr_from_springs(a.n_particles, a.springs)
+        _put(m.adj_start, start, np.int32, fill=start[-1])
+        _put(m.adj_spring, spring, np.int32)
+        _put(m.adj_other, other, np.int32)
+        _put(m.tri_indices, a.triangles, np.int32)
+
+    def _upload_elements(self) -> None:
+        topo, e, r = self.topo, self.elements, self.model.np_real
+        beta, area = remesh.beta_area(topo.tri_uv)
+        _put(e.tri_beta, beta, r)
+        _put(e.tri_area, area, r)
+        start, entry = remesh.incidence_csr(topo.n, topo.triangles)
+        _put(e.inc_start, start, np.int32, fill=start[-1])
+        _put(e.inc_entry, entry, np.int32)
+        _put(e.particle_crack, self.crack, np.int32)
+        if topo.tri_plastic is not None:
+            _put(e.tri_plastic, topo.tri_plastic, r)
+            _put(e.tri_plastic_acc, topo.tri_plastic_acc, r)
+
+    # -- queries ------------------------------------------------------------------------------------
+    def crack_particles(self) -> np.ndarray:
+        """Indices of the particles on a crack edge."""
+        return np.nonzero(self.crack)[0]
+
+
+def _put(field, array: np.ndarray, dtype, fill=0) -> None:
+    """Write ``array`` into the first rows of ``field`` and ``fill`` into the rest (always a full upload)."""
+    if isinstance(field, ti.MatrixField):
+        shape = (field.shape[0], field.n) if field.m == 1 else (field.shape[0], field.n, field.m)
+    else:
+        shape = (field.shape[0],)
+    out = np.full(shape, fill, dtype)
+    out[: len(array)] = np.asarray(array).reshape((len(array),) + shape[1:])
+    field.from_numpy(out)
