@@ -98,7 +98,7 @@ class FractureConfig:
     max_new_particles: int = _f(2000, ge=0, le=10_000_000)  # preallocated headroom; running out is an error
     max_new_triangles: int = _f(4000, ge=0, le=10_000_000)
     max_events_per_step: int = _f(8, ge=1, le=10_000)  # cracked nodes handled per step (the rest wait a step)
-    snap_fraction: float = _f(0.15, ge=0.0, lt=0.5)  # split: an edge cut nearer an end than this snaps to it
+    snap_fraction: float = _f(0.25, ge=0.0, lt=0.5)  # split: an edge cut nearer an end than this snaps to it
     crack_color: Vec3 = _f((0.1, 0.85, 1.0))  # render colour of particles on a crack
 
 

@@ -112,7 +112,9 @@ class Simulation:
             raise ValueError(f"{name}: expected shape ({self.n_particles}, 3), got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name}: contain NaN or Inf")
-        return a.astype(self.solver.model.np_real)
+        a = a.astype(self.solver.model.np_real)
+        headroom = self.solver.model.n_particles - len(a)  # fracture capacity: idle slots stay at rest at 0
+        return np.concatenate([a, np.zeros((headroom, 3), a.dtype)]) if headroom > 0 else a
 
     def pin(self, indices, velocity=(0.0, 0.0, 0.0)) -> None:
         """Make particles kinematic: they move at ``velocity`` (3,) m/s whatever the forces."""
@@ -168,7 +170,8 @@ class Simulation:
             "time": self.time, "steps": self.solver.n_steps,
             "kinetic_energy": float(kinetic_energy(model, state)),
             "elastic_energy": float(elastic_energy(model, state)) if self.arrays.n_springs else 0.0,
-            "plastic_springs": int(strain[2]), "fractures": 0,
+            "plastic_springs": int(strain[2]),
+            "fractures": self.solver.fracture.fractures if self.solver.fracture is not None else 0,
             "max_strain": float(strain[0]), "max_total_strain": float(strain[1]),
             "finite": bool(finite), "dt": self.solver.dt, "dt_stable": self.solver.dt_stable,
             "particles": self.n_particles, "springs": self.arrays.n_springs, "triangles": len(self.arrays.triangles),
@@ -196,7 +199,11 @@ class Simulation:
 
     def reset(self) -> None:
         """Back to the initial state (same springs, rest lengths restored, pins from the config)."""
-        self.solver.state.reset(self.arrays)
+        if self.solver.fracture is not None:  # the uncracked mesh again, its state, springs and stable dt
+            self.solver.fracture.reset()
+            self.solver.set_stiffness(self.arrays.stiffness)
+        else:
+            self.solver.state.reset(self.arrays)
         self.solver.time = 0.0
         self.solver.n_steps = 0
         self._apply_pins_from_config()
