@@ -100,6 +100,9 @@ class FractureConfig:
     max_events_per_step: int = _f(8, ge=1, le=10_000)  # cracked nodes handled per step (the rest wait a step)
     snap_fraction: float = _f(0.25, ge=0.0, lt=0.5)  # split: an edge cut nearer an end than this snaps to it
     crack_color: Vec3 = _f((0.1, 0.85, 1.0))  # render colour of particles on a crack
+    notch_from: Vec3 = _f((0.0, 0.0, 0.0))  # an initial cut from here to notch_to (m, equal: none), the
+    notch_to: Vec3 = _f((0.0, 0.0, 0.0))  # nodes nearest the segment cracked at start along notch_normal
+    notch_normal: Vec3 = _f((1.0, 0.0, 0.0))
 
 
 @dataclass(frozen=True)
@@ -380,6 +383,8 @@ def _validate(cfg: Config) -> None:
     _validate_direct(cfg.direct)
     if cfg.fracture.enabled and any(not 0.0 <= c <= 1.0 for c in cfg.fracture.crack_color):
         raise ConfigError(f"fracture.crack_color: components in [0, 1], got {list(cfg.fracture.crack_color)}")
+    if cfg.fracture.notch_from != cfg.fracture.notch_to and math.hypot(*cfg.fracture.notch_normal) < 1e-12:
+        raise ConfigError("fracture.notch_normal: must be a non-zero vector")
 
 
 def _validate_direct(d: DirectConfig) -> None:

@@ -89,6 +89,7 @@ class Fracture:
         self.n_steps = 0
         self._cooldown: dict[int, int] = {}
         self._reset_topology()
+        self._notch()
 
     def destroy(self) -> None:
         self.elements.fields.destroy()
@@ -126,7 +127,28 @@ class Fracture:
         self._upload_model()
         self.state.reset(self.arrays)
         self._reset_topology()
+        self._notch()
         self.version += 1
+
+    def _notch(self) -> None:
+        """``fracture.notch_from`` -> ``notch_to``: crack the free nodes nearest the segment (sampled at half the
+        mean edge length) along ``notch_normal`` before the first step: a flaw where a tear starts."""
+        fc = self.fc
+        a, b = np.asarray(fc.notch_from), np.asarray(fc.notch_to)
+        if np.array_equal(a, b):
+            return
+        self._download()
+        x, free = self.topo.rest_x, self.topo.state["pinned"] == 0
+        edges = x[self.arrays.triangles[:, 1]] - x[self.arrays.triangles[:, 0]]
+        h = 0.5 * float(np.mean(np.linalg.norm(edges, axis=1)))
+        nodes = []
+        for t in np.linspace(0.0, 1.0, max(2, int(np.linalg.norm(b - a) / h) + 1)):
+            d = np.linalg.norm(x[: self.n0] - (a + t * (b - a)), axis=1)
+            d[~free[: self.n0]] = np.inf
+            nodes.append(int(np.argmin(d)))
+        for p in dict.fromkeys(nodes):  # in order, each once
+            self._crack(p, np.asarray(fc.notch_normal, float), self.fc.remesh is Remesh.SPLIT)
+        self._commit()
 
     def _pin_padding(self) -> None:
         """Slots past the live particle count are pinned at rest (walls and integrators leave them alone)."""

@@ -27,6 +27,10 @@ class SceneView:
         self.n_vertices = len(arrays.display_to_particle)
         self.n_triangles = len(arrays.display_triangles)
         self.n_particles = arrays.n_particles
+        self.fracture = getattr(sim.solver, "fracture", None)
+        if self.fracture is not None:  # headroom for new crack particles and triangles; drawn up to the live counts
+            self.n_vertices += self.fracture.fc.max_new_particles  # one display vertex per new particle
+            self.n_triangles, self.n_particles = self.fracture.t_cap, self.fracture.n_cap
         v, t, n = max(self.n_vertices, 1), max(self.n_triangles, 1), max(self.n_particles, 1)
         g = self.fields = FieldGroup()
         self.vertex_position = g.vector(3, ti.f32, v)
@@ -38,17 +42,32 @@ class SceneView:
         self.particle_position = g.vector(3, ti.f32, n)  # drawn as points when the body has no triangles
         self.particle_damage = g.scalar(ti.f32, n)
         g.finalize()
-        if self.n_vertices:
-            self.vertex_particle.from_numpy(arrays.display_to_particle.astype(np.int32))
-        if self.n_triangles:
-            self.indices.from_numpy(arrays.display_triangles.reshape(-1).astype(np.int32))
+        self._upload_topology()
         self.walls = WallGeometry(sim, render)
         self.base_color = ti.Vector(render.color)
+
+    def _upload_topology(self) -> None:
+        """Display mesh -> vertex_particle and indices (at start, and after a fracture changed the mesh)."""
+        arrays = self.sim.arrays
+        self.live_vertices, self.live_triangles = len(arrays.display_to_particle), len(arrays.display_triangles)
+        self.version = self.fracture.version if self.fracture is not None else 0
+        if self.live_vertices:
+            vp = np.zeros(self.vertex_particle.shape[0], np.int32)
+            vp[: self.live_vertices] = arrays.display_to_particle
+            self.vertex_particle.from_numpy(vp)
+        if self.live_triangles:
+            idx = np.zeros(self.indices.shape[0], np.int32)
+            idx[: 3 * self.live_triangles] = arrays.display_triangles.reshape(-1)
+            self.indices.from_numpy(idx)
 
     def update(self) -> None:
         """Refresh every render buffer from the current state (one kernel) and the walls' geometry."""
         solver = self.sim.solver
+        if self.fracture is not None and self.fracture.version != self.version:
+            self._upload_topology()
         self._fill(solver.model, solver.state, self.render.plastic_color_scale)
+        if self.fracture is not None:  # crack edges highlighted
+            self.fracture.elements.paint(self, ti.Vector(self.fracture.fc.crack_color, ti.f32))
         self.walls.update(self.sim.time)
 
     @ti.kernel
@@ -85,7 +104,8 @@ class SceneView:
         """Add the body and walls to a GGUI scene (camera and lights are the caller's)."""
         if self.n_triangles:
             scene.mesh(self.vertex_position, self.indices, normals=self.vertex_normal,
-                       per_vertex_color=self.vertex_color, two_sided=True)
+                       per_vertex_color=self.vertex_color, two_sided=True, vertex_count=self.live_vertices,
+                       index_count=3 * self.live_triangles)
         else:
             scene.particles(self.particle_position, radius=self.walls.particle_radius, per_vertex_color=None,
                             color=tuple(self.render.color))
