@@ -1,0 +1,61 @@
+"""Geometry, numpy only (no Taichi): procedural primitives, meshio I/O, welding, topology, normals, placement,
+Catmull-Clark subdivision."""
+
+from crushfx.geometry.meshio_io import load_mesh, save_mesh
+from crushfx.geometry.normals import seamless_normals, vertex_normals
+from crushfx.geometry.primitives import (
+    MAX_VERTICES,
+    PRIMITIVES,
+    barrel,
+    can,
+    cube,
+    icosphere,
+    make_primitive,
+    sheet,
+    uv_sphere,
+)
+from crushfx.geometry.subdivide import catmull_clark, quads_to_triangles
+from crushfx.geometry.topology import (
+    boundary_edges,
+    csr_adjacency,
+    drop_degenerate,
+    is_watertight,
+    lumped_masses,
+    ring_springs,
+    triangle_areas,
+    unique_edges,
+)
+from crushfx.geometry.transform import fit, place, rotation_matrix
+from crushfx.geometry.weld import default_tolerance, weld, weld_triangles
+
+__all__ = [
+    "MAX_VERTICES",
+    "PRIMITIVES",
+    "barrel",
+    "boundary_edges",
+    "can",
+    "catmull_clark",
+    "csr_adjacency",
+    "cube",
+    "default_tolerance",
+    "drop_degenerate",
+    "fit",
+    "icosphere",
+    "is_watertight",
+    "load_mesh",
+    "lumped_masses",
+    "make_primitive",
+    "place",
+    "quads_to_triangles",
+    "ring_springs",
+    "rotation_matrix",
+    "save_mesh",
+    "seamless_normals",
+    "sheet",
+    "triangle_areas",
+    "unique_edges",
+    "uv_sphere",
+    "vertex_normals",
+    "weld",
+    "weld_triangles",
+]
