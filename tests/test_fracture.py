@@ -1,0 +1,319 @@
+"""Fracture (O'Brien & Hodgins 1999 on triangles): element forces, separation tensor, remeshing, scenes."""
+
+import numpy as np
+import pytest
+from conftest import tol
+
+from crushfx.geometry import boundary_edges
+from crushfx.physics import fem
+from crushfx.physics.fracture import Fracture
+
+W, D = 0.2, 0.1  # strip, m: pulled along x
+
+
+def strip_cfg(pull=0.3, toughness=0.05, remesh="split", precision="f32", psi=0.02, nx=21, nz=11, **fracture):
+    """A 20 x 10 cm membrane strip (x-z plane) whose two short ends are pinned and moved at -+pull m/s along x."""
+    return {
+        "gravity": [0.0, 0.0, 0.0],
+        "solver": {"dt": "auto", "substeps": 50, "precision": precision},
+        "springs": {"stiffness": 0.0, "damping": 0.0, "strain_iterations": 0, "bending_rings": 2},
+        "fracture": {"enabled": True, "lambda": 100.0, "mu": 100.0, "psi": psi, "toughness": toughness,
+                     "remesh": remesh, **fracture},
+        "body": {"mesh": "sheet", "mass": 0.01, "params": {"width": W, "depth": D, "nx": nx, "nz": nz}},
+        "pins": [{"min": [-1, -1, -1], "max": [-W / 2 + 1e-3, 1, 1], "velocity": [-pull, 0, 0]},
+                 {"min": [W / 2 - 1e-3, -1, -1], "max": [1, 1, 1], "velocity": [pull, 0, 0]}],
+    }
+
+
+def element_forces(sim) -> np.ndarray:
+    """(N, 3) element forces of the current state (one compute, no step)."""
+    sim.solver.fracture.forces()
+    return sim.solver.fracture.elements.particle_force.to_numpy()[: sim.n_particles].astype(np.float64)
+
+
+def crack_edges(sim) -> np.ndarray:
+    """(K, 2) boundary edges of the current mesh with an endpoint flagged as on a crack and not on the original
+    boundary: the separated edges."""
+    fr = sim.solver.fracture
+    be = boundary_edges(sim.arrays.triangles)
+    o = fr.topo.origin[be]
+    lo, hi = o.min(axis=1), o.max(axis=1)
+    new = (lo < 0) | ~np.isin(lo * fr.n0 + hi, fr.original_boundary)
+    return be[new]
+
+
+def assert_mesh_valid(sim, total_mass):
+    a, fr = sim.arrays, sim.solver.fracture
+    n, t = a.triangles, sim.n_particles
+    assert n.min() >= 0 and n.max() < t, "triangle index out of range"
+    assert np.array_equal(a.display_to_particle[a.display_triangles], n), "display mesh disagrees with particles"
+    assert len(np.unique(n)) == t, "a particle belongs to no triangle"
+    for x in (a.positions, sim.positions()):  # rest and current areas (m^2; a grid cell is 5e-5)
+        area = 0.5 * np.linalg.norm(np.cross(x[n[:, 1]] - x[n[:, 0]], x[n[:, 2]] - x[n[:, 0]]), axis=1)
+        assert area.min() > 1e-9, "zero-area triangle"
+    # one particle per welded node: particles that share a rest position (the two sides of a crack) never share a
+    # triangle, so every welded node of a connected piece is one particle
+    for tri in n:
+        assert len({tuple(np.round(a.positions[k], 9)) for k in tri}) == 3
+    # mass conserved to round-off across every remesh (float64 host masses, and the float32 field)
+    assert abs(a.masses.sum() - total_mass) <= 1e-12 * total_mass
+    field = sim.solver.model.particle_mass.to_numpy().astype(np.float64)
+    assert abs(field.sum() - total_mass) <= tol("f32", total_mass) * len(field) ** 0.5
+    assert np.all(field[t:] == 0.0), "headroom slots must stay massless"
+    # the force-gather CSR lists exactly each particle's triangle corners
+    start = fr.elements.inc_start.to_numpy()[: t + 1]
+    entry = fr.elements.inc_entry.to_numpy()[: 3 * len(n)]
+    assert np.array_equal(n.reshape(-1)[entry], np.repeat(np.arange(t), np.diff(start)))
+    # springs: in range, and none across a crack (every spring joins particles within bending_rings on the mesh)
+    s = a.springs
+    assert s.min() >= 0 and s.max() < t
+    from crushfx.geometry import ring_springs
+    ref, _ = ring_springs(t, n, sim.cfg.springs.bending_rings)
+    assert np.array_equal(np.sort(s, axis=1), ref)
+
+
+def test_patch_test_rigid_motion_gives_zero_force(make_sim):
+    """An affine rest-preserving motion (rotation + translation, with the matching rigid velocity field) has
+    eps = 0 and nu = 0 (eqs. 4-5), so zero elastic and viscous force; measured against the force of a 1 % stretch.
+    float64: the residual is round-off of F^T F, eps |x| |beta| ~ 1e-14 of the 1 % strain, bound 1e-9."""
+    sim = make_sim(strip_cfg(precision="f64", psi=0.5))
+    x0 = sim.positions()
+    sim.set_positions(x0 * np.array([1.01, 1.0, 1.0]))
+    scale = np.abs(element_forces(sim)).max()
+    assert scale > 0
+    th = 0.7
+    rot = np.array([[np.cos(th), -np.sin(th), 0.0], [np.sin(th), np.cos(th), 0.0], [0.0, 0.0, 1.0]])
+    x = x0 @ rot.T + np.array([0.3, -0.1, 0.2])
+    omega = np.array([0.2, -1.0, 3.0])
+    sim.set_positions(x)
+    sim.set_velocities(np.cross(omega, x) + np.array([0.5, 0.0, 0.0]))
+    assert np.abs(element_forces(sim)).max() <= 1e-9 * scale
+
+
+def test_eigen_split_reconstructs_sigma():
+    """eqs. 12-13: sigma+ + sigma- = sigma, sigma+ >= 0 and sigma- <= 0 (float32 kernel code)."""
+    rng = np.random.default_rng(1)
+    s = rng.normal(size=(200, 2, 2)) * 10.0
+    s = s + s.transpose(0, 2, 1)
+    plus, minus = fem.eigen_split(s)
+    scale = np.abs(s).max()
+    assert np.abs(plus + minus - s).max() <= tol("f32", scale)
+    assert np.linalg.eigvalsh(plus).min() >= -tol("f32", scale)
+    assert np.linalg.eigvalsh(minus).max() <= tol("f32", scale)
+
+
+def test_jacobi_eigen_decomposition():
+    """The 3x3 symmetric eigen-solver of the separation tensor, against LAPACK, including repeated eigenvalues."""
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(100, 3, 3))
+    a = a + a.transpose(0, 2, 1)
+    a[0] = np.diag([2.0, 2.0, -1.0])
+    w, v = fem.jacobi_eig3(a)
+    scale = np.abs(a).max()
+    assert np.abs(np.sort(w, axis=1) - np.linalg.eigvalsh(a)).max() <= tol("f32", scale)
+    assert np.abs(a @ v - v * w[:, None, :]).max() <= 4 * tol("f32", scale)
+
+
+def test_separation_tensor_threshold(make_sim):
+    """eq. 17 recomputed in numpy from the kernel's f+ / f- sets; a toughness just above the largest eigenvalue
+    gives no candidate, just below it gives exactly the nodes above (the kernel's threshold and ordering)."""
+    sim = make_sim(strip_cfg(toughness=1e9))
+    fr = sim.solver.fracture
+    sim.set_positions(sim.positions() * np.array([1.08, 1.0, 1.0]))
+    fr.forces()
+    n_tri = len(sim.arrays.triangles)
+    fp = fr.elements.tri_fplus.to_numpy()[: 3 * n_tri].astype(np.float64)
+    fm = fr.elements.tri_fminus.to_numpy()[: 3 * n_tri].astype(np.float64)
+
+    def m(a):
+        return np.einsum("ki,kj->kij", a, a) / np.maximum(np.linalg.norm(a, axis=1), 1e-30)[:, None, None]
+
+    owner = sim.arrays.triangles.reshape(-1)
+    n = sim.n_particles
+    zeta = np.zeros((n, 3, 3))
+    sp, sm = np.zeros((n, 3)), np.zeros((n, 3))
+    np.add.at(sp, owner, fp)
+    np.add.at(sm, owner, fm)
+    np.add.at(zeta, owner, m(fp) - m(fm))
+    zeta = 0.5 * (zeta - m(sp) + m(sm))
+    lam = np.linalg.eigvalsh(zeta)[:, -1]
+    lam[sim.pinned()] = -np.inf  # pinned particles never crack
+    top = lam.max()
+    assert top > 0
+    real = fr.cfg.fracture
+
+    def candidates(toughness):
+        fr.elements.compute(sim.solver.model, sim.solver.state, real.lam, real.mu, real.phi, real.psi, toughness)
+        count, rows = fr.elements.events()
+        return count, set(rows["node"].tolist())
+
+    assert candidates(top * 1.01)[0] == 0
+    count, nodes = candidates(top * 0.9)
+    # float32 kernel against float64 numpy: nodes within 0.1 % of the threshold may fall either way; the buffer
+    # keeps the first E candidates, the count is all of them
+    sure, maybe = np.sum(lam > top * 0.9 * 1.001), set(np.nonzero(lam > top * 0.9 * 0.999)[0])
+    assert sure <= count <= len(maybe) and nodes <= maybe and len(nodes) == min(count, fr.elements.max_events)
+
+
+def crack_direction(sim) -> np.ndarray:
+    """Principal direction (3,) of the separated edges, in rest coordinates: sum of d d^T / |d| over crack edges."""
+    e = crack_edges(sim)
+    d = sim.arrays.positions[e[:, 1]] - sim.arrays.positions[e[:, 0]]
+    t = np.einsum("ki,kj->ij", d, d / np.maximum(np.linalg.norm(d, axis=1), 1e-30)[:, None])
+    return np.linalg.eigh(t)[1][:, -1]
+
+
+@pytest.mark.parametrize("mode", ["split", "snap"])
+def test_pulled_strip_cracks_perpendicular_and_mesh_stays_valid(make_sim, mode):
+    """A uniaxially pulled strip cracks; the separated edges run perpendicular to the pull (within 30 degrees:
+    snap follows the grid's 0 / 45 / 90 degree edges); after every frame with an event the mesh is valid and the
+    mass conserved. split adds triangles, snap adds none."""
+    sim = make_sim(strip_cfg(remesh=mode))
+    total = sim.arrays.masses.sum()
+    t0 = len(sim.arrays.triangles)
+    events = 0
+    for _ in range(120):
+        sim.step_frame()
+        if sim.stats()["fractures"] != events:
+            events = sim.stats()["fractures"]
+            assert_mesh_valid(sim, total)
+        if events >= 6:
+            break
+    assert events >= 6
+    assert abs(crack_direction(sim)[0]) < np.cos(np.radians(60.0))
+    assert sim.stats()["finite"]
+    if mode == "snap":
+        assert len(sim.arrays.triangles) == t0
+    else:  # a plane along the grid passes through nodes (snapped); oblique planes cut (test_split_cuts_...)
+        assert len(sim.arrays.triangles) >= t0
+    vertices, triangles = sim.mesh()
+    assert len(vertices) == sim.n_particles and triangles.max() < len(vertices)
+
+
+def test_pure_compression_never_cracks(make_sim):
+    """The same strip and toughness that crack under tension, compressed by the same speed for as long: sigma+ = 0
+    in every element (no tensile stress under in-plane compression), so no fracture."""
+    sim = make_sim(strip_cfg(pull=-0.3))
+    for _ in range(60):
+        sim.step_frame()
+    assert sim.stats()["fractures"] == 0
+    x = sim.positions()
+    assert np.ptp(x[:, 0]) < 0.9 * W  # it really was compressed
+
+
+def test_capacity_runs_out_with_a_clear_error(make_sim):
+    from crushfx.errors import ConfigError
+
+    sim = make_sim(strip_cfg(max_new_particles=4, max_new_triangles=8))
+    with pytest.raises(ConfigError, match="fracture.max_new"):
+        for _ in range(120):
+            sim.step_frame()
+
+
+def test_disabled_fracture_allocates_nothing(make_sim):
+    """fracture.enabled = false: no fracture object, fields sized exactly, the integrator's extra force compiled
+    out; the same strip with fracture on has the headroom."""
+    cfg = strip_cfg()
+    cfg["fracture"]["enabled"] = False
+    sim = make_sim(cfg)
+    assert sim.solver.fracture is None
+    assert sim.solver.model.n_particles == sim.n_particles
+    assert sim.solver.model.n_triangles == len(sim.arrays.triangles)
+    assert sim.solver.state.particle_x.shape == (sim.n_particles,)
+    assert sim.solver.integrator.extra_force is None
+    on = make_sim(strip_cfg())
+    assert isinstance(on.solver.fracture, Fracture)
+    assert on.solver.model.n_particles == on.n_particles + on.cfg.fracture.max_new_particles
+
+
+def test_auto_dt_stable_with_strong_viscosity(make_sim):
+    """DESIGN.md Stability: a pulled sheet with psi = 10 blew up where the elastic limit alone looked safe. The
+    stable dt includes the element and viscous terms (a Gershgorin bound): dt = "auto" (half of it) stays finite
+    over 3000 steps, and 8 x the bound really is unstable (so the viscous term is what limits, and the bound is
+    conservative by less than 8x)."""
+    import crushfx
+
+    sim = make_sim(strip_cfg(psi=10.0, toughness=1e9, pull=1.0))
+    sim.step(3000)
+    assert sim.stats()["finite"]
+    cfg = strip_cfg(psi=10.0, toughness=1e9, pull=1.0)
+    cfg["solver"]["dt"] = 8.0 * sim.solver.dt_stable
+    fast = make_sim(cfg)
+    with pytest.raises(crushfx.UnstableError):
+        fast.step(3000)
+
+
+def test_reset_restores_uncracked_mesh(make_sim):
+    sim = make_sim(strip_cfg())
+    n0, t0 = sim.n_particles, len(sim.arrays.triangles)
+    for _ in range(120):
+        sim.step_frame()
+        if sim.stats()["fractures"]:
+            break
+    assert sim.n_particles > n0
+    sim.reset()
+    assert sim.n_particles == n0 and len(sim.arrays.triangles) == t0 and sim.stats()["fractures"] == 0
+
+
+def test_crack_edges_are_highlighted_in_the_render():
+    """sheet_tear starts with a notch: its first frame already shows the crack colour; later the sheet parts."""
+    import crushfx
+    from crushfx.headless import frame_is_blank
+    from crushfx.render.recorder import Offscreen
+
+    cfg = crushfx.load_config("configs/sheet_tear.toml", ["render.width=320", "render.height=180"])
+    with crushfx.Simulation(cfg) as sim:
+        off = Offscreen(sim, cfg.render)
+        try:
+            img = off.frame().astype(float)
+        finally:
+            off.close()
+    assert not frame_is_blank(img.astype(np.uint8))
+    crack = np.asarray(cfg.fracture.crack_color) * 255.0
+    close = np.linalg.norm(img - crack, axis=2) < 60.0
+    assert close.sum() > 10
+
+
+def _fan_topology():
+    """A hexagonal fan around particle 0 at the origin (6 triangles, counter-clockwise), plus one triangle beyond
+    edge (1, 2) so a cut there must also split the neighbour."""
+    from crushfx.physics import remesh
+
+    ang = np.radians(np.arange(6) * 60.0)
+    x = np.vstack([[0.0, 0.0, 0.0], np.stack([np.cos(ang), np.zeros(6), np.sin(ang)], 1), [[1.2, 0.0, 1.0]]])
+    tris = np.array([[0, k % 6 + 1, (k + 1) % 6 + 1] for k in range(6)] + [[2, 1, 7]])
+    n = len(x)
+    return remesh.Topology(
+        rest_x=x.copy(), masses=np.full(n, 0.1), triangles=tris.copy(), tri_uv=remesh.rest_frames(x, tris),
+        tri_plastic=None, tri_plastic_acc=None, display_to_particle=np.arange(n), display_triangles=tris.copy(),
+        particle_display=np.arange(n), origin=np.arange(n), parent=np.arange(n),
+        state={"x": x.copy(), "x_prev": x.copy(), "v": np.zeros((n, 3)), "pin_v": np.zeros((n, 3)),
+               "pinned": np.zeros(n, np.int64)})
+
+
+@pytest.mark.parametrize("split", [True, False])
+def test_split_cuts_and_snap_follows_edges(split):
+    """An oblique plane through the fan centre (at 25 / 205 degrees: it crosses edges (1,2) and (4,5) inside).
+    split: the node is duplicated, two edge nodes are added, the two crossed triangles and the neighbour beyond
+    (1, 2) are cut (+3 triangles), every child on one side; snap: only the duplicate, no new triangle. Both: mass
+    conserved exactly, rest area conserved, no index out of range."""
+    from crushfx.physics import remesh
+
+    topo = _fan_topology()
+    area0, mass0, t0 = remesh.rest_areas(topo.tri_uv).sum(), topo.masses.sum(), len(topo.triangles)
+    normal = np.array([np.cos(np.radians(-65.0)), 0.0, np.sin(np.radians(-65.0))])  # plane at 25 / 205 degrees
+    changed = remesh.crack_node(topo, 0, normal, split=split, snap=0.25)
+    assert changed
+    assert topo.n == (len(_fan_topology().rest_x) + (3 if split else 1))
+    assert len(topo.triangles) == t0 + (3 if split else 0)
+    assert abs(topo.masses.sum() - mass0) <= 1e-15 * mass0 * 10
+    assert abs(remesh.rest_areas(topo.tri_uv).sum() - area0) <= 1e-12 * area0
+    assert topo.triangles.max() < topo.n and remesh.rest_areas(topo.tri_uv).min() > 0.05
+    dup = topo.n - 1  # p' is the last particle added
+    for t, tri in enumerate(topo.triangles):
+        if 0 in tri or dup in tri:
+            c = topo.state["x"][tri].mean(axis=0)
+            assert (normal @ c > 0) == (0 in tri), f"triangle {t} is on the wrong side of the crack"
+    # the children's material frames tile the parents: recomputing them from the rest positions gives the same areas
+    fresh = remesh.rest_areas(remesh.rest_frames(topo.rest_x, topo.triangles))
+    assert np.allclose(fresh, remesh.rest_areas(topo.tri_uv), rtol=1e-12)
