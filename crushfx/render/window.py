@@ -1,0 +1,399 @@
+"""The interactive sandbox: a GGUI window where a person pushes, drags and tunes a soft body live.
+
+Input becomes an acceleration and a pick force here (crushfx.render.input); the solver knows nothing of keys.
+Drawing goes through the same SceneView, camera and lights as the offscreen recorder. The window's frame rate
+and the simulation's step are decoupled: each drawn frame runs ``substeps`` solver steps of ``dt``.
+
+Keys: W A S D push along the camera's ground axes, Q / E down / up; right-drag orbits, Z / X zoom in / out
+(GGUI 1.7 reports no mouse-wheel events to Python), arrow keys move the camera; left-click picks the particle
+under the mouse and dragging pulls it with a spring; Space pauses, N steps one frame while paused, R resets,
+P saves a PNG to recordings/, Esc quits.
+"""
+
+import ctypes
+import ctypes.util
+import math
+import os
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import imageio.v2 as imageio
+import numpy as np
+import taichi as ti
+
+from crushfx.errors import ConfigError, MeshError, UnstableError
+from crushfx.physics.fields import FieldGroup
+from crushfx.render import input as inp
+from crushfx.render.camera import light_scene, make_camera
+from crushfx.render.panel import LIVE, REBUILD_NOW, REBUILD_ON_RESET, Panel, Readout, Tuning, pick_spring
+from crushfx.render.recorder import VideoWriter, frame_from_window
+from crushfx.render.view import SceneView
+
+RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
+PUSH_KEYS = "wasdqe"
+ORBIT_YAW = math.pi  # radians of yaw for a drag across the whole window width
+ORBIT_PITCH = 0.5 * math.pi  # radians of pitch for a drag across the whole height
+MOVE_SPEED = 0.5  # arrow keys: camera distances per second
+ZOOM_RATE = 1.0  # Z / X: e-folds of distance per second
+SMOOTH = 0.1  # weight of the newest frame in the panel's moving averages
+WARMUP = 10  # frames left out of the summary's figures (kernel compilation)
+
+
+# -- can a window be opened here? -------------------------------------------------------------------------
+class _VkInstanceCreateInfo(ctypes.Structure):
+    _fields_ = [("sType", ctypes.c_int), ("pNext", ctypes.c_void_p), ("flags", ctypes.c_uint32),
+                ("pApplicationInfo", ctypes.c_void_p), ("enabledLayerCount", ctypes.c_uint32),
+                ("ppEnabledLayerNames", ctypes.c_void_p), ("enabledExtensionCount", ctypes.c_uint32),
+                ("ppEnabledExtensionNames", ctypes.c_void_p)]
+
+
+def display_problem() -> str | None:
+    """None when a GGUI window can be opened (an X server answers and Vulkan has a device), else a one-line
+    reason. Checked through libX11 and libvulkan directly, before Taichi is initialised."""
+    display = os.environ.get("DISPLAY")
+    if not display:
+        return "no display (DISPLAY is not set)"
+    name = ctypes.util.find_library("X11")
+    if name is None:
+        return "no display: libX11 is not installed"
+    x11 = ctypes.CDLL(name)
+    x11.XOpenDisplay.restype = ctypes.c_void_p
+    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
+    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
+    handle = x11.XOpenDisplay(display.encode())
+    if not handle:
+        return f"no display: cannot connect to the X server at DISPLAY={display}"
+    x11.XCloseDisplay(handle)
+    return _vulkan_problem()
+
+
+def _vulkan_problem() -> str | None:
+    try:
+        vk = ctypes.CDLL("libvulkan.so.1")
+    except OSError:
+        return "no Vulkan driver: libvulkan.so.1 is not installed (apt-get install libvulkan1 mesa-vulkan-drivers)"
+    instance = ctypes.c_void_p()
+    info = _VkInstanceCreateInfo(sType=1)  # VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO
+    vk.vkCreateInstance.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    if vk.vkCreateInstance(ctypes.byref(info), None, ctypes.byref(instance)) != 0:
+        return "no Vulkan driver: vkCreateInstance failed (apt-get install mesa-vulkan-drivers)"
+    count = ctypes.c_uint32(0)
+    vk.vkEnumeratePhysicalDevices.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    vk.vkEnumeratePhysicalDevices(instance, ctypes.byref(count), None)
+    vk.vkDestroyInstance.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    vk.vkDestroyInstance(instance, None)
+    if count.value == 0:
+        return "no Vulkan driver: no Vulkan device found (apt-get install mesa-vulkan-drivers)"
+    return None
+
+
+def run_interactive(sim, scene_path, record=None, trace=None, max_frames: int | None = None) -> None:
+    """Open the window on ``sim`` and run until Esc, the window is closed, or ``max_frames`` frames are drawn.
+    ``record``: an .mp4/.gif of what is shown; ``trace``: a JSON line per simulated frame. Prints one summary
+    line (fps, sim and draw ms per frame) to stderr at the end."""
+    app = Sandbox(sim, Path(scene_path), record=record, trace=trace)
+    try:
+        app.run(max_frames)
+    finally:
+        app.close()
+    print(app.summary(), file=sys.stderr)
+
+
+class Sandbox:
+    """One interactive session: window, camera, panel, the simulation (replaced on rebuilds) and its view."""
+
+    def __init__(self, sim, scene_path: Path, record=None, trace=None):
+        from crushfx.headless import TraceWriter
+
+        self.sim = sim
+        self.base_cfg = sim.cfg
+        self.scene_path = scene_path
+        render = sim.cfg.render
+        self.window = ti.ui.Window(f"CrushFX: {scene_path.stem}", (render.width, render.height), vsync=False)
+        self.canvas = self.window.get_canvas()
+        self.scene = self.window.get_scene()
+        self.gui = self.window.get_gui()
+        self.ti_camera = make_camera(render)
+        self.camera = inp.OrbitCamera.from_render(render)
+        self.view = SceneView(sim, render)
+        self.tuning = Tuning.from_config(sim.cfg)
+        self.panel = self._make_panel()
+        g = self.fields = FieldGroup()
+        self.pick_line = g.vector(3, ti.f32, 2)
+        g.finalize()
+        self.writer = VideoWriter(record, render.fps) if record else None
+        self.tracer = TraceWriter(trace) if trace else None
+        self.paused = False
+        self.step_once = False
+        self.quit = False
+        self.screenshot = False
+        self.message = ""
+        self.pick = -1  # picked particle, -1 none
+        self.pick_depth = 0.0  # m along the ray at the moment of the pick
+        self.pick_ray = None  # (origin, direction) of the current mouse ray while picking
+        self.orbit_from = None  # cursor where the current right-drag was last seen
+        self.frames = 0  # drawn
+        self.sim_frames = 0  # simulated (trace rows)
+        self.readout = Readout()
+        self.sim_ms: list[float] = []
+        self.draw_ms: list[float] = []
+        self.frame_end: list[float] = []  # perf_counter at the end of each drawn frame
+        self.owns_sim = False
+        self.start = time.perf_counter()
+        self._measure_body()
+
+    def _make_panel(self) -> Panel:
+        solver = self.sim.solver
+        return Panel(self.sim.cfg, solver.plasticity is not None, solver.strain_limit is not None)
+
+    def _measure_body(self) -> None:
+        x = self.sim.arrays.positions
+        self.extent = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0))) or 1.0
+        springs = self.sim.arrays.springs
+        ring1 = self.sim.arrays.spring_ring <= 1
+        edge = np.linalg.norm(x[springs[ring1, 0]] - x[springs[ring1, 1]], axis=1) if ring1.any() else None
+        # A click picks within about one edge of the ray (or 3 % of the body when it has no springs).
+        self.pick_radius = float(np.mean(edge)) if edge is not None and len(edge) else 0.03 * self.extent
+
+    # -- the loop --------------------------------------------------------------------------------------------
+    def run(self, max_frames: int | None = None) -> None:
+        last = None
+        while self.window.running and not self.quit:
+            now = time.perf_counter()
+            wall_dt, last = (min(now - last, 0.1) if last is not None else 0.0), now
+            self._events()
+            if self.quit:
+                break
+            self._camera_input(wall_dt)
+            self.sim.apply_acceleration(inp.push_acceleration(
+                {k for k in PUSH_KEYS if self.window.is_pressed(k)}, self.camera.position, self.camera.lookat,
+                self.tuning.acceleration, self.camera.up))
+            self._pick_input()
+            sim_ms = self._simulate()
+            draw_ms = self._draw()
+            if sim_ms is not None and self.tracer is not None:
+                self._trace(sim_ms, draw_ms)
+            self._update_readout(sim_ms, draw_ms, wall_dt)
+            self.frames += 1
+            self.frame_end.append(time.perf_counter())
+            if max_frames is not None and self.frames >= max_frames:
+                break
+
+    def _events(self) -> None:
+        for e in self.window.get_events(ti.ui.PRESS):
+            key = e.key
+            if key == ti.ui.ESCAPE:
+                self.quit = True
+            elif key == ti.ui.SPACE:
+                self.paused = not self.paused
+            elif key in ("n", "N"):
+                self.step_once = self.paused
+            elif key in ("r", "R"):
+                self._reset()
+            elif key in ("p", "P"):
+                self.screenshot = True
+            elif key == ti.ui.LMB:
+                self._start_pick()
+
+    def _camera_input(self, wall_dt: float) -> None:
+        w = self.window
+        cursor = w.get_cursor_pos()
+        if w.is_pressed(ti.ui.RMB):
+            if self.orbit_from is not None:
+                du, dv = cursor[0] - self.orbit_from[0], cursor[1] - self.orbit_from[1]
+                self.camera.orbit(-du * ORBIT_YAW, -dv * ORBIT_PITCH)  # grab the scene and turn it
+            self.orbit_from = cursor
+        else:
+            self.orbit_from = None
+        step = MOVE_SPEED * self.camera.distance * wall_dt
+        fwd = step * (w.is_pressed(ti.ui.UP) - w.is_pressed(ti.ui.DOWN))
+        right = step * (w.is_pressed(ti.ui.RIGHT) - w.is_pressed(ti.ui.LEFT))
+        if fwd or right:
+            self.camera.move(fwd, right)
+        zoom = w.is_pressed("x") - w.is_pressed("z")
+        if zoom:
+            self.camera.zoom(math.exp(ZOOM_RATE * zoom * wall_dt))
+
+    # -- picking ---------------------------------------------------------------------------------------------
+    def _start_pick(self) -> None:
+        cursor = self.window.get_cursor_pos()
+        if self.panel.contains(cursor):
+            return
+        origin, d = self.camera.ray(cursor, self.window.get_window_shape())
+        x = self.sim.positions()
+        k = inp.nearest_on_ray(x, origin, d, self.pick_radius, layer=0.25 * self.extent)
+        if k >= 0:
+            self.pick = k
+            self.pick_depth = float(np.dot(x[k] - origin, d))
+
+    def _pick_input(self) -> None:
+        solver = self.sim.solver
+        if self.pick >= 0 and not self.window.is_pressed(ti.ui.LMB):
+            self.pick, self.pick_ray = -1, None
+            solver.set_pick(-1, (0.0, 0.0, 0.0))
+        if self.pick < 0:
+            return
+        origin, d = self.camera.ray(self.window.get_cursor_pos(), self.window.get_window_shape())
+        self.pick_ray = (origin, d)
+        k, c = pick_spring(float(self.sim.arrays.masses.sum()), float(self.sim.arrays.masses[self.pick]),
+                           self.sim.dt, self.tuning.drag_hz)
+        solver.set_pick(self.pick, inp.point_on_ray(origin, d, self.pick_depth), k, c)
+
+    # -- simulate, draw, record ------------------------------------------------------------------------------
+    def _simulate(self) -> float | None:
+        """Run one frame of substeps unless paused; returns its wall time in ms, None when nothing ran."""
+        if self.paused and not self.step_once:
+            return None
+        self.step_once = False
+        t0 = time.perf_counter()
+        try:
+            self.sim.step(self.tuning.substeps)
+        except UnstableError as exc:
+            self.paused = True
+            self.message = "non-finite state: R resets (lower stiffness or dt)"
+            print(f"unstable: {exc}", file=sys.stderr)
+            return None
+        ti.sync()
+        self.sim_frames += 1
+        return 1e3 * (time.perf_counter() - t0)
+
+    def _draw(self) -> float:
+        t0 = time.perf_counter()
+        render = self.sim.cfg.render
+        self.view.update()
+        self.canvas.set_background_color(tuple(render.background))
+        self.camera.apply(self.ti_camera)
+        self.scene.set_camera(self.ti_camera)
+        light_scene(self.scene, render)
+        self.view.draw(self.scene)
+        if self.pick >= 0 and self.pick_ray is not None:
+            target = inp.point_on_ray(*self.pick_ray, self.pick_depth)
+            self.pick_line.from_numpy(np.array([self.sim.positions()[self.pick], target], np.float32))
+            self.scene.lines(self.pick_line, width=2.0, color=(1.0, 0.85, 0.2))
+        self.canvas.scene(self.scene)
+        changed, clicked = self.panel.draw(self.gui, self.tuning, self.readout)
+        self._apply(changed, clicked)
+        if self.writer is not None or self.screenshot:
+            image = frame_from_window(self.window)
+            if self.writer is not None:
+                self.writer.append(image)
+            if self.screenshot:
+                self._save_png(image)
+        self.window.show()
+        return 1e3 * (time.perf_counter() - t0)
+
+    def _apply(self, changed: set, clicked: set) -> None:
+        live = changed & set(LIVE)
+        if live:
+            self.tuning.apply(self.sim, live)
+        if changed & set(REBUILD_NOW):
+            self._rebuild(carry_state=True)
+        if "reset" in clicked:
+            self._reset()
+        if "pause" in clicked:
+            self.paused = not self.paused
+
+    def _save_png(self, image: np.ndarray) -> None:
+        self.screenshot = False
+        RECORDINGS.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        path = RECORDINGS / f"{self.scene_path.stem}_{stamp}_{self.frames:05d}.png"
+        tmp = path.with_name(f".{path.stem}.partial.png")
+        imageio.imwrite(tmp, image)
+        os.replace(tmp, path)
+        self.message = f"saved {path.name}"
+
+    def _trace(self, sim_ms: float, draw_ms: float) -> None:
+        extra = {"sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3),
+                 "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps}
+        if self.pick >= 0 and self.pick_ray is not None:
+            origin, d = self.pick_ray
+            extra.update(pick=self.pick, pick_x=self.sim.positions()[self.pick].tolist(),
+                         ray_origin=origin.tolist(), ray_direction=d.tolist())
+        self.tracer.write(self.sim_frames - 1, self.sim, extra)
+
+    def _update_readout(self, sim_ms: float | None, draw_ms: float, wall_dt: float) -> None:
+        r = self.readout
+        if sim_ms is not None:
+            self.sim_ms.append(sim_ms)
+        self.draw_ms.append(draw_ms)
+        s = self.sim.stats()
+        fps = 1.0 / wall_dt if wall_dt > 0 else 0.0
+        ran = sim_ms is not None
+        r.fps = fps if self.frames <= 1 else (1 - SMOOTH) * r.fps + SMOOTH * fps  # frame 0: no interval yet
+        steps = self.tuning.substeps * fps if ran else 0.0
+        r.steps_per_s = (1 - SMOOTH) * r.steps_per_s + SMOOTH * steps
+        real = self.tuning.substeps * self.sim.dt * fps if ran else r.real_time
+        r.real_time = (1 - SMOOTH) * r.real_time + SMOOTH * real
+        r.sim_ms = (1 - SMOOTH) * r.sim_ms + SMOOTH * (sim_ms or 0.0) if ran else r.sim_ms
+        r.draw_ms = (1 - SMOOTH) * r.draw_ms + SMOOTH * draw_ms
+        r.time, r.kinetic_energy = s["time"], s["kinetic_energy"]
+        r.plastic_springs, r.fractures = s["plastic_springs"], s["fractures"]
+        r.paused, r.message = self.paused, self.message
+
+    # -- reset and rebuild -----------------------------------------------------------------------------------
+    def _reset(self) -> None:
+        self.pick, self.pick_ray = -1, None
+        self.message = ""
+        if any(getattr(self.tuning, n) != getattr(self.sim.cfg.springs, n) for n in REBUILD_ON_RESET):
+            self._rebuild(carry_state=False)
+            return
+        self.sim.reset()
+        self.sim.solver.set_pick(-1, (0.0, 0.0, 0.0))
+
+    def _rebuild(self, carry_state: bool) -> None:
+        """A new Simulation from the scene with the tuned values written in; with ``carry_state`` it continues
+        from the current positions, velocities, rest lengths and time (an integrator switch)."""
+        from crushfx.simulation import Simulation
+
+        old = self.sim
+        try:
+            new = Simulation(self.tuning.config(self.base_cfg))
+        except (ConfigError, MeshError) as exc:
+            self.message = f"cannot rebuild: {exc}"
+            return
+        if carry_state and new.n_particles == old.n_particles:
+            _carry_state(old, new)
+        self.view.destroy()
+        old.close()  # close() is idempotent, so the caller closing the original again is harmless
+        self.sim, self.owns_sim = new, True
+        self.view = SceneView(new, new.cfg.render)
+        self.panel = self._make_panel()
+        self.pick, self.pick_ray = -1, None
+        self._measure_body()
+        self.message = f"rebuilt: {new.arrays.n_springs} springs, {new.cfg.solver.integrator.value}"
+
+    def close(self) -> None:
+        if self.writer is not None:
+            path = self.writer.finish()
+            if path is not None:
+                print(f"recorded {self.writer.frames} frames to {path}", file=sys.stderr)
+        if self.tracer is not None:
+            self.tracer.finish()
+        self.view.destroy()
+        self.fields.destroy()
+        self.window.destroy()
+        if self.owns_sim:  # a rebuilt simulation is ours; the one we were given is the caller's
+            self.sim.close()
+
+    def summary(self) -> str:
+        """One line: frames, fps over the frames after the first WARMUP (Taichi compiles kernels on first use),
+        and the median sim and draw ms per frame."""
+        sim = float(np.median(self.sim_ms[WARMUP:] or self.sim_ms or [0.0]))
+        draw = float(np.median(self.draw_ms[WARMUP:] or self.draw_ms or [0.0]))
+        t = self.frame_end
+        fps = (len(t) - 1 - WARMUP) / (t[-1] - t[WARMUP]) if len(t) > WARMUP + 1 else 0.0
+        return (f"interactive: {self.frames} frames, {fps:.1f} fps after the first {WARMUP}; per frame (median): "
+                f"sim {sim:.1f} ms ({self.tuning.substeps} steps), draw {draw:.1f} ms")
+
+
+def _carry_state(old, new) -> None:
+    """Copy the dynamic state (fields present in both) from one simulation to another built on the same body."""
+    for name in ("particle_x", "particle_x_prev", "particle_v", "spring_rest_length", "spring_plastic_strain"):
+        src, dst = getattr(old.solver.state, name, None), getattr(new.solver.state, name, None)
+        if src is not None and dst is not None and src.shape == dst.shape:
+            dst.from_numpy(src.to_numpy())
+    new.solver.time = old.solver.time
+    new.solver.n_steps = old.solver.n_steps

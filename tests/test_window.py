@@ -1,0 +1,227 @@
+"""The real interactive window, used as a person would: ``python main.py SCENE --trace T.jsonl`` under Xvfb, driven
+with xdotool (hold D; click and drag the body; Esc), checked from the trace it writes.
+
+The scene is a small zero-gravity sphere with no walls, so physics gives exact oracles: internal forces cancel
+(momentum conservation), so the centre of mass moves only under the push, exactly as one particle would.
+"""
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+WIDTH, HEIGHT = 640, 360
+CAMERA, LOOKAT = np.array([0.3, 0.25, 0.9]), np.zeros(3)
+PUSH = 2.0  # m/s^2
+SCENE = f"""
+gravity = [0.0, 0.0, 0.0]
+[solver]
+dt = "auto"
+substeps = 20
+[springs]
+stiffness = 50.0
+damping = 0.01
+bending_rings = 2
+[body]
+mesh = "icosphere"
+params = {{ radius = 0.1, subdivisions = 2 }}
+mass = 0.1
+[controls]
+acceleration = {PUSH}
+[render]
+width = {WIDTH}
+height = {HEIGHT}
+camera_position = {CAMERA.tolist()}
+camera_lookat = {LOOKAT.tolist()}
+"""
+
+pytestmark = [
+    pytest.mark.window,
+    pytest.mark.skipif(shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
+                       reason="needs Xvfb and xdotool (apt-get install xvfb xdotool)"),
+]
+
+
+@pytest.fixture(scope="module")
+def display():
+    """A private Xvfb server; Xvfb picks a free display number itself (-displayfd) and is killed afterwards."""
+    read, write = os.pipe()
+    proc = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+                            pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write)
+    try:
+        with os.fdopen(read) as f:
+            number = f.readline().strip()
+        if not number:
+            pytest.fail("Xvfb did not start")
+        yield f":{number}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def xdo(display, *args, timeout=60):
+    out = subprocess.run(["xdotool", *map(str, args)], env={**os.environ, "DISPLAY": display}, capture_output=True,
+                         text=True, timeout=timeout)
+    assert out.returncode == 0, f"xdotool {args}: {out.stderr}"
+    return out.stdout.strip()
+
+
+class Session:
+    """main.py running in a window on ``display``, writing a trace."""
+
+    def __init__(self, display, tmp_path: Path):
+        self.display = display
+        scene = tmp_path / "float.toml"
+        scene.write_text(SCENE)
+        self.trace = tmp_path / "T.jsonl"
+        self.log = open(tmp_path / "log.txt", "w+")  # noqa: SIM115 - closed in finish()
+        # --benchmark-frames caps the run so a lost Esc cannot hang the test.
+        self.proc = subprocess.Popen([sys.executable, "main.py", str(scene), "--trace", str(self.trace),
+                                      "--benchmark-frames", "3000"], cwd=ROOT, stdout=self.log, stderr=self.log,
+                                     env={**os.environ, "DISPLAY": display})
+        self.window = xdo(display, "search", "--sync", "--name", "CrushFX").split()[0]
+        self._wait_for_frames(10)  # kernels compiled, frames flowing
+        xdo(display, "windowfocus", "--sync", self.window)
+
+    def _wait_for_frames(self, n, timeout=90):
+        partial = self.trace.with_name(f".{self.trace.name}.partial")
+        t0 = time.time()
+        while time.time() - t0 < timeout:
+            if partial.exists() and partial.read_text().count("\n") >= n:
+                return
+            assert self.proc.poll() is None, f"main.py exited early: {self.output()}"
+            time.sleep(0.2)
+        pytest.fail(f"no frames after {timeout} s: {self.output()}")
+
+    def output(self):
+        self.log.seek(0)
+        return self.log.read()
+
+    def finish(self):
+        xdo(self.display, "key", "--window", self.window, "Escape")
+        try:
+            rc = self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            pytest.fail(f"main.py did not quit on Esc: {self.output()}")
+        out = self.output()
+        self.log.close()
+        assert rc == 0, out
+        return [json.loads(line) for line in self.trace.read_text().splitlines()]
+
+
+def camera_right():
+    """The camera's right direction projected on the ground: (lookat - camera) x up, made horizontal."""
+    view = LOOKAT - CAMERA
+    right = np.cross(view, [0.0, 1.0, 0.0])
+    return right / np.linalg.norm(right)
+
+
+def test_holding_d_pushes_the_body_to_the_camera_right(display, tmp_path):
+    s = Session(display, tmp_path)
+    xdo(display, "mousemove", "--window", s.window, WIDTH - 20, 20)  # off the body and off the panel
+    xdo(display, "keydown", "d")
+    time.sleep(1.0)
+    xdo(display, "keyup", "d")
+    time.sleep(0.5)
+    rows = s.finish()
+
+    accel = np.array([r["accel"] for r in rows])
+    held = np.nonzero(np.linalg.norm(accel, axis=1) > 0)[0]
+    assert len(held) >= 5, "no frame recorded a push while D was held"
+    assert np.all(np.diff(held) == 1), "the push must cover one contiguous run of frames (one key press)"
+    first, last = held[0], held[-1]
+    assert first > 0 and last < len(rows) - 1, "frames without a key must come before and after"
+    # While D was held: exactly the configured push along the camera's right; otherwise exactly zero.
+    np.testing.assert_allclose(accel[held], np.tile(PUSH * camera_right(), (len(held), 1)), atol=1e-12)
+    others = np.setdiff1d(np.arange(len(rows)), held)
+    assert np.all(accel[others] == 0.0)
+    wall = rows[last]["wall"] - rows[first]["wall"]
+    assert 0.5 < wall < 2.0, f"the push lasted {wall:.2f} s of wall time for a 1 s key press"
+
+    com = np.array([r["com"] for r in rows])
+    # At rest in zero gravity before the key: the centre of mass does not move (float32 positions of ~0.1 m).
+    assert np.abs(com[:first] - com[0]).max() < 1e-7
+    # During the key: internal forces cancel, so the COM follows symplectic Euler for a constant acceleration
+    # from rest: x_n = a dt^2 n (n + 1) / 2 after n steps, along +right only.
+    disp = com[last] - com[first - 1]
+    substeps = rows[first]["substeps"]
+    n = substeps * len(held)
+    dt = (rows[last]["time"] - rows[first - 1]["time"]) / n
+    expected = PUSH * dt * dt * n * (n + 1) / 2
+    along = float(disp @ camera_right())
+    across = float(np.linalg.norm(disp - along * camera_right()))
+    # float32 state: momentum round-off grows about n * eps (n ~ 1e3 steps, eps 6e-8), so 1e-4 relative.
+    assert math.isclose(along, expected, rel_tol=1e-4), (along, expected)
+    assert across < 1e-4 * along
+    # After the key: no acceleration, so the COM drifts at the velocity it reached (a n dt).
+    after = com[last + 1 :] - com[last]
+    t_after = np.array([r["time"] for r in rows[last + 1 :]]) - rows[last]["time"]
+    np.testing.assert_allclose(after @ camera_right(), PUSH * n * dt * t_after, rtol=1e-3)
+
+
+def test_click_and_drag_pulls_the_picked_particle_toward_the_mouse(display, tmp_path):
+    s = Session(display, tmp_path)
+    cx, cy = WIDTH // 2, HEIGHT // 2  # the camera looks at the sphere's centre: it is drawn in the middle
+    xdo(display, "mousemove", "--window", s.window, cx, cy)
+    time.sleep(0.2)
+    xdo(display, "mousedown", "1")
+    time.sleep(0.3)
+    xdo(display, "mousemove", "--window", s.window, cx + 120, cy - 60)
+    time.sleep(1.5)
+    xdo(display, "mouseup", "1")
+    time.sleep(0.3)
+    rows = s.finish()
+
+    picked = [r for r in rows if "pick" in r]
+    assert len(picked) >= 10, "no frame recorded a picked particle"
+    index = {r["pick"] for r in picked}
+    assert len(index) == 1, f"one click picks one particle, got {index}"
+    assert "pick" not in rows[-1], "the particle is released with the mouse button"
+    first = picked[0]
+    origin, d = np.array(first["ray_origin"]), np.array(first["ray_direction"])
+    np.testing.assert_allclose(origin, CAMERA, atol=1e-9)
+    x0 = np.array(first["pick_x"])
+    # The click went through the sphere's centre: the picked particle lies on the near side, close to the ray.
+    assert np.dot(x0 - origin, d) < np.dot(LOOKAT - origin, d)
+    rel = x0 - origin
+    assert np.linalg.norm(rel - np.dot(rel, d) * d) < 0.05  # within a couple of edges (edge ~ 0.03 m)
+
+    def off_ray(r):
+        o, dd = np.array(r["ray_origin"]), np.array(r["ray_direction"])
+        rel = np.array(r["pick_x"]) - o
+        return float(np.linalg.norm(rel - np.dot(rel, dd) * dd))
+
+    moved = [r for r in picked if not np.allclose(r["ray_direction"], first["ray_direction"], atol=1e-9)]
+    assert len(moved) >= 5, "the mouse moved while the button was held"
+    start, end = off_ray(moved[0]), off_ray(moved[-1])
+    assert start > 0.05, "the drag moved the mouse ray well away from the particle"
+    assert end < 0.5 * start, f"the particle did not follow the mouse: {start:.3f} m -> {end:.3f} m off the ray"
+    # A force, not a teleport: the particle approaches over several frames.
+    assert off_ray(moved[1]) > end
+
+
+def test_no_x_server_exits_2_with_one_line(tmp_path):
+    busy = {int(p.name[1:]) for p in Path("/tmp/.X11-unix").glob("X*") if p.name[1:].isdigit()}
+    free = next(n for n in range(917, 1000) if n not in busy and not Path(f"/tmp/.X{n}-lock").exists())
+    out = subprocess.run([sys.executable, "main.py", "configs/can_crush.toml"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, env={**os.environ, "DISPLAY": f":{free}"})
+    assert out.returncode == 2
+    lines = [line for line in out.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, out.stderr
+    assert "display" in lines[0] and "--headless" in lines[0]
+    assert "Traceback" not in out.stdout  # stdout holds only Taichi's import banner
