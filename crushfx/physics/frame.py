@@ -25,16 +25,16 @@ class SerialFrame:
         self.has_plastic = plasticity is not None
         self.has_walls = walls is not None and not integrator.has_walls
         self.sweeps = strain_limit.iterations if self.has_strain else 0
-        self.max_strain = strain_limit.max_strain if self.has_strain else 0.0
-        self.yield_strain = plasticity.yield_strain if self.has_plastic else 0.0
-        self.hardening = plasticity.hardening if self.has_plastic else 0.0
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
         """n steps of dt (s) from time t0; returns the kernel launches (1)."""
         kick0 = self.integrator.START_KICK if restart else 1.0
         it = self.integrator
+        # read from the phases on every call: the window tunes max_strain, yield_strain and hardening live
+        sl, pl = self.strain_limit, self.plasticity
         self._frame(it.model, it.state, it.external, dt, damping, t0, n, kick0,
-                    self.max_strain, self.yield_strain, self.hardening)
+                    sl.max_strain if self.has_strain else 0.0, pl.yield_strain if self.has_plastic else 0.0,
+                    pl.hardening if self.has_plastic else 0.0)
         return 1
 
     @ti.kernel
