@@ -39,3 +39,14 @@ def spring_strain_stats(model: ti.template(), state: ti.template()) -> ti.types.
         if state.spring_plastic_strain[s] > 0:
             yielded += 1.0
     return ti.Vector([elastic, total, yielded])
+
+
+@ti.kernel
+def max_speed(model: ti.template(), state: ti.template()) -> ti.f64:
+    """Largest particle speed, m/s (non-finite speeds are left to first_nonfinite)."""
+    top = ti.cast(0.0, ti.f64)
+    for i in range(model.n_particles):
+        s = ti.cast(state.particle_v[i].norm(), ti.f64)
+        if s < LARGE:
+            ti.atomic_max(top, s)
+    return top

@@ -191,12 +191,38 @@ class Solver:
             self.launches += (self.strain_limit is not None) + (self.plasticity is not None) + (self.walls is not None)
             self.n_steps += 1
 
+    # A particle that moves this many body sizes in one step is not being simulated, whatever walls keep it finite.
+    DIVERGED_STEPS_PER_SIZE = 1000.0
+
     def check_finite(self) -> None:
-        """Raise :class:`UnstableError` if any position or velocity is NaN/Inf, naming where and a stable dt."""
+        """Raise :class:`UnstableError` if any position or velocity is NaN/Inf, or a particle moves more than
+        DIVERGED_STEPS_PER_SIZE body sizes in one step (an explicit blow-up that walls keep finite), naming the
+        time, the step, the particle, the most strained spring and a stable dt."""
         bad = diagnostics.first_nonfinite(self.model, self.state)
-        if bad >= 0:
-            raise UnstableError(
-                f"simulation became non-finite at t = {self.time:.6g} s (step {self.n_steps}, particle {bad}) "
-                f"with dt = {self.dt:.3g} s; the explicit stable dt for this scene is about {self.dt_stable:.3g} s "
-                f"(try --set solver.dt={0.5 * self.dt_stable:.3g} or solver.dt=\"auto\")"
-            )
+        what = f"non-finite (particle {bad})"
+        if bad < 0:
+            if not hasattr(self, "_body_size"):
+                x = self.arrays.positions
+                self._body_size = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0))) or 1.0
+            speed = diagnostics.max_speed(self.model, self.state)
+            if speed * self.dt <= self.DIVERGED_STEPS_PER_SIZE * self._body_size:
+                return
+            what = f"divergent (a particle moves {speed * self.dt:.3g} m per step, the body is {self._body_size:.3g} m)"
+        raise UnstableError(
+            f"simulation became {what} at t = {self.time:.6g} s (step {self.n_steps}{self._worst_spring()}) "
+            f"with dt = {self.dt:.3g} s; the explicit stable dt for this scene is about {self.dt_stable:.3g} s "
+            f"(try --set solver.dt={0.5 * self.dt_stable:.3g} or solver.dt=\"auto\")"
+        )
+
+    def _worst_spring(self) -> str:
+        """", most strained spring S (i-j)" from host copies: only called once, when the run has failed."""
+        if self.arrays.n_springs == 0:
+            return ""
+        x = self.state.particle_x.to_numpy().astype(np.float64)
+        rest = self.state.spring_rest_length.to_numpy()[: self.arrays.n_springs].astype(np.float64)
+        ends = self.arrays.springs
+        with np.errstate(all="ignore"):
+            strain = np.abs(np.linalg.norm(x[ends[:, 1]] - x[ends[:, 0]], axis=1) - rest) / np.maximum(rest, 1e-30)
+        strain = np.where(np.isfinite(strain), strain, np.inf)
+        s = int(np.argmax(strain))
+        return f", most strained spring {s} ({ends[s, 0]}-{ends[s, 1]}, strain {strain[s]:.3g})"
