@@ -42,6 +42,9 @@ from crushfx.physics.fields import FieldGroup
 
 JACOBI_SWEEPS = 6  # cyclic sweeps of 3 rotations: converged to float32 round-off for any 3x3 symmetric matrix
 TINY = 1e-30
+# Below this many triangle slots both loops run serialized: a parallel loop's thread wake-up (~15-20 us, more on
+# a busy machine) costs more than the work (DESIGN.md performance facts); the event counter stays an atomic.
+SERIAL_TRIANGLES = 20_000
 
 
 @ti.func
@@ -89,11 +92,13 @@ class ElementForces:
     Fields (capacities: T triangles, N particles, E events): tri_beta (T, 3x2) 1/m, tri_area (T,) m^2 (0: an empty
     slot), tri_fplus / tri_fminus (3T, 3) N per (triangle, corner), inc_start (N+1,) / inc_entry (3T,) the particle
     -> 3 t + corner CSR, particle_force (N, 3) N (the integrator's ``extra_force``), particle_crack (N,) 1 on a
-    crack (render colour), event_count 0-D, event_node / event_value / event_normal / event_value2 / event_normal2
+    crack (render colour), live_triangles / live_particles 0-D loop bounds,
+    event_count 0-D, event_node / event_value / event_normal / event_value2 / event_normal2
     (E,) the candidate cracks of the last step. With ``plastic``: tri_plastic (T, 2x2) and tri_plastic_acc (T,)."""
 
     def __init__(self, real, n_cap: int, t_cap: int, max_events: int, plastic: bool):
         self.real, self.n_cap, self.t_cap, self.max_events, self.plastic = real, n_cap, t_cap, max_events, plastic
+        self.serial = t_cap < SERIAL_TRIANGLES  # compile-time: small meshes run serially (no thread wake-ups)
         g = self.fields = FieldGroup()
         self.tri_beta = g.matrix(3, 2, real, t_cap)
         self.tri_area = g.scalar(real, t_cap)
@@ -104,6 +109,8 @@ class ElementForces:
         self.particle_force = g.vector(3, real, n_cap)
         self.particle_crack = g.scalar(ti.i32, n_cap)
         self.event_count = g.scalar(ti.i32)
+        self.live_triangles = g.scalar(ti.i32)  # loop bounds: the live counts, <= the capacities
+        self.live_particles = g.scalar(ti.i32)
         self.event_node = g.scalar(ti.i32, max_events)
         self.event_value = g.scalar(real, max_events)
         self.event_normal = g.vector(3, real, max_events)
@@ -196,11 +203,13 @@ class ElementForces:
                  psi: ti.f64, toughness: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
         self.event_count[None] = 0
         r = self.real
-        for t in range(self.t_cap):
+        ti.loop_config(serialize=self.serial)
+        for t in range(self.live_triangles[None]):
             if self.tri_area[t] > 0:
                 self._element(model, state, t, ti.cast(lam, r), ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r),
                               ti.cast(yield_strain, r), ti.cast(hardening, r))
-        for i in range(self.n_cap):
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.live_particles[None]):
             self._node(state, i, ti.cast(toughness, r))
 
     @ti.kernel

@@ -312,6 +312,7 @@ class Fracture:
         _put(e.inc_start, start, np.int32, fill=start[-1])
         _put(e.inc_entry, entry, np.int32)
         _put(e.particle_crack, self.crack, np.int32)
+        e.live_triangles[None], e.live_particles[None] = len(topo.triangles), topo.n
         if topo.tri_plastic is not None:
             _put(e.tri_plastic, topo.tri_plastic, r)
             _put(e.tri_plastic_acc, topo.tri_plastic_acc, r)
