@@ -215,6 +215,27 @@ def test_click_and_drag_pulls_the_picked_particle_toward_the_mouse(display, tmp_
     assert off_ray(moved[1]) > end
 
 
+def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
+    s = Session(display, tmp_path)
+    xdo(display, "mousemove", "--window", s.window, WIDTH - 20, 20)
+    for key, wait in (("space", 0.6), ("n", 0.5), ("n", 0.5), ("space", 0.4), ("r", 0.4)):
+        xdo(display, "key", key)
+        time.sleep(wait)
+    rows = s.finish()
+    t = np.array([r["time"] for r in rows])
+    wall = np.array([r["wall"] for r in rows])
+    frame_dt = t[0]  # the first row is written after one frame of substeps from t = 0
+    # Paused: no frame is simulated, except one per N; the trace shows three long pauses with single frames between.
+    gaps = np.nonzero(np.diff(wall) > 0.3)[0]
+    assert len(gaps) == 3, f"expected pause, N, N, resume; wall gaps at rows {gaps}"
+    assert gaps[1] == gaps[0] + 1 and gaps[2] == gaps[1] + 1
+    np.testing.assert_allclose(np.diff(t[gaps[0] : gaps[2] + 2]), frame_dt, rtol=1e-9)  # each N: one frame
+    # R: the simulation restarts from t = 0 (the next row is one frame in).
+    drops = np.nonzero(np.diff(t) < 0)[0]
+    assert len(drops) == 1 and drops[0] > gaps[2]
+    assert math.isclose(t[drops[0] + 1], frame_dt, rel_tol=1e-9)
+
+
 def test_no_x_server_exits_2_with_one_line(tmp_path):
     busy = {int(p.name[1:]) for p in Path("/tmp/.X11-unix").glob("X*") if p.name[1:].isdigit()}
     free = next(n for n in range(917, 1000) if n not in busy and not Path(f"/tmp/.X{n}-lock").exists())

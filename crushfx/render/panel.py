@@ -179,7 +179,8 @@ class Panel:
         lo, hi = self.ranges[name]
         old = getattr(tuning, name)
         new = w.slider_float(label, float(old), float(lo), float(hi))
-        if not math.isclose(new, old, rel_tol=1e-9, abs_tol=1e-12):
+        # GGUI sliders hold float32: a value that differs only by that rounding is not a change
+        if not math.isclose(new, old, rel_tol=1e-6, abs_tol=1e-12):
             setattr(tuning, name, float(new))
             changed.add(name)
 
