@@ -15,6 +15,7 @@ class FieldGroup:
     def __init__(self):
         self._builder = ti.FieldsBuilder()
         self._tree = None
+        self._placed = 0
 
     def scalar(self, dtype, n=None):
         """A scalar field of n entries (``max(n, 1)``, never zero-size), or 0-D when n is None."""
@@ -35,13 +36,16 @@ class FieldGroup:
     def _place(self, f, n) -> None:
         if self._tree is not None:
             raise RuntimeError("FieldGroup: already finalized")
+        self._placed += 1
         if n is None:
             self._builder.place(f)
         else:
             self._builder.dense(ti.i, max(int(n), 1)).place(f)
 
     def finalize(self) -> "FieldGroup":
-        self._tree = self._builder.finalize()
+        """Allocate the placed fields (a group with none allocates nothing)."""
+        if self._placed:
+            self._tree = self._builder.finalize()
         return self
 
     def destroy(self) -> None:

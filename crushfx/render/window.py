@@ -23,6 +23,7 @@ import imageio.v2 as imageio
 import numpy as np
 import taichi as ti
 
+from crushfx.config import Model
 from crushfx.errors import ConfigError, MeshError, UnstableError
 from crushfx.physics.fields import FieldGroup
 from crushfx.render import input as inp
@@ -144,7 +145,16 @@ class Sandbox:
         self.start = time.perf_counter()
         self._measure_body()
 
+    @property
+    def direct(self) -> bool:
+        """True for the direct-deformation model (seed 000 approach 2): its own panel and mouse mapping."""
+        return getattr(self.sim.cfg, "model", None) is Model.DIRECT
+
     def _make_panel(self) -> Panel:
+        if self.direct:
+            from crushfx.direct.controls import DirectPanel
+
+            return DirectPanel(self.sim)
         solver = self.sim.solver
         return Panel(self.sim.cfg, solver.plasticity is not None, solver.strain_limit is not None)
 
@@ -194,13 +204,18 @@ class Sandbox:
                 self._reset()
             elif key in ("p", "P"):
                 self.screenshot = True
+            elif self.direct and key in (ti.ui.LMB, ti.ui.RMB):
+                if not self.panel.contains(self.window.get_cursor_pos()):
+                    from crushfx.direct.controls import on_mouse_press
+
+                    on_mouse_press(self.sim, key)  # left: start/pause the crush, right: reset (seed 000)
             elif key == ti.ui.LMB:
                 self._start_pick()
 
     def _camera_input(self, wall_dt: float) -> None:
         w = self.window
         cursor = w.get_cursor_pos()
-        if w.is_pressed(ti.ui.RMB):
+        if w.is_pressed(ti.ui.RMB) and not self.direct:
             if self.orbit_from is not None:
                 du, dv = cursor[0] - self.orbit_from[0], cursor[1] - self.orbit_from[1]
                 self.camera.orbit(-du * ORBIT_YAW, -dv * ORBIT_PITCH)  # grab the scene and turn it
