@@ -64,7 +64,6 @@ class SolverConfig:
     substeps: int = _f(20, ge=1, le=100_000)  # solver steps per rendered frame
     safety: float = _f(0.5, gt=0.0, le=1.0)  # fraction of the stable dt that "auto" takes
     precision: str = _f("f32", choices=("f32", "f64"))
-    check_every: int = _f(1, ge=1)  # frames between non-finite checks
     cg_iterations: int = _f(100, ge=1, le=10_000)  # implicit_euler: most conjugate-gradient iterations per step
     cg_tolerance: float = _f(1e-5, gt=0.0, lt=1.0)  # implicit_euler: stop at |r|_M^-1 <= tol |r0|_M^-1
 
@@ -206,7 +205,6 @@ class DirectConfig:
 class Config:
     gravity: Vec3 = _f((0.0, -9.81, 0.0))
     model: Model = Model.SPRINGS
-    seed: int = _f(0, ge=0)
     solver: SolverConfig = field(default_factory=SolverConfig)
     springs: SpringConfig = field(default_factory=SpringConfig)
     plasticity: PlasticityConfig = field(default_factory=PlasticityConfig)
