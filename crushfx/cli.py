@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="FILE.mp4", help="interactive: record the session as shown")
     p.add_argument("--benchmark-frames", type=int, help=argparse.SUPPRESS)  # interactive: quit after N frames
     p.add_argument("--no-progress", action="store_true", help="headless: no progress bar")
+    p.add_argument("--save-state", metavar="FILE.npz", help="headless: write a state checkpoint at the end")
+    p.add_argument("--checkpoint-every", type=int, metavar="K", help="headless: also every K frames (--save-state)")
+    p.add_argument("--resume", metavar="FILE.npz", help="headless: continue from a checkpoint of the same scene")
     return p
 
 
@@ -60,6 +63,10 @@ def _run(args) -> int:
         raise BadInput(f"--threads: must be >= 1, got {args.threads}")
     if args.out and Path(args.out).suffix.lower() not in (".mp4", ".gif"):
         raise BadInput(f"--out {args.out}: must end in .mp4 or .gif")
+    if args.checkpoint_every is not None and (args.checkpoint_every < 1 or not args.save_state):
+        raise BadInput("--checkpoint-every: needs --save-state FILE.npz and K >= 1")
+    if args.save_state and Path(args.save_state).suffix.lower() != ".npz":
+        raise BadInput(f"--save-state {args.save_state}: must end in .npz")
     scene = Path(args.scene) if args.scene else DEFAULT_SCENE
     try:
         cfg = load_config(scene, args.overrides)
@@ -74,14 +81,23 @@ def _run(args) -> int:
         from crushfx.simulation import Simulation
 
         sim = Simulation(cfg)
+        start = 0
+        if args.resume:
+            from crushfx.checkpoint import load_state
+
+            start = load_state(sim, args.resume)
+        frames = args.frames or cfg.render.frames
+        if start >= frames:
+            raise BadInput(f"--resume {args.resume}: the checkpoint is at frame {start}, past --frames {frames}")
         if headless:
             from crushfx.headless import render_headless
 
             if not args.headless:
                 print("no display: rendering headless (use --headless to say so)", file=sys.stderr)
             out = Path(args.out) if args.out else ROOT / "recordings" / f"{scene.stem}.mp4"
-            render_headless(sim, out, frames=args.frames or cfg.render.frames, export_dir=args.export,
-                            export_format=args.export_format, trace=args.trace, progress=not args.no_progress)
+            render_headless(sim, out, frames=frames, export_dir=args.export, export_format=args.export_format,
+                            trace=args.trace, progress=not args.no_progress, start_frame=start,
+                            save_state=args.save_state, checkpoint_every=args.checkpoint_every)
         else:
             from crushfx.render import window
 
@@ -92,7 +108,7 @@ def _run(args) -> int:
     except UnstableError as exc:
         print(f"unstable: {exc}", file=sys.stderr)
         return 3
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # crushfx.checkpoint.Interrupted: a headless run stopped after a whole frame
+        print(getattr(exc, "message", "interrupted"), file=sys.stderr)
+        return getattr(exc, "exit_code", 130)
     return 0

@@ -43,11 +43,20 @@ def export_frame(sim, directory: Path, frame: int, fmt: str) -> None:
 
 
 def render_headless(sim, out: Path, frames: int, export_dir=None, export_format: str = "ply", trace=None,
-                    progress: bool = True) -> Path | None:
-    """Render ``frames`` frames of ``sim`` to ``out``; returns the written path. On a non-finite state the
-    frames rendered so far are kept (a valid, shorter video) and UnstableError propagates."""
+                    progress: bool = True, start_frame: int = 0, save_state=None,
+                    checkpoint_every: int | None = None) -> Path | None:
+    """Render frames ``start_frame`` .. ``frames - 1`` of ``sim`` to ``out``; returns the written path. On a
+    non-finite state the frames rendered so far are kept (a valid, shorter video) and UnstableError propagates.
+
+    ``save_state`` (.npz): a checkpoint of the last frame's state at the end, and every ``checkpoint_every``
+    frames. SIGINT / SIGTERM stop the run at the end of the current frame: video and trace are finished with the
+    frames so far, a checkpoint goes to ``save_state`` (or ``<out>.interrupted.npz``) and
+    :class:`crushfx.checkpoint.Interrupted` propagates."""
+    from crushfx import checkpoint
     from crushfx.render.recorder import Offscreen, VideoWriter
 
+    if save_state is not None or checkpoint_every:
+        checkpoint.check_resumable(sim)
     cfg = sim.cfg
     export = Path(export_dir) if export_dir else None
     if export is not None:
@@ -55,17 +64,25 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     offscreen = Offscreen(sim, cfg.render)
     writer = VideoWriter(out, cfg.render.fps)
     tracer = TraceWriter(trace) if trace else None
-    bar = tqdm(total=frames, desc=f"render {out.name}", unit="frame", disable=not progress)
+    bar = tqdm(total=frames - start_frame, desc=f"render {out.name}", unit="frame", disable=not progress)
+    shown = start_frame  # the frame whose state the simulation holds
+    stop = checkpoint.StopRequest()
     try:
-        for frame in range(frames):
-            writer.append(offscreen.frame())
-            if export is not None:
-                export_frame(sim, export, frame, export_format)
-            if tracer is not None:
-                tracer.write(frame, sim)
-            bar.update(1)
-            if frame + 1 < frames:
-                sim.step_frame()
+        with stop:
+            for frame in range(start_frame, frames):
+                writer.append(offscreen.frame())
+                if export is not None:
+                    export_frame(sim, export, frame, export_format)
+                if tracer is not None:
+                    tracer.write(frame, sim)
+                bar.update(1)
+                if frame + 1 < frames and not stop.requested:
+                    sim.step_frame()
+                    shown = frame + 1
+                    if save_state is not None and checkpoint_every and shown % checkpoint_every == 0:
+                        checkpoint.save_state(sim, save_state, shown)
+                if stop.requested:
+                    raise checkpoint.interrupted(sim, stop, shown, save_state, out)
     except (UnstableError, KeyboardInterrupt):
         writer.finish()
         if tracer is not None:
@@ -80,6 +97,8 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     path = writer.finish()
     if tracer is not None:
         tracer.finish()
+    if save_state is not None:
+        checkpoint.save_state(sim, save_state, shown)
     return path
 
 

@@ -1,0 +1,238 @@
+"""State checkpoints (``--save-state FILE.npz``, ``--checkpoint-every K``, ``--resume FILE.npz``) and the
+interruption guard of a headless run.
+
+A checkpoint holds everything a step reads that the scene file does not rebuild: every field of the body's
+state (spring model: positions, previous positions, velocities, the velocity buffer, pins and pin velocities,
+plastic rest lengths and plastic strain; direct model: both vertex buffers, deviation, centroid), the live
+parameters the window can change (masses, per-spring stiffness, damping, push), time, step count (the
+integrator's (re)start kick is ``steps == 0``) and the frame it shows. Press positions are functions of time,
+dt follows from the arrays. A fracturing body also keeps a host topology (cracked triangles, split nodes,
+cooldowns, element plasticity); that is not saved, so fracture scenes refuse ``--save-state`` and
+``--resume`` with a ConfigError rather than resume wrongly.
+
+Arrays keep their field dtype (float32 stays float32), so on the CPU a resumed run continues bit for bit.
+The file is written to a temporary name in the same directory and renamed into place when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+from taichi.lang.field import Field
+
+from crushfx.errors import ConfigError
+
+FORMAT = 1
+
+
+def _fields(obj) -> dict:
+    """{attribute name: Taichi field} of an object's state, each field once (aliases dropped)."""
+    out, seen = {}, set()
+    for name, value in vars(obj).items():
+        if isinstance(value, Field) and id(value) not in seen:
+            seen.add(id(value))
+            out[name] = value
+    return out
+
+
+def _is_direct(sim) -> bool:
+    return hasattr(sim, "deformed")
+
+
+def _physics_config(cfg) -> str:
+    """The config as JSON without the render section (a resumed run may render differently)."""
+    data = cfg.to_dict()
+    data.pop("render", None)
+    return json.dumps(data, sort_keys=True)
+
+
+def check_resumable(sim) -> None:
+    """Raise ConfigError when this simulation's state cannot be checkpointed faithfully."""
+    if getattr(getattr(sim, "solver", None), "fracture", None) is not None:
+        raise ConfigError("--save-state/--resume: fracture scenes cannot be checkpointed (the cracked topology "
+                          "is not saved); run them without --save-state, --checkpoint-every and --resume")
+
+
+def save_state(sim, path: str | Path, frame: int) -> Path:
+    """Write ``sim``'s state, showing video frame ``frame``, to ``path`` (.npz) atomically; returns the path."""
+    check_resumable(sim)
+    path = Path(path)
+    if path.suffix.lower() != ".npz":
+        raise ConfigError(f"--save-state {path}: must end in .npz")
+    arrays = {f"state/{k}": f.to_numpy() for k, f in _fields(sim.solver.state).items()}
+    meta = {"format": FORMAT, "frame": int(frame), "config": _physics_config(sim.cfg),
+            "n_particles": int(sim.n_particles), "time": float(sim.time)}
+    if _is_direct(sim):
+        meta.update(model="direct", steps=int(sim.n_steps), next_key=int(sim._next_key), running=bool(sim.running),
+                    direction=sim.solver.direction.tolist(),
+                    params={k: float(getattr(sim, k)) for k in ("strength", "radius", "max_deviation", "c",
+                                                                 "noise", "bulge")})
+    else:
+        s = sim.solver
+        meta.update(model="springs", steps=int(s.n_steps), n_springs=int(sim.arrays.n_springs), dt=float(s.dt),
+                    damping=float(s.damping), push=s.push.tolist(), gravity=s.gravity.tolist())
+        arrays["host/masses"] = np.asarray(sim.arrays.masses, np.float64)
+        arrays["host/stiffness"] = np.asarray(s.stiffness, np.float64)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial.npz")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a checkpoint is an ordinary output file
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_meta(path: str | Path) -> dict:
+    with _open(path) as data:
+        return _meta(path, data)
+
+
+def _open(path):
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"--resume {path}: no such checkpoint")
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as exc:  # a truncated or foreign file: zipfile, OSError, ValueError ...
+        raise ConfigError(f"--resume {path}: not a CrushFX checkpoint ({type(exc).__name__})") from None
+
+
+def _meta(path, data) -> dict:
+    try:
+        meta = json.loads(bytes(data["meta"]).decode())
+        if meta.get("format") != FORMAT:
+            raise ValueError
+        return meta
+    except Exception:
+        raise ConfigError(f"--resume {path}: not a CrushFX checkpoint (no readable meta record)") from None
+
+
+def load_state(sim, path: str | Path) -> int:
+    """Restore ``sim`` (built from the same scene) from ``path``; returns the video frame the state shows.
+    Raises ConfigError naming the file when it is unreadable or belongs to another scene or config."""
+    check_resumable(sim)
+    with _open(path) as data:
+        meta = _meta(path, data)
+        model = "direct" if _is_direct(sim) else "springs"
+        if meta["model"] != model or meta["config"] != _physics_config(sim.cfg):
+            raise ConfigError(f"--resume {path}: saved from another scene or config (resume with the same scene "
+                              "and --set options; only render.* may differ)")
+        if meta["n_particles"] != sim.n_particles:
+            raise ConfigError(f"--resume {path}: saved with {meta['n_particles']} particles, the scene has "
+                              f"{sim.n_particles}")
+        fields = _fields(sim.solver.state)
+        for name, field in fields.items():
+            key = f"state/{name}"
+            if key not in data.files or data[key].shape != field.shape + _components(field):
+                raise ConfigError(f"--resume {path}: field {name} is missing or has another shape")
+        for name, field in fields.items():
+            array = data[f"state/{name}"]
+            if array.dtype != field.to_numpy().dtype:
+                raise ConfigError(f"--resume {path}: field {name} was saved as {array.dtype} (another precision)")
+            field.from_numpy(array)
+        if model == "direct":
+            sim.time, sim.n_steps, sim._next_key = meta["time"], meta["steps"], meta["next_key"]
+            sim.running = meta["running"]
+            sim.solver.direction = np.asarray(meta["direction"], np.float64)
+            for k, v in meta["params"].items():
+                setattr(sim, k, v)
+            sim.refresh()
+        else:
+            _restore_springs(sim, meta, data)
+    return int(meta["frame"])
+
+
+def _components(field) -> tuple:
+    if isinstance(field, ti.MatrixField):
+        return (field.n,) if field.m == 1 else (field.n, field.m)
+    return ()
+
+
+def _restore_springs(sim, meta: dict, data) -> None:
+    s = sim.solver
+    if meta["n_springs"] != sim.arrays.n_springs:
+        raise ConfigError(f"--resume: saved with {meta['n_springs']} springs, the scene has {sim.arrays.n_springs}")
+    masses, stiffness = data["host/masses"], data["host/stiffness"]
+    if not np.array_equal(masses, sim.arrays.masses):
+        s.set_masses(masses)
+    if not np.array_equal(stiffness, s.stiffness):
+        s.set_stiffness(stiffness)
+    if meta["damping"] != s.damping:
+        s.set_damping(meta["damping"])
+    s.set_gravity(meta["gravity"])
+    s.set_push(meta["push"])
+    s.dt = meta["dt"]
+    s.time, s.n_steps = meta["time"], meta["steps"]
+
+
+class StopRequest:
+    """While active, SIGINT and SIGTERM ask the run to stop at the end of the current frame instead of killing it
+    mid-step (so the video, trace and checkpoint all end on the same whole frame); a second signal raises
+    KeyboardInterrupt at once. ``signum`` is the first signal received, or None."""
+
+    def __init__(self):
+        self.signum = None
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread: leave signals alone
+                pass
+        return self
+
+    def _handle(self, signum, _frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal number, the shell's convention (130 for Ctrl-C, 143 for SIGTERM)."""
+        return 128 + int(self.signum or signal.SIGINT)
+
+
+class Interrupted(KeyboardInterrupt):
+    """A headless run stopped by a signal after a whole frame: ``exit_code`` (128 + signal), ``message`` (one
+    line: the frame reached and the checkpoint written, or why none was)."""
+
+    def __init__(self, exit_code: int, message: str):
+        super().__init__(message)
+        self.exit_code, self.message = exit_code, message
+
+
+def interrupted(sim, stop: StopRequest, frame: int, state_path, out: Path) -> Interrupted:
+    """Write the checkpoint of an interrupted run (to ``save_state``, else beside the video) and describe it."""
+    name = signal.Signals(stop.signum).name
+    try:
+        check_resumable(sim)
+    except ConfigError:
+        return Interrupted(stop.exit_code, f"interrupted by {name} at frame {frame}; no checkpoint (fracture "
+                                           "scenes cannot be resumed)")
+    path = save_state(sim, Path(state_path) if state_path is not None else Path(out).with_suffix(".interrupted.npz"),
+                      frame)
+    return Interrupted(stop.exit_code, f"interrupted by {name} at frame {frame}; state saved to {path} "
+                                       f"(continue with --resume {path})")
