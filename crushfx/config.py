@@ -66,6 +66,9 @@ class SolverConfig:
     precision: str = _f("f32", choices=("f32", "f64"))
     cg_iterations: int = _f(100, ge=1, le=10_000)  # implicit_euler: most conjugate-gradient iterations per step
     cg_tolerance: float = _f(1e-5, gt=0.0, lt=1.0)  # implicit_euler: stop at |r|_M^-1 <= tol |r0|_M^-1
+    # bit-identical runs across thread counts: order-independent reductions (implicit_euler's CG dot products
+    # are summed in a fixed order, fracture's crack candidates are found serially); false: atomic float sums
+    deterministic: bool = True
 
 
 @dataclass(frozen=True)

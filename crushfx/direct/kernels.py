@@ -101,6 +101,7 @@ def all_finite(model: ti.template(), state: ti.template()) -> ti.i32:
     for i in range(model.n_particles):
         for k in ti.static(range(3)):
             v = state.particle_deformed[i][k]
-            if v != v or ti.abs(v) > 1e30:  # NaN, or Inf (or far outside any scene)
+            # NaN, Inf (or far outside any scene); not "v != v", which fast math folds to False
+            if not ti.abs(v) < 1e30:
                 ti.atomic_min(ok, 0)
     return ok

@@ -168,6 +168,7 @@ class DirectSimulation:
             self.time += self.dt
             self.n_steps += 1
         kernels.centroid(model, state)
+        self.check_finite()  # once per step(n): within the frame where it happens, like the spring model
         self.refresh()
 
     def step_frame(self) -> None:
@@ -235,8 +236,13 @@ class DirectSimulation:
         return self.positions().mean(axis=0)
 
     def check_finite(self) -> None:
+        """Raise UnstableError naming the time, step and first non-finite vertex of the deformed buffer."""
         if not kernels.all_finite(self.solver.model, self.solver.state):
-            raise UnstableError(f"t = {self.time:.4g} s: the direct model's deformed buffer is not finite")
+            bad = np.nonzero(~np.all(np.isfinite(self.deformed()) & (np.abs(self.deformed()) <= 1e30), axis=1))[0]
+            raise UnstableError(
+                f"simulation became non-finite at t = {self.time:.6g} s (step {self.n_steps}, vertex "
+                f"{int(bad[0]) if len(bad) else -1} of the direct model's deformed buffer) with dt = {self.dt:.3g} s; "
+                f"the direct model has no stability limit: lower direct.strength ({self.strength:.3g} m/s)")
 
     def stats(self) -> dict:
         """The spring model's keys (energies, plastic springs and fractures are 0 here) plus max_deviation (m, the

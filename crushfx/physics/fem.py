@@ -96,9 +96,12 @@ class ElementForces:
     event_count 0-D, event_node / event_value / event_normal / event_value2 / event_normal2
     (E,) the candidate cracks of the last step. With ``plastic``: tri_plastic (T, 2x2) and tri_plastic_acc (T,)."""
 
-    def __init__(self, real, n_cap: int, t_cap: int, max_events: int, plastic: bool):
+    def __init__(self, real, n_cap: int, t_cap: int, max_events: int, plastic: bool, deterministic: bool = True):
         self.real, self.n_cap, self.t_cap, self.max_events, self.plastic = real, n_cap, t_cap, max_events, plastic
         self.serial = t_cap < SERIAL_TRIANGLES  # compile-time: small meshes run serially (no thread wake-ups)
+        # solver.deterministic: when more nodes crack than the event buffer holds, which ones get a slot depends on
+        # the thread order of the atomic counter; a serial node loop fills the slots in index order
+        self.serial_nodes = self.serial or deterministic
         g = self.fields = FieldGroup()
         self.tri_beta = g.matrix(3, 2, real, t_cap)
         self.tri_area = g.scalar(real, t_cap)
@@ -208,7 +211,7 @@ class ElementForces:
             if self.tri_area[t] > 0:
                 self._element(model, state, t, ti.cast(lam, r), ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r),
                               ti.cast(yield_strain, r), ti.cast(hardening, r))
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_nodes)
         for i in range(self.live_particles[None]):
             self._node(state, i, ti.cast(toughness, r))
 

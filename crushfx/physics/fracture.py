@@ -81,7 +81,8 @@ class Fracture:
         self.ring_springs = bool(arrays.n_springs) and bool(np.all(arrays.spring_ring > 0))
         self.n_cap, self.s_cap, self.t_cap = model.n_particles, model.n_springs, model.n_triangles
         buffer = max(64, 4 * self.fc.max_events_per_step)
-        self.elements = ElementForces(model.real, self.n_cap, self.t_cap, buffer, cfg.plasticity.enabled)
+        self.elements = ElementForces(model.real, self.n_cap, self.t_cap, buffer, cfg.plasticity.enabled,
+                                      cfg.solver.deterministic)
         self.n0 = arrays.n_particles
         self.original_boundary = remesh.boundary_keys(arrays.triangles, self.n0)
         self.fractures = 0  # nodes cracked so far

@@ -25,10 +25,14 @@ class ImplicitEuler:
 
     explicit = False
 
-    def __init__(self, model, state, external, walls=None, extra_force=None, cg_iterations=100, cg_tolerance=1e-5):
+    def __init__(self, model, state, external, walls=None, extra_force=None, cg_iterations=100, cg_tolerance=1e-5,
+                 deterministic=True):
         self.model, self.state, self.external, self.extra_force = model, state, external, extra_force
         self.cg_iterations, self.cg_tolerance = int(cg_iterations), float(cg_tolerance)
         self.has_extra = extra_force is not None  # compile-time switch
+        # deterministic: each dot product is written per particle, then summed in index order by a serial loop
+        # (the same sum at any thread count); else a float atomic add whose order depends on the threads
+        self.deterministic = bool(deterministic)
         n, real = model.n_particles, model.real
         g = self.fields = FieldGroup()
         self.dv, self.r, self.z, self.p, self.q = (g.vector(3, real, n) for _ in range(5))
@@ -36,6 +40,8 @@ class ImplicitEuler:
         self.rz = g.scalar(ti.f64)  # r . z of the current iterate
         self.rz_new = g.scalar(ti.f64)
         self.pq = g.scalar(ti.f64)  # p . A p
+        if self.deterministic:
+            self.dot = g.scalar(ti.f64, n)  # per-particle terms of the dot product being summed
         g.finalize()
         self.last_iterations = 0  # CG iterations of the latest step
         self.last_residual = 0.0  # its relative preconditioned residual
@@ -124,6 +130,14 @@ class ImplicitEuler:
                 out += self._apply_block(n, bl, bt, w[i] - w[j])
         return out
 
+    @ti.func
+    def _add(self, total: ti.template(), i, term):
+        """Particle i's term of a dot product: kept for the ordered sum (deterministic) or added atomically."""
+        if ti.static(self.deterministic):
+            self.dot[i] = term
+        else:
+            total[None] += term
+
     @ti.kernel
     def _residual(self, model: ti.template(), state: ti.template(), dt: ti.f64, damping: ti.f64):
         """r <- b - A dv0 on free particles (0 on pins), z = P r, p = z, rz = r . z."""
@@ -135,7 +149,11 @@ class ImplicitEuler:
                 r = self.r[i] - self._a_times(model, state, self.dv, i, h, c)
             z = self.inv_diag[i] * r
             self.r[i], self.z[i], self.p[i] = r, z, z
-            self.rz[None] += ti.cast(r.dot(z), ti.f64)
+            self._add(self.rz, i, ti.cast(r.dot(z), ti.f64))
+        if ti.static(self.deterministic):
+            ti.loop_config(serialize=True)
+            for i in range(model.n_particles):
+                self.rz[None] += self.dot[i]
 
     @ti.kernel
     def _apply_a(self, model: ti.template(), state: ti.template(), dt: ti.f64, damping: ti.f64):
@@ -147,7 +165,11 @@ class ImplicitEuler:
             if not state.particle_pinned[i]:
                 q = self._a_times(model, state, self.p, i, h, c)
             self.q[i] = q
-            self.pq[None] += ti.cast(self.p[i].dot(q), ti.f64)
+            self._add(self.pq, i, ti.cast(self.p[i].dot(q), ti.f64))
+        if ti.static(self.deterministic):
+            ti.loop_config(serialize=True)
+            for i in range(model.n_particles):
+                self.pq[None] += self.dot[i]
 
     @ti.kernel
     def _update(self, model: ti.template()):
@@ -161,7 +183,11 @@ class ImplicitEuler:
             r = self.r[i] - alpha * self.q[i]
             z = self.inv_diag[i] * r
             self.r[i], self.z[i] = r, z
-            self.rz_new[None] += ti.cast(r.dot(z), ti.f64)
+            self._add(self.rz_new, i, ti.cast(r.dot(z), ti.f64))
+        if ti.static(self.deterministic):
+            ti.loop_config(serialize=True)
+            for i in range(model.n_particles):
+                self.rz_new[None] += self.dot[i]
 
     @ti.kernel
     def _direction(self, model: ti.template()):

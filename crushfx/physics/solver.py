@@ -85,7 +85,8 @@ class Solver:
         self.fused_walls = fusable and kind.explicit and self.walls is not None
         self.integrator = kind(self.model, self.state, self.external, walls=self.walls if self.fused_walls else None,
                                extra_force=self.fracture.elements.particle_force if self.fracture else None,
-                               cg_iterations=cfg.solver.cg_iterations, cg_tolerance=cfg.solver.cg_tolerance)
+                               cg_iterations=cfg.solver.cg_iterations, cg_tolerance=cfg.solver.cg_tolerance,
+                               deterministic=cfg.solver.deterministic)
         self.fused = fusable and (self.walls is None or self.fused_walls)  # one advance(n) runs all of a step(n)
         self.launches = 0  # kernel launches by step(), for the bench's launches-per-step figure
         # Small explicit scenes: every phase of every substep in one serialized kernel (physics/frame.py).

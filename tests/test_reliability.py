@@ -1,0 +1,181 @@
+"""Issue 7: nothing lost on interruption, resumed runs bit-identical, determinism across thread counts, and a
+non-finite state caught within a frame with the step, the worst spring / vertex and a stable dt in the message."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+import crushfx
+from crushfx import checkpoint
+from crushfx.cli import main
+from crushfx.render import window
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = ["--no-progress", "--set", "render.width=160", "--set", "render.height=120"]
+
+
+def state_arrays(path) -> dict:
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files if k != "meta"}
+
+
+def test_resume_is_bit_identical_to_the_uninterrupted_run(tmp_path, capsys):
+    """8 frames in one go == 4 frames, checkpoint, resume to 8: every saved array equal bit for bit, same time."""
+    a, b, c = (tmp_path / f"{n}.npz" for n in "abc")
+    assert main(["configs/can_crush.toml", "--headless", "--frames", "8", "--out", str(tmp_path / "a.mp4"),
+                 "--save-state", str(a), *SMALL]) == 0
+    assert main(["configs/can_crush.toml", "--headless", "--frames", "4", "--out", str(tmp_path / "b.mp4"),
+                 "--save-state", str(b), "--checkpoint-every", "2", *SMALL]) == 0
+    assert checkpoint.read_meta(b)["frame"] == 3  # the state of the last frame shown
+    assert main(["configs/can_crush.toml", "--headless", "--frames", "8", "--resume", str(b), "--out",
+                 str(tmp_path / "c.mp4"), "--save-state", str(c), *SMALL]) == 0
+    assert len(list(iio.imiter(tmp_path / "c.mp4"))) == 5  # frames 3..7
+    ra, rc = state_arrays(a), state_arrays(c)
+    assert ra.keys() == rc.keys() and "state/particle_x" in ra
+    for k in ra:
+        assert ra[k].dtype == rc[k].dtype and np.array_equal(ra[k], rc[k]), k
+    ma, mc = checkpoint.read_meta(a), checkpoint.read_meta(c)
+    assert (ma["time"], ma["steps"], ma["frame"]) == (mc["time"], mc["steps"], mc["frame"]) == (ma["time"], 7 * 40, 7)
+    assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_direct_model_resume_is_bit_identical(tmp_path, capsys):
+    a, b, c = (tmp_path / f"{n}.npz" for n in "abc")
+    base = ["configs/direct_bobbing.toml", "--headless", *SMALL]
+    assert main([*base, "--frames", "6", "--out", str(tmp_path / "a.gif"), "--save-state", str(a)]) == 0
+    assert main([*base, "--frames", "3", "--out", str(tmp_path / "b.gif"), "--save-state", str(b)]) == 0
+    assert main([*base, "--frames", "6", "--resume", str(b), "--out", str(tmp_path / "c.gif"),
+                 "--save-state", str(c)]) == 0
+    ra, rc = state_arrays(a), state_arrays(c)
+    assert all(np.array_equal(ra[k], rc[k]) for k in ra) and "state/particle_deformed" in ra
+    assert checkpoint.read_meta(a)["time"] == checkpoint.read_meta(c)["time"]
+
+
+def test_sigterm_finishes_video_trace_and_checkpoint_then_resume_matches(tmp_path):
+    """SIGTERM mid-run: exit 143, a playable video and a trace with the frames so far, a checkpoint of the next
+    frame; resuming it two frames further equals an uninterrupted run to that frame."""
+    out, trace = tmp_path / "i.mp4", tmp_path / "i.jsonl"
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    proc = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "configs/can_crush.toml", "--headless",
+                             "--frames", "100000", "--out", str(out), "--trace", str(trace), *SMALL],
+                            cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    partial = tmp_path / ".i.jsonl.partial"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not partial.exists() or len(partial.read_text().splitlines()) < 5):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    assert len(lines) == 1 and lines[0].startswith("interrupted by SIGTERM"), err
+    shown = len(list(iio.imiter(out)))
+    rows = [json.loads(r) for r in trace.read_text().splitlines()]
+    ck = out.with_suffix(".interrupted.npz")
+    assert shown >= 5 and [r["frame"] for r in rows] == list(range(shown))
+    # the state of the last frame drawn, or of the next one when the signal came after that frame's step began
+    assert checkpoint.read_meta(ck)["frame"] in (shown - 1, shown)
+    assert not list(tmp_path.glob(".*partial*"))
+    r, u = tmp_path / "r.npz", tmp_path / "u.npz"
+    assert main(["configs/can_crush.toml", "--headless", "--frames", str(shown + 2), "--resume", str(ck), "--out",
+                 str(tmp_path / "r.mp4"), "--save-state", str(r), *SMALL]) == 0
+    assert main(["configs/can_crush.toml", "--headless", "--frames", str(shown + 2), "--out", str(tmp_path / "u.mp4"),
+                 "--save-state", str(u), *SMALL]) == 0
+    ru, rr = state_arrays(u), state_arrays(r)
+    assert all(np.array_equal(ru[k], rr[k]) for k in ru)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["configs/glass_pane.toml", "--save-state", "{d}/x.npz"], "fracture scenes cannot be checkpointed"),
+    (["configs/can_crush.toml", "--resume", "{d}/missing.npz"], "no such checkpoint"),
+    (["configs/can_crush.toml", "--resume", "{d}/junk.npz"], "not a CrushFX checkpoint"),
+    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--set", "springs.stiffness=61"], "another scene or config"),
+    (["configs/bouncy.toml", "--resume", "{d}/b.npz"], "another scene or config"),
+    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--frames", "2"], "past --frames"),
+    (["configs/can_crush.toml", "--checkpoint-every", "2"], "needs --save-state"),
+    (["configs/can_crush.toml", "--save-state", "{d}/x.txt"], "must end in .npz"),
+])
+def test_bad_checkpoint_use_is_one_line_and_exit_2(tmp_path, capsys, args, needle):
+    (tmp_path / "junk.npz").write_bytes(os.urandom(300))
+    assert main(["configs/can_crush.toml", "--headless", "--frames", "3", "--out", str(tmp_path / "b.mp4"),
+                 "--save-state", str(tmp_path / "b.npz"), *SMALL]) == 0
+    capsys.readouterr()
+    code = main([a.format(d=tmp_path) for a in args] + ["--headless", "--out", str(tmp_path / "o.mp4"), *SMALL])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 2 and len(err) == 1 and needle in err[0], err
+
+
+def probe(threads: int, *names: str) -> dict:
+    env = {**os.environ, "CRUSHFX_THREADS": str(threads)}
+    res = subprocess.run([sys.executable, str(ROOT / "tests" / "_determinism_probe.py"), *names], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    return {row["case"]: row for row in map(json.loads, (ln for ln in res.stdout.splitlines() if ln.startswith("{")))}
+
+
+def test_positions_bit_identical_across_thread_counts():
+    """solver.deterministic (default): the same scene gives the same position bytes with 1 and 2 threads, for every
+    kernel form (serialized frame, parallel springs, implicit CG reductions in f64, parallel fracture with remeshing,
+    direct model). (With solver.deterministic = false the f64 implicit case differs between 1 and 2 threads.)"""
+    one, two = probe(1), probe(2)
+    assert one.keys() == two.keys() and len(one) == 5
+    assert one["fracture_parallel"]["fractures"] > 0  # the remesher ran
+    for case in one:
+        assert one[case]["sha"] == two[case]["sha"], case
+
+
+# -- non-finite state: caught within the frame, the message names step, worst spring and a stable dt ----------
+def test_spring_model_blow_up_names_step_spring_and_stable_dt(make_sim):
+    sim = make_sim("configs/can_crush.toml")
+    sim.solver.dt = 20 * sim.solver.dt_stable  # far past the explicit limit
+    with pytest.raises(crushfx.UnstableError) as err:
+        for _ in range(50):
+            sim.step_frame()
+    msg = str(err.value)
+    assert "step " in msg and "most strained spring" in msg and "stable dt" in msg
+    stable = float(msg.split("stable dt for this scene is about ")[1].split(" s")[0])
+    assert math.isclose(stable, sim.solver.dt_stable, rel_tol=1e-2)
+    assert sim.solver.n_steps % sim.cfg.solver.substeps == 0  # caught at the end of the frame it happened in
+
+
+def test_fracture_blow_up_is_caught(make_sim):
+    sim = make_sim(crushfx.load_config("configs/glass_pane.toml"))
+    sim.solver.dt = 50 * sim.solver.dt_stable
+    with pytest.raises(crushfx.UnstableError) as err:
+        for _ in range(50):
+            sim.step_frame()
+    assert "step " in str(err.value) and "stable dt" in str(err.value)
+
+
+def test_direct_model_non_finite_names_step_and_vertex(make_sim):
+    sim = make_sim("configs/direct_barrel.toml")
+    sim.step_frame()
+    d = sim.deformed()
+    d[17] = np.nan
+    sim.solver.state.particle_deformed.from_numpy(d.astype(sim.solver.model.np_real))
+    with pytest.raises(crushfx.UnstableError) as err:
+        sim.step_frame()
+    msg = str(err.value)
+    # caught at the end of the very frame; the NaN has spread through the centroid to every vertex by then
+    assert f"step {2 * sim.cfg.solver.substeps}," in msg and "vertex 0 " in msg and "dt = " in msg
+
+
+def test_window_pauses_and_shows_the_message_on_unstable():
+    """The window's frame step: an UnstableError pauses the session and sets the on-screen message."""
+
+    def boom(_n):
+        raise crushfx.UnstableError("simulation became non-finite at t = 1 s (step 3)")
+
+    w = types.SimpleNamespace(paused=False, step_once=False, message="", sim=types.SimpleNamespace(step=boom),
+                              tuning=types.SimpleNamespace(substeps=4), sim_frames=0)
+    assert window.Sandbox._simulate(w) is None
+    assert w.paused and "non-finite" in w.message and w.sim_frames == 0
