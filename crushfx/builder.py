@@ -12,6 +12,7 @@ from warnings import warn
 import numpy as np
 
 from crushfx import geometry as geo
+from crushfx import memory
 from crushfx.config import Config
 from crushfx.errors import MeshError
 
@@ -99,17 +100,19 @@ def build_from_surface(
     ``edges`` given: exactly those springs (ring 0), no welding. Otherwise springs come from the n-ring rule on the
     welded triangles. Degenerate triangles are dropped with a warning that says how many.
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
+    vertices = _as_array(vertices, np.float64, "vertices")
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
         raise MeshError(f"vertices: expected an (N, 3) array with N > 0, got shape {vertices.shape}")
     if not np.all(np.isfinite(vertices)):
         raise MeshError("vertices: contain NaN or Inf")
-    tris = np.zeros((0, 3), np.int64) if triangles is None else np.asarray(triangles, dtype=np.int64)
+    tris = np.zeros((0, 3), np.int64) if triangles is None else _index_array(triangles, "triangles")
     if tris.size and (tris.ndim != 2 or tris.shape[1] != 3):
         raise MeshError(f"triangles: expected a (T, 3) integer array, got shape {tris.shape}")
     tris = tris.reshape(-1, 3)
     if tris.size and (tris.min() < 0 or tris.max() >= len(vertices)):
         raise MeshError(f"triangles: index out of range [0, {len(vertices)})")
+    if edges is None:  # before welding and ring springs: a body too big for this machine fails here, up front
+        memory.check_surface(len(vertices), cfg.springs.bending_rings, f"body.mesh {cfg.body.mesh}")
     if edges is None and weld:
         points, display_to_particle = geo.weld(vertices)
         particle_tris = geo.weld_triangles(tris, display_to_particle)
@@ -121,7 +124,7 @@ def build_from_surface(
         warn(f"dropped {n_dropped} degenerate triangle(s) (zero area, repeated or duplicate vertices)", stacklevel=2)
     particle_tris, tris = particle_tris[keep_mask], tris[keep_mask]
     if edges is not None:
-        springs = _clean_edges(np.asarray(edges), len(points))
+        springs = _clean_edges(_index_array(edges, "edges"), len(points))
         ring = np.zeros(len(springs), np.int64)
     else:
         if len(particle_tris) == 0:
@@ -156,6 +159,28 @@ def _nondegenerate_mask(points: np.ndarray, tris: np.ndarray, rel_area: float = 
     first = np.zeros(len(tris), bool)
     first[np.unique(np.sort(tris, axis=1), axis=0, return_index=True)[1]] = True
     return distinct & (area > rel_area * diag * diag) & first
+
+
+def _as_array(a, dtype, name: str) -> np.ndarray:
+    """``np.asarray(a, dtype)``, with values that do not convert (strings, ragged lists, ints past 64 bits) as one
+    MeshError naming ``name``."""
+    try:
+        return np.asarray(a, dtype=dtype)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise MeshError(f"{name}: cannot be read as an array of {np.dtype(dtype).name} ({exc})") from None
+
+
+def _index_array(a, name: str) -> np.ndarray:
+    """An int64 index array; float input must hold whole numbers (0.5 is refused, not truncated)."""
+    raw = _as_array(a, None, name)
+    if raw.size and not (np.issubdtype(raw.dtype, np.integer) or raw.dtype == object):
+        as_float = _as_array(raw, np.float64, name)
+        if not np.all(np.isfinite(as_float)) or np.any(as_float != np.round(as_float)):
+            raise MeshError(f"{name}: indices must be whole numbers")
+    out = _as_array(raw, np.int64, name)
+    if raw.dtype == object and raw.size and not np.array_equal(out, _as_array(raw, np.float64, name)):
+        raise MeshError(f"{name}: indices must be whole numbers")
+    return out
 
 
 def _clean_edges(edges: np.ndarray, n: int) -> np.ndarray:

@@ -80,29 +80,8 @@ def _run(args) -> int:
         runtime.init(args.arch, threads=args.threads)
         from crushfx.simulation import Simulation
 
-        sim = Simulation(cfg)
-        start = 0
-        if args.resume:
-            from crushfx.checkpoint import load_state
-
-            start = load_state(sim, args.resume)
-        frames = args.frames or cfg.render.frames
-        if start >= frames:
-            raise BadInput(f"--resume {args.resume}: the checkpoint is at frame {start}, past --frames {frames}")
-        if headless:
-            from crushfx.headless import render_headless
-
-            if not args.headless:
-                print("no display: rendering headless (use --headless to say so)", file=sys.stderr)
-            out = Path(args.out) if args.out else ROOT / "recordings" / f"{scene.stem}.mp4"
-            render_headless(sim, out, frames=frames, export_dir=args.export, export_format=args.export_format,
-                            trace=args.trace, progress=not args.no_progress, start_frame=start,
-                            save_state=args.save_state, checkpoint_every=args.checkpoint_every)
-        else:
-            from crushfx.render import window
-
-            window.run_interactive(sim, scene, record=args.record, trace=args.trace,
-                                   max_frames=args.benchmark_frames)
+        with Simulation(cfg) as sim:  # fields freed on the way out (main() may run many times in one process)
+            _drive(sim, args, scene, cfg, headless)
     except (ConfigError, MeshError) as exc:
         raise BadInput(str(exc)) from None
     except UnstableError as exc:
@@ -112,3 +91,29 @@ def _run(args) -> int:
         print(getattr(exc, "message", "interrupted"), file=sys.stderr)
         return getattr(exc, "exit_code", 130)
     return 0
+
+
+def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
+    """Resume if asked, then render headless or open the window."""
+    start = 0
+    if args.resume:
+        from crushfx.checkpoint import load_state
+
+        start = load_state(sim, args.resume)
+    frames = args.frames or cfg.render.frames
+    if start >= frames:
+        raise BadInput(f"--resume {args.resume}: the checkpoint is at frame {start}, past --frames {frames}")
+    if headless:
+        from crushfx.headless import render_headless
+
+        if not args.headless:
+            print("no display: rendering headless (use --headless to say so)", file=sys.stderr)
+        out = Path(args.out) if args.out else ROOT / "recordings" / f"{scene.stem}.mp4"
+        render_headless(sim, out, frames=frames, export_dir=args.export, export_format=args.export_format,
+                        trace=args.trace, progress=not args.no_progress, start_frame=start,
+                        save_state=args.save_state, checkpoint_every=args.checkpoint_every)
+    else:
+        from crushfx.render import window
+
+        window.run_interactive(sim, scene, record=args.record, trace=args.trace,
+                               max_frames=args.benchmark_frames)

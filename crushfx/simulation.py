@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from crushfx import builder, runtime
+from crushfx import builder, memory, runtime
 from crushfx.config import Config, Model, load_config
 from crushfx.errors import ConfigError, MeshError
 from crushfx.physics import diagnostics
@@ -175,6 +175,7 @@ class Simulation:
             "max_strain": float(strain[0]), "max_total_strain": float(strain[1]),
             "finite": bool(finite), "dt": self.solver.dt, "dt_stable": self.solver.dt_stable,
             "particles": self.n_particles, "springs": self.arrays.n_springs, "triangles": len(self.arrays.triangles),
+            **memory.simulation_memory(self.solver),  # field_bytes, bytes_per_particle, bytes_per_spring
         }
 
     def center_of_mass(self) -> np.ndarray:

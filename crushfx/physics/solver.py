@@ -11,6 +11,7 @@ import math
 import numpy as np
 import taichi as ti
 
+from crushfx import memory
 from crushfx.builder import BodyArrays
 from crushfx.config import Config, Integrator
 from crushfx.errors import UnstableError
@@ -66,6 +67,8 @@ class Solver:
         self.arrays = arrays
         self.real = ti.f64 if cfg.solver.precision == "f64" else ti.f32
         cap = fracture.capacity(cfg, arrays) if cfg.fracture.enabled else None  # headroom only with fracture
+        if cap is not None:  # refused before allocating when the headroom cannot fit this machine
+            memory.check_capacity(cap, 8 if self.real == ti.f64 else 4, "fracture.max_new_particles/triangles")
         self.model = Model(arrays, self.real, cap)
         self.state = State(arrays, self.real, cap)
         self.external = ExternalForces(self.real)

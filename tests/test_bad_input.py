@@ -1,0 +1,225 @@
+"""Issue 7: hostile input ends as a valid simulation or one clear error (ConfigError / MeshError, exit code 2 with
+one stderr line) -- never a traceback, a hang, a Taichi crash or an out-of-bounds index.
+
+Property-based (hypothesis, bounded example counts so the file stays about a minute) for the config loader,
+``--set`` values, the CLI's argument vector and arrays given to ``Simulation.from_mesh``; hand-written cases for
+the named mesh defects, through ``from_mesh`` and through ``body.mesh`` files."""
+
+import contextlib
+import math
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import crushfx
+from crushfx.cli import main
+from crushfx.config import Config, load_config
+
+FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+SLOW = settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+KEYS = ["gravity", "model", "solver.integrator", "solver.dt", "solver.substeps", "solver.safety", "solver.precision",
+        "solver.deterministic", "springs.stiffness", "springs.damping", "springs.bending_rings", "springs.max_strain",
+        "plasticity.enabled", "plasticity.yield_strain", "fracture.enabled", "fracture.lambda", "fracture.toughness",
+        "fracture.max_new_particles", "body.mesh", "body.mass", "body.params", "body.subdivide", "body.position",
+        "walls", "pins", "render.width", "render.fps", "direct.force", "direct.timeline", "bogus", "springs.bogus"]
+SCALARS = st.one_of(st.integers(-10**12, 10**12), st.floats(allow_nan=True, allow_infinity=True), st.booleans(),
+                    st.text(max_size=8), st.sampled_from(["auto", "can", "sphere", "implicit_euler", "f64", "box"]))
+VALUES = st.recursive(SCALARS, lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                                       st.dictionaries(st.sampled_from(["type", "min", "max",
+                                                                                        "normal", "n", "x"]),
+                                                                       inner, max_size=3)), max_leaves=6)
+
+
+@contextlib.contextmanager
+def _quiet():
+    """The builder warns when it drops degenerate triangles: expected here."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def nest(dotted: str, value) -> dict:
+    head, _, rest = dotted.partition(".")
+    return {head: nest(rest, value) if rest else value}
+
+
+@FAST
+@given(st.lists(st.tuples(st.sampled_from(KEYS), VALUES), max_size=4))
+def test_config_loader_returns_a_config_or_one_config_error(pairs):
+    data: dict = {}
+    for key, value in pairs:
+        section = nest(key, value)
+        top = next(iter(section))
+        if isinstance(data.get(top), dict) and isinstance(section[top], dict):
+            data[top].update(section[top])
+        else:
+            data.update(section)
+    try:
+        cfg = load_config(data)
+    except crushfx.ConfigError as exc:
+        assert "\n" not in str(exc) and str(exc)
+        return
+    assert isinstance(cfg, Config)
+    assert all(math.isfinite(g) for g in cfg.gravity) and cfg.body.mass > 0  # accepted means valid
+
+
+@FAST
+@given(st.sampled_from(KEYS + ["walls.0.type", "pins.3.min", "solver..dt", "", "=", "a.b.c.d"]),
+       st.one_of(st.text(max_size=12), st.sampled_from(["nan", "inf", "-inf", "[1,2]", "{x=1}", "1e999", "'s'",
+                                                         "[[1]]", "true", "0x10", "1_000"])))
+def test_set_override_returns_a_config_or_one_config_error(key, raw):
+    try:
+        cfg = load_config("configs/can_crush.toml", [f"{key}={raw}"])
+    except crushfx.ConfigError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert isinstance(cfg, Config)
+
+
+@pytest.mark.parametrize("text", ["gravity = [0, 0", "[solver]\ndt = 1e-4\n[solver]\n", "\x00\xff", "a = 1\na = 2",
+                                  "[[walls]]\ntype = 3", "walls = 1", "body = 'can'", "solver = []"])
+def test_broken_scene_files_are_one_config_error(tmp_path, text):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(text.encode("utf-8", "surrogateescape") if isinstance(text, str) else text)
+    with pytest.raises(crushfx.ConfigError) as err:
+        load_config(path)
+    assert str(err.value).startswith(str(path)) and "\n" not in str(err.value)
+
+
+OPTIONS = st.lists(st.one_of(
+    st.sampled_from(["--headless", "--frames", "--out", "--set", "--export", "--arch", "--threads", "--resume",
+                     "--checkpoint-every", "--save-state", "--export-format", "--bogus", "-x", "configs/nope.toml"]),
+    st.sampled_from(["0", "-1", "1e3", "abc", "x.mp4", "x.avi", "gpu", "springs.stiffness=-1", "solver.dt=0",
+                     "body.mesh=missing.obj", "body.params={n_around = 0}", "ply", "nan"])), max_size=5)
+
+
+@SLOW
+@given(OPTIONS)
+def test_cli_argument_fuzz_exits_0_or_2_with_one_line(capsys, argv):
+    """Random argument vectors after a scene: every refusal is exit 2 with one stderr line; nothing raises."""
+    code = main(["configs/can_crush.toml", "--no-progress", "--frames", "1", "--out", "/tmp/crushfx_fuzz.mp4",
+                 "--set", "render.width=64", "--set", "render.height=48", "--headless", *argv])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    assert code in (0, 2), err
+    if code == 2:
+        assert len(err) == 1 and err[0].startswith("error: "), err
+
+
+# -- hostile meshes ----------------------------------------------------------------------------------------------
+def finite_or_mesh_error(make_sim, steps: int = 20, **mesh):
+    """Build from arrays and step: either MeshError (one line) or a simulation whose state stays finite."""
+    try:
+        sim = make_sim({"solver": {"dt": "auto"}, "gravity": [0, -9.81, 0]}, **mesh)
+    except crushfx.MeshError as exc:
+        assert "\n" not in str(exc) and str(exc)
+        return None
+    sim.step(steps)
+    assert np.all(np.isfinite(sim.positions()))
+    return sim
+
+
+COORD = st.floats(-1e3, 1e3, allow_nan=False) | st.sampled_from([math.nan, math.inf, -math.inf, 1e300, 0.0])
+INDEX = st.integers(-5, 12) | st.sampled_from([2**31, 2**40, -2**40, 2**62])
+
+
+@FAST
+@given(st.lists(st.tuples(COORD, COORD, COORD), min_size=0, max_size=8),
+       st.lists(st.tuples(INDEX, INDEX, INDEX), min_size=0, max_size=8))
+def test_from_mesh_random_arrays(make_sim, vertices, triangles):
+    v = np.array(vertices, dtype=np.float64).reshape(-1, 3)
+    t = np.array(triangles, dtype=np.int64).reshape(-1, 3)
+    with _quiet():
+        finite_or_mesh_error(make_sim, vertices=v, triangles=t)
+
+
+@pytest.mark.parametrize("edges", [np.array([[0, 2**40]]), np.array([[0.5, 1.0]]), np.array([[0, 0]]),
+                                   np.array([[-1, 1]]), np.zeros((2, 3), int), np.array([["a", "b"]])])
+def test_from_mesh_bad_edges_are_mesh_errors(make_sim, edges):
+    with pytest.raises(crushfx.MeshError):
+        make_sim({}, vertices=np.eye(3), edges=edges)
+
+
+@pytest.mark.parametrize("triangles", [[[0, 1, 2**70]], [[0.5, 1, 2]], [["a", "b", "c"]], [[0, 1]], [[[0, 1, 2]]]])
+def test_from_mesh_unconvertible_triangles_are_mesh_errors(make_sim, triangles):
+    with pytest.raises(crushfx.MeshError):
+        make_sim({}, vertices=np.eye(3), triangles=np.array(triangles, dtype=object))
+
+
+TRI = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]])
+QUAD = np.array([[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0]], float)
+NAMED = {
+    "single triangle": (TRI, [[0, 1, 2]]),
+    "zero-area only": (np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], float), [[0, 1, 2]]),
+    "duplicate triangles": (QUAD, [[0, 1, 2], [0, 1, 2], [2, 1, 0], [0, 2, 3]]),
+    "repeated index": (QUAD, [[0, 0, 1], [0, 1, 2]]),
+    "non-manifold fin": (np.vstack([QUAD, [[0.05, 0.05, 0.1], [0.05, -0.05, 0.1]]]),
+                         [[0, 1, 2], [0, 2, 3], [0, 2, 4], [0, 2, 5]]),
+    "disconnected parts": (np.vstack([TRI, TRI + 1.0]), [[0, 1, 2], [3, 4, 5]]),
+    "unused vertices": (np.vstack([TRI, np.full((5, 3), 7.0)]), [[0, 1, 2]]),
+    "all points coincide": (np.zeros((3, 3)), [[0, 1, 2]]),
+}
+
+
+@pytest.mark.parametrize("name", NAMED)
+def test_named_mesh_defects_from_arrays(make_sim, name):
+    v, t = NAMED[name]
+    with _quiet():
+        sim = finite_or_mesh_error(make_sim, vertices=v, triangles=np.array(t))
+    if name in ("zero-area only", "all points coincide"):
+        assert sim is None  # nothing to make springs from: refused
+    else:
+        assert sim is not None and sim.stats()["springs"] > 0
+
+
+def write_obj(path, v, t) -> None:
+    lines = [f"v {a} {b} {c}" for a, b, c in v] + [f"f {' '.join(str(i + 1) for i in tri)}" for tri in t]
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("name", [*NAMED, "index past the end", "negative index", "nan coordinate", "empty"])
+def test_named_mesh_defects_through_body_mesh_and_the_cli(tmp_path, capsys, name):
+    path = tmp_path / "m.obj"
+    if name == "index past the end":
+        write_obj(path, TRI, [[0, 1, 99]])
+    elif name == "negative index":
+        write_obj(path, TRI, [[0, 1, -9]])
+    elif name == "nan coordinate":
+        write_obj(path, [[0, 0, 0], [1, 0, 0], ["nan", 1, 0]], [[0, 1, 2]])
+    elif name == "empty":
+        path.write_text("")
+    else:
+        write_obj(path, *NAMED[name])
+    code = main(["configs/bouncy.toml", "--headless", "--frames", "2", "--out", str(tmp_path / "o.gif"),
+                 "--no-progress", "--set", f"body.mesh={path}", "--set", "render.width=64",
+                 "--set", "render.height=48"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    assert code in (0, 2), err
+    if code == 2:
+        assert len(err) == 1 and err[0].startswith("error: "), err
+    else:
+        assert (tmp_path / "o.gif").exists()
+
+
+@pytest.mark.parametrize("params", [{"n": 0}, {"n": 1}, {"n": 3000}, {"n": 10**7}])
+def test_primitive_vertex_requests_out_of_range_fail_up_front(make_sim, params):
+    with pytest.raises(crushfx.MeshError):
+        make_sim({"body": {"mesh": "cube", "params": params}})
+
+
+def test_sphere_request_beyond_memory_fails_up_front(make_sim):
+    """A request that cannot fit this machine's memory is refused before anything big is allocated."""
+    with pytest.raises((crushfx.MeshError, crushfx.ConfigError)) as err:
+        make_sim({"body": {"mesh": "sphere", "params": {"n_lon": 3000, "n_lat": 1600}},
+                  "springs": {"bending_rings": 6}})
+    assert "memory" in str(err.value) or "MAX_VERTICES" in str(err.value)
+
+
+def test_fracture_headroom_beyond_memory_fails_up_front(make_sim):
+    with pytest.raises(crushfx.ConfigError) as err:
+        make_sim({"fracture": {"enabled": True, "max_new_particles": 10_000_000, "max_new_triangles": 10_000_000},
+                  "springs": {"bending_rings": 6}, "body": {"mesh": "sphere"}})
+    assert "memory" in str(err.value)
