@@ -169,8 +169,33 @@ def bench_accuracy(args) -> list[dict]:
 
 
 # -- stability --------------------------------------------------------------------------------------
+def _stable_cell(integrator: str, k: float, dt: float, v, t, e, mass: float, steps: int) -> tuple[bool, float]:
+    """Run the perturbed grid ``steps`` steps: (stable = finite and E <= 10 E0 throughout, the solver's dt bound)."""
+    cfg = {"gravity": [0, 0, 0], "body": {"mass": mass},
+           "springs": {"stiffness": float(k), "damping": 0.0, "strain_iterations": 0},
+           "solver": {"integrator": integrator, "dt": float(dt), "cg_iterations": 100}}
+    sim = _sim(cfg, v, edges=e, triangles=t)
+    sim.set_positions(v + np.random.default_rng(0).normal(0, 0.005, v.shape))
+    s = sim.stats()
+    e0 = s["kinetic_energy"] + s["elastic_energy"]
+    stable = True
+    try:
+        for _ in range(steps // 50):
+            sim.step(50)
+            s = sim.stats()
+            if not s["kinetic_energy"] + s["elastic_energy"] <= 10 * e0:
+                stable = False
+                break
+    except Exception:  # UnstableError
+        stable = False
+    bound = sim.solver.dt_stable
+    sim.close()
+    return stable, bound
+
+
 def bench_stability(args) -> list[dict]:
-    """Stable (finite, energy <= 10 x initial over the run) or not on a k x dt grid, per integrator."""
+    """Stable (finite, energy <= 10 x initial over the run) or not on a k x dt grid, per integrator; for the
+    explicit integrators the boundary is then bisected (in log dt) to within a few per cent."""
     from crushfx.benchscenes import cloth_grid
 
     ks = np.logspace(1, 7, 7)
@@ -182,42 +207,34 @@ def bench_stability(args) -> list[dict]:
     for integrator in INTEGRATORS:
         for k in ks:
             for dt in dts:
-                cfg = {"gravity": [0, 0, 0], "body": {"mass": mass},
-                       "springs": {"stiffness": float(k), "damping": 0.0, "strain_iterations": 0},
-                       "solver": {"integrator": integrator, "dt": float(dt), "cg_iterations": 100}}
-                sim = _sim(cfg, v, edges=e, triangles=t)
-                sim.set_positions(v + np.random.default_rng(0).normal(0, 0.005, v.shape))
-                s = sim.stats()
-                e0 = s["kinetic_energy"] + s["elastic_energy"]
-                stable = True
-                try:
-                    for _ in range(args.steps // 50):
-                        sim.step(50)
-                        s = sim.stats()
-                        if not s["kinetic_energy"] + s["elastic_energy"] <= 10 * e0:
-                            stable = False
-                            break
-                except Exception:  # UnstableError
-                    stable = False
+                stable, bound = _stable_cell(integrator, k, dt, v, t, e, mass, args.steps)
                 rows.append({"integrator": integrator, "k": float(k), "dt": float(dt), "stable": stable,
-                             "dt_gershgorin": sim.solver.dt_stable, "dt_2_over_wmax": 2.0 / math.sqrt(2 * k / m)})
-                sim.close()
+                             "dt_gershgorin": bound, "dt_2_over_wmax": 2.0 / math.sqrt(2 * k / m)})
     summary = []
     for integrator in INTEGRATORS:
         for k in ks:
             cells = [r for r in rows if r["integrator"] == integrator and r["k"] == k]
             ok = [r["dt"] for r in cells if r["stable"]]
             bad = [r["dt"] for r in cells if not r["stable"]]
-            boundary = max(ok) if ok else 0.0
+            lo, hi = (max(ok) if ok else 0.0), (min(bad) if bad else math.inf)
+            if 0.0 < lo < hi < math.inf:
+                for _ in range(args.bisect):  # log-bisection of the boundary
+                    mid = math.sqrt(lo * hi)
+                    if _stable_cell(integrator, k, mid, v, t, e, mass, args.steps)[0]:
+                        lo = mid
+                    else:
+                        hi = mid
             theory = cells[0]["dt_2_over_wmax"]
-            summary.append({"integrator": integrator, "k": float(k), "largest_stable_dt": boundary,
-                            "smallest_unstable_dt": min(bad) if bad else math.inf, "2/w_max": theory,
+            boundary = math.sqrt(lo * hi) if 0.0 < lo < hi < math.inf else lo
+            summary.append({"integrator": integrator, "k": float(k), "largest_stable_dt": lo,
+                            "smallest_unstable_dt": hi, "2/w_max": theory,
+                            "boundary/theory": boundary / theory if hi < math.inf else math.inf,
                             "gershgorin_dt": cells[0]["dt_gershgorin"],
-                            "agrees_x2": bool(not bad or theory / 2 <= min(bad) <= 2 * theory * math.sqrt(10))})
+                            "agrees_x2": bool(hi == math.inf or theory / 2 <= boundary <= 2 * theory)})
     print(_table(summary, ["integrator", "k", "largest_stable_dt", "smallest_unstable_dt", "2/w_max",
-                           "gershgorin_dt", "agrees_x2"]))
+                           "boundary/theory", "gershgorin_dt", "agrees_x2"]))
     print(f"grid: 4x4 cloth (stretch+shear+bend), {mass} kg, {args.steps} steps, stable = finite and E <= 10 E0; "
-          "dt grid is half-decade, so a boundary is known to a factor sqrt(10)")
+          f"half-decade dt grid, then {args.bisect} log-bisections of each explicit boundary")
     _save("stability", {"cells": rows, "summary": summary})
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), sharey=True)
@@ -229,6 +246,12 @@ def bench_stability(args) -> list[dict]:
         gersh = [next(r["dt_gershgorin"] for r in rows if r["k"] == k) for k in ks]
         ax.plot(np.log10(theory), np.log10(ks), "k-", lw=2, label="2 / w_max")
         ax.plot(np.log10(gersh), np.log10(ks), "b--", lw=1.5, label="solver's Gershgorin dt")
+        measured = [(math.sqrt(r["largest_stable_dt"] * r["smallest_unstable_dt"]), r["k"]) for r in summary
+                     if r["integrator"] == integrator and 0 < r["largest_stable_dt"]
+                     and r["smallest_unstable_dt"] < math.inf]
+        if measured:
+            mdt, mk = zip(*measured, strict=True)
+            ax.plot(np.log10(mdt), np.log10(mk), "ko", mfc="white", ms=6, label="measured boundary (bisected)")
         ax.set(title=f"{integrator} (green: stable)", xlabel="log10 dt (s)", xlim=(-6.25, -1.75))
     axes[0].set_ylabel("log10 k (N/m)")
     axes[0].legend(fontsize=8, loc="lower left")
@@ -344,6 +367,7 @@ def main(argv=None) -> int:
         s = sub.add_parser(name)
         s.add_argument("--scenes", default="oscillator,sheet", help="accuracy: comma list of oscillator,sheet,can")
         s.add_argument("--steps", type=int, default=200, help="stability: steps per cell")
+        s.add_argument("--bisect", type=int, default=5, help="stability: bisections of each explicit boundary")
         s.add_argument("--sizes", default="32,64,128", help="throughput: grid sides (632 gives 400k vertices)")
         s.add_argument("--grid", type=int, default=0, help="throughput: only this grid side (Warp set-up: 128)")
         s.add_argument("--seconds", type=float, default=1.0, help="throughput: timing per case, s")
