@@ -25,6 +25,12 @@ def frame_from_window(window) -> np.ndarray:
     return (rgb * 255.0 + 0.5).astype(np.uint8)
 
 
+def _coverage(image: np.ndarray, background) -> int:
+    """Number of pixels that differ from the background colour by more than a few levels."""
+    bg = np.asarray(background, float) * 255.0
+    return int((np.abs(image.astype(np.int16) - bg.astype(np.int16)).max(axis=2) > 8).sum())
+
+
 class Offscreen:
     """An invisible GGUI window drawing one simulation's scene."""
 
@@ -35,9 +41,30 @@ class Offscreen:
         self.scene = self.window.get_scene()
         self.camera = make_camera(render)
         self.view = SceneView(sim, render)
+        self._last_cover = 0  # coverage of the previous frame, pixels
+
+    # GGUI 1.7 offscreen on lavapipe now and then (a few frames in a hundred, measured) returns a frame in which the
+    # body's mesh is missing while the walls are drawn, sometimes for two draws running. A frame whose coverage
+    # (pixels off the background) falls below 90 % of the previous frame's is drawn again, up to MAX_DRAWS times,
+    # keeping the draw that covers most; a body that really shrinks that fast only costs the extra draws.
+    MAX_DRAWS = 6
 
     def frame(self) -> np.ndarray:
+        """The current state drawn as an (H, W, 3) uint8 image."""
         self.view.update()
+        image = self._draw()
+        cover = _coverage(image, self.render.background)
+        for _ in range(self.MAX_DRAWS - 1):
+            if cover >= 0.9 * self._last_cover:
+                break
+            again = self._draw()
+            again_cover = _coverage(again, self.render.background)
+            if again_cover > cover:
+                image, cover = again, again_cover
+        self._last_cover = cover
+        return image
+
+    def _draw(self) -> np.ndarray:
         self.canvas.set_background_color(tuple(self.render.background))
         self.scene.set_camera(self.camera)
         light_scene(self.scene, self.render)
