@@ -328,17 +328,43 @@ def _throughput_child(args) -> list[dict]:
     return rows
 
 
+def _median_rows(runs: list[list[dict]]) -> list[dict]:
+    """Per (body, threads, integrator): the median of every timing over the runs, and the median per-run ratio of
+    ns per spring per step to the hand-written reference of the same run and thread count."""
+    key = lambda r: (r["body"], r["threads"], r["integrator"])  # noqa: E731
+    out = []
+    for proto in runs[0]:
+        same = [next(r for r in run if key(r) == key(proto)) for run in runs]
+        row = dict(proto)
+        for field in ("steps_per_s", "ns_per_spring_step", "ms_per_frame", "launches_per_step"):
+            row[field] = float(np.median([r[field] for r in same]))
+        row["finite"] = all(r["finite"] for r in same)
+        refs = [next((r for r in run if (r["body"], r["threads"]) == key(proto)[:2]
+                      and r["integrator"] == "reference_gather"), None) for run in runs]
+        if all(refs):
+            row["x_reference"] = float(np.median([r["ns_per_spring_step"] / ref["ns_per_spring_step"]
+                                                  for r, ref in zip(same, refs, strict=True)]))
+        out.append(row)
+    return out
+
+
 def bench_throughput(args) -> list[dict]:
     """Steps per second and ns per spring per step against size, per integrator, with 1 and 2 CPU threads."""
     sizes = str(args.grid) if args.grid else args.sizes
-    rows = []
-    for threads in (1, 2):
-        cmd = [sys.executable, "-m", "crushfx.bench", "_child", "--threads", str(threads), "--sizes", sizes,
-               "--seconds", str(args.seconds)] + (["--can"] if not args.grid else [])
-        out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ), check=True).stdout
-        rows += json.loads(out.strip().splitlines()[-1])
+    runs = []  # one list of rows per repeat: every ratio below compares rows of the same run
+    for _ in range(args.repeats):
+        run = []
+        for threads in (1, 2):
+            cmd = [sys.executable, "-m", "crushfx.bench", "_child", "--threads", str(threads), "--sizes", sizes,
+                   "--seconds", str(args.seconds)] + (["--can"] if not args.grid else [])
+            out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ), check=True).stdout
+            run += json.loads(out.strip().splitlines()[-1])
+        runs.append(run)
+    rows = _median_rows(runs)
     print(_table(rows, ["body", "threads", "integrator", "vertices", "springs", "steps_per_s",
-                        "ns_per_spring_step", "ms_per_frame", "launches_per_step", "finite"]))
+                        "ns_per_spring_step", "x_reference", "ms_per_frame", "launches_per_step", "finite"]))
+    print(f"medians of {args.repeats} run(s); x_reference = median over runs of (this / reference_gather) in the "
+          "same run and thread count")
     print("grid: Warp cloth set-up (stretch+shear+bend springs, k = 1000, 0.1 kg per particle, spacing 0.1, "
           "damping 10, 16 substeps per 1/60 s frame, floor); reference_gather: hand-written Taichi gather")
     name = f"throughput_grid{args.grid}" if args.grid else "throughput"
@@ -372,6 +398,7 @@ def main(argv=None) -> int:
         s.add_argument("--grid", type=int, default=0, help="throughput: only this grid side (Warp set-up: 128)")
         s.add_argument("--seconds", type=float, default=1.0, help="throughput: timing per case, s")
         s.add_argument("--threads", type=int, default=2)
+        s.add_argument("--repeats", type=int, default=3, help="throughput: runs to take medians over")
         s.add_argument("--can", action="store_true")
     args = p.parse_args(argv)
     if args.cmd == "_child":
