@@ -42,14 +42,18 @@ def spring_force(model: ti.template(), state: ti.template(), damping, i):
     vi = state.particle_v[i]
     f = ti.Vector.zero(model.real, 3)
     for a in range(model.adj_start[i], model.adj_start[i + 1]):
-        s = model.adj_spring[a]
         j = model.adj_other[a]
+        rest, k = ti.cast(0.0, model.real), ti.cast(0.0, model.real)
+        if ti.static(model.static_rest):  # copies in adjacency order: no lookup through the spring index
+            rest, k = model.adj_rest[a], model.adj_stiffness[a]
+        else:
+            s = model.adj_spring[a]
+            rest, k = state.spring_rest_length[s], model.spring_stiffness[s]
         d = state.particle_x[j] - xi  # points from i to j
         length = d.norm()
         if length > 1e-12:
             n = d / length
-            stretch = length - state.spring_rest_length[s]
-            f += (model.spring_stiffness[s] * stretch + damping * (state.particle_v[j] - vi).dot(n)) * n
+            f += (k * (length - rest) + damping * (state.particle_v[j] - vi).dot(n)) * n
     return f
 
 

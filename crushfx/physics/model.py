@@ -40,10 +40,16 @@ def _fill(f, array, dtype):
 class Model:
     """Static body data. Shapes: N particles, S springs, T triangles; ``real`` is ti.f32 or ti.f64."""
 
-    def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None):
+    def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None,
+                 static_rest: bool = False):
         """``capacity`` (particles, springs, triangles): fracture's headroom; the slots past the live counts hold
         zero mass / inverse mass, springs (0, 0) of zero rest length and stiffness, triangles (0, 0, 0), so every
-        loop over them is a no-op there (physics/fracture.py). None: sized exactly to ``arrays``."""
+        loop over them is a no-op there (physics/fracture.py). None: sized exactly to ``arrays``.
+
+        ``static_rest``: no phase will change rest lengths or springs (no plasticity, no fracture), so the force
+        gather reads each spring's rest length and stiffness from copies in adjacency order (``adj_rest``,
+        ``adj_stiffness``, 16 B more per spring) instead of through the spring index: sequential reads."""
+        self.static_rest = static_rest
         self.real = real
         self.np_real = np.float64 if real == ti.f64 else np.float32
         self.n_particles, self.n_springs, self.n_triangles = capacity or (
@@ -59,6 +65,9 @@ class Model:
         self.adj_spring = g.scalar(ti.i32, 2 * s)
         self.adj_other = g.scalar(ti.i32, 2 * s)
         self.tri_indices = g.vector(3, ti.i32, self.n_triangles)
+        if static_rest:
+            self.adj_rest = g.scalar(real, 2 * s)  # m, rest length of the spring of adjacency entry a
+            self.adj_stiffness = g.scalar(real, 2 * s)  # N/m
         g.finalize()
         r = self.np_real
         _fill(self.particle_mass, arrays.masses, r)
@@ -71,6 +80,10 @@ class Model:
         _fill(self.adj_spring, spring, np.int32)
         _fill(self.adj_other, other, np.int32)
         _fill(self.tri_indices, arrays.triangles, np.int32)
+        self._adj_spring = spring.astype(np.int64)
+        if static_rest:
+            _fill(self.adj_rest, arrays.rest_lengths[self._adj_spring], r)
+            _fill(self.adj_stiffness, arrays.stiffness[self._adj_spring], r)
 
     def set_masses(self, masses: np.ndarray) -> None:
         """Replace every particle's mass (N,) kg, > 0 (a live parameter change)."""
@@ -80,6 +93,8 @@ class Model:
     def set_stiffness(self, stiffness: np.ndarray) -> None:
         """Replace every spring's stiffness (S,) N/m (a live parameter change, not a per-step copy)."""
         _fill(self.spring_stiffness, np.asarray(stiffness), self.np_real)
+        if self.static_rest:
+            _fill(self.adj_stiffness, np.asarray(stiffness)[self._adj_spring], self.np_real)
 
 
 @ti.data_oriented
