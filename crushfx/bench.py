@@ -193,6 +193,20 @@ def _stable_cell(integrator: str, k: float, dt: float, v, t, e, mass: float, ste
     return stable, bound
 
 
+def omega_max_assembled(vertices: np.ndarray, edges: np.ndarray, k: float, m: float) -> float:
+    """Largest angular frequency (rad/s) of the assembled spring network at rest: sqrt of the largest eigenvalue
+    of M^-1 K, K the 3N x 3N stiffness matrix sum_s k (d d^T) over springs (unit d), equal masses m. Dense: for
+    the small stability body only."""
+    n = len(vertices)
+    stiffness = np.zeros((3 * n, 3 * n))
+    for i, j in edges:
+        d = vertices[j] - vertices[i]
+        block = k * np.outer(d, d) / np.dot(d, d)
+        for a, b, sign in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            stiffness[3 * a:3 * a + 3, 3 * b:3 * b + 3] += sign * block
+    return float(np.sqrt(np.linalg.eigvalsh(stiffness / m).max()))
+
+
 def bench_stability(args) -> list[dict]:
     """Stable (finite, energy <= 10 x initial over the run) or not on a k x dt grid, per integrator; for the
     explicit integrators the boundary is then bisected (in log dt) to within a few per cent."""
@@ -225,14 +239,17 @@ def bench_stability(args) -> list[dict]:
                     else:
                         hi = mid
             theory = cells[0]["dt_2_over_wmax"]
+            exact = 2.0 / omega_max_assembled(v, e, float(k), m)
             boundary = math.sqrt(lo * hi) if 0.0 < lo < hi < math.inf else lo
             summary.append({"integrator": integrator, "k": float(k), "largest_stable_dt": lo,
                             "smallest_unstable_dt": hi, "2/w_max": theory,
                             "boundary/theory": boundary / theory if hi < math.inf else math.inf,
+                            "2/w_assembled": exact,
+                            "boundary/assembled": boundary / exact if hi < math.inf else math.inf,
                             "gershgorin_dt": cells[0]["dt_gershgorin"],
                             "agrees_x2": bool(hi == math.inf or theory / 2 <= boundary <= 2 * theory)})
     print(_table(summary, ["integrator", "k", "largest_stable_dt", "smallest_unstable_dt", "2/w_max",
-                           "boundary/theory", "gershgorin_dt", "agrees_x2"]))
+                           "boundary/theory", "2/w_assembled", "boundary/assembled", "gershgorin_dt", "agrees_x2"]))
     print(f"grid: 4x4 cloth (stretch+shear+bend), {mass} kg, {args.steps} steps, stable = finite and E <= 10 E0; "
           f"half-decade dt grid, then {args.bisect} log-bisections of each explicit boundary")
     _save("stability", {"cells": rows, "summary": summary})

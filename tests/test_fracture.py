@@ -317,3 +317,54 @@ def test_split_cuts_and_snap_follows_edges(split):
     # the children's material frames tile the parents: recomputing them from the rest positions gives the same areas
     fresh = remesh.rest_areas(remesh.rest_frames(topo.rest_x, topo.triangles))
     assert np.allclose(fresh, remesh.rest_areas(topo.tri_uv), rtol=1e-12)
+
+
+def _components(n: int, triangles: np.ndarray) -> np.ndarray:
+    """Connected-component label per particle over the triangles (union-find)."""
+    parent = np.arange(n)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b, c in triangles:
+        for u, v in ((a, b), (b, c)):
+            ru, rv = find(u), find(v)
+            if ru != rv:
+                parent[ru] = rv
+    return np.array([find(i) for i in range(n)])
+
+
+def test_a_torn_off_piece_can_be_picked_and_dragged(make_sim):
+    """After the strip tears in two, the mouse drag (a spring force on one particle) pulls a particle of one piece
+    toward the target while the other piece, no longer connected, does not follow."""
+    sim = make_sim(strip_cfg())
+    labels = None
+    for _ in range(300):
+        sim.step_frame()
+        vertices, triangles = sim.mesh()
+        labels = _components(len(vertices), triangles)
+        if len(np.unique(labels[np.isin(np.arange(len(vertices)), triangles)])) >= 2:
+            break
+    else:
+        pytest.fail("the strip never tore in two")
+    x0 = sim.positions()
+    free = np.setdiff1d(np.unique(triangles), sim.pinned())
+    left = free[x0[free, 0] < np.median(x0[free, 0])]
+    k = int(left[np.argmin(np.abs(x0[left, 0] - x0[left, 0].mean()))])  # the middle of the left piece
+    others = free[labels[free] != labels[k]]
+    assert len(others) > 0
+    target = x0[k] + [0.0, 0.03, 0.0]
+    from crushfx.render.panel import pick_spring
+
+    stiffness, damping = pick_spring(float(sim.arrays.masses.sum()), float(sim.arrays.masses[k]), sim.dt, 4.0)
+    sim.solver.set_pick(k, target, stiffness, damping)  # what the window does on a left-drag, at its default
+    for _ in range(400):  # the drag spring rings at about 4 Hz: give it a good part of a period
+        sim.step_frame()
+        x1 = sim.positions()
+        if np.linalg.norm(x1[k] - target) < 0.5 * np.linalg.norm(x0[k] - target):
+            break
+    assert np.linalg.norm(x1[k] - target) < 0.5 * np.linalg.norm(x0[k] - target)
+    assert np.abs(x1[others, 1] - x0[others, 1]).max() < 0.2 * (x1[k, 1] - x0[k, 1])
