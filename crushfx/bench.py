@@ -55,6 +55,9 @@ def _table(rows: list[dict], cols: list[str]) -> str:
 
 
 # -- accuracy ---------------------------------------------------------------------------------------
+ACCURACY_SCENES = "oscillator,sheet"  # the default set; the can (slow: a 2e-8 s reference) is asked for by name
+
+
 def _scene(name: str, integrator: str, dt, precision: str):
     """(simulation, simulated seconds) of a reference scene."""
     from crushfx.benchscenes import cloth_grid, oscillator
@@ -82,7 +85,7 @@ def _scene(name: str, integrator: str, dt, precision: str):
 
         cfg = crushfx.load_config("configs/can_crush.toml", overrides=[
             f"solver.integrator=\"{integrator}\"", f"solver.dt={dt}", f"solver.precision=\"{precision}\""])
-        return crushfx.Simulation(cfg), 0.05
+        return crushfx.Simulation(cfg), 0.01  # the press reaches the can at 1.7 ms and crushes for the rest
     raise SystemExit(f"bench: unknown scene {name!r}")
 
 
@@ -148,9 +151,10 @@ def bench_accuracy(args) -> list[dict]:
     print(_table(rows, ["scene", "integrator", "precision", "dt", "error", "cost", "note"]))
     print("error: m (oscillator: |x - x_exact| of the spring extension; else RMS position error against an f64 "
           "Verlet run at dt_min / 16); cost: wall seconds per simulated second")
-    _save("accuracy", rows)
-    plt = _plt()
     scenes = sorted({r["scene"] for r in rows}, key=args.scenes.split(",").index)
+    out_name = "accuracy" if args.scenes == ACCURACY_SCENES else "accuracy_" + "_".join(scenes)
+    _save(out_name, rows)
+    plt = _plt()
     fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4.5), squeeze=False)
     for ax, name in zip(axes[0], scenes, strict=True):
         for integrator in INTEGRATORS:
@@ -164,7 +168,7 @@ def bench_accuracy(args) -> list[dict]:
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(OUT / "accuracy_pareto.png", dpi=110)
+    fig.savefig(OUT / f"{out_name}_pareto.png", dpi=110)
     return rows
 
 
@@ -408,7 +412,7 @@ def main(argv=None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("accuracy", "stability", "throughput", "all", "_child"):
         s = sub.add_parser(name)
-        s.add_argument("--scenes", default="oscillator,sheet", help="accuracy: comma list of oscillator,sheet,can")
+        s.add_argument("--scenes", default=ACCURACY_SCENES, help="accuracy: comma list of oscillator,sheet,can")
         s.add_argument("--steps", type=int, default=200, help="stability: steps per cell")
         s.add_argument("--bisect", type=int, default=5, help="stability: bisections of each explicit boundary")
         s.add_argument("--sizes", default="32,64,128", help="throughput: grid sides (632 gives 400k vertices)")
