@@ -7,12 +7,13 @@ import numpy as np
 from crushfx import builder, memory, runtime
 from crushfx.config import Config, Model, load_config
 from crushfx.errors import ConfigError, MeshError
+from crushfx.lifecycle import OwnsSolver
 from crushfx.physics import diagnostics
 from crushfx.physics.forces import elastic_energy, kinetic_energy
 from crushfx.physics.solver import Solver
 
 
-class Simulation:
+class Simulation(OwnsSolver):
     """A soft body in a scene. ``cfg`` is a :class:`Config`, a dict with the TOML keys, or a path to a scene.
 
     Positions are metres, velocities m/s, time seconds. Arrays returned are float64 numpy copies."""
@@ -48,17 +49,6 @@ class Simulation:
         arrays = builder.build_from_surface(cfg, vertices, triangles, edges, weld=weld)
         return cls(cfg, _arrays=arrays)
 
-    def close(self) -> None:
-        """Free the Taichi fields of this simulation; it cannot be stepped afterwards."""
-        if getattr(self, "solver", None) is not None:
-            self.solver.destroy()
-            self.solver = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # -- stepping -----------------------------------------------------------------------------------
     @property
@@ -88,9 +78,6 @@ class Simulation:
         self.solver.set_push(a)
 
     # -- state access -------------------------------------------------------------------------------
-    @property
-    def n_particles(self) -> int:
-        return self.arrays.n_particles
 
     def positions(self) -> np.ndarray:
         return self.solver.state.particle_x.to_numpy()[: self.n_particles].astype(np.float64)

@@ -20,6 +20,7 @@ from crushfx.config import Config, DirectFilter, load_config
 from crushfx.direct import kernels
 from crushfx.direct.fields import DirectModel, DirectState, noise_vectors
 from crushfx.errors import ConfigError, MeshError, UnstableError
+from crushfx.lifecycle import OwnsSolver
 
 
 def direct_arrays(cfg: Config, vertices: np.ndarray, triangles: np.ndarray) -> BodyArrays:
@@ -76,7 +77,7 @@ class DirectSolver:
         self.state.destroy()
 
 
-class DirectSimulation:
+class DirectSimulation(OwnsSolver):
     """A body deformed directly. ``cfg`` is a Config, a dict with the TOML keys, or a path, with model = "direct".
 
     A rendered frame is ``solver.substeps`` updates of ``dt = 1 / (render.fps * solver.substeps)`` s, as for the
@@ -189,21 +190,8 @@ class DirectSimulation:
             self.solver.direction = _unit(keys[self._next_key].direction, f"direct.timeline[{self._next_key}]")
             self._next_key += 1
 
-    def close(self) -> None:
-        if getattr(self, "solver", None) is not None:
-            self.solver.destroy()
-            self.solver = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # -- state access ---------------------------------------------------------------------------------
-    @property
-    def n_particles(self) -> int:
-        return self.arrays.n_particles
 
     def positions(self) -> np.ndarray:
         """(N, 3) float64 display buffer, m."""
