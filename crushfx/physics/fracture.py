@@ -25,7 +25,6 @@ import copy
 import math
 
 import numpy as np
-import taichi as ti
 
 from crushfx.builder import BodyArrays, spring_stiffness
 from crushfx.config import Config, Remesh
@@ -33,7 +32,7 @@ from crushfx.errors import ConfigError, MeshError
 from crushfx.geometry import ring_springs
 from crushfx.physics import remesh
 from crushfx.physics.fem import ElementForces
-from crushfx.physics.model import csr_from_springs
+from crushfx.physics.model import fill_rows
 
 COOLDOWN_STEPS = 10  # a candidate whose fan could not be separated is not retried for this many steps
 
@@ -243,15 +242,15 @@ class Fracture:
         self.spring_l0 = l0
         self._upload_model()
         st, r = self.state, self.model.np_real
-        _put(st.particle_x, topo.state["x"], r)
-        _put(st.particle_x_prev, topo.state["x_prev"], r)
-        _put(st.particle_v, topo.state["v"], r)
-        _put(st.particle_pin_velocity, topo.state["pin_v"], r)
+        fill_rows(st.particle_x, topo.state["x"], r)
+        fill_rows(st.particle_x_prev, topo.state["x_prev"], r)
+        fill_rows(st.particle_v, topo.state["v"], r)
+        fill_rows(st.particle_pin_velocity, topo.state["pin_v"], r)
         pinned = np.ones(self.n_cap, np.int32)
         pinned[: topo.n] = topo.state["pinned"]
         st.particle_pinned.from_numpy(pinned)
-        _put(st.spring_rest_length, rest, r)
-        _put(st.spring_plastic_strain, plastic, r)
+        fill_rows(st.spring_rest_length, rest, r)
+        fill_rows(st.spring_plastic_strain, plastic, r)
         self.crack = remesh.crack_particles(topo, self.original_boundary)
         self._upload_elements()
         self.version += 1
@@ -292,44 +291,23 @@ class Fracture:
         return np.sort(springs, axis=1)
 
     def _upload_model(self) -> None:
-        a, m, r = self.arrays, self.model, self.model.np_real
-        _put(m.particle_mass, a.masses, r)
-        _put(m.particle_inv_mass, 1.0 / a.masses, r)
-        _put(m.spring_ends, a.springs, np.int32)
-        _put(m.spring_rest_length0, a.rest_lengths, r)
-        _put(m.spring_stiffness, a.stiffness, r)
-        start, spring, other = csr_from_springs(a.n_particles, a.springs)
-        _put(m.adj_start, start, np.int32, fill=start[-1])
-        _put(m.adj_spring, spring, np.int32)
-        _put(m.adj_other, other, np.int32)
-        _put(m.tri_indices, a.triangles, np.int32)
+        self.model.upload(self.arrays)
 
     def _upload_elements(self) -> None:
         topo, e, r = self.topo, self.elements, self.model.np_real
         beta, area = remesh.beta_area(topo.tri_uv)
-        _put(e.tri_beta, beta, r)
-        _put(e.tri_area, area, r)
+        fill_rows(e.tri_beta, beta, r)
+        fill_rows(e.tri_area, area, r)
         start, entry = remesh.incidence_csr(topo.n, topo.triangles)
-        _put(e.inc_start, start, np.int32, fill=start[-1])
-        _put(e.inc_entry, entry, np.int32)
-        _put(e.particle_crack, self.crack, np.int32)
+        fill_rows(e.inc_start, start, np.int32, fill=start[-1])
+        fill_rows(e.inc_entry, entry, np.int32)
+        fill_rows(e.particle_crack, self.crack, np.int32)
         e.live_triangles[None], e.live_particles[None] = len(topo.triangles), topo.n
         if topo.tri_plastic is not None:
-            _put(e.tri_plastic, topo.tri_plastic, r)
-            _put(e.tri_plastic_acc, topo.tri_plastic_acc, r)
+            fill_rows(e.tri_plastic, topo.tri_plastic, r)
+            fill_rows(e.tri_plastic_acc, topo.tri_plastic_acc, r)
 
     # -- queries ------------------------------------------------------------------------------------
     def crack_particles(self) -> np.ndarray:
         """Indices of the particles on a crack edge."""
         return np.nonzero(self.crack)[0]
-
-
-def _put(field, array: np.ndarray, dtype, fill=0) -> None:
-    """Write ``array`` into the first rows of ``field`` and ``fill`` into the rest (always a full upload)."""
-    if isinstance(field, ti.MatrixField):
-        shape = (field.shape[0], field.n) if field.m == 1 else (field.shape[0], field.n, field.m)
-    else:
-        shape = (field.shape[0],)
-    out = np.full(shape, fill, dtype)
-    out[: len(array)] = np.asarray(array).reshape((len(array),) + shape[1:])
-    field.from_numpy(out)

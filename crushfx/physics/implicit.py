@@ -138,6 +138,14 @@ class ImplicitEuler:
         else:
             total[None] += term
 
+    @ti.func
+    def _ordered_sum(self, model: ti.template(), total: ti.template()):
+        """Deterministic mode: add the per-particle terms kept by ``_add`` in index order (a serial loop)."""
+        if ti.static(self.deterministic):
+            ti.loop_config(serialize=True)
+            for i in range(model.n_particles):
+                total[None] += self.dot[i]
+
     @ti.kernel
     def _residual(self, model: ti.template(), state: ti.template(), dt: ti.f64, damping: ti.f64):
         """r <- b - A dv0 on free particles (0 on pins), z = P r, p = z, rz = r . z."""
@@ -150,10 +158,7 @@ class ImplicitEuler:
             z = self.inv_diag[i] * r
             self.r[i], self.z[i], self.p[i] = r, z, z
             self._add(self.rz, i, ti.cast(r.dot(z), ti.f64))
-        if ti.static(self.deterministic):
-            ti.loop_config(serialize=True)
-            for i in range(model.n_particles):
-                self.rz[None] += self.dot[i]
+        self._ordered_sum(model, self.rz)
 
     @ti.kernel
     def _apply_a(self, model: ti.template(), state: ti.template(), dt: ti.f64, damping: ti.f64):
@@ -166,10 +171,7 @@ class ImplicitEuler:
                 q = self._a_times(model, state, self.p, i, h, c)
             self.q[i] = q
             self._add(self.pq, i, ti.cast(self.p[i].dot(q), ti.f64))
-        if ti.static(self.deterministic):
-            ti.loop_config(serialize=True)
-            for i in range(model.n_particles):
-                self.pq[None] += self.dot[i]
+        self._ordered_sum(model, self.pq)
 
     @ti.kernel
     def _update(self, model: ti.template()):
@@ -184,10 +186,7 @@ class ImplicitEuler:
             z = self.inv_diag[i] * r
             self.r[i], self.z[i] = r, z
             self._add(self.rz_new, i, ti.cast(r.dot(z), ti.f64))
-        if ti.static(self.deterministic):
-            ti.loop_config(serialize=True)
-            for i in range(model.n_particles):
-                self.rz_new[None] += self.dot[i]
+        self._ordered_sum(model, self.rz_new)
 
     @ti.kernel
     def _direction(self, model: ti.template()):

@@ -29,11 +29,16 @@ def csr_from_springs(n: int, springs: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return np.cumsum(start).astype(np.int32), ids[order].astype(np.int32), others[order].astype(np.int32)
 
 
-def _fill(f, array, dtype):
-    if len(array):
-        pad = np.zeros((f.shape[0],) + array.shape[1:], dtype)
-        pad[: len(array)] = array
-        f.from_numpy(pad)
+def fill_rows(field, array: np.ndarray, dtype, fill=0) -> None:
+    """Write ``array`` into the first rows of ``field`` and ``fill`` into the rest (always a full upload; fields
+    are sized to the body, or to fracture's capacity, so the rest is headroom)."""
+    if isinstance(field, ti.MatrixField):
+        shape = (field.shape[0], field.n) if field.m == 1 else (field.shape[0], field.n, field.m)
+    else:
+        shape = (field.shape[0],)
+    out = np.full(shape, fill, dtype)
+    out[: len(array)] = np.asarray(array).reshape((len(array),) + shape[1:])
+    field.from_numpy(out)
 
 
 @ti.data_oriented
@@ -69,32 +74,37 @@ class Model:
             self.adj_rest = g.scalar(real, 2 * s)  # m, rest length of the spring of adjacency entry a
             self.adj_stiffness = g.scalar(real, 2 * s)  # N/m
         g.finalize()
+        self.upload(arrays)
+
+    def upload(self, arrays: BodyArrays) -> None:
+        """Write the static data of ``arrays`` into the fields: at build time, and after fracture changed the
+        topology (the slots past the live counts get inert values: zero mass, empty adjacency)."""
         r = self.np_real
-        _fill(self.particle_mass, arrays.masses, r)
-        _fill(self.particle_inv_mass, 1.0 / arrays.masses, r)
-        _fill(self.spring_ends, arrays.springs, np.int32)
-        _fill(self.spring_rest_length0, arrays.rest_lengths, r)
-        _fill(self.spring_stiffness, arrays.stiffness, r)
+        fill_rows(self.particle_mass, arrays.masses, r)
+        fill_rows(self.particle_inv_mass, 1.0 / arrays.masses, r)
+        fill_rows(self.spring_ends, arrays.springs, np.int32)
+        fill_rows(self.spring_rest_length0, arrays.rest_lengths, r)
+        fill_rows(self.spring_stiffness, arrays.stiffness, r)
         start, spring, other = csr_from_springs(arrays.n_particles, arrays.springs)
-        _fill(self.adj_start, start, np.int32)
-        _fill(self.adj_spring, spring, np.int32)
-        _fill(self.adj_other, other, np.int32)
-        _fill(self.tri_indices, arrays.triangles, np.int32)
+        fill_rows(self.adj_start, start, np.int32, fill=start[-1])
+        fill_rows(self.adj_spring, spring, np.int32)
+        fill_rows(self.adj_other, other, np.int32)
+        fill_rows(self.tri_indices, arrays.triangles, np.int32)
         self._adj_spring = spring.astype(np.int64)
-        if static_rest:
-            _fill(self.adj_rest, arrays.rest_lengths[self._adj_spring], r)
-            _fill(self.adj_stiffness, arrays.stiffness[self._adj_spring], r)
+        if self.static_rest:
+            fill_rows(self.adj_rest, arrays.rest_lengths[self._adj_spring], r)
+            fill_rows(self.adj_stiffness, arrays.stiffness[self._adj_spring], r)
 
     def set_masses(self, masses: np.ndarray) -> None:
         """Replace every particle's mass (N,) kg, > 0 (a live parameter change)."""
-        _fill(self.particle_mass, np.asarray(masses), self.np_real)
-        _fill(self.particle_inv_mass, 1.0 / np.asarray(masses), self.np_real)
+        fill_rows(self.particle_mass, np.asarray(masses), self.np_real)
+        fill_rows(self.particle_inv_mass, 1.0 / np.asarray(masses), self.np_real)
 
     def set_stiffness(self, stiffness: np.ndarray) -> None:
         """Replace every spring's stiffness (S,) N/m (a live parameter change, not a per-step copy)."""
-        _fill(self.spring_stiffness, np.asarray(stiffness), self.np_real)
+        fill_rows(self.spring_stiffness, np.asarray(stiffness), self.np_real)
         if self.static_rest:
-            _fill(self.adj_stiffness, np.asarray(stiffness)[self._adj_spring], self.np_real)
+            fill_rows(self.adj_stiffness, np.asarray(stiffness)[self._adj_spring], self.np_real)
 
 
 @ti.data_oriented
@@ -119,11 +129,11 @@ class State:
 
     def reset(self, arrays: BodyArrays) -> None:
         r = self.np_real
-        _fill(self.particle_x, arrays.positions, r)
-        _fill(self.particle_x_prev, arrays.positions, r)
+        fill_rows(self.particle_x, arrays.positions, r)
+        fill_rows(self.particle_x_prev, arrays.positions, r)
         self.particle_v.fill(0)
         self.particle_v_next.fill(0)
         self.particle_pinned.fill(0)
         self.particle_pin_velocity.fill(0)
-        _fill(self.spring_rest_length, arrays.rest_lengths, r)
+        fill_rows(self.spring_rest_length, arrays.rest_lengths, r)
         self.spring_plastic_strain.fill(0)
