@@ -61,8 +61,9 @@ def _run(args) -> int:
         raise BadInput(f"--frames: must be >= 1, got {args.frames}")
     if args.threads is not None and args.threads < 1:
         raise BadInput(f"--threads: must be >= 1, got {args.threads}")
-    if args.out and Path(args.out).suffix.lower() not in (".mp4", ".gif"):
-        raise BadInput(f"--out {args.out}: must end in .mp4 or .gif")
+    for option, value in (("--out", args.out), ("--record", args.record)):
+        if value and Path(value).suffix.lower() not in (".mp4", ".gif"):
+            raise BadInput(f"{option} {value}: must end in .mp4 or .gif")
     if args.checkpoint_every is not None and (args.checkpoint_every < 1 or not args.save_state):
         raise BadInput("--checkpoint-every: needs --save-state FILE.npz and K >= 1")
     if args.save_state and Path(args.save_state).suffix.lower() != ".npz":

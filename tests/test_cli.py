@@ -64,6 +64,7 @@ def test_export_formats(tmp_path, fmt):
     (["configs/can_crush.toml", "--set", "body.mesh=missing/part.obj"], "missing/part.obj"),
     (["configs/can_crush.toml", "--set", "body.mesh=teapot"], "body.mesh"),
     (["configs/can_crush.toml", "--out", "x.avi"], "--out"),
+    (["configs/can_crush.toml", "--record", "x.avi"], "--record"),
     (["configs/can_crush.toml", "--frames", "0"], "--frames"),
     (["configs/can_crush.toml", "--bogus"], "--bogus"),
 ])
