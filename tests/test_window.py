@@ -90,7 +90,7 @@ class Session:
         self.log = open(tmp_path / "log.txt", "w+")  # noqa: SIM115 - closed in finish()
         # --benchmark-frames caps the run so a lost Esc cannot hang the test.
         self.proc = subprocess.Popen([sys.executable, "main.py", str(scene), "--trace", str(self.trace),
-                                      "--benchmark-frames", "3000"], cwd=ROOT, stdout=self.log, stderr=self.log,
+                                      "--benchmark-frames", "100000"], cwd=ROOT, stdout=self.log, stderr=self.log,
                                      env={**os.environ, "DISPLAY": display})
         self.window = xdo(display, "search", "--sync", "--name", "CrushFX").split()[0]
         self._wait_for_frames(10)  # kernels compiled, frames flowing
@@ -111,7 +111,10 @@ class Session:
         return self.log.read()
 
     def finish(self):
-        xdo(self.display, "key", "--window", self.window, "Escape")
+        sent = subprocess.run(["xdotool", "key", "--window", self.window, "Escape"], capture_output=True, text=True,
+                              env={**os.environ, "DISPLAY": self.display}, timeout=60)
+        if sent.returncode != 0:  # the window is gone: the program must have ended on its own; say how
+            assert self.proc.poll() is not None, f"xdotool Escape: {sent.stderr}"
         try:
             rc = self.proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
