@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from crushfx.benchscenes import cloth_grid, oscillator
+from crushfx.bench.scenes import cloth_grid, oscillator
 from crushfx.physics import frame
 
 K, MASS = 100.0, 2.0  # N/m; kg in total, 1 kg per particle

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import crushfx
-from crushfx.benchscenes import cloth_grid
+from crushfx.bench.scenes import cloth_grid
 
 INTEGRATORS = ["symplectic_euler", "verlet", "implicit_euler"]
 

@@ -1,4 +1,4 @@
-"""Fracture timings for BENCHMARKS.md: ``python -m crushfx.fracture_bench [--repeats 5]``.
+"""Fracture timings for BENCHMARKS.md: ``python -m crushfx.bench fracture [--repeats 5]``.
 
 1. Cost per step of the fracture phase: configs/sheet_tear.toml with toughness out of reach (no event, so only
    the element-force kernel and the counter read), against the same scene with fracture.enabled = false, same dt.
@@ -24,7 +24,7 @@ def _time_steps(overrides: list[str], steps: int) -> tuple[float, dict]:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(prog="python -m crushfx.bench fracture")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--steps", type=int, default=2000)
     args = p.parse_args(argv)

@@ -1,4 +1,4 @@
-"""``python -m crushfx.determinism_bench [--threads N]``: the cost of ``solver.deterministic`` where a step has
+"""``python -m crushfx.bench determinism [--threads N]``: the cost of ``solver.deterministic`` where a step has
 both forms (BENCHMARKS.md "Determinism").
 
 - implicit_euler: CG dot products summed in index order by a serial loop (deterministic) against float atomic
@@ -38,7 +38,7 @@ def run(scene: str, overrides: list[str], steps: int) -> tuple[float, str, dict]
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="python -m crushfx.determinism_bench")
+    p = argparse.ArgumentParser(prog="python -m crushfx.bench determinism")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import taichi as ti
 
-from crushfx.benchscenes import cloth_grid
+from crushfx.bench.scenes import cloth_grid
 from crushfx.physics.fields import FieldGroup
 from crushfx.physics.model import csr_from_springs
 

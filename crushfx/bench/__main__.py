@@ -1,0 +1,59 @@
+"""``python -m crushfx.bench {accuracy,stability,throughput,fracture,determinism,all}``: the speed/accuracy trade,
+measured.
+
+Each subcommand prints its table, writes ``recordings/bench/<name>.json`` and a PNG plot next to it. Defaults run in
+a few minutes on 2 cores; flags make bigger sweeps (``--sizes``, ``--scenes``). Bodies are built with
+:meth:`crushfx.Simulation.from_mesh` or from configs, never by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from crushfx.bench.accuracy import ACCURACY_SCENES, bench_accuracy
+from crushfx.bench.stability import bench_stability
+from crushfx.bench.throughput import _throughput_child, bench_throughput
+
+# Subcommands with their own argument parsers: ``python -m crushfx.bench NAME [its options]`` runs MODULE.main(rest).
+STANDALONE = {
+    "fracture": "crushfx.bench.fracture",  # fracture's cost against the same scene without it; split vs snap
+    "determinism": "crushfx.bench.determinism",  # solver.deterministic against atomics
+}
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in STANDALONE:
+        return importlib.import_module(STANDALONE[argv[0]]).main(argv[1:]) or 0
+    p = argparse.ArgumentParser(prog="python -m crushfx.bench", description=__doc__.splitlines()[0],
+                                epilog="also: " + ", ".join(STANDALONE) + " (each with its own --help)")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    for name in ("accuracy", "stability", "throughput", "all", "_child"):
+        s = sub.add_parser(name)
+        s.add_argument("--scenes", default=ACCURACY_SCENES, help="accuracy: comma list of oscillator,sheet,can")
+        s.add_argument("--steps", type=int, default=200, help="stability: steps per cell")
+        s.add_argument("--bisect", type=int, default=5, help="stability: bisections of each explicit boundary")
+        s.add_argument("--sizes", default="32,64,128", help="throughput: grid sides (632 gives 400k vertices)")
+        s.add_argument("--grid", type=int, default=0, help="throughput: only this grid side (Warp set-up: 128)")
+        s.add_argument("--seconds", type=float, default=1.0, help="throughput: timing per case, s")
+        s.add_argument("--threads", type=int, default=2)
+        s.add_argument("--repeats", type=int, default=3, help="throughput: runs to take medians over")
+        s.add_argument("--can", action="store_true")
+    args = p.parse_args(argv)
+    if args.cmd == "_child":
+        _throughput_child(args)
+        return 0
+    import crushfx
+
+    crushfx.init("cpu")
+    for name, fn in (("accuracy", bench_accuracy), ("stability", bench_stability), ("throughput", bench_throughput)):
+        if args.cmd in (name, "all"):
+            print(f"== bench {name}")
+            fn(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,44 @@
+"""Shared helpers of the benchmarks: bodies from meshes, JSON/plot output under recordings/bench/, text tables."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler")
+OUT = Path("recordings/bench")
+
+
+def sim_from_mesh(cfg: dict, vertices, edges=None, triangles=None):
+    import crushfx
+
+    return crushfx.Simulation.from_mesh(vertices, triangles=triangles, edges=edges, config=cfg)
+
+
+def save(name: str, data) -> Path:
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / f"{name}.json"
+    path.write_text(json.dumps(data, indent=1))
+    return path
+
+
+def pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def table(rows: list[dict], cols: list[str]) -> str:
+    def fmt(v):
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    widths = [max(len(c), *(len(fmt(r.get(c, ""))) for r in rows)) for c in cols]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True))]
+    lines += ["  ".join(fmt(r.get(c, "")).ljust(w) for c, w in zip(cols, widths, strict=True)) for r in rows]
+    return "\n".join(lines)
+
+
+# -- accuracy ---------------------------------------------------------------------------------------
