@@ -41,7 +41,7 @@ class Model(StrEnum):
 
 
 class Remesh(StrEnum):
-    """How a fracture changes the mesh (physics/remesh.py)."""
+    """How a fracture changes the mesh (physics/fracture/remesh.py)."""
 
     SPLIT = "split"  # O'Brien-Hodgins: duplicate the node, cut the elements the plane crosses at new edge nodes
     SNAP = "snap"  # the crack follows the existing edges nearest the plane: no new elements, cheaper, jaggier

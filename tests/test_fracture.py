@@ -5,8 +5,7 @@ import pytest
 from conftest import tol
 
 from crushfx.geometry import boundary_edges
-from crushfx.physics import fem
-from crushfx.physics.fracture import Fracture
+from crushfx.physics.fracture import Fracture, fem
 
 W, D = 0.2, 0.1  # strip, m: pulled along x
 
@@ -277,7 +276,7 @@ def test_crack_edges_are_highlighted_in_the_render():
 def _fan_topology():
     """A hexagonal fan around particle 0 at the origin (6 triangles, counter-clockwise), plus one triangle beyond
     edge (1, 2) so a cut there must also split the neighbour."""
-    from crushfx.physics import remesh
+    from crushfx.physics.fracture import remesh
 
     ang = np.radians(np.arange(6) * 60.0)
     x = np.vstack([[0.0, 0.0, 0.0], np.stack([np.cos(ang), np.zeros(6), np.sin(ang)], 1), [[1.2, 0.0, 1.0]]])
@@ -297,7 +296,7 @@ def test_split_cuts_and_snap_follows_edges(split):
     split: the node is duplicated, two edge nodes are added, the two crossed triangles and the neighbour beyond
     (1, 2) are cut (+3 triangles), every child on one side; snap: only the duplicate, no new triangle. Both: mass
     conserved exactly, rest area conserved, no index out of range."""
-    from crushfx.physics import remesh
+    from crushfx.physics.fracture import remesh
 
     topo = _fan_topology()
     area0, mass0, t0 = remesh.rest_areas(topo.tri_uv).sum(), topo.masses.sum(), len(topo.triangles)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from crushfx.bench.scenes import cloth_grid, oscillator
-from crushfx.physics import frame
+from crushfx.physics.integrators import frame
 
 K, MASS = 100.0, 2.0  # N/m; kg in total, 1 kg per particle
 OMEGA = math.sqrt(K * (1.0 + 1.0))  # rad/s: omega = sqrt(k (1/m1 + 1/m2))

@@ -49,7 +49,7 @@ class Model:
                  static_rest: bool = False):
         """``capacity`` (particles, springs, triangles): fracture's headroom; the slots past the live counts hold
         zero mass / inverse mass, springs (0, 0) of zero rest length and stiffness, triangles (0, 0, 0), so every
-        loop over them is a no-op there (physics/fracture.py). None: sized exactly to ``arrays``.
+        loop over them is a no-op there (physics/fracture/phase.py). None: sized exactly to ``arrays``.
 
         ``static_rest``: no phase will change rest lengths or springs (no plasticity, no fracture), so the force
         gather reads each spring's rest length and stiffness from copies in adjacency order (``adj_rest``,

@@ -15,12 +15,13 @@ from crushfx import memory
 from crushfx.builder import BodyArrays
 from crushfx.config import Config, Integrator
 from crushfx.errors import UnstableError
-from crushfx.physics import diagnostics, fracture, frame
-from crushfx.physics.colliders import WallSet
+from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
+from crushfx.physics.contact.walls import WallSet
 from crushfx.physics.forces import ExternalForces
-from crushfx.physics.implicit import ImplicitEuler
-from crushfx.physics.integrators import SymplecticEuler, Verlet
+from crushfx.physics.integrators import frame
+from crushfx.physics.integrators.explicit import SymplecticEuler, Verlet
+from crushfx.physics.integrators.implicit import ImplicitEuler
 from crushfx.physics.model import Model, State
 
 INTEGRATORS = {Integrator.SYMPLECTIC_EULER: SymplecticEuler, Integrator.VERLET: Verlet,
@@ -41,7 +42,7 @@ def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=N
     dt < (sqrt(g^2 + 4 w^2) - g) / w^2  (2 / w without damping, 2 / g without stiffness). For one spring between
     two particles, w^2 = k (1/m_i + 1/m_j): the oscillator's own frequency. Pinned particles count as free
     (conservative). ``extra``: per-particle (w2 (N,), g (N,)) of other internal forces added to the springs' (the
-    fracture elements, physics/fracture.py element_stability). Returns inf when there is neither."""
+    fracture elements, physics/fracture/phase.py element_stability). Returns inf when there is neither."""
     if arrays.n_springs == 0 and extra is None:
         return math.inf
     m = arrays.masses
@@ -93,7 +94,7 @@ class Solver:
                                deterministic=cfg.solver.deterministic)
         self.fused = fusable and (self.walls is None or self.fused_walls)  # one advance(n) runs all of a step(n)
         self.launches = 0  # kernel launches by step(), for the bench's launches-per-step figure
-        # Small explicit scenes: every phase of every substep in one serialized kernel (physics/frame.py).
+        # Small explicit scenes: every phase of every substep in one serialized kernel (physics/integrators/frame.py).
         self.frame = frame.SerialFrame(self.integrator, self.strain_limit, self.plasticity, self.walls) \
             if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None else None
         self.stiffness = arrays.stiffness.copy()

@@ -1,8 +1,8 @@
 """Fracture remeshing on the host (numpy only, no Taichi): a crack at a node along a plane.
 
-A fracture event (physics/fem.py finds them) is a node p and a unit plane normal n through p's current position.
+A fracture event (fem.py finds them) is a node p and a unit plane normal n through p's current position.
 Topology changes are rare, so they are done here on host arrays and uploaded once per step that had any
-(physics/fracture.py). Two modes (``fracture.remesh``):
+(physics/fracture/phase.py). Two modes (``fracture.remesh``):
 
 - ``split`` (O'Brien & Hodgins 1999, section "remeshing"): every triangle incident to p whose opposite edge
   (a, b) the plane crosses at a fraction s in [snap, 1 - snap] is cut at a new node q = a + s (b - a) into

@@ -3,12 +3,12 @@
 Built only when ``fracture.enabled``; a scene without it allocates none of this and launches none of its kernels
 (the integrator's ``extra_force`` switch is compiled out). Per step:
 
-1. ``forces()`` (before integrating): one kernel computes every triangle's forces (physics/fem.py, eqs. 1-16),
+1. ``forces()`` (before integrating): one kernel computes every triangle's forces (physics/fracture/fem.py, eqs. 1-16),
    gathers them per particle into ``particle_force`` (the integrator adds it: the stress that cracks is the
    stress that moves), builds each node's separation tensor (eq. 17) and writes nodes whose largest eigenvalue
    exceeds ``fracture.toughness`` into a bounded event buffer.
 2. ``remesh()`` (after the walls): reads the 0-D event counter; when non-zero, downloads the live state once,
-   cracks up to ``fracture.max_events_per_step`` nodes in numpy (physics/remesh.py, largest eigenvalue first,
+   cracks up to ``fracture.max_events_per_step`` nodes in numpy (physics/fracture/remesh.py, largest eigenvalue first,
    skipping nodes next to one already cracked this step; they are seen again next step), rebuilds springs (cut
    across the crack: ring springs are re-derived from the cracked triangles, keeping the rest length and
    plastic state of every spring that survives), both CSR adjacencies, masses and the display mesh, and uploads
@@ -30,8 +30,8 @@ from crushfx.builder import BodyArrays, spring_stiffness
 from crushfx.config import Config, Remesh
 from crushfx.errors import ConfigError, MeshError
 from crushfx.geometry import ring_springs
-from crushfx.physics import remesh
-from crushfx.physics.fem import ElementForces
+from crushfx.physics.fracture import remesh
+from crushfx.physics.fracture.fem import ElementForces
 from crushfx.physics.model import fill_rows
 
 COOLDOWN_STEPS = 10  # a candidate whose fan could not be separated is not retried for this many steps

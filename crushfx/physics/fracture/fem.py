@@ -32,7 +32,7 @@ tetrahedral paper. Choices made for triangles in 3D:
 
 The forces are computed per triangle into a per-corner buffer, then gathered per particle over a particle ->
 (triangle, corner) CSR: no atomics, deterministic. Candidate cracks go to a bounded buffer through an atomic
-counter; the host reads the 0-D counter once per step and remeshes only when it is non-zero (physics/fracture.py).
+counter; the host reads the 0-D counter once per step and remeshes only when it is non-zero (physics/fracture/phase.py).
 """
 
 import numpy as np

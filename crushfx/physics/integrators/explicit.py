@@ -1,4 +1,4 @@
-"""Explicit time integrators; the solver picks one by :class:`Integrator` (implicit Euler: physics/implicit.py).
+"""Explicit time integrators; the solver picks one by :class:`Integrator` (implicit Euler: implicit.py).
 
 Symplectic (semi-implicit) Euler, step h:   v' = v + h f(x, v) / m,   x' = x + h v'.
 Position (Stoermer) Verlet:                 x' = 2 x - x_prev + h^2 f(x, v) / m,
@@ -12,7 +12,7 @@ Pinned particles are kinematic: v' = the pin velocity, whatever the forces.
 Speed (DESIGN.md "Performance facts"): forces are a per-particle gather over the CSR adjacency (no atomics).
 One step is one kernel of two parallel loops (kick, then drift); when the solver has no position phase between
 steps (no strain limit, no plasticity) the wall raycast is fused into the drift loop. Small scenes run all n
-substeps, every phase included, in one serialized kernel instead (physics/frame.py).
+substeps, every phase included, in one serialized kernel instead (physics/integrators/frame.py).
 """
 
 

@@ -1,0 +1,1 @@
+"""Contact: walls, boxes and presses (raycast colliders)."""
