@@ -1,6 +1,7 @@
 """Geometry, numpy only (no Taichi): procedural primitives, meshio I/O, welding, topology, normals, placement,
-Catmull-Clark subdivision."""
+Catmull-Clark subdivision, self-intersection audit."""
 
+from crushfx.geometry.audit import count_intersecting_pairs, intersecting_pairs, intersecting_triangles
 from crushfx.geometry.meshio_io import load_mesh, save_mesh
 from crushfx.geometry.normals import seamless_normals, vertex_normals
 from crushfx.geometry.primitives import (
@@ -35,12 +36,15 @@ __all__ = [
     "boundary_edges",
     "can",
     "catmull_clark",
+    "count_intersecting_pairs",
     "csr_adjacency",
     "cube",
     "default_tolerance",
     "drop_degenerate",
     "fit",
     "icosphere",
+    "intersecting_pairs",
+    "intersecting_triangles",
     "is_watertight",
     "load_mesh",
     "lumped_masses",
