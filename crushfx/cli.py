@@ -10,7 +10,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "configs" / "can_crush.toml"
-EXPORT_FORMATS = ("ply", "obj", "vtu")
+EXPORT_FORMATS = ("ply", "obj", "vtu", "usd", "usda", "usdc", "pc2", "mdd")  # crushfx.export.EXPORT_FORMATS
 
 
 class BadInput(Exception):
@@ -31,7 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. --set springs.stiffness=2e4 (repeatable)")
     p.add_argument("--export", metavar="DIR", help="write the deformed surface of every frame to DIR")
-    p.add_argument("--export-format", choices=EXPORT_FORMATS, default="ply", help="mesh format for --export")
+    p.add_argument("--export-format", choices=EXPORT_FORMATS, default="ply",
+                   help="for --export: a mesh per frame (ply, obj, vtu), one time-sampled USD file (usd, usda, usdc) "
+                   "or a point cache plus rest mesh (pc2, mdd); single files are DIR/<scene>.<ext>")
     p.add_argument("--trace", metavar="FILE.jsonl", help="write one JSON line of state per frame")
     p.add_argument("--arch", choices=("cpu", "gpu", "auto"), default="cpu", help="Taichi backend (default cpu)")
     p.add_argument("--threads", type=int, help="CPU threads for Taichi (default: all cores)")
@@ -56,6 +58,7 @@ def _run(args) -> int:
     from crushfx import runtime
     from crushfx.config import load_config
     from crushfx.errors import ConfigError, MeshError, UnstableError
+    from crushfx.export import ExportError
 
     if args.frames is not None and args.frames < 1:
         raise BadInput(f"--frames: must be >= 1, got {args.frames}")
@@ -83,7 +86,7 @@ def _run(args) -> int:
 
         with Simulation(cfg) as sim:  # fields freed on the way out (main() may run many times in one process)
             _drive(sim, args, scene, cfg, headless)
-    except (ConfigError, MeshError) as exc:
+    except (ConfigError, MeshError, ExportError) as exc:
         raise BadInput(str(exc)) from None
     except UnstableError as exc:
         print(f"unstable: {exc}", file=sys.stderr)

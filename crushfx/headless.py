@@ -9,7 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from crushfx.errors import UnstableError
-from crushfx.geometry import save_mesh
+from crushfx.export import open_exporter
 
 
 class TraceWriter:
@@ -37,16 +37,14 @@ class TraceWriter:
         os.replace(self.tmp, self.path)
 
 
-def export_frame(sim, directory: Path, frame: int, fmt: str) -> None:
-    vertices, triangles = sim.mesh()
-    save_mesh(directory / f"frame_{frame:05d}.{fmt}", vertices, triangles)
-
-
 def render_headless(sim, out: Path, frames: int, export_dir=None, export_format: str = "ply", trace=None,
                     progress: bool = True, start_frame: int = 0, save_state=None,
                     checkpoint_every: int | None = None) -> Path | None:
     """Render frames ``start_frame`` .. ``frames - 1`` of ``sim`` to ``out``; returns the written path. On a
     non-finite state the frames rendered so far are kept (a valid, shorter video) and UnstableError propagates.
+
+    ``export_dir``: the body (and walls) of every frame in ``export_format`` (crushfx.export: a file per frame,
+    or one USD / PC2 / MDD file named after the scene, finished with the frames so far when the run stops early).
 
     ``save_state`` (.npz): a checkpoint of the last frame's state at the end, and every ``checkpoint_every``
     frames. SIGINT / SIGTERM stop the run at the end of the current frame: video and trace are finished with the
@@ -58,9 +56,7 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     if save_state is not None or checkpoint_every:
         checkpoint.check_resumable(sim)
     cfg = sim.cfg
-    export = Path(export_dir) if export_dir else None
-    if export is not None:
-        export.mkdir(parents=True, exist_ok=True)
+    exporter = open_exporter(export_dir, export_format, sim, start_frame) if export_dir else None
     offscreen = Offscreen(sim, cfg.render)
     writer = VideoWriter(out, cfg.render.fps)
     tracer = TraceWriter(trace) if trace else None
@@ -71,8 +67,8 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
         with stop:
             for frame in range(start_frame, frames):
                 writer.append(offscreen.frame())
-                if export is not None:
-                    export_frame(sim, export, frame, export_format)
+                if exporter is not None:
+                    exporter.add_frame(frame, sim)
                 if tracer is not None:
                     tracer.write(frame, sim)
                 bar.update(1)
@@ -85,16 +81,22 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
                     raise checkpoint.interrupted(sim, stop, shown, save_state, out)
     except (UnstableError, KeyboardInterrupt):
         writer.finish()
+        if exporter is not None:
+            exporter.finish()
         if tracer is not None:
             tracer.finish()
         raise
     except BaseException:
         writer.abort()
+        if exporter is not None:
+            exporter.abort()
         raise
     finally:
         bar.close()
         offscreen.close()
     path = writer.finish()
+    if exporter is not None:
+        exporter.finish()
     if tracer is not None:
         tracer.finish()
     if save_state is not None:

@@ -1,4 +1,5 @@
-"""Loading and saving surface meshes with meshio; every failure becomes one MeshError line naming the file."""
+"""Loading and saving surface meshes with meshio (OBJ with CrushFX's own reader, crushfx.geometry.obj); every
+failure becomes one MeshError line naming the file and saying why."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import meshio
 import numpy as np
 
 from crushfx.errors import MeshError
+from crushfx.geometry.obj import read_obj
 
 # meshio cell types whose first k nodes are the corners of a k-gon (higher-order nodes follow the corners).
 _CORNERS = {"triangle": 3, "triangle6": 3, "triangle7": 3, "quad": 4, "quad8": 4, "quad9": 4}
@@ -43,22 +45,27 @@ def _check_header(path: str) -> None:
 
 
 def _one_line(exc: BaseException) -> str:
+    """``Type: first line of the message``; never empty (an exception without a message says so)."""
     text = str(exc).strip().splitlines()
     detail = text[0][:200] if text else ""
-    return f"{type(exc).__name__}: {detail}" if detail else type(exc).__name__
+    return f"{type(exc).__name__}: {detail}" if detail else f"{type(exc).__name__}, with no message"
 
 
 def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     """Read a surface mesh with meshio: vertices (V, 3) float64 (2D points get z = 0) and triangles (T, 3) int64.
 
-    Every triangle, quad and polygon cell block (and the corner nodes of higher-order triangles/quads) is kept;
-    quads and polygons are fan-triangulated; disconnected parts stay in one array. Other cells are ignored.
+    OBJ files are read by :func:`crushfx.geometry.obj.read_obj` (meshio 5.3 refuses any OBJ with UV seams), in
+    file order. Every triangle, quad and polygon cell block (and the corner nodes of higher-order triangles/quads)
+    is kept; quads and polygons are fan-triangulated; disconnected parts stay in one array. Other cells are ignored.
     Raises MeshError starting with the path for a missing or unparsable file, no triangle-like cells,
     non-finite coordinates, or out-of-range indices.
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise MeshError(f"{path}: mesh file not found")
+    if os.path.splitext(path)[1].lower() == ".obj":
+        pts, t = read_obj(path)
+        return _checked(path, pts, t)
     _check_header(path)
     chatter = io.StringIO()  # meshio prints its own error messages; keep them out of the user's terminal
     try:
@@ -71,21 +78,6 @@ def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     except (Exception, SystemExit) as exc:
         detail = _one_line(exc) if not isinstance(exc, SystemExit) else "no reader accepts its contents"
         raise MeshError(f"{path}: meshio cannot read it ({detail})") from exc
-
-    try:
-        pts = np.asarray(mesh.points, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise MeshError(f"{path}: point coordinates are not numbers ({_one_line(exc)})") from exc
-    if pts.size == 0:
-        raise MeshError(f"{path}: the file has no points")
-    if pts.ndim != 2 or pts.shape[1] not in (2, 3):
-        raise MeshError(f"{path}: points must be 2D or 3D, got an array of shape {pts.shape}")
-    if pts.shape[1] == 2:
-        pts = np.concatenate([pts, np.zeros((len(pts), 1))], axis=1)
-    if not np.all(np.isfinite(pts)):
-        bad = int(np.count_nonzero(~np.all(np.isfinite(pts), axis=1)))
-        raise MeshError(f"{path}: {bad} point(s) have non-finite (NaN or Inf) coordinates")
-
     tris = []
     for block in mesh.cells:
         data = np.asarray(block.data)
@@ -100,10 +92,28 @@ def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
         if not np.issubdtype(data.dtype, np.integer):
             raise MeshError(f"{path}: {block.type} cell indices are not integers")
         tris.append(_fan(data[:, :k].astype(np.int64)))
-    if not tris:
-        types = sorted({b.type for b in mesh.cells})
-        raise MeshError(f"{path}: no triangle, quad or polygon cells (found: {', '.join(types) or 'none'})")
-    t = np.concatenate(tris)
+    found = ", ".join(sorted({b.type for b in mesh.cells})) or "none"
+    return _checked(path, mesh.points, np.concatenate(tris) if tris else np.zeros((0, 3), np.int64), found)
+
+
+def _checked(path: str, points, t: np.ndarray, found: str = "none") -> tuple[np.ndarray, np.ndarray]:
+    """Validate what a reader returned: points (V, 2 or 3) numbers, all finite; triangles (T, 3) in range.
+    ``found`` names the cell types the file had, for the message when none is a triangle, quad or polygon."""
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MeshError(f"{path}: point coordinates are not numbers ({_one_line(exc)})") from exc
+    if pts.size == 0:
+        raise MeshError(f"{path}: the file has no points")
+    if pts.ndim != 2 or pts.shape[1] not in (2, 3):
+        raise MeshError(f"{path}: points must be 2D or 3D, got an array of shape {pts.shape}")
+    if pts.shape[1] == 2:
+        pts = np.concatenate([pts, np.zeros((len(pts), 1))], axis=1)
+    if not np.all(np.isfinite(pts)):
+        bad = int(np.count_nonzero(~np.all(np.isfinite(pts), axis=1)))
+        raise MeshError(f"{path}: {bad} point(s) have non-finite (NaN or Inf) coordinates")
+    if not len(t):
+        raise MeshError(f"{path}: no triangle, quad or polygon cells (found: {found})")
     if t.min() < 0 or t.max() >= len(pts):
         raise MeshError(f"{path}: triangle indices must lie in [0, {len(pts)}), found {int(t.min())}..{int(t.max())}")
     return pts, t
