@@ -142,6 +142,7 @@ def save_mesh(path, vertices: np.ndarray, triangles: np.ndarray) -> None:
     try:
         fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
         os.close(fd)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; an exported mesh is an ordinary file
         meshio.write(tmp, meshio.Mesh(v, [("triangle", t)]), file_format=SAVE_FORMATS[ext], **kwargs)
         os.replace(tmp, path)
         tmp = None

@@ -1,0 +1,256 @@
+"""Issue 15: exports that open in Blender and Houdini. One time-sampled USD file (read back with pxr), PC2 / MDD
+point caches (read back by the small readers here) with their rest OBJ, all equal to the per-frame PLY export;
+fracture's changing topology in USD; a run stopped by Ctrl-C leaves a valid USD file of the frames so far."""
+
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import imageio.v3 as iio
+import meshio
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom, UsdUtils
+
+import crushfx
+from crushfx import cli
+from crushfx.cli import main
+from crushfx.export import EXPORT_FORMATS, open_exporter
+from crushfx.geometry import load_mesh
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = ["--headless", "--no-progress", "--set", "render.width=96", "--set", "render.height=64"]
+FRAMES = 3
+
+
+def f32_close(a, b, scale=1.0) -> bool:
+    """Equal to float32 rounding of coordinates of magnitude ``scale`` (m)."""
+    return np.allclose(a, b, rtol=0.0, atol=4 * np.finfo(np.float32).eps * scale)
+
+
+def usd_errors(path) -> list[str]:
+    """Errors from pxr's checkers: UsdUtils.ComplianceChecker where this usd-core has it (it was replaced by the
+    UsdValidation framework, which runs the same checks, in the newest releases), and every registered
+    UsdValidation validator. At least one of the two must run."""
+    errors, ran = [], 0
+    if hasattr(UsdUtils, "ComplianceChecker"):
+        checker = UsdUtils.ComplianceChecker()
+        checker.CheckCompliance(str(path))
+        errors += list(checker.GetErrors()) + list(checker.GetFailedChecks())
+        ran += 1
+    try:
+        from pxr import UsdValidation
+    except ImportError:
+        UsdValidation = None
+    if UsdValidation is not None:
+        context = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+        errors += [e.GetMessage() for e in context.Validate(Usd.Stage.Open(str(path)))
+                   if e.GetType() == UsdValidation.ValidationErrorType.Error]
+        ran += 1
+    assert ran, "no USD compliance checker in this usd-core"
+    return errors
+
+
+def read_pc2(path: Path) -> tuple[dict, np.ndarray]:
+    """A PC2 reader after Blender's: the 32-byte little-endian header, then (samples, points, 3) float32."""
+    data = path.read_bytes()
+    magic, version, points, start, rate, samples = struct.unpack("<12siiffi", data[:32])
+    assert len(data) == 32 + samples * points * 12
+    header = {"magic": magic, "version": version, "points": points, "start": start, "rate": rate, "samples": samples}
+    return header, np.frombuffer(data, "<f4", offset=32).reshape(samples, points, 3)
+
+
+def read_mdd(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """An MDD reader: big-endian frames, points, frame times (s); then (frames, points, 3) float32."""
+    data = path.read_bytes()
+    frames, points = struct.unpack(">ii", data[:8])
+    assert len(data) == 8 + 4 * frames + frames * points * 12
+    times = np.frombuffer(data, ">f4", count=frames, offset=8)
+    return times, np.frombuffer(data, ">f4", offset=8 + 4 * frames).reshape(frames, points, 3)
+
+
+@pytest.fixture(scope="module")
+def can_runs(tmp_path_factory):
+    """The default scene (a can, a floor and a moving press), FRAMES frames exported as PLY, USDA, PC2 and MDD."""
+    base = tmp_path_factory.mktemp("can")
+    for fmt in ("ply", "usda", "pc2", "mdd"):
+        assert main(["configs/can_crush.toml", *SMALL, "--frames", str(FRAMES), "--out", str(base / f"{fmt}.gif"),
+                     "--export", str(base / fmt), "--export-format", fmt, "--trace", str(base / f"{fmt}.jsonl")]) == 0
+    plys = [meshio.read(base / "ply" / f"frame_{k:05d}.ply") for k in range(FRAMES)]
+    times = [json.loads(r)["time"] for r in (base / "ply.jsonl").read_text().splitlines()]
+    return base, plys, times
+
+
+def test_cli_and_exporters_agree_on_the_formats():
+    assert cli.EXPORT_FORMATS == EXPORT_FORMATS
+
+
+def test_usd_points_equal_the_ply_export_at_every_frame(can_runs):
+    base, plys, times = can_runs
+    path = base / "usda" / "can_crush.usda"
+    assert sorted(p.name for p in (base / "usda").iterdir()) == ["can_crush.usda"]  # one file, nothing partial
+    stage = Usd.Stage.Open(str(path))
+    fps = crushfx.load_config("configs/can_crush.toml").render.fps
+    assert stage.GetTimeCodesPerSecond() == fps and stage.GetFramesPerSecond() == fps
+    assert stage.GetRootLayer().HasTimeCodesPerSecond() and stage.GetRootLayer().HasFramesPerSecond()
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0, FRAMES - 1)
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetDefaultPrim().GetPath() == "/can_crush"
+    body = UsdGeom.Mesh(stage.GetPrimAtPath("/can_crush/Body"))
+    points, extent = body.GetPointsAttr(), body.GetExtentAttr()
+    assert points.GetTimeSamples() == extent.GetTimeSamples() == list(range(FRAMES))
+    strain = UsdGeom.PrimvarsAPI(body).GetPrimvar("plasticStrain")
+    color = body.GetDisplayColorPrimvar()
+    assert strain.GetInterpolation() == color.GetInterpolation() == UsdGeom.Tokens.vertex
+    assert strain.GetAttr().GetTimeSamples() == color.GetAttr().GetTimeSamples() == list(range(FRAMES))
+    assert not body.GetFaceVertexIndicesAttr().GetTimeSamples()  # no fracture: one topology
+    indices = np.asarray(body.GetFaceVertexIndicesAttr().Get())
+    assert np.array_equal(indices.reshape(-1, 3), plys[0].cells_dict["triangle"])
+    assert set(np.asarray(body.GetFaceVertexCountsAttr().Get())) == {3}
+    base_color = np.asarray(crushfx.load_config("configs/can_crush.toml").render.color)
+    for k, ply in enumerate(plys):
+        p = np.asarray(points.Get(k))
+        assert p.dtype == np.float32 and f32_close(p, ply.points, scale=0.2), k
+        assert np.allclose(np.asarray(extent.Get(k)), [p.min(axis=0), p.max(axis=0)])
+        s, c = np.asarray(strain.Get(k)), np.asarray(color.Get(k))
+        assert s.shape == (len(p),) and c.shape == (len(p), 3)
+        assert np.allclose(c[s == 0], base_color, atol=1e-6)  # unstrained vertices: the body's colour
+    assert body.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.none
+    # walls: the floor stands still, the press moves down with the scene's velocity
+    floor = UsdGeom.Mesh(stage.GetPrimAtPath("/can_crush/Walls/Wall0"))
+    press = UsdGeom.Mesh(stage.GetPrimAtPath("/can_crush/Walls/Press1"))
+    assert not floor.GetPointsAttr().GetTimeSamples() and np.allclose(np.asarray(floor.GetPointsAttr().Get())[:, 1], 0)
+    assert press.GetPointsAttr().GetTimeSamples() == list(range(FRAMES))
+    for k, t in enumerate(times):
+        y = np.asarray(press.GetPointsAttr().Get(k))[:, 1]
+        assert np.allclose(y, 0.124 - 1.2 * t, atol=1e-6), (k, y, t)
+    assert usd_errors(path) == []
+
+
+def test_point_caches_round_trip_in_the_rest_mesh_order(can_runs):
+    base, plys, times = can_runs
+    header, pc2 = read_pc2(base / "pc2" / "can_crush.pc2")
+    n = len(plys[0].points)
+    assert header == {"magic": b"POINTCACHE2\0", "version": 1, "points": n, "start": 0.0, "rate": 1.0,
+                      "samples": FRAMES}
+    mdd_times, mdd = read_mdd(base / "mdd" / "can_crush.mdd")
+    assert mdd.shape == (FRAMES, n, 3)
+    assert np.allclose(mdd_times, times, rtol=1e-6)
+    for k, ply in enumerate(plys):
+        assert f32_close(pc2[k], ply.points, 0.2) and f32_close(mdd[k], ply.points, 0.2), k
+    for fmt in ("pc2", "mdd"):  # the rest mesh: the same vertices in the same order, and the same triangles
+        assert sorted(p.name for p in (base / fmt).iterdir()) == sorted([f"can_crush.{fmt}", "can_crush.obj"])
+        rest_v, rest_t = load_mesh(base / fmt / "can_crush.obj")
+        assert len(rest_v) == n and np.array_equal(rest_t, plys[0].cells_dict["triangle"])
+        assert f32_close(rest_v, pc2[0], 0.2)  # frame 0 is the body at rest, vertex for vertex
+
+
+def test_usd_fracture_topology_is_time_sampled_and_valid(tmp_path):
+    """The glass pane cracks from its first frames: the topology has several samples, the vertex count grows,
+    and at every frame every face index is a valid point of that frame."""
+    out = tmp_path / "usd"
+    assert main(["configs/glass_pane.toml", *SMALL, "--frames", "4", "--set", "body.params.nx=11",
+                 "--set", "body.params.nz=11", "--out", str(tmp_path / "g.gif"), "--export", str(out),
+                 "--export-format", "usd", "--trace", str(tmp_path / "t.jsonl")]) == 0
+    fractures = [json.loads(r)["fractures"] for r in (tmp_path / "t.jsonl").read_text().splitlines()]
+    assert fractures[-1] > fractures[0]
+    path = out / "glass_pane.usd"
+    stage = Usd.Stage.Open(str(path))
+    body = UsdGeom.Mesh(stage.GetPrimAtPath("/glass_pane/Body"))
+    samples = body.GetFaceVertexIndicesAttr().GetTimeSamples()
+    assert len(samples) > 1 and samples == body.GetFaceVertexCountsAttr().GetTimeSamples()
+    counts = []
+    for k in range(4):
+        p = np.asarray(body.GetPointsAttr().Get(k))
+        idx = np.asarray(body.GetFaceVertexIndicesAttr().Get(k))
+        fvc = np.asarray(body.GetFaceVertexCountsAttr().Get(k))
+        assert idx.min() >= 0 and idx.max() < len(p) and fvc.sum() == len(idx), k
+        assert len(np.asarray(UsdGeom.PrimvarsAPI(body).GetPrimvar("plasticStrain").Get(k))) == len(p)
+        counts.append(len(p))
+    assert counts[-1] > counts[0]
+    first, last = (np.asarray(body.GetFaceVertexIndicesAttr().Get(t)) for t in (samples[0], samples[-1]))
+    assert not np.array_equal(first, last)
+    assert usd_errors(path) == []
+
+
+def test_point_cache_of_a_fracture_scene_is_refused(tmp_path, capsys):
+    code = main(["configs/glass_pane.toml", *SMALL, "--frames", "2", "--out", str(tmp_path / "g.gif"),
+                 "--export", str(tmp_path / "pc"), "--export-format", "pc2"])
+    assert code == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    assert len(lines) == 1 and "--export-format usd" in lines[0] and "fracture" in lines[0], lines
+    assert not (tmp_path / "g.gif").exists() and not list((tmp_path / "pc").glob("*"))
+
+
+def test_direct_model_exports_usd_and_point_caches(tmp_path):
+    sets = ["--set", "body.params.n=6", "--frames", str(FRAMES)]
+    for fmt in ("usdc", "pc2", "ply"):
+        assert main(["configs/direct_cube50.toml", *SMALL, *sets, "--out", str(tmp_path / f"{fmt}.gif"),
+                     "--export", str(tmp_path / fmt), "--export-format", fmt]) == 0
+    stage = Usd.Stage.Open(str(tmp_path / "usdc" / "direct_cube50.usdc"))
+    body = UsdGeom.Mesh(stage.GetPrimAtPath("/direct_cube50/Body"))
+    deviation = UsdGeom.PrimvarsAPI(body).GetPrimvar("deviation")
+    _, pc2 = read_pc2(tmp_path / "pc2" / "direct_cube50.pc2")
+    rest, _ = load_mesh(tmp_path / "pc2" / "direct_cube50.obj")
+    for k in range(FRAMES):
+        ply = meshio.read(tmp_path / "ply" / f"frame_{k:05d}.ply").points
+        p = np.asarray(body.GetPointsAttr().Get(k))
+        assert f32_close(p, ply, 0.1) and f32_close(pc2[k], ply, 0.1)
+        # deviation (m): how far each vertex is from where it started
+        assert np.allclose(np.asarray(deviation.Get(k)), np.linalg.norm(ply - rest, axis=1), atol=1e-6)
+    assert np.asarray(deviation.Get(FRAMES - 1)).max() > 0
+    assert usd_errors(tmp_path / "usdc" / "direct_cube50.usdc") == []
+
+
+def test_plastic_strain_primvar_is_the_largest_of_the_springs_at_each_vertex(make_sim, tmp_path):
+    """Stretch a ball past yield: the primvar holds, per vertex, the largest plastic strain of its springs, and
+    the display colour is red where that reaches render.plastic_color_scale."""
+    cfg = crushfx.load_config("configs/bouncy.toml", [
+        "plasticity.enabled=true", "plasticity.yield_strain=0.001", "render.plastic_color_scale=0.01",
+        "body.params={radius = 0.1, n_lon = 12, n_lat = 6}"])
+    sim = make_sim(cfg)
+    exporter = open_exporter(tmp_path, "usda", sim, name="ball")
+    exporter.add_frame(0, sim)
+    sim.set_positions(sim.positions() * 1.05)
+    sim.step_frame()
+    exporter.add_frame(1, sim)
+    assert exporter.finish() == [tmp_path / "ball.usda"]
+    springs, strain = sim.springs(), sim.plastic_strain()
+    assert strain.max() > 0.01
+    expected = np.array([strain[(springs == i).any(axis=1)].max() for i in range(sim.n_particles)])
+    stage = Usd.Stage.Open(str(tmp_path / "ball.usda"))
+    body = UsdGeom.Mesh(stage.GetPrimAtPath("/bouncy/Body"))
+    got = np.asarray(UsdGeom.PrimvarsAPI(body).GetPrimvar("plasticStrain").Get(1))
+    assert np.allclose(got, expected, rtol=1e-6) and np.all(np.asarray(
+        UsdGeom.PrimvarsAPI(body).GetPrimvar("plasticStrain").Get(0)) == 0)
+    colors = np.asarray(body.GetDisplayColorPrimvar().Get(1))
+    assert np.allclose(colors[expected >= 0.01], [0.85, 0.12, 0.10], atol=1e-6)
+
+
+def test_ctrl_c_leaves_a_valid_usd_file_of_the_frames_so_far(tmp_path):
+    out, trace, export = tmp_path / "i.gif", tmp_path / "i.jsonl", tmp_path / "usd"
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    proc = subprocess.Popen([sys.executable, str(ROOT / "main.py"), "configs/can_crush.toml", *SMALL, "--frames",
+                             "100000", "--out", str(out), "--trace", str(trace), "--export", str(export),
+                             "--export-format", "usdc"], cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    partial = tmp_path / ".i.jsonl.partial"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not partial.exists() or len(partial.read_text().splitlines()) < 3):
+        time.sleep(0.2)
+    assert (export / ".can_crush.partial.usdc").exists() is False  # the stage is written once, at the end
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGINT, err
+    shown = len(list(iio.imiter(out)))
+    rows = len(trace.read_text().splitlines())
+    stage = Usd.Stage.Open(str(export / "can_crush.usdc"))
+    body = UsdGeom.Mesh(stage.GetPrimAtPath("/can_crush/Body"))
+    assert body.GetPointsAttr().GetTimeSamples() == list(range(shown)) and rows == shown >= 3
+    assert stage.GetEndTimeCode() == shown - 1
+    assert not list(tmp_path.rglob(".*partial*"))
+    assert usd_errors(export / "can_crush.usdc") == []
