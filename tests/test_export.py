@@ -230,6 +230,10 @@ def test_plastic_strain_primvar_is_the_largest_of_the_springs_at_each_vertex(mak
         UsdGeom.PrimvarsAPI(body).GetPrimvar("plasticStrain").Get(0)) == 0)
     colors = np.asarray(body.GetDisplayColorPrimvar().Get(1))
     assert np.allclose(colors[expected >= 0.01], [0.85, 0.12, 0.10], atol=1e-6)
+    box = UsdGeom.Mesh(stage.GetPrimAtPath("/bouncy/Walls/Box0"))  # bouncy's box: six sides around the ball
+    corners = np.asarray(box.GetPointsAttr().Get())
+    assert len(box.GetFaceVertexCountsAttr().Get()) == 6 and np.allclose(np.abs(corners), 0.3)
+    assert usd_errors(tmp_path / "ball.usda") == []
 
 
 def test_ctrl_c_leaves_a_valid_usd_file_of_the_frames_so_far(tmp_path):
