@@ -86,6 +86,14 @@ def can_runs(tmp_path_factory):
     return base, plys, times
 
 
+def test_the_usd_checkers_catch_a_stage_without_its_metadata(tmp_path):
+    """The checkers used below are not vacuous: a mesh with no default prim, up axis or units is reported."""
+    stage = Usd.Stage.CreateNew(str(tmp_path / "bare.usda"))
+    UsdGeom.Mesh.Define(stage, "/Bare")
+    stage.Save()
+    assert len(usd_errors(tmp_path / "bare.usda")) >= 1
+
+
 def test_cli_and_exporters_agree_on_the_formats():
     assert cli.EXPORT_FORMATS == EXPORT_FORMATS
 
