@@ -1,0 +1,191 @@
+"""``python -m crushfx.wedge SCENE.toml --param KEY=SPEC ... --out DIR [--engine local|ray] ...``: a parameter sweep.
+
+Exit codes: 0 every variant complete; 1 some variant failed (each named); 2 bad input (one line naming the option,
+key or spec; nothing written); 130 interrupted (Ctrl-C; a rerun finishes what is missing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from collections import deque
+from pathlib import Path
+
+from crushfx.cli import EXPORT_FORMATS
+from crushfx.wedge import engines, report, tomlw
+from crushfx.wedge.engines import INTERRUPTED
+from crushfx.wedge.spec import Mode, SpecError, expand, parse_param
+from crushfx.wedge.variant import FAILED, Variant, is_complete, place, read_metrics, resolve
+
+ATTEMPTS = 2  # a failed variant is retried once
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        raise SpecError(f"{self.prog}: {message} (see --help)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="crushfx.wedge", description="Run a scene over a sweep of parameters: one folder per variant, "
+                "wedge.csv, a contact sheet and plots.")
+    p.add_argument("scene", help="scene TOML file")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=SPEC", required=True,
+                   help="a varied key: a TOML list [a, b], start:stop:count, log:start:stop:count (repeatable)")
+    p.add_argument("--mode", choices=[m.value for m in Mode], default="product",
+                   help="product (every combination, default), zip (i-th values together), random (--samples)")
+    p.add_argument("--samples", type=int, help="--mode random: number of variants drawn")
+    p.add_argument("--seed", type=int, default=0, help="--mode random: seed (default 0)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a key for every variant, as the CLI's --set (repeatable)")
+    p.add_argument("--out", required=True, metavar="DIR", help="the wedge's folder")
+    p.add_argument("--frames", type=int, help="frames per variant (default: render.frames of the scene)")
+    p.add_argument("--engine", choices=("local", "ray"), default="local", help="local process pool (default) or Ray")
+    p.add_argument("--address", help="ray: auto or ray://host:10001 joins a cluster (default: a local instance)")
+    p.add_argument("--workers", type=int, help="variants at once (local default: the cores; ray: CPUs / --threads)")
+    p.add_argument("--threads", type=int, help="Taichi CPU threads per variant (local default: cores / workers; "
+                   "ray default 1, also the num_cpus of each task)")
+    p.add_argument("--arch", choices=("cpu", "gpu", "auto"), default="cpu", help="Taichi backend per variant")
+    p.add_argument("--export-format", choices=EXPORT_FORMATS, help="also export every frame's mesh to <id>/meshes/")
+    p.add_argument("--force", action="store_true", help="run every variant again, complete or not")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _check_options(args) -> None:
+    for name in ("frames", "workers", "threads", "samples"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise SpecError(f"--{name}: must be >= 1, got {value}")
+    if args.address and args.engine != "ray":
+        raise SpecError("--address: only with --engine ray")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise SpecError(f"--out {out}: exists and is not a folder")
+    if not Path(args.scene).is_file():
+        raise SpecError(f"{args.scene}: no such scene file")
+
+
+def plan(args) -> tuple[list[Variant], int, list[str]]:
+    """Parse, expand and validate everything; returns (variants, frames, varied keys). Raises SpecError."""
+    _check_options(args)
+    mode = Mode(args.mode)
+    params = [parse_param(text, mode) for text in args.param]
+    rows = expand(params, mode, args.samples, args.seed)
+    variants, frames = resolve(Path(args.scene), args.overrides, rows, {p.key: p.text for p in params}, args.frames,
+                               args.export_format)
+    return variants, frames, [p.key for p in params]
+
+
+def _make_engine(args, out: Path, n_jobs: int):
+    cores = engines.cpu_count()
+    if args.engine == "local":
+        workers = min(args.workers or cores, n_jobs)
+        threads = args.threads or max(1, cores // workers)
+        return engines.LocalEngine(out, workers), threads
+    threads = args.threads or 1
+    return engines.RayEngine(out, args.address, args.workers, threads, args.arch), threads
+
+
+def run_variants(engine, jobs: list[dict], out: Path, progress: bool) -> dict[str, str]:
+    """Run every job, retrying a failure once; each finished variant moves into place. Returns {id: message} of the
+    failed ones. KeyboardInterrupt: the engine is stopped, unfinished temporary folders removed, and it propagates."""
+    from tqdm import tqdm
+
+    queue, attempts, inflight, failed = deque(jobs), dict.fromkeys((j["id"] for j in jobs), 0), {}, {}
+    bar = tqdm(total=len(jobs), desc="wedge", unit="variant", disable=not progress)
+    done = 0
+    try:
+        while queue or inflight:
+            while queue and len(inflight) < engine.capacity:
+                job = queue.popleft()
+                attempts[job["id"]] += 1
+                inflight[engine.submit(job)] = job
+            for handle in engine.wait(list(inflight)):
+                job = inflight.pop(handle)
+                rc, tmp = engine.result(handle, job)
+                if rc == 0:
+                    place(tmp, out, job["id"], ok=True)
+                    done += 1
+                elif attempts[job["id"]] < ATTEMPTS and rc not in INTERRUPTED:
+                    shutil.rmtree(tmp, ignore_errors=True)
+                    bar.write(f"variant {job['id']} failed (exit {rc}); retrying once")
+                    queue.append(job)
+                    continue
+                else:
+                    metrics = read_metrics(place(tmp, out, job["id"], ok=False))
+                    failed[job["id"]] = f"exit {rc}: {metrics.get('message', '')}"
+                bar.set_postfix(done=done, failed=len(failed), remaining=len(jobs) - done - len(failed), refresh=False)
+                bar.update(1)
+    except KeyboardInterrupt:
+        engine.stop(list(inflight))
+        for job in jobs:
+            shutil.rmtree(out / f".tmp-{job['id']}", ignore_errors=True)
+        raise
+    finally:
+        bar.close()
+    return failed
+
+
+def _rows(variants: list[Variant], out: Path) -> list[dict]:
+    rows = []
+    for v in variants:
+        ok = is_complete(out, v.id)
+        folder = out / v.id if ok else out / FAILED / v.id
+        rows.append({"id": v.id, "status": "ok" if ok else "failed", **v.params, **read_metrics(folder),
+                     "_folder": folder})
+    return rows
+
+
+def write_reports(variants: list[Variant], out: Path, keys: list[str]) -> None:
+    rows = _rows(variants, out)
+    report.write_csv(out / "wedge.csv", rows, keys)
+    tiles = []
+    for row, v in zip(rows, variants, strict=True):
+        lines = [f"{k}={tomlw.value(val)}" for k, val in v.params.items()]
+        lines.append(v.id if row["status"] == "ok" else f"{v.id} FAILED exit {row.get('exit_code')}")
+        tiles.append((row["_folder"] / "last_frame.png", lines, row["status"] != "ok"))
+    report.contact_sheet(out / "contact_sheet.png", tiles)
+    report.plots(out / "plots", rows, keys)
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        variants, frames, keys = plan(args)
+    except SpecError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(".tmp-*"):  # left by a driver that was killed
+        shutil.rmtree(stale, ignore_errors=True)
+    todo = [v for v in variants if args.force or not is_complete(out, v.id)]
+    print(f"wedge: {len(variants)} variants, {len(todo)} to run, {len(variants) - len(todo)} already complete",
+          file=sys.stderr)
+    failed: dict[str, str] = {}
+    if todo:
+        engine, threads = _make_engine(args, out, len(todo))
+        print(f"wedge: {engine.describe()}, {threads} thread(s) per variant", file=sys.stderr)
+        jobs = [{"id": v.id, "scene_toml": v.scene_toml, "frames": frames, "export_format": args.export_format,
+                 "threads": threads, "arch": args.arch} for v in todo]
+        try:
+            failed = run_variants(engine, jobs, out, progress=not args.no_progress)
+        except KeyboardInterrupt:
+            complete = sum(is_complete(out, v.id) for v in variants)
+            print(f"interrupted: {complete} of {len(variants)} variants complete; rerun the same command to finish "
+                  "the rest", file=sys.stderr)
+            return 130
+        engine.close()
+    write_reports(variants, out, keys)
+    print(f"wedge: {out / 'wedge.csv'}, {out / 'contact_sheet.png'}, plots in {out / 'plots'}", file=sys.stderr)
+    if failed:
+        labels = {v.id: v.label() for v in variants}
+        for vid, message in failed.items():
+            print(f"failed: {vid} ({labels[vid]}): {message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
