@@ -109,7 +109,7 @@ def run_variants(engine, jobs: list[dict], out: Path, progress: bool) -> dict[st
                     done += 1
                 elif attempts[job["id"]] < ATTEMPTS and rc not in INTERRUPTED:
                     shutil.rmtree(tmp, ignore_errors=True)
-                    bar.write(f"variant {job['id']} failed (exit {rc}); retrying once")
+                    bar.write(f"variant {job['id']} failed (exit {rc}); retrying once", file=sys.stderr)
                     queue.append(job)
                     continue
                 else:

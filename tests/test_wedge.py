@@ -1,0 +1,146 @@
+"""Wedge planning without running anything: --param specs, expansion, variant ids, resolved scenes, the report's
+files, and bad input (one line, exit 2, nothing written)."""
+
+import csv
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import crushfx
+from crushfx.wedge import report, tomlw
+from crushfx.wedge.__main__ import main
+from crushfx.wedge.spec import Mode, SpecError, expand, key_type, parse_param
+from crushfx.wedge.variant import resolve
+
+ROOT = Path(__file__).resolve().parent.parent
+CAN = ROOT / "configs" / "can_crush.toml"
+
+
+def test_list_and_ranges():
+    assert parse_param("springs.stiffness=[40, 80, 120]", Mode.PRODUCT).values == (40, 80, 120)
+    lin = parse_param("plasticity.yield_strain=0.01:0.03:5", Mode.PRODUCT).values
+    np.testing.assert_allclose(lin, [0.01, 0.015, 0.02, 0.025, 0.03], rtol=1e-12)
+    log = parse_param("springs.stiffness=log:10:1000:3", Mode.PRODUCT).values
+    np.testing.assert_allclose(log, [10.0, 100.0, 1000.0], rtol=1e-12)
+    assert all(isinstance(v, float) for v in lin + log)  # a float key stays float even from integer ends
+
+
+def test_integer_keys_get_integers():
+    assert key_type("springs.bending_rings") is int and key_type("walls.1.friction") is float
+    assert key_type("springs.nope") is None
+    p = parse_param("solver.substeps=log:10:40:4", Mode.PRODUCT)
+    assert p.values == (10, 16, 25, 40) and all(type(v) is int for v in p.values)
+    assert parse_param("springs.bending_rings=1:3:5", Mode.PRODUCT).values == (1, 2, 3)  # rounded, duplicates dropped
+    drawn = expand([parse_param("springs.bending_rings=1:3", Mode.RANDOM)], Mode.RANDOM, samples=50)
+    assert {r["springs.bending_rings"] for r in drawn} == {1, 2, 3}
+
+
+def test_product_zip_random():
+    a, b = parse_param("a.x=[1, 2]", Mode.PRODUCT), parse_param("a.y=[10, 20, 30]", Mode.PRODUCT)
+    rows = expand([a, b], Mode.PRODUCT)
+    assert rows == [{"a.x": x, "a.y": y} for x in (1, 2) for y in (10, 20, 30)]
+    with pytest.raises(SpecError, match="same number of values"):
+        expand([a, b], Mode.ZIP)
+    assert expand([a, parse_param("a.y=[5, 6]", Mode.ZIP)], Mode.ZIP) == [{"a.x": 1, "a.y": 5}, {"a.x": 2, "a.y": 6}]
+    s, k = parse_param("springs.stiffness=log:10:1000", Mode.RANDOM), parse_param("springs.damping=0:1", Mode.RANDOM)
+    r1 = expand([s, k], Mode.RANDOM, samples=200, seed=3)
+    r2 = expand([k, s], Mode.RANDOM, samples=200, seed=3)  # each key has its own stream: order does not matter
+    assert [(r["springs.stiffness"], r["springs.damping"]) for r in r1] == \
+        [(r["springs.stiffness"], r["springs.damping"]) for r in r2]
+    st = np.array([r["springs.stiffness"] for r in r1])
+    assert st.min() >= 10 and st.max() <= 1000
+    assert 0.3 < np.mean(np.log10(st) < 2.0) < 0.7  # log-uniform: about half the draws below the geometric middle
+    assert expand([s, k], Mode.RANDOM, samples=200, seed=4) != r1
+
+
+@pytest.mark.parametrize("text, mode, words", [
+    ("springs.stiffness", Mode.PRODUCT, "expected KEY=SPEC"),
+    ("springs.stiffness=1:2", Mode.PRODUCT, "start:stop:count"),
+    ("springs.stiffness=1:2:3", Mode.RANDOM, "has no count"),
+    ("springs.stiffness=log:0:2:3", Mode.PRODUCT, "> 0"),
+    ("springs.stiffness=a:2:3", Mode.PRODUCT, "start must be a number"),
+    ("springs.stiffness=1:2:0", Mode.PRODUCT, "count must be an integer >= 1"),
+    ("springs.stiffness=[]", Mode.PRODUCT, "empty"),
+    ("springs.stiffness=[1, 2", Mode.PRODUCT, "not a TOML list"),
+])
+def test_bad_specs_name_the_param(text, mode, words):
+    with pytest.raises(SpecError, match="--param") as err:
+        parse_param(text, mode)
+    assert words in str(err.value)
+
+
+def test_ids_ignore_order_and_scenes_resolve():
+    a = [parse_param("springs.stiffness=[40, 80]", Mode.PRODUCT), parse_param("plasticity.yield_strain=[0.01, 0.03]",
+                                                                                   Mode.PRODUCT)]
+    texts = {p.key: p.text for p in a}
+    v1, frames = resolve(CAN, [], expand(a, Mode.PRODUCT), texts, None, None)
+    v2, _ = resolve(CAN, [], expand(a[::-1], Mode.PRODUCT), texts, None, None)
+    assert frames == crushfx.load_config(CAN).render.frames
+    assert {v.id for v in v1} == {v.id for v in v2} and len({v.id for v in v1}) == 4
+    v3, _ = resolve(CAN, [], expand(a, Mode.PRODUCT), texts, 5, None)  # another frame count: other variants
+    assert not {v.id for v in v1} & {v.id for v in v3}
+    for v in v1:  # the resolved scene is the scene with the overrides, key for key
+        assert crushfx.load_config(tomllib.loads(v.scene_toml)) == crushfx.load_config(CAN, list(v.overrides))
+        assert crushfx.load_config(tomllib.loads(v.scene_toml)).springs.stiffness == v.params["springs.stiffness"]
+    dup, _ = resolve(CAN, [], [{"springs.stiffness": 60}, {"springs.stiffness": 60.0}], {}, None, None)
+    assert len(dup) == 1  # the same config twice is one variant
+
+
+def test_toml_writer_round_trips_every_scene():
+    for path in sorted((ROOT / "configs").glob("*.toml")):
+        cfg = crushfx.load_config(path)
+        assert crushfx.load_config(tomllib.loads(tomlw.dumps(cfg.to_dict()))) == cfg, path.name
+    assert tomlw.value(1e-5) == "1e-05" and tomllib.loads("v = " + tomlw.value(1e-5))["v"] == 1e-5
+    assert tomlw.value(2.0) == "2.0" and tomlw.value('a"b') == '"a\\"b"'
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--param", "springs.stifness=[1, 2]"], "--param springs.stifness=[1, 2]"),
+    (["--param", "springs.stiffness=[-1, 2]"], "springs.stiffness: must be >= 0"),
+    (["--param", "springs.stiffness=1:2"], "start:stop:count"),
+    (["--param", "springs.stiffness=[1, 2]", "--mode", "random"], "--samples"),
+    (["--param", "springs.stiffness=[1, 2]", "--workers", "0"], "--workers: must be >= 1"),
+    (["--param", "springs.stiffness=[1, 2]", "--address", "auto"], "--address: only with --engine ray"),
+    (["--param", "springs.stiffness=[1]", "--set", "render.width=3"], "render.width"),
+])
+def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, words):
+    out = tmp_path / "w"
+    assert main([str(CAN), "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("error: ") and words in err
+    assert not out.exists()
+
+
+def test_missing_scene_is_exit_2(tmp_path, capsys):
+    assert main([str(tmp_path / "none.toml"), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "w")]) == 2
+    assert "none.toml: no such scene file" in capsys.readouterr().err
+
+
+def test_csv_and_contact_sheet(tmp_path):
+    rng = np.random.default_rng(0)
+    tiles = []
+    for i in range(5):
+        png = tmp_path / f"{i}.png"
+        Image.fromarray(rng.integers(0, 255, (60, 96, 3), dtype=np.uint8)).save(png)
+        tiles.append((png if i != 4 else None, [f"k={i}", f"id{i}"], i == 4))
+    layout = report.contact_sheet(tmp_path / "sheet.png", tiles)
+    sheet = np.asarray(Image.open(tmp_path / "sheet.png").convert("RGB")).astype(int)
+    assert (layout.cols, layout.rows) == (3, 2) and sheet.shape == (layout.size[1], layout.size[0], 3)
+    assert layout.tile_h == round(192 * 60 / 96)
+    for i in range(5):
+        left, top, right, bottom = layout.tile_box(i)
+        tile = sheet[top:bottom, left:right]
+        band = sheet[bottom:bottom + layout.label_h, left:right]
+        assert tile.std() > 20 if i < 4 else np.all(tile == report.FAILED_TILE)  # the picture / a failed tile
+        assert (np.abs(band - report.BACKGROUND).max(axis=2) > 60).sum() > 30  # text drawn under it
+    empty = layout.tile_box(5)  # the sixth cell has no variant: background only
+    assert np.all(sheet[empty[1]:empty[3], empty[0]:empty[2]] == report.BACKGROUND)
+    rows = [{"id": "a", "status": "ok", "k": 1, "crushed_height": 0.5, "axis": [0, 1, 0]},
+            {"id": "b", "status": "failed", "k": 2, "exit_code": 3, "message": "unstable: x"}]
+    report.write_csv(tmp_path / "w.csv", rows, ["k"])
+    got = list(csv.DictReader(open(tmp_path / "w.csv")))
+    assert [r["id"] for r in got] == ["a", "b"] and got[0]["crushed_height"] == "0.5" and got[1]["exit_code"] == "3"
+    assert got[1]["message"] == "unstable: x" and got[1]["crushed_height"] == ""
