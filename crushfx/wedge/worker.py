@@ -73,7 +73,9 @@ class Probe:
 
 
 def self_intersections(sim) -> int | None:
-    try:  # DEV-ONLY guard until the audit branch is merged
+    """Intersecting pairs of non-adjacent triangles of the current surface; None (an empty csv cell) while
+    crushfx.geometry.audit, written on the audit branch, is not merged."""
+    try:
         from crushfx.geometry.audit import count_intersecting_pairs
     except ImportError:
         return None
