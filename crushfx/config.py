@@ -108,6 +108,24 @@ class FractureConfig:
 
 
 @dataclass(frozen=True)
+class ContactConfig:
+    """Self-contact of the body's surface (physics/contact/self_contact.py); off allocates nothing."""
+
+    self_: bool = False  # TOML key "self": vertex-triangle and edge-edge contact of the surface with itself
+    thickness: float | str = _f("auto")  # m: contact distance between surface primitives; "auto": 0.2 x the
+    # median rest edge (stats()["contact_thickness"] prints it)
+    friction: float = _f(0.3, ge=0.0)  # Coulomb coefficient between touching layers
+    query_radius: float = _f(2.0, gt=1.0, le=20.0)  # candidate pairs within this many thicknesses are cached
+    filter_rings: int = _f(0, ge=0, le=6)  # 0: primitives sharing a vertex never collide; n: also those whose
+    # corners are within n rings (cheaper, but sharp folds can then pass through: the can's do at 1)
+    max_pairs_per_vertex: int = _f(48, ge=1, le=10_000)  # candidate-list headroom; running out is an error
+
+    @property
+    def enabled(self) -> bool:
+        return self.self_
+
+
+@dataclass(frozen=True)
 class BodyConfig:
     mesh: str = "can"  # a procedural name or a path to any mesh file meshio reads
     mass: float = _f(0.05, gt=0.0)  # kg, total
@@ -212,6 +230,7 @@ class Config:
     springs: SpringConfig = field(default_factory=SpringConfig)
     plasticity: PlasticityConfig = field(default_factory=PlasticityConfig)
     fracture: FractureConfig = field(default_factory=FractureConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
     body: BodyConfig = field(default_factory=BodyConfig)
     walls: tuple[WallConfig, ...] = ()
     pins: tuple[PinConfig, ...] = ()
@@ -226,7 +245,7 @@ class Config:
 
 
 # TOML key -> dataclass attribute where Python forbids the name.
-_KEY_ALIASES = {"lambda": "lam"}
+_KEY_ALIASES = {"lambda": "lam", "self": "self_"}
 _ATTR_ALIASES = {v: k for k, v in _KEY_ALIASES.items()}
 
 

@@ -89,6 +89,8 @@ class Simulation(OwnsSolver):
         x = self._check_array(x, "positions")
         self.solver.state.particle_x.from_numpy(x)
         self.solver.state.particle_x_prev.from_numpy(x)
+        if self.solver.contact is not None:
+            self.solver.contact.invalidate()  # an intersecting pose set here is the caller's; none is created later
 
     def set_velocities(self, v) -> None:
         self.solver.state.particle_v.from_numpy(self._check_array(v, "velocities"))
@@ -161,9 +163,16 @@ class Simulation(OwnsSolver):
             "fractures": self.solver.fracture.fractures if self.solver.fracture is not None else 0,
             "max_strain": float(strain[0]), "max_total_strain": float(strain[1]),
             "finite": bool(finite), "dt": self.solver.dt, "dt_stable": self.solver.dt_stable,
+            **self._contact_stats(),
             "particles": self.n_particles, "springs": self.arrays.n_springs, "triangles": len(self.arrays.triangles),
             **memory.simulation_memory(self.solver),  # field_bytes, bytes_per_particle, bytes_per_spring
         }
+
+    def _contact_stats(self) -> dict:
+        c = self.solver.contact
+        if c is None:
+            return {}
+        return {"contact_thickness": c.thickness, "contact_pairs": c.pairs(), "contact_detections": c.detections}
 
     def center_of_mass(self) -> np.ndarray:
         return np.average(self.positions(), axis=0, weights=self.arrays.masses)
@@ -194,5 +203,7 @@ class Simulation(OwnsSolver):
             self.solver.state.reset(self.arrays)
         self.solver.time = 0.0
         self.solver.n_steps = 0
+        if self.solver.contact is not None:
+            self.solver.contact.invalidate()
         self._apply_pins_from_config()
         self._set_initial_velocity()

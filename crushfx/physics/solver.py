@@ -17,6 +17,7 @@ from crushfx.config import Config, Integrator
 from crushfx.errors import UnstableError
 from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
+from crushfx.physics.contact.self_contact import SelfContact
 from crushfx.physics.contact.walls import WallSet
 from crushfx.physics.forces import ExternalForces
 from crushfx.physics.integrators import frame
@@ -31,6 +32,11 @@ INTEGRATORS = {Integrator.SYMPLECTIC_EULER: SymplecticEuler, Integrator.VERLET: 
 # anyway, while CG iterations grow ~ omega dt), and never above IMPLICIT_DT_MAX (gravity and contact motion).
 IMPLICIT_DT_FACTOR = 10.0
 IMPLICIT_DT_MAX = 2e-3  # s
+
+
+def _cpu_arch() -> bool:
+    """True on Taichi's CPU backends, where serialized loops run in order (deterministic Gauss-Seidel forms)."""
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
 
 
 def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=None) -> float:
@@ -83,6 +89,10 @@ class Solver:
         self.plasticity = Plasticity(self.model, self.state, pc.yield_strain, pc.hardening) \
             if pc.enabled and arrays.n_springs else None
         self.walls = WallSet(list(cfg.walls), self.real) if cfg.walls else None
+        # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
+        # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
+        self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=_cpu_arch()) \
+            if cfg.contact.enabled and len(arrays.triangles) else None
         # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.
         fusable = self.strain_limit is None and self.plasticity is None and self.fracture is None
@@ -108,7 +118,8 @@ class Solver:
 
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
-        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture):
+        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture,
+                      self.contact):
             if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 
@@ -172,14 +183,25 @@ class Solver:
     def step(self, n: int = 1) -> None:
         """n solver steps of ``self.dt``; checks for non-finite state once at the end."""
         dt = self.dt
-        if self.frame is not None or self.fused:
+        if (self.frame is not None or self.fused) and self.contact is None:
             runner = self.frame if self.frame is not None else self.integrator
             self.launches += runner.advance(n, dt, self.damping, self.time, self.n_steps == 0)
             for _ in range(n):
                 self.time += dt
             self.n_steps += n
             return
+        if self.frame is not None or self.fused:  # with self-contact: one whole step per call, then the contact
+            runner = self.frame if self.frame is not None else self.integrator
+            for _ in range(n):
+                self.contact.begin_step()
+                self.launches += runner.advance(1, dt, self.damping, self.time, self.n_steps == 0)
+                self.time += dt
+                self.launches += self.contact.apply(dt)
+                self.n_steps += 1
+            return
         for _ in range(n):
+            if self.contact is not None:
+                self.contact.begin_step()
             if self.fracture is not None:
                 self.fracture.forces()  # element forces (the integrator adds them) and crack candidates
             self.launches += self.integrator.advance(1, dt, self.damping, self.time, self.n_steps == 0)
@@ -190,6 +212,8 @@ class Solver:
                 self.plasticity.apply()
             if self.walls is not None:
                 self.walls.apply(self.model, self.state, self.time)
+            if self.contact is not None:
+                self.launches += self.contact.apply(dt)
             if self.fracture is not None and self.fracture.remesh():
                 self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
                 self._refresh_dt()

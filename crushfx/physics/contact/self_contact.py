@@ -1,0 +1,425 @@
+"""Self-contact of the body's surface: no two non-adjacent triangles ever come to intersect, at any speed.
+
+Contact distance d (``contact.thickness``), query radius R = ``contact.query_radius`` * d.
+
+1. Detection, at positions X0: a hash grid (counting sort) of the vertices finds every vertex-triangle pair and a
+   grid of the edges' boxes every edge-edge pair closer than R, skipping neighbours on the rest mesh (pairs that
+   share a vertex, or with corners within ``contact.filter_rings`` rings, or that are closer than d at rest with
+   corners within ``REST_RINGS`` rings: a fine patch of the mesh is not pushed apart at the start). The pairs
+   are cached until a vertex has moved ``REDETECT`` of b_far = (R - d) / 2 from X0.
+2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel):
+   a. response: each cached pair closer than d is pushed apart to d, the correction shared among its corners by
+      their weights and inverse masses (a position projection, PBD style: it needs no stiffness, so it leaves the
+      explicit stable dt alone); its approaching normal relative velocity is removed and Coulomb friction takes up
+      to ``friction`` times the normal impulse from its tangential relative velocity;
+   b. bounds: each free vertex's motion in the step is clamped to ``GAMMA`` times its gap (the smallest distance
+      of a cached pair it is a corner of, at the start of the step), and its displacement since X0 to b_far (its
+      velocity then follows the clamped motion);
+   c. the gaps are measured again for the next step.
+Why nothing crosses (the conservative bound of Chen et al. 2025, "Offset Geometric Contact"): points of a
+primitive are convex combinations of its corners, so the distance of two primitives changes by at most the sum of
+their corners' displacements. A cached pair at distance delta at the start of a step stays at least
+(1 - 2 GAMMA) delta > 0 apart through it. A pair that was not cached was farther than R at X0 and its corners have
+moved at most b_far since, so it is still farther than R - 2 b_far = d: not touching, and outside the thickness,
+so the response misses nothing. Two triangles can only begin to intersect through a vertex-triangle or edge-edge
+contact, and none reaches distance 0. Pinned particles are kinematic and are not bounded; pairs inside the
+topological filter are not guarded (with ``filter_rings = 0``, the default, those are pairs sharing a vertex).
+
+On the CPU every loop is serialized (deterministic, Gauss-Seidel response); on GPU backends the loops are parallel
+and the response is Jacobi, each correction averaged over the pairs that touch a vertex.
+"""
+
+import numpy as np
+import taichi as ti
+
+from crushfx.errors import ConfigError
+from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
+from crushfx.physics.contact.proximity import point_triangle, segment_segment
+from crushfx.physics.fields import FieldGroup
+
+AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
+REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
+REST_RINGS = 2  # pairs this close on the mesh and closer than the thickness at rest never collide
+GAMMA = 0.4  # per step, a vertex moves at most this fraction of its gap (< 1/2: no cached pair closes)
+
+
+def auto_thickness(positions: np.ndarray, triangles: np.ndarray) -> float:
+    """``AUTO_THICKNESS`` x the median rest edge of the surface (m): thin enough that a layer's own triangles are
+    farther apart than it, and thick enough that b_far is not so small that every few steps detect again."""
+    e = unique_edges(triangles)
+    lengths = np.linalg.norm(positions[e[:, 1]] - positions[e[:, 0]], axis=1)
+    return float(AUTO_THICKNESS * np.median(lengths[lengths > 0]))
+
+
+@ti.func
+def _cell(p, inv_h):
+    return ti.floor(p * inv_h, ti.i32)
+
+
+@ti.func
+def _slot(c, mask):
+    return ((c[0] * 73856093) ^ (c[1] * 19349663) ^ (c[2] * 83492791)) & mask
+
+
+@ti.data_oriented
+class SelfContact:
+    """Owns the contact fields of one body. ``begin_step()`` before a step, ``apply(dt)`` after it."""
+
+    def __init__(self, cfg, arrays, model, state, serial: bool):
+        self.model, self.state, self.serial = model, state, serial
+        tris = arrays.triangles
+        edges = unique_edges(tris)
+        x = arrays.positions
+        self.thickness = auto_thickness(x, tris) if cfg.thickness == "auto" else float(cfg.thickness)
+        self.radius = cfg.query_radius * self.thickness
+        self.far = 0.5 * (self.radius - self.thickness)  # b_far, m
+        self.friction = float(cfg.friction)
+        lengths = np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
+        self.cell = float(max(lengths.mean(), self.radius))  # grid cell size, m
+        n, ne = arrays.n_particles, len(edges)
+        self.n_edges = ne
+        self.table = 1 << int(np.ceil(np.log2(max(4 * ne, 2))))  # hash slots, a power of two
+        self.capacity = cfg.max_pairs_per_vertex * n
+        real = model.real
+        g = self.fields = FieldGroup()
+        self.rest_x = g.vector(3, real, n)  # m, positions at rest (the topological filter)
+        self.x0 = g.vector(3, real, n)  # m, positions at the last detection
+        self.gap = g.scalar(real, n)  # m, smallest distance of a cached pair the vertex is a corner of
+        self.edge_ends = g.vector(2, ti.i32, ne)
+        # the topological filter: every vertex's neighbours within max(filter_rings, REST_RINGS) rings, with the ring
+        self.filter_rings = cfg.filter_rings
+        near, ring = ring_springs(n, tris, max(cfg.filter_rings, REST_RINGS))
+        start, others, pair = csr_adjacency(n, near)
+        self.near_start = g.scalar(ti.i32, n + 1)
+        self.near_other = g.scalar(ti.i32, len(others))
+        self.near_ring = g.scalar(ti.i32, len(others))
+        self.slot_count = g.scalar(ti.i32, self.table)
+        self.slot_start = g.scalar(ti.i32, self.table + 1)
+        self.slot_items = g.scalar(ti.i32, n)  # vertex ids by slot
+        self.edge_items = g.scalar(ti.i32, 8 * ne)  # edge ids by slot, once per cell their box overlaps
+        self.overflow = g.scalar(ti.i32)
+        self.vt_pairs = g.vector(2, ti.i32, self.capacity)  # (vertex, triangle)
+        self.ee_pairs = g.vector(2, ti.i32, self.capacity)  # (edge, edge)
+        self.n_vt = g.scalar(ti.i32)
+        self.n_ee = g.scalar(ti.i32)
+        self.redetect = g.scalar(ti.i32)
+        self.dx = g.vector(3, real, n) if not serial else None  # Jacobi accumulators (GPU backends)
+        self.dv = g.vector(3, real, n) if not serial else None
+        self.hits = g.scalar(real, n) if not serial else None
+        g.finalize()
+        self.rest_x.from_numpy(x.astype(model.np_real))
+        self.edge_ends.from_numpy(edges.astype(np.int32))
+        self.near_start.from_numpy(start.astype(np.int32))
+        if len(others):
+            self.near_other.from_numpy(others.astype(np.int32))
+            self.near_ring.from_numpy(ring[pair].astype(np.int32))
+        self.detections = 0
+        self.stale = True
+
+    def invalidate(self) -> None:
+        """Positions were set from outside (reset, set_positions): detect again before the next step."""
+        self.stale = True
+
+    def begin_step(self) -> None:
+        if self.stale:
+            self.detect()
+
+    def detect(self) -> None:
+        """Cache the candidate pairs and bounds at the current positions."""
+        self._detect(self.model, self.state, self.thickness, self.radius, 1.0 / self.cell)
+        while self.overflow[None]:  # edges grew past the cells: larger cells, fewer cells per edge
+            self.cell *= 2.0
+            self._detect(self.model, self.state, self.thickness, self.radius, 1.0 / self.cell)
+        self.detections += 1
+        self.stale = False
+        if self.n_vt[None] > self.capacity or self.n_ee[None] > self.capacity:
+            raise ConfigError(f"contact.max_pairs_per_vertex: {max(self.n_vt[None], self.n_ee[None])} candidate "
+                              f"pairs found, room for {self.capacity}; raise it (or lower contact.query_radius)")
+
+    def apply(self, dt: float) -> int:
+        """Response and bound after a step of dt (s); detects again when needed. Returns the kernel launches."""
+        self._step(self.model, self.state, self.thickness, self.friction, 1.0 / dt, self.far)
+        if self.redetect[None]:
+            self.detect()
+            return 2
+        return 1
+
+    def pairs(self) -> int:
+        return min(self.n_vt[None], self.capacity) + min(self.n_ee[None], self.capacity)
+
+    # -- detection ------------------------------------------------------------------------------------
+    @ti.func
+    def _item_cells(self, state: ti.template(), k, inv_h, edges: ti.template()):
+        """The cell range (lo, hi) of grid item k: the cell of vertex k, or the cells edge k's box overlaps."""
+        p = state.particle_x[k]
+        lo, hi = p, p
+        if ti.static(edges):
+            e = self.edge_ends[k]
+            lo = ti.min(state.particle_x[e[0]], state.particle_x[e[1]])
+            hi = ti.max(state.particle_x[e[0]], state.particle_x[e[1]])
+        return _cell(lo, inv_h), _cell(hi, inv_h)
+
+    @ti.func
+    def _first_in_slot(self, lo, c, mask) -> ti.i32:
+        """No cell of the range lo..c (row-major, before c) hashes to c's slot: an item goes into a slot once."""
+        s = _slot(c, mask)
+        first = True
+        for dx, dy, dz in ti.ndrange((lo[0], c[0] + 1), (lo[1], c[1] + 1), (lo[2], c[2] + 1)):
+            b = ti.Vector([dx, dy, dz])
+            before = b[0] < c[0] or (b[0] == c[0] and (b[1] < c[1] or (b[1] == c[1] and b[2] < c[2])))
+            if before and _slot(b, mask) == s:
+                first = False
+        return first
+
+    @ti.func
+    def _build_grid(self, state: ti.template(), n, inv_h, edges: ti.template(), items: ti.template()):
+        """Counting sort of the n grid items (vertices, or edge boxes over every cell they overlap) into the hash
+        slots: ``items[slot_start[s]:slot_start[s+1]]``; past ``items``' size, overflow is set (and nothing lost
+        is read: the host makes the cells larger and detects again)."""
+        mask = self.table - 1
+        for s in range(self.table):
+            self.slot_count[s] = 0
+        ti.loop_config(serialize=self.serial)
+        for k in range(n):
+            lo, hi = self._item_cells(state, k, inv_h, edges)
+            for cx, cy, cz in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
+                c = ti.Vector([cx, cy, cz])
+                if self._first_in_slot(lo, c, mask):
+                    self.slot_count[_slot(c, mask)] += 1
+        for _ in range(1):  # exclusive prefix sum, one thread on every backend
+            total = 0
+            for s in range(self.table):
+                self.slot_start[s] = total
+                total += self.slot_count[s]
+                self.slot_count[s] = 0
+            self.slot_start[self.table] = total
+            if total > items.shape[0]:
+                self.overflow[None] = 1
+        ti.loop_config(serialize=self.serial)
+        for k in range(n):
+            lo, hi = self._item_cells(state, k, inv_h, edges)
+            for cx, cy, cz in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
+                c = ti.Vector([cx, cy, cz])
+                if self._first_in_slot(lo, c, mask):
+                    s = _slot(c, mask)
+                    at = self.slot_start[s] + ti.atomic_add(self.slot_count[s], 1)
+                    if at < items.shape[0]:
+                        items[at] = k
+
+    @ti.func
+    def _vt_distance(self, xs: ti.template(), v, t, model: ti.template()):
+        tri = model.tri_indices[t]
+        a, b, c = xs[tri[0]], xs[tri[1]], xs[tri[2]]
+        w = point_triangle(xs[v], a, b, c, model.real)
+        return (xs[v] - (w[0] * a + w[1] * b + w[2] * c)).norm()
+
+    @ti.func
+    def _ee_distance(self, xs: ti.template(), e, f):
+        ea, fa = self.edge_ends[e], self.edge_ends[f]
+        st = segment_segment(xs[ea[0]], xs[ea[1]], xs[fa[0]], xs[fa[1]], self.model.real)
+        pe = xs[ea[0]] + st[0] * (xs[ea[1]] - xs[ea[0]])
+        pf = xs[fa[0]] + st[1] * (xs[fa[1]] - xs[fa[0]])
+        return (pe - pf).norm()
+
+    @ti.func
+    def _near(self, u, v, rings) -> ti.i32:
+        """u and v are the same vertex or within ``rings`` rings of each other on the rest mesh."""
+        found = u == v
+        if rings > 0:
+            for k in range(self.near_start[u], self.near_start[u + 1]):
+                if self.near_other[k] == v and self.near_ring[k] <= rings:
+                    found = True
+        return found
+
+    @ti.func
+    def _near_any(self, a, b, rings) -> ti.i32:
+        """Some corner in ``a`` (vector) is within ``rings`` of some corner in ``b`` (vector)."""
+        found = False
+        for i in ti.static(range(a.n)):
+            for j in ti.static(range(b.n)):
+                if self._near(a[i], b[j], rings):
+                    found = True
+        return found
+
+    @ti.func
+    def _gaps(self, model: ti.template(), state: ti.template(), r):
+        """gap[i]: the smallest current distance of a cached pair with corner i (r when there is none)."""
+        for i in range(model.n_particles):
+            self.gap[i] = r
+        ti.loop_config(serialize=self.serial)
+        for p in range(ti.min(self.n_vt[None], self.capacity)):
+            vt = self.vt_pairs[p]
+            tri = model.tri_indices[vt[1]]
+            dist = self._vt_distance(state.particle_x, vt[0], vt[1], model)
+            ti.atomic_min(self.gap[vt[0]], dist)
+            for q in ti.static(range(3)):
+                ti.atomic_min(self.gap[tri[q]], dist)
+        ti.loop_config(serialize=self.serial)
+        for p in range(ti.min(self.n_ee[None], self.capacity)):
+            ef = self.ee_pairs[p]
+            dist = self._ee_distance(state.particle_x, ef[0], ef[1])
+            for q in ti.static(range(2)):
+                ti.atomic_min(self.gap[self.edge_ends[ef[0]][q]], dist)
+                ti.atomic_min(self.gap[self.edge_ends[ef[1]][q]], dist)
+
+    @ti.func
+    def _query_vt(self, model: ti.template(), state: ti.template(), d, r, inv_h):
+        """Every (vertex, triangle) pair closer than r, sharing no vertex and not closer than d at rest."""
+        mask = self.table - 1
+        ti.loop_config(serialize=self.serial)
+        for t in range(model.n_triangles):
+            tri = model.tri_indices[t]
+            x = ti.static(state.particle_x)
+            lo = ti.min(x[tri[0]], x[tri[1]], x[tri[2]]) - r
+            hi = ti.max(x[tri[0]], x[tri[1]], x[tri[2]]) + r
+            clo, chi = _cell(lo, inv_h), _cell(hi, inv_h)
+            for cx, cy, cz in ti.ndrange((clo[0], chi[0] + 1), (clo[1], chi[1] + 1), (clo[2], chi[2] + 1)):
+                c = ti.Vector([cx, cy, cz])
+                s = _slot(c, mask)
+                for k in range(self.slot_start[s], self.slot_start[s + 1]):
+                    v = self.slot_items[k]
+                    if (_cell(x[v], inv_h) == c).all() and (x[v] >= lo).all() and (x[v] <= hi).all():
+                        dist = self._vt_distance(x, v, t, model)
+                        one = ti.Vector([v])
+                        rest_close = self._vt_distance(self.rest_x, v, t, model) < d
+                        if dist < r and not self._near_any(one, tri, self.filter_rings) and not (
+                                rest_close and self._near_any(one, tri, REST_RINGS)):
+                            slot = ti.atomic_add(self.n_vt[None], 1)
+                            if slot < self.capacity:
+                                self.vt_pairs[slot] = ti.Vector([v, t])
+
+    @ti.func
+    def _query_ee(self, state: ti.template(), d, r, inv_h):
+        """Every (edge, edge) pair closer than r, sharing no vertex and not closer than d at rest: f's box inflated
+        by r against the edge boxes in the grid, each pair (e < f) taken in the lowest cell the two ranges share."""
+        mask = self.table - 1
+        ti.loop_config(serialize=self.serial)
+        for f in range(self.n_edges):
+            fa = self.edge_ends[f]
+            x = ti.static(state.particle_x)
+            lo = ti.min(x[fa[0]], x[fa[1]]) - r
+            hi = ti.max(x[fa[0]], x[fa[1]]) + r
+            clo, chi = _cell(lo, inv_h), _cell(hi, inv_h)
+            for cx, cy, cz in ti.ndrange((clo[0], chi[0] + 1), (clo[1], chi[1] + 1), (clo[2], chi[2] + 1)):
+                c = ti.Vector([cx, cy, cz])
+                s = _slot(c, mask)
+                for k in range(self.slot_start[s], self.slot_start[s + 1]):
+                    e = self.edge_items[k]
+                    ea = self.edge_ends[e]
+                    pa, pb = x[ea[0]], x[ea[1]]
+                    elo, ehi = ti.min(pa, pb), ti.max(pa, pb)
+                    first = (ti.max(_cell(elo, inv_h), clo) == c).all() and (_cell(ehi, inv_h) >= c).all()
+                    if e < f and first and (ehi >= lo).all() and (elo <= hi).all():
+                        dist = self._ee_distance(x, e, f)
+                        if dist < r and not self._near_any(ea, fa, self.filter_rings) and not (
+                                self._ee_distance(self.rest_x, e, f) < d and self._near_any(ea, fa, REST_RINGS)):
+                            slot = ti.atomic_add(self.n_ee[None], 1)
+                            if slot < self.capacity:
+                                self.ee_pairs[slot] = ti.Vector([e, f])
+
+    @ti.kernel
+    def _detect(self, model: ti.template(), state: ti.template(), d: ti.f64, r: ti.f64, inv_h: ti.f64):
+        dr, rr, ih = ti.cast(d, model.real), ti.cast(r, model.real), ti.cast(inv_h, model.real)
+        self.n_vt[None] = 0
+        self.n_ee[None] = 0
+        self.redetect[None] = 0
+        self.overflow[None] = 0
+        for i in range(model.n_particles):
+            self.x0[i] = state.particle_x[i]
+        self._build_grid(state, model.n_particles, ih, False, self.slot_items)
+        self._query_vt(model, state, dr, rr, ih)
+        self._build_grid(state, self.n_edges, ih, True, self.edge_items)
+        self._query_ee(state, dr, rr, ih)
+        self._gaps(model, state, rr)
+
+    # -- response and bound ---------------------------------------------------------------------------
+    @ti.func
+    def _push(self, model: ti.template(), state: ti.template(), ids, w, d, mu, inv_h):
+        """One pair with corners ``ids`` (4,) and signed weights ``w`` (4,): gap g = sum w_k x_k, the closest points'
+        separation. Projects |g| up to d (correction w_k im_k lambda n per corner), removes the approaching normal
+        relative velocity (impulse j) and applies Coulomb friction of up to mu max(j, lambda / h) tangentially (the
+        normal impulse: what stops the approach, or what the projection implies in resting contact, not both)."""
+        x, v = ti.static(state.particle_x, state.particle_v)
+        gap = ti.Vector.zero(model.real, 3)
+        vrel = ti.Vector.zero(model.real, 3)
+        im = ti.Vector.zero(model.real, 4)
+        for k in ti.static(range(4)):
+            gap += w[k] * x[ids[k]]
+            vrel += w[k] * v[ids[k]]
+            im[k] = model.particle_inv_mass[ids[k]] * (1 - state.particle_pinned[ids[k]])
+        dist = gap.norm()
+        weight = (w * w * im).sum()
+        if dist < d and dist > 0 and weight > 0:
+            n = gap / dist
+            lam = (d - dist) / weight
+            vn = vrel.dot(n)
+            j = ti.max(-vn, 0.0) / weight
+            vt = vrel - vn * n
+            vt_norm = vt.norm()
+            jt = ti.min(mu * ti.max(j, lam * inv_h), vt_norm / weight)
+            t = vt / vt_norm if vt_norm > 0 else ti.Vector.zero(model.real, 3)
+            for k in ti.static(range(4)):
+                ddx = w[k] * im[k] * lam * n
+                ddv = w[k] * im[k] * (j * n - jt * t)
+                if ti.static(self.serial):
+                    x[ids[k]] += ddx
+                    v[ids[k]] += ddv
+                else:
+                    self.dx[ids[k]] += ddx
+                    self.dv[ids[k]] += ddv
+                    self.hits[ids[k]] += ti.cast(w[k] != 0, model.real)
+
+    @ti.func
+    def _respond(self, model: ti.template(), state: ti.template(), dr, m, ih):
+        ti.loop_config(serialize=self.serial)
+        for p in range(ti.min(self.n_vt[None], self.capacity)):
+            vt = self.vt_pairs[p]
+            tri = model.tri_indices[vt[1]]
+            x = ti.static(state.particle_x)
+            b = point_triangle(x[vt[0]], x[tri[0]], x[tri[1]], x[tri[2]], model.real)
+            self._push(model, state, ti.Vector([vt[0], tri[0], tri[1], tri[2]]),
+                       ti.Vector([1.0, -b[0], -b[1], -b[2]], dt=model.real), dr, m, ih)
+        ti.loop_config(serialize=self.serial)
+        for p in range(ti.min(self.n_ee[None], self.capacity)):
+            ef = self.ee_pairs[p]
+            ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
+            x = ti.static(state.particle_x)
+            st = segment_segment(x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], model.real)
+            self._push(model, state, ti.Vector([ea[0], ea[1], fa[0], fa[1]]),
+                       ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real), dr, m, ih)
+        if ti.static(not self.serial):
+            for i in range(model.n_particles):
+                if self.hits[i] > 0:
+                    state.particle_x[i] += self.dx[i] / self.hits[i]
+                    state.particle_v[i] += self.dv[i] / self.hits[i]
+                self.dx[i] = ti.Vector.zero(model.real, 3)
+                self.dv[i] = ti.Vector.zero(model.real, 3)
+                self.hits[i] = 0
+
+    @ti.func
+    def _clamp(self, model: ti.template(), state: ti.template(), ih, far):
+        """Each free vertex moves at most GAMMA x its gap in this step and b_far from x0 (bounds b. above)."""
+        for i in range(model.n_particles):
+            if not state.particle_pinned[i]:
+                x_prev = state.particle_x_prev[i]
+                move = state.particle_x[i] - x_prev
+                length, b = move.norm(), GAMMA * self.gap[i]
+                clamped = length > b
+                if clamped:
+                    state.particle_x[i] = x_prev + move * (b / length)
+                drift = state.particle_x[i] - self.x0[i]
+                length = drift.norm()
+                if length > far:  # the projection onto the ball around x0 keeps the step's bound (x_prev is in it)
+                    state.particle_x[i] = self.x0[i] + drift * (far / length)
+                    clamped = True
+                if clamped:
+                    state.particle_v[i] = (state.particle_x[i] - x_prev) * ih
+                if length > REDETECT * far:
+                    self.redetect[None] = 1
+
+    @ti.kernel
+    def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64):
+        dr, m, ih = ti.cast(d, model.real), ti.cast(mu, model.real), ti.cast(inv_h, model.real)
+        self._respond(model, state, dr, m, ih)
+        self._clamp(model, state, ih, ti.cast(far, model.real))
+        self._gaps(model, state, ti.cast(2.0 * far + d, model.real))

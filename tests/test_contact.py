@@ -1,0 +1,203 @@
+"""Self-contact oracles (physics/contact/self_contact.py): nothing passes through itself, at any speed; layers keep
+the thickness; friction is Coulomb's. Intersections are counted by the exact audit (crushfx.geometry.audit)."""
+
+import math
+
+import numpy as np
+import pytest
+import taichi as ti
+
+import crushfx
+from crushfx.geometry import sheet
+from crushfx.geometry.audit import count_intersecting_pairs
+from crushfx.physics.contact.proximity import point_triangle, segment_segment
+
+
+def contact_cfg(**sections) -> dict:
+    cfg = {"gravity": [0.0, -9.81, 0.0], "solver": {"dt": 1e-4, "substeps": 10},
+           "springs": {"stiffness": 200.0, "damping": 0.01, "bending_rings": 2, "strain_iterations": 2},
+           "body": {"mass": 0.05}, "contact": {"self": True, "thickness": 0.004, "friction": 0.3}}
+    for key, value in sections.items():
+        cfg.setdefault(key, {}).update(value) if isinstance(value, dict) else cfg.__setitem__(key, value)
+    return cfg
+
+
+def two_layers(lower: np.ndarray, upper: np.ndarray, tris: np.ndarray):
+    """One mesh of two disconnected copies of a sheet's triangles."""
+    return np.vstack([lower, upper]), np.vstack([tris, tris + len(lower)])
+
+
+def test_contact_off_allocates_nothing_and_bad_keys_name_themselves(make_sim):
+    v, t = sheet(0.1, 0.1, 4, 4)
+    sim = make_sim({"contact": {"self": False}}, vertices=v, triangles=t)
+    assert sim.solver.contact is None and "contact_thickness" not in sim.stats()
+    for bad, key in (({"thickness": -1.0}, "contact.thickness"), ({"thickness": "thin"}, "contact.thickness"),
+                     ({"query_radius": 1.0}, "contact.query_radius"), ({"slef": True}, "contact.slef")):
+        with pytest.raises(crushfx.ConfigError, match=key.replace(".", r"\.")):
+            crushfx.load_config({"contact": bad})
+
+
+def test_auto_thickness_is_a_fifth_of_the_median_edge(make_sim):
+    v, t = sheet(0.3, 0.3, 7, 7)  # 5 cm edges (and 7 cm diagonals)
+    sim = make_sim(contact_cfg(contact={"thickness": "auto"}), vertices=v, triangles=t)
+    assert sim.stats()["contact_thickness"] == pytest.approx(0.2 * 0.05, rel=1e-6)
+
+
+@ti.kernel
+def _closest(p: ti.types.ndarray(), tri: ti.types.ndarray(), seg: ti.types.ndarray(), out: ti.types.ndarray()):
+    for k in range(p.shape[0]):
+        x = ti.Vector([p[k, 0], p[k, 1], p[k, 2]], dt=ti.f64)
+        a = ti.Vector([tri[k, 0, 0], tri[k, 0, 1], tri[k, 0, 2]], dt=ti.f64)
+        b = ti.Vector([tri[k, 1, 0], tri[k, 1, 1], tri[k, 1, 2]], dt=ti.f64)
+        c = ti.Vector([tri[k, 2, 0], tri[k, 2, 1], tri[k, 2, 2]], dt=ti.f64)
+        w = point_triangle(x, a, b, c, ti.f64)
+        out[k, 0] = (x - (w[0] * a + w[1] * b + w[2] * c)).norm()
+        out[k, 1] = ti.min(w[0], w[1], w[2])
+        p1 = ti.Vector([seg[k, 0, 0], seg[k, 0, 1], seg[k, 0, 2]], dt=ti.f64)
+        q1 = ti.Vector([seg[k, 1, 0], seg[k, 1, 1], seg[k, 1, 2]], dt=ti.f64)
+        p2 = ti.Vector([seg[k, 2, 0], seg[k, 2, 1], seg[k, 2, 2]], dt=ti.f64)
+        q2 = ti.Vector([seg[k, 3, 0], seg[k, 3, 1], seg[k, 3, 2]], dt=ti.f64)
+        st = segment_segment(p1, q1, p2, q2, ti.f64)
+        out[k, 2] = ((p1 + st[0] * (q1 - p1)) - (p2 + st[1] * (q2 - p2))).norm()
+
+
+def test_closest_points_match_dense_sampling():
+    rng = np.random.default_rng(3)
+    n = 64
+    p, tri, seg = rng.normal(size=(n, 3)), rng.normal(size=(n, 3, 3)), rng.normal(size=(n, 4, 3))
+    seg[:8, 3] = seg[:8, 2] + 1e-3 * (seg[:8, 1] - seg[:8, 0])  # near-parallel and short segments too
+    out = np.zeros((n, 3))
+    _closest(p, tri, seg, out)
+    u = np.linspace(0, 1, 201)
+    uu, vv = np.meshgrid(u, u)
+    inside = (uu + vv) <= 1
+    bary = np.stack([1 - uu[inside] - vv[inside], uu[inside], vv[inside]], 1)
+    for k in range(n):
+        samples = bary @ tri[k]
+        sampled = np.linalg.norm(samples - p[k], axis=1).min()
+        assert out[k, 1] >= -1e-12  # weights in the simplex
+        assert out[k, 0] <= sampled + 1e-9 and out[k, 0] >= sampled - 0.02 * np.ptp(tri[k]) - 1e-9
+        a = seg[k, 0] + u[:, None] * (seg[k, 1] - seg[k, 0])
+        b = seg[k, 2] + u[:, None] * (seg[k, 3] - seg[k, 2])
+        sampled = np.linalg.norm(a[:, None] - b[None], axis=2).min()
+        assert out[k, 2] <= sampled + 1e-9 and out[k, 2] >= sampled - 0.01 * np.ptp(seg[k]) - 1e-9
+
+
+def test_triangle_fired_at_100_m_per_s_never_crosses_a_pinned_sheet(make_sim):
+    v, t = sheet(0.2, 0.2, 9, 9)
+    bullet = np.array([[0.0, 0.03, 0.0], [0.01, 0.03, 0.0], [0.0, 0.03, 0.01]])
+    verts = np.vstack([v, bullet])
+    tris = np.vstack([t, [[len(v), len(v) + 2, len(v) + 1]]])
+    sim = make_sim(contact_cfg(gravity=[0.0, 0.0, 0.0], solver={"dt": 1e-4}), vertices=verts, triangles=tris)
+    sim.pin(np.arange(len(v)))
+    vel = np.zeros((len(verts), 3))
+    vel[len(v):, 1] = -100.0  # 1 cm per step: 2.5 thicknesses
+    sim.set_velocities(vel)
+    for _ in range(60):
+        sim.step(1)
+        x = sim.positions()
+        assert np.all(x[len(v):, 1] > 0.0), "the triangle passed through the sheet"
+        assert count_intersecting_pairs(x, tris) == 0
+    assert np.all(x[len(v):, 1] < 0.01)  # it did arrive at the sheet
+
+
+def test_sheet_dropped_on_a_pinned_sheet_rests_on_it(make_sim):
+    v, t = sheet(0.16, 0.16, 9, 9)
+    upper = v * [0.5, 1, 0.5] + [0.0, 0.02, 0.0]
+    verts, tris = two_layers(v, upper, t)
+    d = 0.004
+    sim = make_sim(contact_cfg(contact={"thickness": d}), vertices=verts, triangles=tris)
+    sim.pin(np.arange(len(v)))
+    for _ in range(30):  # 0.3 s: it falls 2 cm in 64 ms, then rests
+        sim.step(100)
+        assert count_intersecting_pairs(*sim.mesh()) == 0
+    x = sim.positions()[len(v):]
+    assert 0.5 * d <= x[:, 1].min() and x[:, 1].mean() <= 1.5 * d  # on the sheet, a thickness above it
+    assert np.abs(sim.velocities()[len(v):]).max() < 0.05
+
+
+def _fold(n_flat: int, n_bend: int, length: float, radius: float, width: float, nz: int):
+    """A strip folded 180 degrees: a lower layer at y = 0 (x from length to 0), a half circle of ``radius``, and an
+    upper layer at y = 2 radius (x from 0 to length); (vertices, triangles, lower-layer ids, upper-layer ids)."""
+    xs = np.linspace(length, 0.0, n_flat, endpoint=False)
+    ang = np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_bend, endpoint=False)
+    path = np.concatenate([np.stack([xs, np.zeros_like(xs)], 1),
+                           np.stack([-radius * np.cos(ang), radius + radius * np.sin(ang)], 1),
+                           np.stack([xs[::-1], np.full_like(xs, 2 * radius)], 1)])
+    zs = np.linspace(-0.5 * width, 0.5 * width, nz)
+    m = len(path)
+    verts = np.array([[px, py, z] for z in zs for px, py in path])
+    tris = [[k * m + i, (k + 1) * m + i, k * m + i + 1] for k in range(nz - 1) for i in range(m - 1)]
+    tris += [[k * m + i + 1, (k + 1) * m + i, (k + 1) * m + i + 1] for k in range(nz - 1) for i in range(m - 1)]
+    ids = np.arange(len(verts)).reshape(nz, m)
+    return verts, np.array(tris), ids[:, :n_flat].ravel(), ids[:, -n_flat:].ravel()
+
+
+def test_press_squeezing_a_folded_sheet_keeps_its_layers_apart(make_sim):
+    d = 0.003
+    verts, tris, lower, upper = _fold(10, 8, 0.1, 0.006, 0.05, 5)
+    # the press stops 1.3 thicknesses above the floor: a stack thinner than its thickness is the walls' to make
+    walls = [{"type": "plane", "point": [0, -0.001, 0], "normal": [0, 1, 0]},
+             {"type": "press", "point": [0, 0.013, 0], "normal": [0, -1, 0], "velocity": [0, -0.5, 0],
+              "travel": 0.014 - 1.3 * d}]
+    cfg = contact_cfg(contact={"thickness": d}, springs={"stiffness": 50.0}, walls=walls, gravity=[0, 0, 0])
+    sim = make_sim(cfg, vertices=verts, triangles=tris)
+    for _ in range(40):  # 40 ms: the press closes the 14 mm gap to 1.3 d, squeezing the layers together
+        sim.step(10)
+        x = sim.positions()
+        assert count_intersecting_pairs(x, tris) == 0
+    gap = x[upper, 1].reshape(5, -1) - x[lower, 1].reshape(5, -1)[:, ::-1]  # same x: the lower layer runs back
+    assert gap.min() >= 0.5 * d, f"layers {gap.min() * 1e3:.2f} mm apart, thickness {d * 1e3} mm"
+    assert x[upper, 1].max() < 0.008  # squeezed well below the 12 mm of the fold
+
+
+def test_twisted_tube_stays_intersection_free(make_sim):
+    around, along, radius, length = 12, 14, 0.02, 0.12
+    ang = np.linspace(0, 2 * np.pi, around, endpoint=False)
+    ys = np.linspace(0.0, length, along)
+    verts = np.array([[radius * np.cos(a), y, radius * np.sin(a)] for y in ys for a in ang])
+    tris = []
+    for j in range(along - 1):
+        for i in range(around):
+            a, b = j * around + i, j * around + (i + 1) % around
+            tris += [[a, b + around, b], [a, a + around, b + around]]
+    tris = np.array(tris)
+    cfg = contact_cfg(gravity=[0, 0, 0], contact={"thickness": 0.002}, springs={"stiffness": 100.0})
+    sim = make_sim(cfg, vertices=verts, triangles=tris)
+    ends = (np.arange(around), np.arange(around) + (along - 1) * around)
+    omega = 40 * np.pi  # rad/s each way: the ends turn 1.5 turns against each other in 37.5 ms
+    for frame in range(75):
+        x = sim.positions()
+        for sign, ids in zip((1.0, -1.0), ends, strict=True):
+            for i in ids:  # a pinned particle moves at its pin velocity: the tangent of its circle, this frame
+                sim.pin([i], velocity=sign * omega * np.array([-x[i, 2], 0.0, x[i, 0]]))
+        sim.step(5)  # 5e-4 s per frame
+        if frame % 5 == 4:
+            assert count_intersecting_pairs(*sim.mesh()) == 0, f"frame {frame}"
+    mid = sim.positions()[(along // 2) * around: (along // 2 + 1) * around]
+    assert np.linalg.norm(mid[:, [0, 2]], axis=1).mean() < 0.8 * radius  # the waist did collapse into contact
+
+
+@pytest.mark.parametrize("angle, sticks", [(15.0, True), (40.0, False)])
+def test_friction_sticks_below_the_friction_angle_and_slides_above(make_sim, angle, sticks):
+    mu = 0.5  # friction angle atan(0.5) = 26.6 degrees
+    v, t = sheet(0.3, 0.3, 7, 7)
+    small = v * [0.15, 1, 0.15] + [0.0, 0.003, 0.0]
+    verts, tris = two_layers(v, small, t)
+    th = math.radians(angle)
+    rot = np.array([[math.cos(th), -math.sin(th), 0], [math.sin(th), math.cos(th), 0], [0, 0, 1]])
+    verts = verts @ rot.T  # tilted about z: downhill is -x
+    cfg = contact_cfg(contact={"thickness": 0.002, "friction": mu}, springs={"stiffness": 500.0, "damping": 0.05})
+    sim = make_sim(cfg, vertices=verts, triangles=tris)
+    sim.pin(np.arange(len(v)))
+    sim.step(300)  # 30 ms to land and settle
+    downhill = []
+    for _ in range(3):  # three positions 50 ms apart
+        downhill.append(-sim.positions()[len(v):].mean(0) @ rot[:, 0])
+        sim.step(500)
+    if sticks:
+        assert abs(downhill[2] - downhill[0]) < 2e-4
+    else:
+        accel = (downhill[2] - 2 * downhill[1] + downhill[0]) / 0.05 ** 2
+        coulomb = 9.81 * (math.sin(th) - mu * math.cos(th))
+        assert accel == pytest.approx(coulomb, rel=0.2)
