@@ -86,6 +86,9 @@ class PlasticityConfig:
     enabled: bool = False
     yield_strain: float = _f(0.02, gt=0.0, lt=0.9)
     hardening: float = _f(0.0, ge=0.0)  # yield grows by hardening * accumulated plastic strain
+    # the bending springs (ring >= 2) yield at yield_strain * this: a fold changes their length by only
+    # 1 - cos(angle / 2) (1.5 % at 20 degrees), so at the membrane's yield strain most folds would spring back
+    bending_yield_scale: float = _f(1.0, gt=0.0, le=10.0)
 
 
 @dataclass(frozen=True)

@@ -201,3 +201,44 @@ def test_friction_sticks_below_the_friction_angle_and_slides_above(make_sim, ang
         accel = (downhill[2] - 2 * downhill[1] + downhill[0]) / 0.05 ** 2
         coulomb = 9.81 * (math.sin(th) - mu * math.cos(th))
         assert accel == pytest.approx(coulomb, rel=0.2)
+
+
+def _crush(make_sim, scene: str, axis: int):
+    """Run a press scene to its end, auditing every 5th frame; (crushed, final, initial) extents along ``axis``."""
+    cfg = crushfx.load_config(scene)
+    sim = make_sim(cfg)
+    x = sim.positions()
+    initial = np.ptp(x[:, axis])
+    crushed = initial
+    for frame in range(cfg.render.frames):
+        sim.step(cfg.solver.substeps)
+        x = sim.positions()
+        crushed = min(crushed, np.ptp(x[:, axis]))
+        if frame % 5 == 4:
+            assert count_intersecting_pairs(*sim.mesh()) == 0, f"{scene}: frame {frame + 1}"
+    return crushed, np.ptp(x[:, axis]), initial
+
+
+@pytest.mark.parametrize("scene, axis", [("configs/can_crush.toml", 1), ("configs/can_crush_left.toml", 0)])
+def test_the_crushed_can_stays_crushed_and_never_passes_through_itself(make_sim, scene, axis):
+    crushed, final, initial = _crush(make_sim, scene, axis)
+    assert crushed < 0.5 * initial, f"crushed to {crushed / initial:.0%} of its height"
+    assert final - crushed <= 0.10 * crushed, f"springback {(final - crushed) / crushed:.1%}"
+
+
+def test_the_metal_ball_keeps_its_dent_in_free_flight(make_sim):
+    cfg = crushfx.load_config("configs/metal_ball.toml", overrides=[
+        "walls=[{type = \"plane\", point = [0.0, -0.12, 0.0], normal = [0.0, 1.0, 0.0], restitution = 0.3}]",
+        "body.velocity=[0.0, -6.0, 0.0]"])
+    sim = make_sim(cfg)
+    diameter = np.ptp(sim.positions()[:, 1])
+    for _ in range(60):  # it hits the wall 2 cm below at 6 m/s: step until it has left it, dented
+        sim.step(int(round(0.005 / sim.dt)))
+        if sim.velocities()[:, 1].mean() > 0 and sim.positions()[:, 1].min() > -0.115:
+            break
+    assert sim.velocities()[:, 1].mean() > 0, "still on the wall after 0.3 s"
+    dent = diameter - np.ptp(sim.positions()[:, 1])
+    assert dent > 0.1 * diameter
+    sim.step(int(round(2.0 / sim.dt)))  # 2 s of free flight (no gravity, nothing to hit)
+    later = diameter - np.ptp(sim.positions()[:, 1])
+    assert later == pytest.approx(dent, rel=0.10)

@@ -55,7 +55,8 @@ class StrainLimit:
 @ti.data_oriented
 class Plasticity:
     """Bilinear plasticity per spring (DESIGN.md contract). Elastic strain e = (L - Lr) / Lr; the yield strain
-    grows linearly with accumulated plastic strain p:  ey = yield + hardening * p.  Past it, Lr moves so that
+    grows linearly with accumulated plastic strain p:  ey = yield * scale + hardening * p, where scale is
+    ``plasticity.bending_yield_scale`` for the bending springs (ring >= 2) and 1 for the membrane.  Past it, Lr moves so that
     |e| = ey exactly, counting the new plastic increment in p:
         L = Lr' (1 +- (yield + h (p + |Lr' - Lr| / L0)))
     which is the quadratic  (h / L0) Lr'^2 + a Lr' - L = 0  with  a = 1 +- ey - h Lr / L0
@@ -78,13 +79,13 @@ class Plasticity:
 
     @ti.func
     def yield_spring(self, model: ti.template(), state: ti.template(), s, y, h):
-        """Spring s past its yield strain y + h p: move its rest length Lr so that |e| = ey (the quadratic above)."""
+        """Spring s past its yield strain y scale + h p: move its rest length Lr so that |e| = ey (the quadratic)."""
         ij = model.spring_ends[s]
         length = (state.particle_x[ij[1]] - state.particle_x[ij[0]]).norm()
         lr = state.spring_rest_length[s]
         l0 = model.spring_rest_length0[s]
         p = state.spring_plastic_strain[s]
-        ey = y + h * p
+        ey = y * model.spring_yield_scale[s] + h * p
         strain = (length - lr) / lr
         if ti.abs(strain) > ey and l0 > 1e-12:
             sign = 1.0 if strain > 0 else -1.0

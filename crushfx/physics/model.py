@@ -46,15 +46,19 @@ class Model:
     """Static body data. Shapes: N particles, S springs, T triangles; ``real`` is ti.f32 or ti.f64."""
 
     def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None,
-                 static_rest: bool = False):
+                 static_rest: bool = False, bending_yield_scale: float | None = None):
         """``capacity`` (particles, springs, triangles): fracture's headroom; the slots past the live counts hold
         zero mass / inverse mass, springs (0, 0) of zero rest length and stiffness, triangles (0, 0, 0), so every
         loop over them is a no-op there (physics/fracture/phase.py). None: sized exactly to ``arrays``.
 
         ``static_rest``: no phase will change rest lengths or springs (no plasticity, no fracture), so the force
         gather reads each spring's rest length and stiffness from copies in adjacency order (``adj_rest``,
-        ``adj_stiffness``, 16 B more per spring) instead of through the spring index: sequential reads."""
+        ``adj_stiffness``, 16 B more per spring) instead of through the spring index: sequential reads.
+
+        ``bending_yield_scale`` (with plasticity): ``spring_yield_scale`` holds it for the bending springs (ring 2
+        and up) and 1 for the others; a spring yields at yield_strain times its scale (constraints.py)."""
         self.static_rest = static_rest
+        self.bending_yield_scale = bending_yield_scale
         self.real = real
         self.np_real = np.float64 if real == ti.f64 else np.float32
         self.n_particles, self.n_springs, self.n_triangles = capacity or (
@@ -70,6 +74,8 @@ class Model:
         self.adj_spring = g.scalar(ti.i32, 2 * s)
         self.adj_other = g.scalar(ti.i32, 2 * s)
         self.tri_indices = g.vector(3, ti.i32, self.n_triangles)
+        if bending_yield_scale is not None:
+            self.spring_yield_scale = g.scalar(real, s)
         if static_rest:
             self.adj_rest = g.scalar(real, 2 * s)  # m, rest length of the spring of adjacency entry a
             self.adj_stiffness = g.scalar(real, 2 * s)  # N/m
@@ -90,6 +96,9 @@ class Model:
         fill_rows(self.adj_spring, spring, np.int32)
         fill_rows(self.adj_other, other, np.int32)
         fill_rows(self.tri_indices, arrays.triangles, np.int32)
+        if self.bending_yield_scale is not None:
+            scale = np.where(arrays.spring_ring >= 2, self.bending_yield_scale, 1.0)
+            fill_rows(self.spring_yield_scale, scale, r, fill=1)
         self._adj_spring = spring.astype(np.int64)
         if self.static_rest:
             fill_rows(self.adj_rest, arrays.rest_lengths[self._adj_spring], r)

@@ -77,7 +77,8 @@ class Solver:
         if cap is not None:  # refused before allocating when the headroom cannot fit this machine
             memory.check_capacity(cap, 8 if self.real == ti.f64 else 4, "fracture.max_new_particles/triangles")
         static_rest = not cfg.plasticity.enabled and not cfg.fracture.enabled  # nothing moves rest lengths
-        self.model = Model(arrays, self.real, cap, static_rest=static_rest)
+        self.model = Model(arrays, self.real, cap, static_rest=static_rest, bending_yield_scale=(
+            cfg.plasticity.bending_yield_scale if cfg.plasticity.enabled and arrays.n_springs else None))
         self.state = State(arrays, self.real, cap)
         self.external = ExternalForces(self.real)
         self.fracture = fracture.Fracture(cfg, arrays, self.model, self.state) if cfg.fracture.enabled else None

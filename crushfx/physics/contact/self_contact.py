@@ -75,7 +75,7 @@ class SelfContact:
         self.far = 0.5 * (self.radius - self.thickness)  # b_far, m
         self.friction = float(cfg.friction)
         lengths = np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
-        self.cell = float(max(lengths.mean(), self.radius))  # grid cell size, m
+        self.cell = 1.5 * float(max(lengths.mean(), self.radius))  # grid cell size, m (1.5: fastest on the can)
         n, ne = arrays.n_particles, len(edges)
         self.n_edges = ne
         self.table = 1 << int(np.ceil(np.log2(max(4 * ne, 2))))  # hash slots, a power of two
