@@ -33,7 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", metavar="DIR", help="write the deformed surface of every frame to DIR")
     p.add_argument("--export-format", choices=EXPORT_FORMATS, default="ply", help="mesh format for --export")
     p.add_argument("--trace", metavar="FILE.jsonl", help="write one JSON line of state per frame")
-    p.add_argument("--arch", choices=("cpu", "gpu", "auto"), default="cpu", help="Taichi backend (default cpu)")
+    p.add_argument("--arch", choices=("cpu", "gpu", "vulkan", "cuda", "auto"), default="cpu",
+                   help="Taichi backend: cpu, gpu (the best GPU backend there is), vulkan, cuda or auto (default cpu)")
     p.add_argument("--threads", type=int, help="CPU threads for Taichi (default: all cores)")
     p.add_argument("--record", metavar="FILE.mp4", help="interactive: record the session as shown")
     p.add_argument("--benchmark-frames", type=int, help=argparse.SUPPRESS)  # interactive: quit after N frames

@@ -11,10 +11,10 @@ import math
 import numpy as np
 import taichi as ti
 
-from crushfx import memory
+from crushfx import memory, runtime
 from crushfx.builder import BodyArrays
 from crushfx.config import Config, Integrator
-from crushfx.errors import UnstableError
+from crushfx.errors import ConfigError, UnstableError
 from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
 from crushfx.physics.contact.walls import WallSet
@@ -66,6 +66,9 @@ class Solver:
     def __init__(self, cfg: Config, arrays: BodyArrays):
         self.cfg = cfg
         self.arrays = arrays
+        if cfg.solver.precision == "f64" and not runtime.f64_ok():
+            raise ConfigError(f"{cfg.source}: solver.precision: f64 is not supported by the {runtime.backend()} "
+                              "backend (no 64-bit floats); use \"f32\" or --arch cpu")
         self.real = ti.f64 if cfg.solver.precision == "f64" else ti.f32
         cap = fracture.capacity(cfg, arrays) if cfg.fracture.enabled else None  # headroom only with fracture
         if cap is not None:  # refused before allocating when the headroom cannot fit this machine
