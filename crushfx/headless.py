@@ -13,7 +13,7 @@ from crushfx.geometry import save_mesh
 
 
 class TraceWriter:
-    """One JSON object per line: frame, time, com, accel, kinetic_energy, plastic_springs, fractures."""
+    """One JSON object per line: frame, time, com, accel, kinetic_energy, plastic_springs, fractures, backend."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -26,7 +26,7 @@ class TraceWriter:
         row = {
             "frame": frame, "time": s["time"], "com": sim.center_of_mass().tolist(),
             "accel": sim.solver.push.tolist(), "kinetic_energy": s["kinetic_energy"],
-            "plastic_springs": s["plastic_springs"], "fractures": s["fractures"],
+            "plastic_springs": s["plastic_springs"], "fractures": s["fractures"], "backend": s["backend"],
         }
         row.update(extra or {})
         self.file.write(json.dumps(row) + "\n")

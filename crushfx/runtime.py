@@ -6,8 +6,6 @@ else the CPU). Some fast paths are correct only on the CPU (a serialized kernel 
 order, Gauss-Seidel sweeps, plain adds in a serial loop): code chooses them with :func:`serial_ok`.
 """
 
-from __future__ import annotations
-
 import os
 
 import taichi as ti
@@ -16,8 +14,10 @@ from crushfx.errors import ConfigError
 
 ARCHS = ("cpu", "gpu", "vulkan", "cuda", "auto")
 CPU_BACKENDS = ("x64", "arm64")
-F64_BACKENDS = ("x64", "arm64", "cuda")  # Taichi's Vulkan and Metal backends have no 64-bit floats
+F64_BACKENDS = ("x64", "arm64", "cuda")  # always 64-bit floats; Vulkan has them when the device does (lavapipe
+# does, Apple's Metal and many mobile GPUs do not): asked of the device once by _device_f64()
 _ARCH = None  # the backend Taichi was initialised with in this process ("x64", "vulkan", "cuda", ...), or None
+_F64 = None  # cached answer of _device_f64()
 
 
 def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> str:
@@ -67,5 +67,22 @@ def serial_ok() -> bool:
 
 
 def f64_ok() -> bool:
-    """Does the backend in use support 64-bit floats (solver.precision = "f64")?"""
-    return backend() in F64_BACKENDS
+    """Does the backend in use support 64-bit floats (solver.precision = "f64")? On a backend outside
+    :data:`F64_BACKENDS` a tiny f64 kernel is run once: it must compile and compute 1/3 to f64 accuracy."""
+    global _F64
+    if backend() in F64_BACKENDS:
+        return True
+    if _F64 is None:
+        _F64 = _device_f64()
+    return _F64
+
+
+def _device_f64() -> bool:
+    @ti.kernel
+    def third(x: ti.f64) -> ti.f64:
+        return x / 3.0
+
+    try:
+        return abs(third(1.0) - 1.0 / 3.0) < 1e-15
+    except Exception:  # noqa: BLE001 - Taichi raises assorted errors for an unsupported type
+        return False

@@ -149,12 +149,13 @@ class Simulation(OwnsSolver):
 
     def stats(self) -> dict:
         """Scalars of the current state: time (s), kinetic_energy and elastic_energy (J), plastic_springs (count),
-        fractures (count), max_strain (max |L - Lr| / Lr), finite (bool), dt and dt_stable (s), steps."""
+        fractures (count), max_strain (max |L - Lr| / Lr), finite (bool), dt and dt_stable (s), steps, backend (the
+        Taichi backend in use: "x64", "vulkan", "cuda", ...)."""
         model, state = self.solver.model, self.solver.state
         strain = diagnostics.spring_strain_stats(model, state) if self.arrays.n_springs else np.zeros(3)
         finite = diagnostics.first_nonfinite(model, state) < 0
         return {
-            "time": self.time, "steps": self.solver.n_steps,
+            "time": self.time, "steps": self.solver.n_steps, "backend": runtime.backend(),
             "kinetic_energy": float(kinetic_energy(model, state)),
             "elastic_energy": float(elastic_energy(model, state)) if self.arrays.n_springs else 0.0,
             "plastic_springs": int(strain[2]),

@@ -40,6 +40,25 @@ def centroid(model: ti.template(), state: ti.template()):
     state.centroid[None] = s / ti.max(model.n_particles, 1)
 
 
+CENTROID_BLOCK = 256  # particles per block of :func:`centroid_blocked`
+
+
+@ti.kernel
+def centroid_blocked(model: ti.template(), state: ti.template(), blocks: ti.template()):
+    """GPU backends (runtime.serial_ok() false): the same mean summed in fixed blocks of CENTROID_BLOCK particles
+    by a parallel loop into ``blocks`` (B, 3), then the blocks in order: reproducible, no single-thread pass."""
+    for b in range(blocks.shape[0]):
+        s = ti.Vector.zero(model.real, 3)
+        for i in range(b * CENTROID_BLOCK, ti.min((b + 1) * CENTROID_BLOCK, model.n_particles)):
+            s += state.particle_deformed[i]
+        blocks[b] = s
+    total = ti.Vector.zero(model.real, 3)
+    ti.loop_config(serialize=True)
+    for b in range(blocks.shape[0]):
+        total += blocks[b]
+    state.centroid[None] = total / ti.max(model.n_particles, 1)
+
+
 @ti.kernel
 def push(model: ti.template(), state: ti.template(), d: ti.types.vector(3, ti.f64), step: ti.f64, radius: ti.f64,
          bulge: ti.f64, noise: ti.f64):

@@ -21,6 +21,7 @@ from crushfx.direct import kernels
 from crushfx.direct.fields import DirectModel, DirectState, noise_vectors
 from crushfx.errors import ConfigError, MeshError, UnstableError
 from crushfx.lifecycle import OwnsSolver
+from crushfx.physics.fields import FieldGroup
 
 
 def direct_arrays(cfg: Config, vertices: np.ndarray, triangles: np.ndarray) -> BodyArrays:
@@ -52,6 +53,9 @@ class DirectSolver:
     """Owns the fields and runs one update: centroid -> push (deformed buffer) -> clamp (display buffer)."""
 
     def __init__(self, cfg: Config, arrays: BodyArrays):
+        if cfg.solver.precision == "f64" and not runtime.f64_ok():
+            raise ConfigError(f"{cfg.source}: solver.precision: f64 is not supported by the {runtime.backend()} "
+                              "backend on this device (no 64-bit floats); use \"f32\" or --arch cpu")
         self.real = ti.f64 if cfg.solver.precision == "f64" else ti.f32
         d = cfg.direct
         noise = noise_vectors(arrays.n_particles, arrays.triangles, d.seed, d.noise_smoothing)
@@ -61,8 +65,20 @@ class DirectSolver:
         self.plasticity = self.strain_limit = None  # nor has springs: the window's spring panel sees no such phase
         self.direction = _unit(d.force, "direct.force")
         self.strength = d.strength
+        # a GPU backend sums the centroid in parallel blocks (runtime.serial_ok()); the CPU in one serial loop
+        self.blocks = None if runtime.serial_ok() else FieldGroup()
+        if self.blocks is not None:
+            self.centroid_blocks = self.blocks.vector(3, self.real, -(-arrays.n_particles // kernels.CENTROID_BLOCK))
+            self.blocks.finalize()
         kernels.reset(self.model, self.state)
-        kernels.centroid(self.model, self.state)
+        self.centroid()
+
+    def centroid(self) -> None:
+        """state.centroid <- the mean of the deformed buffer (one kernel)."""
+        if self.blocks is None:
+            kernels.centroid(self.model, self.state)
+        else:
+            kernels.centroid_blocked(self.model, self.state, self.centroid_blocks)
 
     @property
     def push(self) -> np.ndarray:
@@ -75,6 +91,8 @@ class DirectSolver:
     def destroy(self) -> None:
         self.model.destroy()
         self.state.destroy()
+        if self.blocks is not None:
+            self.blocks.destroy()
 
 
 class DirectSimulation(OwnsSolver):
@@ -141,7 +159,7 @@ class DirectSimulation(OwnsSolver):
         """Back to the original mesh (right mouse button): buffers, time, direction and timeline from the config;
         the panel's values (strength, radius, ...) and the running flag stay as they are."""
         kernels.reset(self.solver.model, self.solver.state)
-        kernels.centroid(self.solver.model, self.solver.state)
+        self.solver.centroid()
         self.solver.direction = _unit(self.cfg.direct.force, "direct.force")
         self.time, self.n_steps, self._next_key = 0.0, 0, 0
         self.refresh()
@@ -163,12 +181,12 @@ class DirectSimulation(OwnsSolver):
         model, state = self.solver.model, self.solver.state
         for _ in range(int(n)):
             self._apply_timeline()
-            kernels.centroid(model, state)  # recomputed every frame: the crush front moves through the body
+            self.solver.centroid()  # recomputed every frame: the crush front moves through the body
             kernels.push(model, state, ti.Vector(self.solver.direction), self.strength * self.dt, self.radius,
                          self.bulge, self.noise)
             self.time += self.dt
             self.n_steps += 1
-        kernels.centroid(model, state)
+        self.solver.centroid()
         self.check_finite()  # once per step(n): within the frame where it happens, like the spring model
         self.refresh()
 
@@ -241,6 +259,7 @@ class DirectSimulation(OwnsSolver):
             "plastic_springs": 0, "fractures": 0, "max_strain": 0.0, "max_total_strain": 0.0,
             "finite": bool(kernels.all_finite(model, state)), "dt": self.dt, "dt_stable": math.inf,
             "particles": self.n_particles, "springs": 0, "triangles": len(self.arrays.triangles),
+            "backend": runtime.backend(),
             "max_deviation": float(kernels.max_deviation(model, state)), "centroid": self.centroid().tolist(),
             "direction": self.direction.tolist(), "running": self.running,
         }

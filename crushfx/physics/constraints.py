@@ -6,6 +6,9 @@ Both read the plastic rest length Lr, which equals the mesh rest length L0 until
 
 import taichi as ti
 
+from crushfx import runtime
+from crushfx.physics.fields import FieldGroup
+
 
 @ti.data_oriented
 class StrainLimit:
@@ -14,15 +17,55 @@ class StrainLimit:
     masses, and their velocities changed by the same displacement / dt so the correction does not bounce back.
 
     Gauss-Seidel sweeps over the springs in a serial loop: deterministic, converges on chains and sheets in a
-    few sweeps, and its atomics-free adds cost ~10 ns per spring (DESIGN.md performance facts)."""
+    few sweeps, and its atomics-free adds cost ~10 ns per spring (DESIGN.md performance facts).
+
+    On a GPU backend (``runtime.serial_ok()`` false) a sweep is Jacobi instead, two parallel loops: every
+    particle gathers, over its CSR adjacency, the corrections of its violated springs computed from the same
+    positions and moves by their mean (dx (N, 3) m, a scratch field allocated only there); then x += dx and
+    v += dx / dt. For one spring it is the same exact projection; on a mesh it converges more slowly per sweep."""
 
     def __init__(self, model, state, max_strain: float, iterations: int):
         self.model, self.state = model, state
         self.max_strain, self.iterations = max_strain, iterations
+        self.jacobi = not runtime.serial_ok()  # compile-time switch
+        self.launches = iterations if self.jacobi else 1  # kernel launches per apply()
+        self.fields = None
+        if self.jacobi:
+            self.fields = FieldGroup()
+            self.dx = self.fields.vector(3, model.real, model.n_particles)
+            self.fields.finalize()
 
     def apply(self, dt: float) -> None:
         if self.iterations > 0 and self.model.n_springs > 0:
-            self._apply(self.model, self.state, dt, self.max_strain, self.iterations)
+            if self.jacobi:
+                for _sweep in range(self.iterations):
+                    self._jacobi(self.model, self.state, dt, self.max_strain)
+            else:
+                self._apply(self.model, self.state, dt, self.max_strain, self.iterations)
+
+    @ti.kernel
+    def _jacobi(self, model: ti.template(), state: ti.template(), dt: ti.f64, max_strain: ti.f64):
+        """One Jacobi sweep (GPU backends): gather the mean correction per particle, then apply it."""
+        inv_h = ti.cast(1.0 / dt, model.real)
+        ms = ti.cast(max_strain, model.real)
+        for i in range(model.n_particles):
+            delta = ti.Vector.zero(model.real, 3)
+            count = 0
+            wi = model.particle_inv_mass[i] * (1 - state.particle_pinned[i])
+            for a in range(model.adj_start[i], model.adj_start[i + 1]):
+                j = model.adj_other[a]
+                d = state.particle_x[j] - state.particle_x[i]  # points from i to j
+                length = d.norm()
+                lr = state.spring_rest_length[model.adj_spring[a]]
+                target = ti.math.clamp(length, lr * (1 - ms), lr * (1 + ms))
+                wj = model.particle_inv_mass[j] * (1 - state.particle_pinned[j])
+                if target != length and length > 1e-12 and wi + wj > 0:
+                    delta += wi * (length - target) / (length * (wi + wj)) * d
+                    count += 1
+            self.dx[i] = delta / ti.max(count, 1)
+        for i in range(model.n_particles):
+            state.particle_x[i] += self.dx[i]
+            state.particle_v[i] += self.dx[i] * inv_h
 
     @ti.kernel
     def _apply(self, model: ti.template(), state: ti.template(), dt: ti.f64, max_strain: ti.f64, sweeps: ti.i32):

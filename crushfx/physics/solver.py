@@ -68,7 +68,7 @@ class Solver:
         self.arrays = arrays
         if cfg.solver.precision == "f64" and not runtime.f64_ok():
             raise ConfigError(f"{cfg.source}: solver.precision: f64 is not supported by the {runtime.backend()} "
-                              "backend (no 64-bit floats); use \"f32\" or --arch cpu")
+                              "backend on this device (no 64-bit floats); use \"f32\" or --arch cpu")
         self.real = ti.f64 if cfg.solver.precision == "f64" else ti.f32
         cap = fracture.capacity(cfg, arrays) if cfg.fracture.enabled else None  # headroom only with fracture
         if cap is not None:  # refused before allocating when the headroom cannot fit this machine
@@ -99,7 +99,8 @@ class Solver:
         self.launches = 0  # kernel launches by step(), for the bench's launches-per-step figure
         # Small explicit scenes: every phase of every substep in one serialized kernel (physics/integrators/frame.py).
         self.frame = frame.SerialFrame(self.integrator, self.strain_limit, self.plasticity, self.walls) \
-            if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None else None
+            if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None \
+            and runtime.serial_ok() else None  # a GPU backend runs each substep's phases as parallel kernels
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)
@@ -111,7 +112,8 @@ class Solver:
 
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
-        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture):
+        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture,
+                      self.strain_limit):
             if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 
@@ -197,7 +199,8 @@ class Solver:
                 self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
                 self._refresh_dt()
                 dt = self.dt
-            self.launches += (self.strain_limit is not None) + (self.plasticity is not None) + (self.walls is not None)
+            self.launches += self.strain_limit.launches if self.strain_limit is not None else 0
+            self.launches += (self.plasticity is not None) + (self.walls is not None)
             self.n_steps += 1
 
     # A particle that moves this many body sizes in one step is not being simulated, whatever walls keep it finite.

@@ -85,7 +85,7 @@ class Tuning:
 class Readout:
     """One frame's figures for the panel: wall-clock fps, solver steps per wall second, sim time (s), kinetic
     energy (J), yielded springs, fractures, sim and draw ms per frame (moving averages), and the real-time factor
-    (simulated seconds per wall second)."""
+    (simulated seconds per wall second), and the Taichi backend in use ("x64", "vulkan", ...)."""
 
     fps: float = 0.0
     steps_per_s: float = 0.0
@@ -98,6 +98,7 @@ class Readout:
     real_time: float = 1.0
     paused: bool = False
     message: str = ""
+    backend: str = ""
 
 
 class Panel:
@@ -132,6 +133,7 @@ class Panel:
         changed, clicked = set(), set()
         with gui.sub_window("CrushFX", *self.rect) as w:
             w.text(f"{r.fps:.1f} fps, {r.steps_per_s:.0f} solver steps/s")
+            w.text(f"backend: {r.backend}")
             w.text(f"per frame: sim {r.sim_ms:.1f} ms, draw {r.draw_ms:.1f} ms")
             w.text(f"t = {r.time:.4f} s   KE = {r.kinetic_energy:.3e} J")
             w.text(f"yielded springs {r.plastic_springs}   fractures {r.fractures}")

@@ -23,6 +23,7 @@ import imageio.v2 as imageio
 import numpy as np
 import taichi as ti
 
+from crushfx import runtime
 from crushfx.config import Model
 from crushfx.errors import ConfigError, MeshError, UnstableError
 from crushfx.physics.fields import FieldGroup
@@ -137,7 +138,7 @@ class Sandbox:
         self.orbit_from = None  # cursor where the current right-drag was last seen
         self.frames = 0  # drawn
         self.sim_frames = 0  # simulated (trace rows)
-        self.readout = Readout()
+        self.readout = Readout(backend=runtime.backend())
         self.sim_ms: list[float] = []
         self.draw_ms: list[float] = []
         self.frame_end: list[float] = []  # perf_counter at the end of each drawn frame

@@ -38,6 +38,7 @@ counter; the host reads the 0-D counter once per step and remeshes only when it 
 import numpy as np
 import taichi as ti
 
+from crushfx import runtime
 from crushfx.physics.fields import FieldGroup
 
 JACOBI_SWEEPS = 6  # cyclic sweeps of 3 rotations: converged to float32 round-off for any 3x3 symmetric matrix
@@ -98,10 +99,12 @@ class ElementForces:
 
     def __init__(self, real, n_cap: int, t_cap: int, max_events: int, plastic: bool, deterministic: bool = True):
         self.real, self.n_cap, self.t_cap, self.max_events, self.plastic = real, n_cap, t_cap, max_events, plastic
-        self.serial = t_cap < SERIAL_TRIANGLES  # compile-time: small meshes run serially (no thread wake-ups)
+        # compile-time: small meshes run serially (no thread wake-ups), on a CPU backend only (runtime.serial_ok())
+        self.serial = t_cap < SERIAL_TRIANGLES and runtime.serial_ok()
         # solver.deterministic: when more nodes crack than the event buffer holds, which ones get a slot depends on
         # the thread order of the atomic counter; a serial node loop fills the slots in index order
-        self.serial_nodes = self.serial or deterministic
+        # (on a GPU backend the node loop stays parallel: the slot order is then only deterministic without overflow)
+        self.serial_nodes = self.serial or (deterministic and runtime.serial_ok())
         g = self.fields = FieldGroup()
         self.tri_beta = g.matrix(3, 2, real, t_cap)
         self.tri_area = g.scalar(real, t_cap)

@@ -6,6 +6,10 @@ A parallel top-level loop costs about 15-20 us of thread wake-up and a kernel ca
 solver's order, with the same ti.func bodies as their own kernels, inside one serial loop over the substeps:
 one launch per step(n), no wake-ups, and the serial loop's adds need no atomics. Two threads pay only above
 about 100k springs, so the solver uses this below :data:`SERIAL_SPRINGS`.
+
+CPU backends only (``crushfx.runtime.serial_ok()``): on a GPU backend the whole kernel is one GPU thread, and on
+Vulkan (lavapipe measured) a long-running single invocation is cut short without an error, so only the first few
+substeps take effect (issue #13: 1.08 mm of the 8.96 mm a free ball travels in a frame).
 """
 
 

@@ -16,6 +16,7 @@ their rows filtered out of the CG (Baraff-Witkin section 5.3). External and extr
 import numpy as np
 import taichi as ti
 
+from crushfx import runtime
 from crushfx.physics.fields import FieldGroup
 
 
@@ -24,6 +25,7 @@ class ImplicitEuler:
     """Owns the CG vectors (N, 3) in the body's precision and the f64 dot-product scalars."""
 
     explicit = False
+    DOT_BLOCK = 256  # particles per block of the GPU backends' deterministic dot product
 
     def __init__(self, model, state, external, walls=None, extra_force=None, cg_iterations=100, cg_tolerance=1e-5,
                  deterministic=True):
@@ -40,8 +42,14 @@ class ImplicitEuler:
         self.rz = g.scalar(ti.f64)  # r . z of the current iterate
         self.rz_new = g.scalar(ti.f64)
         self.pq = g.scalar(ti.f64)  # p . A p
+        # a GPU backend sums the terms in fixed blocks of DOT_BLOCK (a parallel loop), then the blocks in order: the
+        # same fixed order, no single-thread pass over every particle (runtime.serial_ok())
+        self.blocked = not runtime.serial_ok()
+        self.n_blocks = (n + self.DOT_BLOCK - 1) // self.DOT_BLOCK
         if self.deterministic:
             self.dot = g.scalar(ti.f64, n)  # per-particle terms of the dot product being summed
+            if self.blocked:
+                self.dot_block = g.scalar(ti.f64, self.n_blocks)
         g.finalize()
         self.last_iterations = 0  # CG iterations of the latest step
         self.last_residual = 0.0  # its relative preconditioned residual
@@ -141,10 +149,19 @@ class ImplicitEuler:
     @ti.func
     def _ordered_sum(self, model: ti.template(), total: ti.template()):
         """Deterministic mode: add the per-particle terms kept by ``_add`` in index order (a serial loop)."""
-        if ti.static(self.deterministic):
+        if ti.static(self.deterministic and not self.blocked):
             ti.loop_config(serialize=True)
             for i in range(model.n_particles):
                 total[None] += self.dot[i]
+        if ti.static(self.deterministic and self.blocked):
+            for b in range(self.n_blocks):
+                part = ti.cast(0.0, ti.f64)
+                for i in range(b * self.DOT_BLOCK, ti.min((b + 1) * self.DOT_BLOCK, model.n_particles)):
+                    part += self.dot[i]
+                self.dot_block[b] = part
+            ti.loop_config(serialize=True)
+            for b in range(self.n_blocks):
+                total[None] += self.dot_block[b]
 
     @ti.kernel
     def _residual(self, model: ti.template(), state: ti.template(), dt: ti.f64, damping: ti.f64):
