@@ -6,6 +6,7 @@ else the CPU). Some fast paths are correct only on the CPU (a serialized kernel 
 order, Gauss-Seidel sweeps, plain adds in a serial loop): code chooses them with :func:`serial_ok`.
 """
 
+import math
 import os
 
 import taichi as ti
@@ -14,8 +15,8 @@ from crushfx.errors import ConfigError
 
 ARCHS = ("cpu", "gpu", "vulkan", "cuda", "auto")
 CPU_BACKENDS = ("x64", "arm64")
-F64_BACKENDS = ("x64", "arm64", "cuda")  # always 64-bit floats; Vulkan has them when the device does (lavapipe
-# does, Apple's Metal and many mobile GPUs do not): asked of the device once by _device_f64()
+F64_BACKENDS = ("x64", "arm64", "cuda")  # 64-bit floats with transcendentals; elsewhere asked of the device once
+# by _device_f64() (Taichi 1.7's SPIR-V code has no f64 exp even where the device has f64, as lavapipe does)
 _ARCH = None  # the backend Taichi was initialised with in this process ("x64", "vulkan", "cuda", ...), or None
 _F64 = None  # cached answer of _device_f64()
 
@@ -79,10 +80,13 @@ def f64_ok() -> bool:
 
 def _device_f64() -> bool:
     @ti.kernel
-    def third(x: ti.f64) -> ti.f64:
-        return x / 3.0
+    def probe(x: ti.f64) -> ti.f64:
+        return x / 3.0 + ti.exp(x) + ti.sqrt(x)
 
+    ti.set_logging_level(ti.CRITICAL)  # the failed compile is an answer here, not an error to show the user
     try:
-        return abs(third(1.0) - 1.0 / 3.0) < 1e-15
+        return abs(probe(1.0) - (1.0 / 3.0 + math.exp(1.0) + 1.0)) < 1e-14
     except Exception:  # noqa: BLE001 - Taichi raises assorted errors for an unsupported type
         return False
+    finally:
+        ti.set_logging_level(ti.WARN)

@@ -16,7 +16,14 @@ so |display_i - X0_i| = max_deviation * |f(x)| <= max_deviation for every f.
 
 import taichi as ti
 
+from crushfx import runtime
 from crushfx.config import Clamp
+
+
+def wide(real):
+    """The type (``model.wide``) the weights and clamp factors are evaluated in: f64 where the backend has 64-bit
+    floats with transcendentals (CPU, CUDA), else the model's own (Taichi's SPIR-V code has no f64 exp, sin, tanh)."""
+    return ti.f64 if runtime.f64_ok() else real
 
 
 @ti.func
@@ -65,12 +72,13 @@ def push(model: ti.template(), state: ti.template(), d: ti.types.vector(3, ti.f6
     """Move the deformed buffer one update: ``step`` = strength * dt (m), ``d`` unit direction, see module doc."""
     dr = ti.cast(d, model.real)
     c = state.centroid[None]
+    rw = ti.cast(radius, model.wide)
     for i in range(model.n_particles):
         q = state.particle_deformed[i] - c
         h = -q.dot(dr)  # > 0 on the side the force comes from
         lat = q + h * dr
         rho = lat.norm()
-        w = ti.exp(-(rho / radius) ** 2) * ti.math.clamp(h / radius, 0.0, 1.0)
+        w = ti.exp(-(rho / rw) ** 2) * ti.math.clamp(h / rw, 0.0, 1.0)
         side = ti.Vector.zero(model.real, 3)
         if rho > 1e-12:
             side = lat / rho  # squashed material spreads away from the force axis
@@ -84,6 +92,7 @@ def display(model: ti.template(), state: ti.template(), kind: ti.template(), c: 
     """Fill the display buffer and the per-particle deviation from the deformed buffer (read only)."""
     m = ti.cast(mask, model.real)
     dr = ti.cast(d, model.real)
+    cw, md = ti.cast(c, model.wide), ti.cast(max_dev, model.wide)
     for i in range(model.n_particles):
         x0 = model.particle_x0[i]
         r = m * (state.particle_deformed[i] - x0)
@@ -92,9 +101,9 @@ def display(model: ti.template(), state: ti.template(), kind: ti.template(), c: 
         n = r.norm()
         out = x0
         if n > 0:
-            out = x0 + ti.cast(max_dev * clamp_factor(n / max_dev, c, kind), model.real) * (r / n)
+            out = x0 + ti.cast(md * clamp_factor(n / md, cw, kind), model.real) * (r / n)
         state.particle_x[i] = out
-        state.particle_deviation[i] = ti.cast((out - x0).norm() / max_dev * color_scale, model.real)
+        state.particle_deviation[i] = ti.cast((out - x0).norm() / md * color_scale, model.real)
 
 
 @ti.kernel

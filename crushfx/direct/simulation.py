@@ -60,6 +60,7 @@ class DirectSolver:
         d = cfg.direct
         noise = noise_vectors(arrays.n_particles, arrays.triangles, d.seed, d.noise_smoothing)
         self.model = DirectModel(arrays, noise, self.real)
+        self.model.wide = kernels.wide(self.real)  # the kernels' weights: f64 where the backend has it
         self.state = DirectState(arrays.n_particles, self.real)
         self.walls = None  # the direct model collides with nothing
         self.plasticity = self.strain_limit = None  # nor has springs: the window's spring panel sees no such phase

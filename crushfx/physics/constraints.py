@@ -21,8 +21,12 @@ class StrainLimit:
 
     On a GPU backend (``runtime.serial_ok()`` false) a sweep is Jacobi instead, two parallel loops: every
     particle gathers, over its CSR adjacency, the corrections of its violated springs computed from the same
-    positions and moves by their mean (dx (N, 3) m, a scratch field allocated only there); then x += dx and
-    v += dx / dt. For one spring it is the same exact projection; on a mesh it converges more slowly per sweep."""
+    positions and moves by min(OMEGA / their number, 1) times their sum (dx (N, 3) m, a scratch field allocated
+    only there); then x += dx and v += dx / dt. For one spring it is the same exact projection; on a mesh it
+    converges more slowly per sweep (an 8x8 sheet stretched 1.6x: 4e-5 over the bound after 60 sweeps, where
+    Gauss-Seidel is within 1e-6), so a GPU scene may want more strain_iterations."""
+
+    OMEGA = 1.5  # Jacobi over-relaxation: a particle moves by min(OMEGA / active springs, 1) x their summed corrections
 
     def __init__(self, model, state, max_strain: float, iterations: int):
         self.model, self.state = model, state
@@ -62,7 +66,7 @@ class StrainLimit:
                 if target != length and length > 1e-12 and wi + wj > 0:
                     delta += wi * (length - target) / (length * (wi + wj)) * d
                     count += 1
-            self.dx[i] = delta / ti.max(count, 1)
+            self.dx[i] = ti.min(self.OMEGA / ti.max(count, 1), 1.0) * delta
         for i in range(model.n_particles):
             state.particle_x[i] += self.dx[i]
             state.particle_v[i] += self.dx[i] * inv_h

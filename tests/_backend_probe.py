@@ -1,0 +1,173 @@
+"""Measure the physics oracles and every scene of configs/ on one Taichi backend, all in one process.
+
+``python tests/_backend_probe.py ARCH OUT_DIR`` initialises Taichi on ARCH ("vulkan" in tests/test_backends.py,
+which pays Vulkan's start-up and compiles once for every check), writes OUT_DIR/oracles.json (the measured
+numbers; the test asserts on them) and OUT_DIR/scenes.npz (positions of every scene at each horizon).
+tests/test_backends.py calls the same functions in its own CPU process for the reference.
+Everything here is float32: the precision a GPU runs."""
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import crushfx
+
+ROOT = Path(__file__).resolve().parent.parent
+TWO = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+EDGE = np.array([[0, 1]])
+# steps after which every scene's positions are kept: 5 (before any crack, yield or strain-limit sweep moves
+# anything; the resting bodies already touch the floor), then 1 and 3 frames (contact, plasticity, the strain
+# limit and cracks at work, in the scenes that have them by then)
+EARLY_STEPS = 5
+FRAMES = (1, 3)
+
+
+def _two_body(k=100.0, c=0.0, dt=1e-4, **extra):
+    cfg = {"gravity": [0, 0, 0], "body": {"mass": 2.0}, "springs": {"stiffness": k, "damping": c,
+                                                                    "strain_iterations": 0},
+           "solver": {"dt": dt, "precision": "f32"}}
+    for section, values in extra.items():
+        cfg.setdefault(section, {}).update(values)
+    return crushfx.Simulation.from_mesh(config=cfg, vertices=TWO, edges=EDGE)
+
+
+def _stretch(sim, length):
+    x = sim.positions()
+    x[1] = x[0] + [length, 0.0, 0.0]
+    sim.set_positions(x)
+
+
+def oscillator() -> dict:
+    """Two 1 kg particles on k = 100 N/m stretched by 0.1 m: period from zero crossings, energy band / E0."""
+    k, dt = 100.0, 1e-4
+    with _two_body(k=k, dt=dt) as sim:
+        _stretch(sim, 1.1)
+        n = int(round(3 * 2 * math.pi / math.sqrt(2 * k) / dt))
+        sep, energy = [], []
+        for _ in range(n // 50):
+            sim.step(50)
+            x = sim.positions()
+            s = sim.stats()
+            sep.append(x[1, 0] - x[0, 0])
+            energy.append(s["kinetic_energy"] + s["elastic_energy"])
+    sep = np.array(sep) - 1.0
+    t = 50 * dt * np.arange(1, len(sep) + 1)
+    up = np.nonzero((sep[:-1] < 0) & (sep[1:] >= 0))[0]
+    crossings = t[up] - sep[up] * (t[up + 1] - t[up]) / (sep[up + 1] - sep[up])
+    return {"period": float(np.diff(crossings).mean()), "band": float(np.ptp(energy) / (0.5 * k * 0.1**2)),
+            "backend": s["backend"]}
+
+
+def plasticity(s=0.2, yield_strain=0.05) -> dict:
+    """A spring stretched by s past yield, held 5 steps, released 2000: its rest length and final length."""
+    with _two_body(c=10.0, plasticity={"enabled": True, "yield_strain": yield_strain, "hardening": 0.0}) as sim:
+        _stretch(sim, 1.0 + s)
+        sim.pin([0, 1])
+        sim.step(5)
+        held = float(sim.rest_lengths()[0])
+        sim.unpin([0, 1])
+        sim.step(2000)
+        return {"held": held, "rest": float(sim.rest_lengths()[0]), "plastic_springs": sim.stats()["plastic_springs"]}
+
+
+def walls() -> dict:
+    """Largest excursion (m) past a box at 1e4 m/s, dt 1e-2, and past a plane and a moving press at 1e4 m/s."""
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-0.2, 0.2, (64, 3))
+    edges = np.stack([np.arange(0, 64, 2), np.arange(1, 64, 2)], axis=1)
+    v = rng.normal(size=(64, 3))
+    v = 1e4 * v / np.linalg.norm(v, axis=1, keepdims=True)
+    out = {}
+    for name, wall, dt in (("box", [{"type": "box", "min": [-0.5] * 3, "max": [0.5] * 3}], 1e-2),
+                           ("press", [{"type": "plane", "point": [0, -0.5, 0], "normal": [0, 1, 0]},
+                                      {"type": "press", "point": [0, 0.5, 0], "normal": [0, -1, 0],
+                                       "velocity": [0, -50.0, 0], "travel": 0.9}], 1e-3)):
+        cfg = {"gravity": [0, 0, 0], "walls": wall, "solver": {"dt": dt},
+               "springs": {"stiffness": 10.0, "damping": 0.0, "strain_iterations": 0}}
+        worst = 0.0
+        with crushfx.Simulation.from_mesh(config=cfg, vertices=x, edges=edges) as sim:
+            sim.set_velocities(v)
+            for _ in range(20):
+                sim.step(1)
+                p = sim.positions()
+                if name == "box":
+                    worst = max(worst, float(np.abs(p).max() - 0.5))
+                else:
+                    top = 0.5 - min(50.0 * sim.time, 0.9)
+                    worst = max(worst, float(-0.5 - p[:, 1].min()), float(p[:, 1].max() - top))
+        out[name] = worst
+    return out
+
+
+def strain_limit() -> dict:
+    """One spring stretched to 3 m with max_strain 0.1 and one sweep (exact: 1.1 m); an 8x8 sheet stretched to
+    1.6x with max_strain 0.2 and 60 sweeps: its largest strain after one step."""
+    with _two_body(k=0.0, springs={"max_strain": 0.1, "strain_iterations": 1}) as sim:
+        _stretch(sim, 3.0)
+        sim.step(1)
+        x = sim.positions()
+        one = float(np.linalg.norm(x[1] - x[0]))
+    cfg = {"gravity": [0, 0, 0], "body": {"mesh": "sheet", "params": {"nx": 8, "nz": 8}},
+           "springs": {"stiffness": 0.0, "bending_rings": 2, "max_strain": 0.2, "strain_iterations": 60},
+           "solver": {"dt": 1e-3}}
+    with crushfx.Simulation(cfg) as sim:
+        sim.set_positions(sim.positions() * [1.6, 1.0, 1.0])
+        before = sim.stats()["max_strain"]
+        sim.step(1)
+        return {"one_spring": one, "sheet_before": before, "sheet_after": sim.stats()["max_strain"]}
+
+
+def fracture() -> dict:
+    """The pulled strip of tests/test_fracture.py (20 x 10 cm, ends at -+0.3 m/s): events, and the principal
+    direction (3,) of the separated edges in rest coordinates."""
+    from test_fracture import crack_direction, strip_cfg
+
+    with crushfx.Simulation(strip_cfg()) as sim:
+        for _ in range(120):
+            sim.step_frame()
+            if sim.stats()["fractures"] >= 6:
+                break
+        return {"events": sim.stats()["fractures"], "direction": crack_direction(sim).tolist(),
+                "finite": sim.stats()["finite"]}
+
+
+def oracles() -> dict:
+    return {"oscillator": oscillator(), "plasticity": plasticity(), "walls": walls(),
+            "strain_limit": strain_limit(), "fracture": fracture()}
+
+
+def scenes() -> dict:
+    """{"<scene>/<horizon>": positions (N, 3) m, ".../com": centre of mass (3,) m, ".../fractures": count} for
+    every config, horizon "early" (EARLY_STEPS steps), "1" and "3" (frames)."""
+    out = {}
+    for path in sorted((ROOT / "configs").glob("*.toml")):
+        cfg = crushfx.load_config(path, ["solver.precision=\"f32\""])
+        from crushfx.direct import DirectSimulation
+
+        cls = DirectSimulation if cfg.model.value == "direct" else crushfx.Simulation
+        with cls(cfg) as sim:
+            out[f"{path.stem}/rest"] = sim.positions()
+            out[f"{path.stem}/rest/com"] = sim.center_of_mass()
+            out[f"{path.stem}/rest/fractures"] = np.array(0)
+            done = 0
+            for name, steps in (("early", EARLY_STEPS), *((f"{f}", f * cfg.solver.substeps) for f in FRAMES)):
+                sim.step(steps - done)
+                done = steps
+                out[f"{path.stem}/{name}"] = sim.positions()
+                out[f"{path.stem}/{name}/com"] = sim.center_of_mass()
+                out[f"{path.stem}/{name}/fractures"] = np.array(sim.stats()["fractures"])
+    return out
+
+
+def main(arch: str, out_dir: str) -> None:
+    crushfx.init(arch)
+    out = Path(out_dir)
+    (out / "oracles.json").write_text(json.dumps(oracles()))
+    np.savez(out / "scenes.npz", **scenes())
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2])

@@ -1,0 +1,133 @@
+"""The GPU code path, run here on Taichi's Vulkan backend over lavapipe (software Vulkan), against the CPU.
+
+One subprocess (tests/_backend_probe.py) initialises Vulkan once and measures the physics oracles and every scene
+of configs/; this CPU process computes the same scenes twice, with the CPU's serialized forms (the default) and
+with the GPU's parallel forms (runtime.serial_ok() patched false), and the test compares.
+
+Tolerances (float32 everywhere): positions agree to POS_TOL = 1e-7 m, about 7 ulps at the scenes' 0.1-0.3 m
+(measured: at most 3e-8 m over 3 frames; contact and the press did not amplify more in that horizon). Horizons:
+5 steps (before any crack, yield or strain-limit correction; resting bodies already touch the floor), 1 frame and
+3 frames (cracks in glass_pane, sheet_tear and ductile_tear; contact with the press in the cans). After a crack,
+particles created by a split are numbered in the order the parallel node loop found the events, so the scenes
+with fractures are compared as sets of positions (Hausdorff distance) plus the centre of mass and the crack count.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import crushfx
+from crushfx import runtime
+
+ROOT = Path(__file__).resolve().parent.parent
+POS_TOL = 1e-7  # m
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _backend_probe as probe  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def vulkan(tmp_path_factory):
+    out = tmp_path_factory.mktemp("vulkan")
+    res = subprocess.run([sys.executable, str(ROOT / "tests" / "_backend_probe.py"), "vulkan", str(out)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=400)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads((out / "oracles.json").read_text()), dict(np.load(out / "scenes.npz"))
+
+
+@pytest.fixture(scope="module")
+def cpu_scenes():
+    serial = probe.scenes()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runtime, "serial_ok", lambda: False)
+        parallel = probe.scenes()
+    return serial, parallel
+
+
+def test_oracles_on_vulkan(vulkan):
+    """The analytic oracles of test_physics / test_fracture, float32, on the Vulkan backend."""
+    o = vulkan[0]
+    osc = o["oscillator"]
+    assert osc["backend"] == "vulkan"
+    omega, dt = np.sqrt(200.0), 1e-4
+    assert osc["period"] == pytest.approx(2 * np.pi / omega, rel=2e-3)
+    assert 0.8 * omega * dt < osc["band"] < 1.1 * omega * dt  # symplectic Euler's band, no drift
+    pl = o["plasticity"]  # Lr = L0 (1 + s) / (1 + ey), and release does not move it again
+    assert pl["held"] == pytest.approx(1.2 / 1.05, rel=1e-6) and pl["rest"] == pl["held"]
+    assert pl["plastic_springs"] == 1
+    assert o["walls"]["box"] <= 64 * np.finfo(np.float32).eps * 0.5  # no tunnelling at 1e4 m/s
+    assert o["walls"]["press"] <= 64 * np.finfo(np.float32).eps * 0.5
+    sl = o["strain_limit"]
+    assert sl["one_spring"] == pytest.approx(1.1, rel=1e-6)  # one Jacobi sweep is exact for one spring
+    assert sl["sheet_before"] > 0.5
+    # Jacobi sweeps (the GPU form) converge more slowly than the CPU's Gauss-Seidel (within 1e-6 there)
+    assert sl["sheet_after"] <= 0.2 + 1e-4
+    fr = o["fracture"]  # the pulled strip cracks perpendicular to the pull
+    assert fr["events"] >= 6 and fr["finite"]
+    assert abs(fr["direction"][0]) < np.cos(np.radians(60.0))
+
+
+def test_jacobi_strain_limit_is_the_same_on_cpu_and_vulkan(vulkan):
+    """The GPU's Jacobi form computes the same numbers on the CPU (to float32 rounding)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runtime, "serial_ok", lambda: False)
+        cpu = probe.strain_limit()
+    assert vulkan[0]["strain_limit"]["sheet_after"] == pytest.approx(cpu["sheet_after"], abs=1e-6)
+
+
+def _on_force_axis(stem: str, x0: np.ndarray) -> np.ndarray:
+    """Direct model: particles on the force axis through the centroid, where the bulge direction l / |l| is set
+    by rounding (|l| ~ 1e-12 m), so any change in summation order turns it: excluded, and counted."""
+    cfg = crushfx.load_config(ROOT / "configs" / f"{stem}.toml")
+    d = np.asarray(cfg.direct.force, float)
+    d /= np.linalg.norm(d)
+    q = x0 - x0.mean(axis=0)
+    lateral = q - np.outer(q @ d, d)
+    return np.linalg.norm(lateral, axis=1) < 1e-6
+
+
+def _hausdorff(a, b) -> float:
+    """Largest distance (m) from a point of either set to the nearest point of the other."""
+    def one_way(p, q):
+        return max(float(np.sqrt(((p[k:k + 256, None] - q[None]) ** 2).sum(-1)).min(axis=1).max())
+                   for k in range(0, len(p), 256))
+    return max(one_way(a, b), one_way(b, a))
+
+
+def test_every_scene_agrees_with_the_cpu(vulkan, cpu_scenes):
+    vk = vulkan[1]
+    stems = sorted(p.stem for p in (ROOT / "configs").glob("*.toml"))
+    assert stems and all(f"{s}/early" in vk for s in stems)
+    for label, ref in zip(("serial forms", "parallel forms"), cpu_scenes, strict=True):
+        for key in (k for k in vk if k.count("/") == 1):
+            stem = key.split("/")[0]
+            a, b = vk[key], ref[key]
+            assert a.shape == b.shape, (label, key)
+            if stem.startswith("direct"):
+                keep = ~_on_force_axis(stem, ref[f"{stem}/rest"])
+                assert keep.sum() >= len(keep) - 2, key  # at most the two poles
+                a, b = a[keep], b[keep]
+            if int(vk[f"{key}/fractures"]) or int(ref[f"{key}/fractures"]):
+                assert int(vk[f"{key}/fractures"]) == int(ref[f"{key}/fractures"]), (label, key)
+                np.testing.assert_allclose(vk[f"{key}/com"], ref[f"{key}/com"], atol=POS_TOL, err_msg=key)
+                assert _hausdorff(a, b) <= POS_TOL, (label, key)
+                continue
+            np.testing.assert_allclose(a, b, rtol=0, atol=POS_TOL, err_msg=f"{label}: {key}")
+
+
+def test_f64_refused_where_the_backend_lacks_it(make_sim, monkeypatch):
+    """solver.precision = "f64" on a backend without 64-bit floats: one ConfigError naming the key."""
+    monkeypatch.setattr(runtime, "f64_ok", lambda: False)
+    with pytest.raises(crushfx.ConfigError, match="solver.precision"):
+        make_sim({"solver": {"precision": "f64"}})
+
+
+def test_cli_refuses_an_absent_backend():
+    """--arch cuda on a machine without CUDA: one line naming --arch, exit 2."""
+    res = subprocess.run([sys.executable, "main.py", "--headless", "--frames", "1", "--arch", "cuda"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("error")]
+    assert res.returncode == 2 and len(lines) == 1 and "--arch cuda" in lines[0], res.stderr[-2000:]
