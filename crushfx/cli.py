@@ -35,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="for --export: a mesh per frame (ply, obj, vtu), one time-sampled USD file (usd, usda, usdc) "
                    "or a point cache plus rest mesh (pc2, mdd); single files are DIR/<scene>.<ext>")
     p.add_argument("--trace", metavar="FILE.jsonl", help="write one JSON line of state per frame")
-    p.add_argument("--arch", choices=("cpu", "gpu", "auto"), default="cpu", help="Taichi backend (default cpu)")
+    p.add_argument("--arch", choices=("cpu", "gpu", "vulkan", "cuda", "auto"), default="cpu",
+                   help="Taichi backend: cpu, gpu (the best GPU backend there is), vulkan, cuda or auto (default cpu)")
     p.add_argument("--threads", type=int, help="CPU threads for Taichi (default: all cores)")
     p.add_argument("--record", metavar="FILE.mp4", help="interactive: record the session as shown")
     p.add_argument("--benchmark-frames", type=int, help=argparse.SUPPRESS)  # interactive: quit after N frames

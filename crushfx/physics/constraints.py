@@ -6,6 +6,9 @@ Both read the plastic rest length Lr, which equals the mesh rest length L0 until
 
 import taichi as ti
 
+from crushfx import runtime
+from crushfx.physics.fields import FieldGroup
+
 
 @ti.data_oriented
 class StrainLimit:
@@ -14,15 +17,59 @@ class StrainLimit:
     masses, and their velocities changed by the same displacement / dt so the correction does not bounce back.
 
     Gauss-Seidel sweeps over the springs in a serial loop: deterministic, converges on chains and sheets in a
-    few sweeps, and its atomics-free adds cost ~10 ns per spring (DESIGN.md performance facts)."""
+    few sweeps, and its atomics-free adds cost ~10 ns per spring (DESIGN.md performance facts).
+
+    On a GPU backend (``runtime.serial_ok()`` false) a sweep is Jacobi instead, two parallel loops: every
+    particle gathers, over its CSR adjacency, the corrections of its violated springs computed from the same
+    positions and moves by min(OMEGA / their number, 1) times their sum (dx (N, 3) m, a scratch field allocated
+    only there); then x += dx and v += dx / dt. For one spring it is the same exact projection; on a mesh it
+    converges more slowly per sweep (an 8x8 sheet stretched 1.6x: 4e-5 over the bound after 60 sweeps, where
+    Gauss-Seidel is within 1e-6), so a GPU scene may want more strain_iterations."""
+
+    OMEGA = 1.5  # Jacobi over-relaxation: a particle moves by min(OMEGA / active springs, 1) x their summed corrections
 
     def __init__(self, model, state, max_strain: float, iterations: int):
         self.model, self.state = model, state
         self.max_strain, self.iterations = max_strain, iterations
+        self.jacobi = not runtime.serial_ok()  # compile-time switch
+        self.launches = iterations if self.jacobi else 1  # kernel launches per apply()
+        self.fields = None
+        if self.jacobi:
+            self.fields = FieldGroup()
+            self.dx = self.fields.vector(3, model.real, model.n_particles)
+            self.fields.finalize()
 
     def apply(self, dt: float) -> None:
         if self.iterations > 0 and self.model.n_springs > 0:
-            self._apply(self.model, self.state, dt, self.max_strain, self.iterations)
+            if self.jacobi:
+                for _sweep in range(self.iterations):
+                    self._jacobi(self.model, self.state, dt, self.max_strain)
+            else:
+                self._apply(self.model, self.state, dt, self.max_strain, self.iterations)
+
+    @ti.kernel
+    def _jacobi(self, model: ti.template(), state: ti.template(), dt: ti.f64, max_strain: ti.f64):
+        """One Jacobi sweep (GPU backends): gather the mean correction per particle, then apply it."""
+        inv_h = ti.cast(1.0 / dt, model.real)
+        ms = ti.cast(max_strain, model.real)
+        for i in range(model.n_particles):
+            delta = ti.Vector.zero(model.real, 3)
+            count = 0
+            wi = model.particle_inv_mass[i] * (1 - state.particle_pinned[i])
+            for a in range(model.adj_start[i], model.adj_start[i + 1]):
+                j = model.adj_other[a]
+                d = state.particle_x[j] - state.particle_x[i]  # points from i to j
+                length = d.norm()
+                lr = state.spring_rest_length[model.adj_spring[a]]
+                target = ti.math.clamp(length, lr * (1 - ms), lr * (1 + ms))
+                wj = model.particle_inv_mass[j] * (1 - state.particle_pinned[j])
+                if target != length and length > 1e-12 and wi + wj > 0:
+                    delta += wi * (length - target) / (length * (wi + wj)) * d
+                    count += 1
+            self.dx[i] = ti.min(self.OMEGA / ti.max(count, 1), 1.0) * delta
+        for i in range(model.n_particles):
+            state.particle_x[i] += self.dx[i]
+            state.particle_v[i] += self.dx[i] * inv_h
 
     @ti.kernel
     def _apply(self, model: ti.template(), state: ti.template(), dt: ti.f64, max_strain: ti.f64, sweeps: ti.i32):
@@ -56,8 +103,8 @@ class StrainLimit:
 class Plasticity:
     """Bilinear plasticity per spring (DESIGN.md contract). Elastic strain e = (L - Lr) / Lr; the yield strain
     grows linearly with accumulated plastic strain p:  ey = yield * scale + hardening * p, where scale is
-    ``plasticity.bending_yield_scale`` for the bending springs (ring >= 2) and 1 for the membrane.  Past it, Lr moves so that
-    |e| = ey exactly, counting the new plastic increment in p:
+    ``plasticity.bending_yield_scale`` for the bending springs (ring >= 2) and 1 for the membrane. Past it, Lr moves
+    so that |e| = ey exactly, counting the new plastic increment in p:
         L = Lr' (1 +- (yield + h (p + |Lr' - Lr| / L0)))
     which is the quadratic  (h / L0) Lr'^2 + a Lr' - L = 0  with  a = 1 +- ey - h Lr / L0
     (+ in tension, - in compression). With h = 0 it is Lr' = L / (1 +- yield)."""

@@ -11,10 +11,10 @@ import math
 import numpy as np
 import taichi as ti
 
-from crushfx import memory
+from crushfx import memory, runtime
 from crushfx.builder import BodyArrays
 from crushfx.config import Config, Integrator
-from crushfx.errors import UnstableError
+from crushfx.errors import ConfigError, UnstableError
 from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
 from crushfx.physics.contact.self_contact import SelfContact
@@ -32,11 +32,6 @@ INTEGRATORS = {Integrator.SYMPLECTIC_EULER: SymplecticEuler, Integrator.VERLET: 
 # anyway, while CG iterations grow ~ omega dt), and never above IMPLICIT_DT_MAX (gravity and contact motion).
 IMPLICIT_DT_FACTOR = 10.0
 IMPLICIT_DT_MAX = 2e-3  # s
-
-
-def _cpu_arch() -> bool:
-    """True on Taichi's CPU backends, where serialized loops run in order (deterministic Gauss-Seidel forms)."""
-    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
 
 
 def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=None) -> float:
@@ -72,6 +67,9 @@ class Solver:
     def __init__(self, cfg: Config, arrays: BodyArrays):
         self.cfg = cfg
         self.arrays = arrays
+        if cfg.solver.precision == "f64" and not runtime.f64_ok():
+            raise ConfigError(f"{cfg.source}: solver.precision: f64 is not supported by the {runtime.backend()} "
+                              "backend on this device (no 64-bit floats); use \"f32\" or --arch cpu")
         self.real = ti.f64 if cfg.solver.precision == "f64" else ti.f32
         cap = fracture.capacity(cfg, arrays) if cfg.fracture.enabled else None  # headroom only with fracture
         if cap is not None:  # refused before allocating when the headroom cannot fit this machine
@@ -92,7 +90,7 @@ class Solver:
         self.walls = WallSet(list(cfg.walls), self.real) if cfg.walls else None
         # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
         # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
-        self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=_cpu_arch()) \
+        self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok()) \
             if cfg.contact.enabled and len(arrays.triangles) else None
         # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.
@@ -107,7 +105,8 @@ class Solver:
         self.launches = 0  # kernel launches by step(), for the bench's launches-per-step figure
         # Small explicit scenes: every phase of every substep in one serialized kernel (physics/integrators/frame.py).
         self.frame = frame.SerialFrame(self.integrator, self.strain_limit, self.plasticity, self.walls) \
-            if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None else None
+            if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None \
+            and runtime.serial_ok() else None  # a GPU backend runs each substep's phases as parallel kernels
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)
@@ -120,7 +119,7 @@ class Solver:
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
         for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture,
-                      self.contact):
+                      self.strain_limit, self.contact):
             if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 
@@ -219,7 +218,8 @@ class Solver:
                 self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
                 self._refresh_dt()
                 dt = self.dt
-            self.launches += (self.strain_limit is not None) + (self.plasticity is not None) + (self.walls is not None)
+            self.launches += self.strain_limit.launches if self.strain_limit is not None else 0
+            self.launches += (self.plasticity is not None) + (self.walls is not None)
             self.n_steps += 1
 
     # A particle that moves this many body sizes in one step is not being simulated, whatever walls keep it finite.
