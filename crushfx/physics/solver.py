@@ -90,7 +90,8 @@ class Solver:
         self.walls = WallSet(list(cfg.walls), self.real) if cfg.walls else None
         # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
         # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
-        self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok()) \
+        self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok(),
+                                   walls=self.walls) \
             if cfg.contact.enabled and len(arrays.triangles) else None
         # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.
@@ -196,7 +197,7 @@ class Solver:
                 self.contact.begin_step()
                 self.launches += runner.advance(1, dt, self.damping, self.time, self.n_steps == 0)
                 self.time += dt
-                self.launches += self.contact.apply(dt)
+                self.launches += self._contact(dt)
                 self.n_steps += 1
             return
         for _ in range(n):
@@ -213,7 +214,7 @@ class Solver:
             if self.walls is not None:
                 self.walls.apply(self.model, self.state, self.time)
             if self.contact is not None:
-                self.launches += self.contact.apply(dt)
+                self.launches += self._contact(dt)
             if self.fracture is not None and self.fracture.remesh():
                 self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
                 self._refresh_dt()
@@ -221,6 +222,9 @@ class Solver:
             self.launches += self.strain_limit.launches if self.strain_limit is not None else 0
             self.launches += (self.plasticity is not None) + (self.walls is not None)
             self.n_steps += 1
+
+    def _contact(self, dt: float) -> int:
+        return self.contact.apply(dt, self.time)
 
     # A particle that moves this many body sizes in one step is not being simulated, whatever walls keep it finite.
     DIVERGED_STEPS_PER_SIZE = 1000.0

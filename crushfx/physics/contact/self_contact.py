@@ -65,8 +65,11 @@ def _slot(c, mask):
 class SelfContact:
     """Owns the contact fields of one body. ``begin_step()`` before a step, ``apply(dt)`` after it."""
 
-    def __init__(self, cfg, arrays, model, state, serial: bool):
-        self.model, self.state, self.serial = model, state, serial
+    def __init__(self, cfg, arrays, model, state, serial: bool, walls=None):
+        """``walls``: the scene's WallSet; each vertex's step is raycast against it again after the response, so a
+        contact push never leaves a particle behind a wall, and before the bounds, so no wall undoes them."""
+        self.model, self.state, self.serial, self.walls = model, state, serial, walls
+        self.has_walls = walls is not None and walls.n_planes > 0
         tris = arrays.triangles
         edges = unique_edges(tris)
         x = arrays.positions
@@ -136,9 +139,10 @@ class SelfContact:
             raise ConfigError(f"contact.max_pairs_per_vertex: {max(self.n_vt[None], self.n_ee[None])} candidate "
                               f"pairs found, room for {self.capacity}; raise it (or lower contact.query_radius)")
 
-    def apply(self, dt: float) -> int:
-        """Response and bound after a step of dt (s); detects again when needed. Returns the kernel launches."""
-        self._step(self.model, self.state, self.thickness, self.friction, 1.0 / dt, self.far)
+    def apply(self, dt: float, t: float) -> int:
+        """Response, walls and bounds after a step of dt (s) ending at time t (s); detects again when needed.
+        Returns the kernel launches."""
+        self._step(self.model, self.state, self.thickness, self.friction, 1.0 / dt, self.far, t)
         if self.redetect[None]:
             self.detect()
             return 2
@@ -397,9 +401,13 @@ class SelfContact:
                 self.hits[i] = 0
 
     @ti.func
-    def _clamp(self, model: ti.template(), state: ti.template(), ih, far):
-        """Each free vertex moves at most GAMMA x its gap in this step and b_far from x0 (bounds b. above)."""
+    def _clamp(self, model: ti.template(), state: ti.template(), ih, far, t):
+        """Each free vertex moves at most GAMMA x its gap in this step and b_far from x0 (bounds b. above), after
+        the walls had their say. Both bounds pull toward points in front of a static wall, so it stays in front; a
+        moving press can be left behind by at most its own motion since x_prev, which the next step's walls undo."""
         for i in range(model.n_particles):
+            if ti.static(self.has_walls):
+                self.walls.collide(state, i, t)
             if not state.particle_pinned[i]:
                 x_prev = state.particle_x_prev[i]
                 move = state.particle_x[i] - x_prev
@@ -418,8 +426,9 @@ class SelfContact:
                     self.redetect[None] = 1
 
     @ti.kernel
-    def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64):
+    def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
+              t: ti.f64):
         dr, m, ih = ti.cast(d, model.real), ti.cast(mu, model.real), ti.cast(inv_h, model.real)
         self._respond(model, state, dr, m, ih)
-        self._clamp(model, state, ih, ti.cast(far, model.real))
+        self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real))
         self._gaps(model, state, ti.cast(2.0 * far + d, model.real))
