@@ -19,6 +19,7 @@ from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
 from crushfx.physics.contact.walls import WallSet
 from crushfx.physics.forces import ExternalForces
+from crushfx.physics.fracture.frame import FractureFrame, cpu_arch
 from crushfx.physics.integrators import frame
 from crushfx.physics.integrators.explicit import SymplecticEuler, Verlet
 from crushfx.physics.integrators.implicit import ImplicitEuler
@@ -97,6 +98,12 @@ class Solver:
         # Small explicit scenes: every phase of every substep in one serialized kernel (physics/integrators/frame.py).
         self.frame = frame.SerialFrame(self.integrator, self.strain_limit, self.plasticity, self.walls) \
             if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None else None
+        # The same for small fracturing scenes on a CPU: substeps run on the device until a crack candidate appears
+        # (physics/fracture/frame.py); elsewhere (GPU, large meshes) the per-substep kernels below.
+        self.fracture_frame = FractureFrame(self.integrator, self.fracture.elements, self.strain_limit,
+                                            self.plasticity, self.walls) \
+            if self.fracture is not None and kind.explicit and cpu_arch() and self.fracture.elements.serial \
+            and self.model.n_springs < frame.SERIAL_SPRINGS else None
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)
@@ -108,7 +115,8 @@ class Solver:
 
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
-        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture):
+        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture,
+                      self.fracture_frame):
             if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 
@@ -179,6 +187,9 @@ class Solver:
                 self.time += dt
             self.n_steps += n
             return
+        if self.fracture_frame is not None:
+            self._step_fracture_frame(n)
+            return
         for _ in range(n):
             if self.fracture is not None:
                 self.fracture.forces()  # element forces (the integrator adds them) and crack candidates
@@ -190,12 +201,41 @@ class Solver:
                 self.plasticity.apply()
             if self.walls is not None:
                 self.walls.apply(self.model, self.state, self.time)
-            if self.fracture is not None and self.fracture.remesh():
-                self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
-                self._refresh_dt()
+            if self.fracture is not None:
+                self._remesh(1)
                 dt = self.dt
             self.launches += (self.strain_limit is not None) + (self.plasticity is not None) + (self.walls is not None)
             self.n_steps += 1
+
+    def _step_fracture_frame(self, n: int) -> None:
+        """n steps through the fused fracture frame: one launch per run of steps without a crack candidate."""
+        done = 0
+        while done < n:
+            dt = self.dt
+            k = self.fracture_frame.advance(n - done, dt, self.damping, self.time, self.n_steps == 0,
+                                            self.cfg.fracture, self.cfg.plasticity)
+            self.launches += 1
+            for _ in range(k):
+                self.time += dt
+            self.n_steps += k
+            done += k
+            self._remesh(k)
+
+    def _remesh(self, steps: int) -> None:
+        """Crack this step's candidates (``steps`` solver steps since the last call); after a topology change,
+        re-derive the stable dt, and refuse a fixed dt that the new mesh makes unstable (UnstableError, naming the
+        event), rather than let it blow up later."""
+        if not self.fracture.remesh(steps):
+            return
+        before = self.dt_stable
+        self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
+        self._refresh_dt()
+        if self.cfg.solver.dt != "auto" and self.integrator.explicit and before >= self.dt > self.dt_stable:
+            raise UnstableError(
+                f"fracture remeshing at t = {self.time:.6g} s (step {self.n_steps}, {self.fracture.fractures} "
+                f"fractures so far) made the fixed dt = {self.dt:.3g} s unstable: the explicit stable dt is now about "
+                f"{self.dt_stable:.3g} s (it was {before:.3g} s); try --set solver.dt={0.5 * self.dt_stable:.3g} "
+                f"or solver.dt=\"auto\"")
 
     # A particle that moves this many body sizes in one step is not being simulated, whatever walls keep it finite.
     DIVERGED_STEPS_PER_SIZE = 1000.0

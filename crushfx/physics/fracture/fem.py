@@ -55,17 +55,21 @@ def m_of(a):
 
 @ti.func
 def split_stress(s):
-    """eqs. 12-13 for a symmetric 2x2 stress s: (sigma+, sigma-), each sum_i max/min(0, v_i) n_i n_i^T."""
+    """eqs. 12-13 for a symmetric 2x2 stress s: (sigma+, sigma-), each sum_i max/min(0, v_i) n_i n_i^T.
+
+    No trigonometry: with eigenvalues l1 >= l2, sigma+ = sigma when l2 >= 0, 0 when l1 <= 0, and otherwise
+    l1 n1 n1^T with the spectral projector n1 n1^T = (sigma - l2 I) / (l1 - l2) (l1 - l2 > 0 there);
+    sigma- = sigma - sigma+."""
     a, b, d = s[0, 0], s[0, 1], s[1, 1]
     mean = 0.5 * (a + d)
     r = ti.sqrt(0.25 * (a - d) * (a - d) + b * b)
-    theta = 0.5 * ti.atan2(2.0 * b, a - d)
-    n1 = ti.Vector([ti.cos(theta), ti.sin(theta)])
-    n2 = ti.Vector([-n1[1], n1[0]])
     l1, l2 = mean + r, mean - r
-    plus = ti.max(l1, 0.0) * n1.outer_product(n1) + ti.max(l2, 0.0) * n2.outer_product(n2)
-    minus = ti.min(l1, 0.0) * n1.outer_product(n1) + ti.min(l2, 0.0) * n2.outer_product(n2)
-    return plus, minus
+    plus = 0.0 * s
+    if l2 >= 0.0:
+        plus = s
+    elif l1 > 0.0:
+        plus = l1 / (l1 - l2) * ti.Matrix([[a - l2, b], [b, d - l2]])
+    return plus, s - plus
 
 
 @ti.func
@@ -174,21 +178,32 @@ class ElementForces:
         """Gather particle i's element forces, build its separation tensor (eq. 17), record a crack candidate."""
         sp = ti.Vector.zero(self.real, 3)
         sm = ti.Vector.zero(self.real, 3)
+        plus_norms = ti.cast(0.0, self.real)
+        for a in range(self.inc_start[i], self.inc_start[i + 1]):
+            e = self.inc_entry[a]
+            sp += self.tri_fplus[e]
+            sm += self.tri_fminus[e]
+            plus_norms += self.tri_fplus[e].norm()
+        self.particle_force[i] = sp + sm
+        # Weyl: eq. 17's largest eigenvalue <= 1/2 (sum |f+| + |sum f-|) (m(a) has the one eigenvalue |a|, and the
+        # other two terms are negative semi-definite); most nodes stop here, before the 3x3 tensor is built
+        if 0.5 * (plus_norms + sm.norm()) > toughness and not state.particle_pinned[i]:
+            self._separation(i, sp, sm, toughness)
+
+    @ti.func
+    def _separation(self, i, sp, sm, toughness):
+        """eq. 17 for node i (sp, sm: the sums of its f+ and f-), and its crack candidate if over ``toughness``."""
         mp = ti.Matrix.zero(self.real, 3, 3)
         mm = ti.Matrix.zero(self.real, 3, 3)
         for a in range(self.inc_start[i], self.inc_start[i + 1]):
             e = self.inc_entry[a]
-            fp, fm = self.tri_fplus[e], self.tri_fminus[e]
-            sp += fp
-            sm += fm
-            mp += m_of(fp)
-            mm += m_of(fm)
-        self.particle_force[i] = sp + sm
+            mp += m_of(self.tri_fplus[e])
+            mm += m_of(self.tri_fminus[e])
         zeta = 0.5 * (-m_of(sp) + mp + m_of(sm) - mm)  # eq. 17
         bound = ti.max(zeta[0, 0] + ti.abs(zeta[0, 1]) + ti.abs(zeta[0, 2]),
                        zeta[1, 1] + ti.abs(zeta[0, 1]) + ti.abs(zeta[1, 2]),
                        zeta[2, 2] + ti.abs(zeta[0, 2]) + ti.abs(zeta[1, 2]))  # Gershgorin: >= every eigenvalue
-        if bound > toughness and not state.particle_pinned[i]:
+        if bound > toughness:
             w, vec = sym_eig3(ti.cast(zeta, ti.f32))
             k1 = 0 if w[0] >= w[1] and w[0] >= w[2] else (1 if w[1] >= w[2] else 2)
             k2 = (k1 + 1) % 3 if w[(k1 + 1) % 3] >= w[(k1 + 2) % 3] else (k1 + 2) % 3

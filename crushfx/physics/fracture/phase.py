@@ -164,9 +164,10 @@ class Fracture:
         self.elements.compute(self.model, self.state, fc.lam, fc.mu, fc.phi, fc.psi, fc.toughness,
                               pc.yield_strain, pc.hardening)
 
-    def remesh(self) -> bool:
-        """Crack the candidate nodes of this step; True when the topology changed."""
-        self.n_steps += 1
+    def remesh(self, steps: int = 1) -> bool:
+        """Crack the candidate nodes of the last step (``steps`` solver steps since the last call); True when the
+        topology changed."""
+        self.n_steps += steps
         if self.elements.event_count[None] == 0:
             return False
         _count, ev = self.elements.events()

@@ -1,0 +1,87 @@
+"""Up to n substeps of a fracturing scene in one serialized kernel, stopping after the first with a crack candidate.
+
+The per-substep path (physics/solver.py) launches the element kernel, the integrator's kernel (two parallel loops)
+and the phases after it, then reads the 0-D event counter on the host: about 4 launches, 2-4 thread wake-ups and a
+device-to-host read per substep, which cost 10-25x the physics of a small sheet. Here the same ti.func bodies run
+in the solver's order (element forces and separation tensors, kick, drift, strain limit, plasticity, walls) inside
+one serial loop over the substeps; the loop ends early after a substep whose separation tensors produced a
+candidate, and the host remeshes then (physics/fracture/phase.py ``remesh``) and calls again for the rest. Steps
+without a candidate never leave the device; the result is the same as the per-substep path's, step for step.
+
+Serial loops are a CPU form (one thread, no atomics): the solver picks this only on a CPU arch and for small
+meshes (fem.SERIAL_TRIANGLES, frame.SERIAL_SPRINGS); elsewhere the per-substep kernels stay in use.
+"""
+
+import taichi as ti
+
+from crushfx.physics.fields import FieldGroup
+
+
+def cpu_arch() -> bool:
+    """True when Taichi runs on a CPU arch (serialized frames are a CPU form)."""
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+
+
+@ti.data_oriented
+class FractureFrame:
+    """Runs ``integrator`` (explicit, walls not fused) with ``elements``' forces and the optional phases."""
+
+    def __init__(self, integrator, elements, strain_limit=None, plasticity=None, walls=None):
+        self.integrator, self.elements = integrator, elements
+        self.strain_limit, self.plasticity, self.walls = strain_limit, plasticity, walls
+        self.has_strain = strain_limit is not None  # compile-time switches
+        self.has_plastic = plasticity is not None
+        self.has_walls = walls is not None and not integrator.has_walls
+        self.sweeps = strain_limit.iterations if self.has_strain else 0
+        g = self.fields = FieldGroup()
+        self.steps_done = g.scalar(ti.i32)  # substeps the last call ran
+        g.finalize()
+
+    def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool, fc, pc) -> int:
+        """Up to n steps of dt (s) from time t0 (``restart``: the first is a (re)start); stops after the first step
+        with a crack candidate (``elements.event_count`` > 0). ``fc``, ``pc``: the fracture and plasticity configs.
+        Returns the steps run (>= 1 when n >= 1)."""
+        kick0 = self.integrator.START_KICK if restart else 1.0
+        it, sl, pl = self.integrator, self.strain_limit, self.plasticity
+        self._frame(it.model, it.state, it.external, dt, damping, t0, n, kick0,
+                    sl.max_strain if self.has_strain else 0.0, pl.yield_strain if self.has_plastic else 0.0,
+                    pl.hardening if self.has_plastic else 0.0,
+                    fc.lam, fc.mu, fc.phi, fc.psi, fc.toughness, pc.yield_strain, pc.hardening)
+        return int(self.steps_done[None])
+
+    @ti.kernel
+    def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
+               t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64,
+               lam: ti.f64, mu: ti.f64, phi: ti.f64, psi: ti.f64, toughness: ti.f64, e_yield: ti.f64, e_hard: ti.f64):
+        r = model.real
+        h, c, inv_h = ti.cast(dt, r), ti.cast(damping, r), ti.cast(1.0 / dt, r)
+        ms, y, hard = ti.cast(max_strain, r), ti.cast(yield_strain, r), ti.cast(hardening, r)
+        el = self.elements
+        la, mu_, ph, ps = ti.cast(lam, r), ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r)
+        tough, ey, eh = ti.cast(toughness, r), ti.cast(e_yield, r), ti.cast(e_hard, r)
+        step = 0
+        el.event_count[None] = 0
+        while step < n and el.event_count[None] == 0:  # top-level while: serial
+            for e in range(el.live_triangles[None]):  # physics/fracture/fem.py: eqs. 1-16, then eq. 17 per node
+                if el.tri_area[e] > 0:
+                    el._element(model, state, e, la, mu_, ph, ps, ey, eh)
+            for i in range(el.live_particles[None]):
+                el._node(state, i, tough)
+            kick = ti.cast(kick0 if step == 0 else 1.0, r)
+            for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
+                self.integrator._kick(model, state, ext, i, h, c, kick)
+            tr = ti.cast(t0 + (step + 1) * dt, r)
+            for i in range(el.live_particles[None]):
+                self.integrator._drift(state, i, h, tr)
+            if ti.static(self.has_strain):
+                for _sweep in range(self.sweeps):
+                    for s in range(model.n_springs):
+                        self.strain_limit.project(model, state, s, inv_h, ms)
+            if ti.static(self.has_plastic):
+                for s in range(model.n_springs):
+                    self.plasticity.yield_spring(model, state, s, y, hard)
+            if ti.static(self.has_walls):
+                for i in range(el.live_particles[None]):
+                    self.walls.collide(state, i, tr)
+            step += 1
+        self.steps_done[None] = step
