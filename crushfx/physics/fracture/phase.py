@@ -84,6 +84,9 @@ class Fracture:
                                       cfg.solver.deterministic)
         self.n0 = arrays.n_particles
         self.original_boundary = remesh.boundary_keys(arrays.triangles, self.n0)
+        # cuts stay within this stiffness per unit mass (remesh.kappa): the uncracked mesh's worst, times the growth
+        self.max_kappa = remesh.KAPPA_GROWTH * float(remesh.kappa(remesh.rest_frames(arrays.positions,
+                                                                                     arrays.triangles)).max())
         self.fractures = 0  # nodes cracked so far
         self.version = 0  # bumps at every topology change (the view rebuilds its buffers)
         self.n_steps = 0
@@ -207,7 +210,7 @@ class Fracture:
         if len(self.topo.triangles) + 4 > self.t_cap:
             raise ConfigError(f"fracture.max_new_triangles = {self.fc.max_new_triangles} is used up after "
                               f"{self.fractures} fractures; raise it")
-        return remesh.crack_node(self.topo, p, normal, split, self.fc.snap_fraction)
+        return remesh.crack_node(self.topo, p, normal, split, self.fc.snap_fraction, self.max_kappa)
 
     # -- host <-> device (only in a step that cracked) ------------------------------------------------
     def _download(self) -> None:

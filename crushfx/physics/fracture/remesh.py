@@ -13,11 +13,16 @@ Topology changes are rare, so they are done here on host arrays and uploaded onc
 Then p is duplicated: each of its (possibly cut) triangles goes to the side of the plane its centroid lies on;
 the negative side takes the new particle p'. No side empty -> no crack (returns an empty set).
 
-Conservation: p's mass is shared between p and p' by the rest area of their triangles, each side keeping at
-least MIN_SHARE of it (a sliver side must not make a near-massless node: its explicit stable dt would collapse,
-since a triangle's stiffness does not shrink with its area); q's mass is a third of
-a's mass times (1 - s) plus a third of b's times s, taken from a and b. Every step is an exact float64 sum, so
-the total mass is conserved to round-off. Rest data: each triangle keeps the 2D material frame it was born in
+Stable dt (DESIGN.md "Fracture keeps the time step"): a node's mass is the sum of its triangles' corner masses
+(``corner_mass``, each node's mass shared among its triangles by rest area at the start). A cut child takes its
+parent's corner masses times its share of the parent's area (q takes the role of the corner it replaced), and p'
+takes p's corner masses of the triangles that go to it: every triangle keeps its mass per unit area, so a small
+piece has a small mass and a small stiffness together and no node becomes light for its stiffness. The stiffness
+per unit mass of a triangle grows as 1 / altitude^2 (kappa); a cut whose children would exceed KAPPA_GROWTH times
+the uncracked mesh's worst snaps to the node instead (no sliver, no small element). Masses move between nodes
+as float64 differences, so the total mass is conserved to round-off.
+
+Rest data: each triangle keeps the 2D material frame it was born in
 (``tri_uv``, the u, v of its corners); cut children take the parent's frame (q's u, v interpolated), so the
 children's rest shapes tile the parent's exactly and inherit its plastic strain.
 """
@@ -30,7 +35,10 @@ import numpy as np
 
 from crushfx.geometry import boundary_edges
 
-MIN_SHARE = 0.25  # each side of a duplicated node keeps at least this share of its mass (see crack_node)
+# A cut is made only when none of its children is stiffer per unit mass than KAPPA_GROWTH times the uncracked mesh's
+# worst triangle (see kappa); otherwise the crack snaps to p's edges there. 1.5: each element's own stable dt stays
+# >= 1 / sqrt(1.5) = 0.82 of the uncracked mesh's, which keeps the whole mesh's >= 0.5 (tests/test_fracture.py).
+KAPPA_GROWTH = 1.5
 # Per-particle dynamic arrays the host carries through a remesh: copied for p', interpolated for q.
 STATE_KEYS = ("x", "x_prev", "v", "pin_v")
 
@@ -79,7 +87,8 @@ class Topology:
     (T,) or None; display_to_particle (V,); display_triangles (T, 3); particle_display (N,) a display vertex of
     each particle; origin (N,) the original particle each one descends from (-1 for crack-tip nodes q);
     parent (N,) this batch's pre-crack particle of each one (-1 for q); state: STATE_KEYS -> (N, 3) and
-    "pinned" (N,) int."""
+    "pinned" (N,) int; corner_mass (T, 3) kg, each particle's mass the sum of its corners (None: each particle's
+    mass shared among its triangles by rest area on construction)."""
 
     rest_x: np.ndarray
     masses: np.ndarray
@@ -93,6 +102,11 @@ class Topology:
     origin: np.ndarray
     parent: np.ndarray
     state: dict
+    corner_mass: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.corner_mass is None:
+            self.corner_mass = corner_masses(self.masses, self.triangles, rest_areas(self.tri_uv))
 
     @property
     def n(self) -> int:
@@ -114,25 +128,26 @@ class Topology:
         self.triangles = np.vstack([self.triangles, np.asarray(tri)[None]])
         self.tri_uv = np.concatenate([self.tri_uv, uv[None]])
         self.display_triangles = np.vstack([self.display_triangles, np.asarray(disp)[None]])
+        self.corner_mass = np.concatenate([self.corner_mass, np.zeros((1, 3))])
         if self.tri_plastic is not None:
             self.tri_plastic = np.concatenate([self.tri_plastic, self.tri_plastic[src][None]])
             self.tri_plastic_acc = np.append(self.tri_plastic_acc, self.tri_plastic_acc[src])
         return len(self.triangles) - 1
 
     def _edge_node(self, a: int, b: int, s: float) -> int:
-        """New crack-tip particle q = a + s (b - a); its mass comes from a and b (exact sum)."""
-        take_a, take_b = self.masses[a] * (1.0 - s) / 3.0, self.masses[b] * s / 3.0
-        self.masses[a] -= take_a
-        self.masses[b] -= take_b
+        """New crack-tip particle q = a + s (b - a), massless until the cuts give it corners (``_cut``)."""
         row = {k: (1.0 - s) * self.state[k][a] + s * self.state[k][b] for k in STATE_KEYS}
         row["pinned"] = self.state["pinned"][a] & self.state["pinned"][b]
         rest = (1.0 - s) * self.rest_x[a] + s * self.rest_x[b]
-        return self._add_particle(rest, take_a + take_b, row, -1, -1)
+        return self._add_particle(rest, 0.0, row, -1, -1)
 
     def _cut(self, t: int, k: int, q: int, s: float) -> tuple[int, int]:
         """Cut triangle t (corners c_0..c_2), whose edge c_k -> c_k+1 holds q at fraction s from c_k, into
-        (c_k, q, c_k+2) in place and (q, c_k+1, c_k+2) appended; orientation kept. Returns (t, new index)."""
+        (c_k, q, c_k+2) in place and (q, c_k+1, c_k+2) appended; orientation kept. Returns (t, new index).
+        The children take the parent's corner masses times their area shares s and 1 - s; q takes the role of
+        c_k+1 in the first and of c_k in the second, so c_k gives q (1 - s) of its corner and c_k+1 gives s."""
         tri, uv, disp = self.triangles[t].copy(), self.tri_uv[t].copy(), self.display_triangles[t].copy()
+        cm = self.corner_mass[t].copy()
         k1, k2 = (k + 1) % 3, (k + 2) % 3
         uv_q = (1.0 - s) * uv[k] + s * uv[k1]
         vq = self.particle_display[q]
@@ -140,6 +155,12 @@ class Topology:
         self.tri_uv[t] = (uv[k], uv_q, uv[k2])
         self.display_triangles[t] = (disp[k], vq, disp[k2])
         new = self._add_triangle((q, tri[k1], tri[k2]), np.stack([uv_q, uv[k1], uv[k2]]), (vq, disp[k1], disp[k2]), t)
+        self.corner_mass[t] = s * cm[[k, k1, k2]]
+        self.corner_mass[new] = (1.0 - s) * cm[[k, k1, k2]]
+        give_k, give_k1 = (1.0 - s) * cm[k], s * cm[k1]
+        self.masses[tri[k]] -= give_k
+        self.masses[tri[k1]] -= give_k1
+        self.masses[q] += give_k + give_k1
         return t, new
 
 
@@ -148,8 +169,54 @@ def rest_areas(uv: np.ndarray) -> np.ndarray:
     return 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
 
 
-def crack_node(topo: Topology, p: int, normal: np.ndarray, split: bool, snap: float) -> set:
-    """Crack particle p along the plane through its current position with unit ``normal`` (3,).
+def corner_masses(masses: np.ndarray, triangles: np.ndarray, areas: np.ndarray) -> np.ndarray:
+    """(T, 3) kg: each particle's mass (N,) shared among its triangles' corners by rest area (T,); rows sum per
+    particle to its mass."""
+    total = np.zeros(len(masses))
+    np.add.at(total, triangles, np.repeat(areas[:, None], 3, axis=1))
+    share = areas[:, None] / np.maximum(total[triangles], 1e-300)
+    return masses[triangles] * share
+
+
+def kappa(uv: np.ndarray) -> np.ndarray:
+    """(T,) 1/m^2: max_a |grad N_a| sum_b |grad N_b| of each triangle (T, 3, 2) in its rest frame. A triangle's
+    element stiffness per unit mass (the Gershgorin term of physics/fracture/phase.py element_stability, with
+    masses proportional to area) is proportional to it: 1 / altitude^2, large for slivers and small pieces."""
+    beta, _area = beta_area(uv)
+    grad = np.linalg.norm(beta, axis=2)
+    return grad.max(axis=1) * grad.sum(axis=1)
+
+
+def _cut_ok(topo: Topology, t: int, k: int, s: float, max_kappa: float) -> bool:
+    """Whether cutting triangle t's edge k -> k+1 at s leaves both children within ``max_kappa``."""
+    uv = topo.tri_uv[t]
+    k1, k2 = (k + 1) % 3, (k + 2) % 3
+    uv_q = (1.0 - s) * uv[k] + s * uv[k1]
+    children = np.stack([np.stack([uv[k], uv_q, uv[k2]]), np.stack([uv_q, uv[k1], uv[k2]])])
+    return bool(np.all(kappa(children) <= max_kappa))
+
+
+def _cut_fits(topo: Topology, t: int, k: int, a: int, b: int, s: float, max_kappa: float) -> bool:
+    """_cut_ok for triangle t (edge a -> b at s) and for every triangle across edge (a, b)."""
+    if not np.isfinite(max_kappa):
+        return True
+    if not _cut_ok(topo, t, k, s, max_kappa):
+        return False
+    across = np.nonzero((topo.triangles == a).any(axis=1) & (topo.triangles == b).any(axis=1))[0]
+    for u in across:
+        tri = topo.triangles[u]
+        ka, kb = int(np.nonzero(tri == a)[0][0]), int(np.nonzero(tri == b)[0][0])
+        forward = (ka + 1) % 3 == kb
+        if u != t and not _cut_ok(topo, int(u), ka if forward else kb, s if forward else 1.0 - s, max_kappa):
+            return False
+    return True
+
+
+def crack_node(topo: Topology, p: int, normal: np.ndarray, split: bool, snap: float,
+               max_kappa: float = np.inf) -> set:
+    """Crack particle p along the plane through its current position with unit ``normal`` (3,). A cut whose
+    children (in p's triangle or the one across the cut edge) would exceed ``max_kappa`` (1/m^2, see kappa)
+    snaps to p's edges instead.
 
     Returns the set of particles of every triangle changed or made (empty: nothing cracked, nothing changed)."""
     n = np.asarray(normal, float) / max(float(np.linalg.norm(normal)), 1e-300)
@@ -164,7 +231,7 @@ def crack_node(topo: Topology, p: int, normal: np.ndarray, split: bool, snap: fl
         da, db = float(n @ (x[a] - x[p])), float(n @ (x[b] - x[p]))
         if split and da * db < 0.0:
             s = da / (da - db)
-            if snap <= s <= 1.0 - snap:
+            if snap <= s <= 1.0 - snap and _cut_fits(topo, int(t), (k + 1) % 3, a, b, s, max_kappa):
                 cuts.append((int(t), (k + 1) % 3, a, b, s, da > 0.0))
                 continue
         sides.append((int(t), da + db >= 0.0))  # the centroid's side: n . (c - x_p) = (da + db) / 3
@@ -190,14 +257,11 @@ def crack_node(topo: Topology, p: int, normal: np.ndarray, split: bool, snap: fl
         touched.update((a, b, q))
     neg = [t for t, positive in sides if not positive]
     pos = [t for t, positive in sides if positive]
-    area_neg = rest_areas(topo.tri_uv[neg]).sum()
-    area_pos = rest_areas(topo.tri_uv[pos]).sum()
-    m = topo.masses[p]
-    share = min(max(area_neg / (area_neg + area_pos), MIN_SHARE), 1.0 - MIN_SHARE)
+    m_neg = float(sum(topo.corner_mass[t][topo.triangles[t] == p].sum() for t in neg))  # p's corners that go to p'
     row = {k: topo.state[k][p].copy() for k in STATE_KEYS}
     row["pinned"] = topo.state["pinned"][p]
-    p2 = topo._add_particle(topo.rest_x[p].copy(), m * share, row, topo.origin[p], p)
-    topo.masses[p] = m - m * share
+    p2 = topo._add_particle(topo.rest_x[p].copy(), m_neg, row, topo.origin[p], p)
+    topo.masses[p] -= m_neg
     vp2 = topo.particle_display[p2]
     for t in neg:
         corner = topo.triangles[t] == p
