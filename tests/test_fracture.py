@@ -367,3 +367,119 @@ def test_a_torn_off_piece_can_be_picked_and_dragged(make_sim):
             break
     assert np.linalg.norm(x1[k] - target) < 0.5 * np.linalg.norm(x0[k] - target)
     assert np.abs(x1[others, 1] - x0[others, 1]).max() < 0.2 * (x1[k, 1] - x0[k, 1])
+
+
+SHEET_TOML = """
+gravity = [0.0, 0.0, 0.0]
+[solver]
+dt = {dt}
+substeps = 20
+[springs]
+stiffness = 1000.0
+damping = 0.0
+strain_iterations = 0
+[fracture]
+enabled = true
+toughness = 1e-2
+psi = 1.0
+max_new_particles = 1500
+max_new_triangles = 3000
+[body]
+mesh = "sheet"
+mass = 1.0
+params = {{ width = 1.0, depth = 1.0, nx = {nx}, nz = {nx} }}
+[[pins]]
+min = [-2.0, -2.0, -2.0]
+max = [-0.499, 2.0, 2.0]
+velocity = [-0.5, 0.0, 0.0]
+[[pins]]
+min = [0.499, -2.0, -2.0]
+max = [2.0, 2.0, 2.0]
+velocity = [0.5, 0.0, 0.0]
+"""
+
+
+def sheet_pull_cfg(dt="\"auto\"", nx=11):
+    """Issue #12's pull, smaller: a 1 m sheet (nx x nx nodes), springs k = 1000, 1 kg, its left and right edges
+    pinned and pulled apart at 0.5 m/s each, default elements, toughness 1e-2, psi 1: it shatters at once."""
+    import tomllib
+
+    return tomllib.loads(SHEET_TOML.format(dt=dt, nx=nx))
+
+
+def test_stable_dt_survives_many_fractures(make_sim):
+    """DESIGN.md "Fracture keeps the time step": after every frame of a pull that cracks the sheet at well over a
+    hundred nodes, the explicit stable dt of the remeshed body stays >= 0.5x the uncracked mesh's (split remeshing
+    used to leave slivers and tiny-mass nodes: 300x smaller after ~420 fractures on the 21 x 21 sheet); the mesh
+    stays valid, the mass conserved, the state finite."""
+    sim = make_sim(sheet_pull_cfg())
+    dt0, total = sim.solver.dt_stable, sim.arrays.masses.sum()
+    lowest = dt0
+    for _ in range(15):
+        sim.step_frame()
+        lowest = min(lowest, sim.solver.dt_stable)
+    assert sim.stats()["fractures"] >= 100
+    assert lowest >= 0.5 * dt0, f"stable dt fell to {lowest / dt0:.3g} of the uncracked mesh's"
+    assert_mesh_valid(sim, total)
+    assert sim.stats()["finite"]
+
+
+def test_cut_that_would_leave_a_sliver_snaps_to_the_node():
+    """The fan's oblique cut with a stiffness-per-mass bound below what its children would have: the node is
+    duplicated but nothing is cut (snap), and every particle's mass is still the sum of its corner masses."""
+    from crushfx.physics.fracture import remesh
+
+    normal = np.array([np.cos(np.radians(-65.0)), 0.0, np.sin(np.radians(-65.0))])
+    for bound, cut in ((np.inf, True), (1.01 * remesh.kappa(_fan_topology().tri_uv).max(), False)):
+        topo = _fan_topology()
+        mass0, t0, n0 = topo.masses.sum(), len(topo.triangles), topo.n
+        assert remesh.crack_node(topo, 0, normal, split=True, snap=0.25, max_kappa=bound)
+        assert len(topo.triangles) == t0 + (3 if cut else 0) and topo.n == n0 + (3 if cut else 1)
+        assert remesh.kappa(topo.tri_uv).max() <= (np.inf if cut else bound)
+        assert abs(topo.masses.sum() - mass0) <= 1e-15 * mass0 * 10
+        sums = np.zeros(topo.n)
+        np.add.at(sums, topo.triangles, topo.corner_mass)
+        assert np.allclose(sums, topo.masses, rtol=1e-12, atol=0.0)
+
+
+def test_fixed_dt_made_unstable_by_remeshing_is_reported_at_the_event(make_sim, tmp_path, capsys):
+    """A fixed dt just inside the uncracked sheet's stable dt: the remesh that lowers the stable dt below it raises
+    UnstableError there, naming the event and the new stable dt, with the state still finite (not a NaN later);
+    the command line exits 3 with that line."""
+    import re
+
+    import crushfx
+    from crushfx.cli import main
+
+    dt = 0.99 * make_sim(sheet_pull_cfg()).solver.dt_stable
+    sim = make_sim(sheet_pull_cfg(dt=repr(dt)))
+    with pytest.raises(crushfx.UnstableError, match="fracture remeshing") as err:
+        for _ in range(15):
+            sim.step_frame()
+    new = float(re.search(r"stable dt is now about ([0-9.e+-]+) s", str(err.value)).group(1))
+    assert new == pytest.approx(sim.solver.dt_stable, rel=1e-2) and new < dt
+    assert sim.stats()["finite"] and sim.stats()["fractures"] > 0
+    scene = tmp_path / "pull.toml"
+    scene.write_text(SHEET_TOML.format(dt=repr(dt), nx=11))
+    code = main([str(scene), "--headless", "--frames", "15", "--out", str(tmp_path / "pull.gif"), "--no-progress",
+                 "--set", "render.width=160", "--set", "render.height=90"])
+    assert code == 3
+    assert "fracture remeshing" in capsys.readouterr().err
+
+
+def test_fused_frame_matches_the_per_substep_kernels(make_sim):
+    """The CPU's fused fracture frame (element forces, integration and phases on the device until a crack
+    candidate) gives the same state, bit for bit, as the per-substep kernels, through tearing, in fewer launches."""
+    runs = []
+    for fused in (True, False):
+        sim = make_sim(strip_cfg())
+        assert sim.solver.fracture_frame is not None
+        if not fused:
+            sim.solver.fracture_frame = None  # the GPU / large-mesh path
+        for _ in range(12):
+            sim.step_frame()
+        runs.append((sim.positions(), sim.velocities(), sim.stats()["fractures"], sim.solver.launches))
+    (x1, v1, f1, l1), (x2, v2, f2, l2) = runs
+    assert f1 == f2 and f1 > 0
+    assert np.array_equal(x1, x2) and np.array_equal(v1, v2)
+    assert l1 < l2 / 2

@@ -34,6 +34,12 @@ from crushfx.physics.fracture import remesh
 from crushfx.physics.fracture.fem import ElementForces
 from crushfx.physics.model import fill_rows
 
+# A split crack whose nodes' element stiffness per mass (remesh.element_w2) would exceed the uncracked mesh's worst
+# node's by 1 / MIN_DT_SHARE is made as a snap crack instead, and a snap crack that would is not made (its node is
+# retried after the cooldown): the stable dt then stays >= MIN_DT_SHARE of the uncracked mesh's even where the
+# viscous term limits it (dt ~ 2 / g scales as 1 / the term; 1 / sqrt where stiffness limits). DESIGN.md "Fracture
+# keeps the time step"; remesh.py.
+MIN_DT_SHARE = 0.6
 COOLDOWN_STEPS = 10  # a candidate whose fan could not be separated is not retried for this many steps
 
 
@@ -92,6 +98,8 @@ class Fracture:
         self.n_steps = 0
         self._cooldown: dict[int, int] = {}
         self._reset_topology()
+        # no crack takes a node past this: the uncracked nodes' largest element term, / MIN_DT_SHARE
+        self.max_w2 = float(remesh.element_w2(self.topo, range(self.topo.n)).max()) / MIN_DT_SHARE
         self._notch()
 
     def destroy(self) -> None:
@@ -210,7 +218,15 @@ class Fracture:
         if len(self.topo.triangles) + 4 > self.t_cap:
             raise ConfigError(f"fracture.max_new_triangles = {self.fc.max_new_triangles} is used up after "
                               f"{self.fractures} fractures; raise it")
-        return remesh.crack_node(self.topo, p, normal, split, self.fc.snap_fraction, self.max_kappa)
+        before = copy.deepcopy(self.topo)
+        changed = remesh.crack_node(self.topo, p, normal, split, self.fc.snap_fraction, self.max_kappa)
+        if split and changed and remesh.element_w2(self.topo, changed).max() > self.max_w2:
+            self.topo = copy.deepcopy(before)  # the cut would lower the stable dt too far: along p's edges instead
+            changed = remesh.crack_node(self.topo, p, normal, False, self.fc.snap_fraction)
+        if changed and remesh.element_w2(self.topo, changed).max() > self.max_w2:
+            self.topo = before  # a piece too light for its stiffness would break off: not here (cooldown)
+            changed = set()
+        return changed
 
     # -- host <-> device (only in a step that cracked) ------------------------------------------------
     def _download(self) -> None:

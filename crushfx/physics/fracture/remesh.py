@@ -36,9 +36,11 @@ import numpy as np
 from crushfx.geometry import boundary_edges
 
 # A cut is made only when none of its children is stiffer per unit mass than KAPPA_GROWTH times the uncracked mesh's
-# worst triangle (see kappa); otherwise the crack snaps to p's edges there. 1.5: each element's own stable dt stays
-# >= 1 / sqrt(1.5) = 0.82 of the uncracked mesh's, which keeps the whole mesh's >= 0.5 (tests/test_fracture.py).
-KAPPA_GROWTH = 1.5
+# worst triangle (see kappa); otherwise the crack snaps to p's edges there. 3: each element's own stable dt stays
+# >= 1 / sqrt(3) = 0.58 of the uncracked mesh's, which keeps the whole mesh's >= 0.5 (tests/test_fracture.py). On a
+# grid of right triangles that admits one level of cuts (a hypotenuse cut near its middle gives children at 2x, a
+# leg cut near its middle 2.4-3.5x) and none of the children's children (another 2x at least).
+KAPPA_GROWTH = 3.0
 # Per-particle dynamic arrays the host carries through a remesh: copied for p', interpolated for q.
 STATE_KEYS = ("x", "x_prev", "v", "pin_v")
 
@@ -185,6 +187,20 @@ def kappa(uv: np.ndarray) -> np.ndarray:
     beta, _area = beta_area(uv)
     grad = np.linalg.norm(beta, axis=2)
     return grad.max(axis=1) * grad.sum(axis=1)
+
+
+def element_w2(topo: Topology, nodes) -> np.ndarray:
+    """(len(nodes),) 1/(kg s^2) per (N/m): each node's Gershgorin term of the element stiffness without the material
+    factor (physics/fracture/phase.py element_stability): sum over its triangles of area |gN_a| sum_b |gN_b| /
+    sqrt(m_a m_b), from the rest frames and the current masses."""
+    nodes = np.asarray(sorted(nodes), np.int64)
+    tris = np.nonzero(np.isin(topo.triangles, nodes).any(axis=1))[0]
+    beta, area = beta_area(topo.tri_uv[tris])
+    scaled = np.linalg.norm(beta, axis=2) / np.sqrt(topo.masses[topo.triangles[tris]])
+    coupling = area[:, None] * scaled * scaled.sum(axis=1, keepdims=True)
+    w2 = np.zeros(topo.n)
+    np.add.at(w2, topo.triangles[tris], coupling)
+    return w2[nodes]
 
 
 def _cut_ok(topo: Topology, t: int, k: int, s: float, max_kappa: float) -> bool:
