@@ -3,6 +3,9 @@
 1. Cost per step of the fracture phase: configs/sheet_tear.toml with toughness out of reach (no event, so only
    the element-force kernel and the counter read), against the same scene with fracture.enabled = false, same dt.
 2. split against snap: the same scene pulled through its tear (events included), same dt, same number of steps.
+3. ``--scenes``: configs/sheet_tear.toml and configs/glass_pane.toml as they are (dt = "auto"), ``--frames`` frames
+   with fracture on against the same scene with fracture.enabled = false, ms per frame, and the stable dt of the
+   uncracked mesh, its lowest over the run and at the end (issue #12 part 3: <= 3x; >= 0.5x).
 Each figure is the median of ``repeats`` runs after a warm-up (compilation) run; the ratios come from one run."""
 
 import argparse
@@ -23,12 +26,49 @@ def _time_steps(overrides: list[str], steps: int) -> tuple[float, dict]:
         sim.close()
 
 
+def _time_frames(scene: str, overrides: list[str], frames: int) -> tuple[float, dict]:
+    """(s per frame over ``frames`` frames after a one-frame warm-up, stats with dt_stable0 and dt_stable_min)."""
+    sim = crushfx.Simulation(crushfx.load_config(scene, overrides))
+    try:
+        dt0 = sim.solver.dt_stable
+        sim.step_frame()  # compile
+        lowest = sim.solver.dt_stable
+        t0 = time.perf_counter()
+        for _ in range(frames):
+            sim.step_frame()
+            lowest = min(lowest, sim.solver.dt_stable)
+        per_frame = (time.perf_counter() - t0) / frames
+        return per_frame, {**sim.stats(), "dt_stable0": dt0, "dt_stable_min": lowest}
+    finally:
+        sim.close()
+
+
+def scenes(repeats: int, frames: int) -> None:
+    for scene in ("configs/sheet_tear.toml", "configs/glass_pane.toml"):
+        on, off, info = [], [], {}
+        for _ in range(repeats):
+            off.append(_time_frames(scene, ["fracture.enabled=false"], frames)[0])
+            per_frame, info = _time_frames(scene, [], frames)
+            on.append(per_frame)
+        ratio = statistics.median(a / b for a, b in zip(on, off, strict=True))
+        print(f"{scene}: {frames} frames, fracture on {statistics.median(on) * 1e3:.2f} ms/frame, off "
+              f"{statistics.median(off) * 1e3:.2f} ms/frame, on/off x{ratio:.2f} (per-run ratio, median); "
+              f"fractures={info['fractures']} triangles={info['triangles']}; stable dt {info['dt_stable0']:.3g} s "
+              f"uncracked, lowest {info['dt_stable_min']:.3g} s (x{info['dt_stable_min'] / info['dt_stable0']:.2f}), "
+              f"end {info['dt_stable']:.3g} s")
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="python -m crushfx.bench fracture")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--scenes", action="store_true", help="sheet_tear and glass_pane, fracture on vs off, per frame")
+    p.add_argument("--frames", type=int, default=90)
     args = p.parse_args(argv)
     crushfx.init("cpu")
+    if args.scenes:
+        scenes(args.repeats, args.frames)
+        return
     dt = ["solver.dt=5e-6"]
     cases = {
         "springs only (fracture off)": dt + ["fracture.enabled=false", "springs.stiffness=50.0"],

@@ -101,6 +101,7 @@ class Fracture:
         # no crack takes a node past this: the uncracked nodes' largest element term, / MIN_DT_SHARE
         self.max_w2 = float(remesh.element_w2(self.topo, range(self.topo.n)).max()) / MIN_DT_SHARE
         self._notch()
+        self.elements.events()  # compiles the event buffer's host copies now rather than in the first cracking step
 
     def destroy(self) -> None:
         self.elements.fields.destroy()
