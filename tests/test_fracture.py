@@ -454,14 +454,14 @@ def test_fixed_dt_made_unstable_by_remeshing_is_reported_at_the_event(make_sim, 
     dt = 0.99 * make_sim(sheet_pull_cfg()).solver.dt_stable
     sim = make_sim(sheet_pull_cfg(dt=repr(dt)))
     with pytest.raises(crushfx.UnstableError, match="fracture remeshing") as err:
-        for _ in range(15):
+        for _ in range(5):  # raised in the first frame (step 2 here)
             sim.step_frame()
     new = float(re.search(r"stable dt is now about ([0-9.e+-]+) s", str(err.value)).group(1))
     assert new == pytest.approx(sim.solver.dt_stable, rel=1e-2) and new < dt
     assert sim.stats()["finite"] and sim.stats()["fractures"] > 0
     scene = tmp_path / "pull.toml"
     scene.write_text(SHEET_TOML.format(dt=repr(dt), nx=11))
-    code = main([str(scene), "--headless", "--frames", "15", "--out", str(tmp_path / "pull.gif"), "--no-progress",
+    code = main([str(scene), "--headless", "--frames", "3", "--out", str(tmp_path / "pull.gif"), "--no-progress",
                  "--set", "render.width=160", "--set", "render.height=90"])
     assert code == 3
     assert "fracture remeshing" in capsys.readouterr().err
