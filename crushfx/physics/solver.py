@@ -20,6 +20,7 @@ from crushfx.physics.constraints import Plasticity, StrainLimit
 from crushfx.physics.contact.self_contact import SelfContact
 from crushfx.physics.contact.walls import WallSet
 from crushfx.physics.forces import ExternalForces
+from crushfx.physics.fracture.frame import FractureFrame
 from crushfx.physics.integrators import frame
 from crushfx.physics.integrators.explicit import SymplecticEuler, Verlet
 from crushfx.physics.integrators.implicit import ImplicitEuler
@@ -90,6 +91,9 @@ class Solver:
         self.walls = WallSet(list(cfg.walls), self.real) if cfg.walls else None
         # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
         # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
+        if cfg.contact.enabled and cfg.fracture.enabled:
+            raise ConfigError("contact.self: self-contact does not work with fracture.enabled yet (its candidate "
+                              "lists are not rebuilt when the mesh cracks); turn one of them off")
         self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok(),
                                    walls=self.walls) \
             if cfg.contact.enabled and len(arrays.triangles) else None
@@ -108,6 +112,12 @@ class Solver:
         self.frame = frame.SerialFrame(self.integrator, self.strain_limit, self.plasticity, self.walls) \
             if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None \
             and runtime.serial_ok() else None  # a GPU backend runs each substep's phases as parallel kernels
+        # The same for small fracturing scenes on a CPU: substeps run on the device until a crack candidate appears
+        # (physics/fracture/frame.py); elsewhere (GPU, large meshes) the per-substep kernels below.
+        self.fracture_frame = FractureFrame(self.integrator, self.fracture.elements, self.strain_limit,
+                                            self.plasticity, self.walls) \
+            if self.fracture is not None and kind.explicit and runtime.serial_ok() and self.fracture.elements.serial \
+            and arrays.n_springs < frame.SERIAL_SPRINGS else None
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)
@@ -120,7 +130,7 @@ class Solver:
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
         for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture,
-                      self.strain_limit, self.contact):
+                      self.strain_limit, self.contact, self.fracture_frame):
             if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 
@@ -200,6 +210,9 @@ class Solver:
                 self.launches += self._contact(dt)
                 self.n_steps += 1
             return
+        if self.fracture_frame is not None:
+            self._step_fracture_frame(n)
+            return
         for _ in range(n):
             if self.contact is not None:
                 self.contact.begin_step()
@@ -215,9 +228,8 @@ class Solver:
                 self.walls.apply(self.model, self.state, self.time)
             if self.contact is not None:
                 self.launches += self._contact(dt)
-            if self.fracture is not None and self.fracture.remesh():
-                self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
-                self._refresh_dt()
+            if self.fracture is not None:
+                self._remesh(1)
                 dt = self.dt
             self.launches += self.strain_limit.launches if self.strain_limit is not None else 0
             self.launches += (self.plasticity is not None) + (self.walls is not None)
@@ -225,6 +237,36 @@ class Solver:
 
     def _contact(self, dt: float) -> int:
         return self.contact.apply(dt, self.time)
+
+    def _step_fracture_frame(self, n: int) -> None:
+        """n steps through the fused fracture frame: one launch per run of steps without a crack candidate."""
+        done = 0
+        while done < n:
+            dt = self.dt
+            k = self.fracture_frame.advance(n - done, dt, self.damping, self.time, self.n_steps == 0,
+                                            self.cfg.fracture, self.cfg.plasticity)
+            self.launches += 1
+            for _ in range(k):
+                self.time += dt
+            self.n_steps += k
+            done += k
+            self._remesh(k)
+
+    def _remesh(self, steps: int) -> None:
+        """Crack this step's candidates (``steps`` solver steps since the last call); after a topology change,
+        re-derive the stable dt, and refuse a fixed dt that the new mesh makes unstable (UnstableError, naming the
+        event), rather than let it blow up later."""
+        if not self.fracture.remesh(steps):
+            return
+        before = self.dt_stable
+        self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
+        self._refresh_dt()
+        if self.cfg.solver.dt != "auto" and self.integrator.explicit and before >= self.dt > self.dt_stable:
+            raise UnstableError(
+                f"fracture remeshing at t = {self.time:.6g} s (step {self.n_steps}, {self.fracture.fractures} "
+                f"fractures so far) made the fixed dt = {self.dt:.3g} s unstable: the explicit stable dt is now about "
+                f"{self.dt_stable:.3g} s (it was {before:.3g} s); try --set solver.dt={0.5 * self.dt_stable:.3g} "
+                f"or solver.dt=\"auto\"")
 
     # A particle that moves this many body sizes in one step is not being simulated, whatever walls keep it finite.
     DIVERGED_STEPS_PER_SIZE = 1000.0

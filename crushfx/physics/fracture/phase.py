@@ -34,6 +34,12 @@ from crushfx.physics.fracture import remesh
 from crushfx.physics.fracture.fem import ElementForces
 from crushfx.physics.model import fill_rows
 
+# A split crack whose nodes' element stiffness per mass (remesh.element_w2) would exceed the uncracked mesh's worst
+# node's by 1 / MIN_DT_SHARE is made as a snap crack instead, and a snap crack that would is not made (its node is
+# retried after the cooldown): the stable dt then stays >= MIN_DT_SHARE of the uncracked mesh's even where the
+# viscous term limits it (dt ~ 2 / g scales as 1 / the term; 1 / sqrt where stiffness limits). DESIGN.md "Fracture
+# keeps the time step"; remesh.py.
+MIN_DT_SHARE = 0.6
 COOLDOWN_STEPS = 10  # a candidate whose fan could not be separated is not retried for this many steps
 
 
@@ -84,12 +90,18 @@ class Fracture:
                                       cfg.solver.deterministic)
         self.n0 = arrays.n_particles
         self.original_boundary = remesh.boundary_keys(arrays.triangles, self.n0)
+        # cuts stay within this stiffness per unit mass (remesh.kappa): the uncracked mesh's worst, times the growth
+        self.max_kappa = remesh.KAPPA_GROWTH * float(remesh.kappa(remesh.rest_frames(arrays.positions,
+                                                                                     arrays.triangles)).max())
         self.fractures = 0  # nodes cracked so far
         self.version = 0  # bumps at every topology change (the view rebuilds its buffers)
         self.n_steps = 0
         self._cooldown: dict[int, int] = {}
         self._reset_topology()
+        # no crack takes a node past this: the uncracked nodes' largest element term, / MIN_DT_SHARE
+        self.max_w2 = float(remesh.element_w2(self.topo, range(self.topo.n)).max()) / MIN_DT_SHARE
         self._notch()
+        self.elements.events()  # compiles the event buffer's host copies now rather than in the first cracking step
 
     def destroy(self) -> None:
         self.elements.fields.destroy()
@@ -164,9 +176,10 @@ class Fracture:
         self.elements.compute(self.model, self.state, fc.lam, fc.mu, fc.phi, fc.psi, fc.toughness,
                               pc.yield_strain, pc.hardening)
 
-    def remesh(self) -> bool:
-        """Crack the candidate nodes of this step; True when the topology changed."""
-        self.n_steps += 1
+    def remesh(self, steps: int = 1) -> bool:
+        """Crack the candidate nodes of the last step (``steps`` solver steps since the last call); True when the
+        topology changed."""
+        self.n_steps += steps
         if self.elements.event_count[None] == 0:
             return False
         _count, ev = self.elements.events()
@@ -206,7 +219,15 @@ class Fracture:
         if len(self.topo.triangles) + 4 > self.t_cap:
             raise ConfigError(f"fracture.max_new_triangles = {self.fc.max_new_triangles} is used up after "
                               f"{self.fractures} fractures; raise it")
-        return remesh.crack_node(self.topo, p, normal, split, self.fc.snap_fraction)
+        before = copy.deepcopy(self.topo)
+        changed = remesh.crack_node(self.topo, p, normal, split, self.fc.snap_fraction, self.max_kappa)
+        if split and changed and remesh.element_w2(self.topo, changed).max() > self.max_w2:
+            self.topo = copy.deepcopy(before)  # the cut would lower the stable dt too far: along p's edges instead
+            changed = remesh.crack_node(self.topo, p, normal, False, self.fc.snap_fraction)
+        if changed and remesh.element_w2(self.topo, changed).max() > self.max_w2:
+            self.topo = before  # a piece too light for its stiffness would break off: not here (cooldown)
+            changed = set()
+        return changed
 
     # -- host <-> device (only in a step that cracked) ------------------------------------------------
     def _download(self) -> None:
