@@ -4,8 +4,9 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
 
 1. Detection, at positions X0: a hash grid (counting sort) of the vertices finds every vertex-triangle pair and a
    grid of the edges' boxes every edge-edge pair closer than R, skipping neighbours on the rest mesh (pairs that
-   share a vertex, or with corners within ``contact.filter_rings`` rings, or that are closer than d at rest with
-   corners within ``REST_RINGS`` rings: a fine patch of the mesh is not pushed apart at the start). The pairs
+   share a vertex, or with corners within ``contact.filter_rings`` rings). A pair closer than d at rest (a fine
+   patch of the mesh) keeps its rest distance as its own contact distance, so nothing is pushed apart at the start
+   while it is still guarded. The pairs
    are cached until a vertex has moved ``REDETECT`` of b_far = (R - d) / 2 from X0.
 2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel):
    a. response: each cached pair closer than d is pushed apart to d, the correction shared among its corners by
@@ -39,7 +40,6 @@ from crushfx.physics.fields import FieldGroup
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
-REST_RINGS = 2  # pairs this close on the mesh and closer than the thickness at rest never collide
 GAMMA = 0.4  # per step, a vertex moves at most this fraction of its gap (< 1/2: no cached pair closes)
 
 
@@ -89,9 +89,9 @@ class SelfContact:
         self.x0 = g.vector(3, real, n)  # m, positions at the last detection
         self.gap = g.scalar(real, n)  # m, smallest distance of a cached pair the vertex is a corner of
         self.edge_ends = g.vector(2, ti.i32, ne)
-        # the topological filter: every vertex's neighbours within max(filter_rings, REST_RINGS) rings, with the ring
+        # the topological filter: every vertex's neighbours within filter_rings rings, with the ring
         self.filter_rings = cfg.filter_rings
-        near, ring = ring_springs(n, tris, max(cfg.filter_rings, REST_RINGS))
+        near, ring = ring_springs(n, tris, max(cfg.filter_rings, 1))
         start, others, pair = csr_adjacency(n, near)
         self.near_start = g.scalar(ti.i32, n + 1)
         self.near_other = g.scalar(ti.i32, len(others))
@@ -103,6 +103,8 @@ class SelfContact:
         self.overflow = g.scalar(ti.i32)
         self.vt_pairs = g.vector(2, ti.i32, self.capacity)  # (vertex, triangle)
         self.ee_pairs = g.vector(2, ti.i32, self.capacity)  # (edge, edge)
+        self.vt_reach = g.scalar(real, self.capacity)  # m, the pair's contact distance: min(d, rest distance)
+        self.ee_reach = g.scalar(real, self.capacity)
         self.n_vt = g.scalar(ti.i32)
         self.n_ee = g.scalar(ti.i32)
         self.redetect = g.scalar(ti.i32)
@@ -268,7 +270,7 @@ class SelfContact:
 
     @ti.func
     def _query_vt(self, model: ti.template(), state: ti.template(), d, r, inv_h):
-        """Every (vertex, triangle) pair closer than r, sharing no vertex and not closer than d at rest."""
+        """Every (vertex, triangle) pair closer than r, outside the topological filter."""
         mask = self.table - 1
         ti.loop_config(serialize=self.serial)
         for t in range(model.n_triangles):
@@ -284,17 +286,15 @@ class SelfContact:
                     v = self.slot_items[k]
                     if (_cell(x[v], inv_h) == c).all() and (x[v] >= lo).all() and (x[v] <= hi).all():
                         dist = self._vt_distance(x, v, t, model)
-                        one = ti.Vector([v])
-                        rest_close = self._vt_distance(self.rest_x, v, t, model) < d
-                        if dist < r and not self._near_any(one, tri, self.filter_rings) and not (
-                                rest_close and self._near_any(one, tri, REST_RINGS)):
+                        if dist < r and not self._near_any(ti.Vector([v]), tri, self.filter_rings):
                             slot = ti.atomic_add(self.n_vt[None], 1)
                             if slot < self.capacity:
                                 self.vt_pairs[slot] = ti.Vector([v, t])
+                                self.vt_reach[slot] = ti.min(d, self._vt_distance(self.rest_x, v, t, model))
 
     @ti.func
     def _query_ee(self, state: ti.template(), d, r, inv_h):
-        """Every (edge, edge) pair closer than r, sharing no vertex and not closer than d at rest: f's box inflated
+        """Every (edge, edge) pair closer than r, outside the topological filter: f's box inflated
         by r against the edge boxes in the grid, each pair (e < f) taken in the lowest cell the two ranges share."""
         mask = self.table - 1
         ti.loop_config(serialize=self.serial)
@@ -315,11 +315,11 @@ class SelfContact:
                     first = (ti.max(_cell(elo, inv_h), clo) == c).all() and (_cell(ehi, inv_h) >= c).all()
                     if e < f and first and (ehi >= lo).all() and (elo <= hi).all():
                         dist = self._ee_distance(x, e, f)
-                        if dist < r and not self._near_any(ea, fa, self.filter_rings) and not (
-                                self._ee_distance(self.rest_x, e, f) < d and self._near_any(ea, fa, REST_RINGS)):
+                        if dist < r and not self._near_any(ea, fa, self.filter_rings):
                             slot = ti.atomic_add(self.n_ee[None], 1)
                             if slot < self.capacity:
                                 self.ee_pairs[slot] = ti.Vector([e, f])
+                                self.ee_reach[slot] = ti.min(d, self._ee_distance(self.rest_x, e, f))
 
     @ti.kernel
     def _detect(self, model: ti.template(), state: ti.template(), d: ti.f64, r: ti.f64, inv_h: ti.f64):
@@ -374,7 +374,7 @@ class SelfContact:
                     self.hits[ids[k]] += ti.cast(w[k] != 0, model.real)
 
     @ti.func
-    def _respond(self, model: ti.template(), state: ti.template(), dr, m, ih):
+    def _respond(self, model: ti.template(), state: ti.template(), m, ih):
         ti.loop_config(serialize=self.serial)
         for p in range(ti.min(self.n_vt[None], self.capacity)):
             vt = self.vt_pairs[p]
@@ -382,7 +382,7 @@ class SelfContact:
             x = ti.static(state.particle_x)
             b = point_triangle(x[vt[0]], x[tri[0]], x[tri[1]], x[tri[2]], model.real)
             self._push(model, state, ti.Vector([vt[0], tri[0], tri[1], tri[2]]),
-                       ti.Vector([1.0, -b[0], -b[1], -b[2]], dt=model.real), dr, m, ih)
+                       ti.Vector([1.0, -b[0], -b[1], -b[2]], dt=model.real), self.vt_reach[p], m, ih)
         ti.loop_config(serialize=self.serial)
         for p in range(ti.min(self.n_ee[None], self.capacity)):
             ef = self.ee_pairs[p]
@@ -390,7 +390,7 @@ class SelfContact:
             x = ti.static(state.particle_x)
             st = segment_segment(x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], model.real)
             self._push(model, state, ti.Vector([ea[0], ea[1], fa[0], fa[1]]),
-                       ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real), dr, m, ih)
+                       ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real), self.ee_reach[p], m, ih)
         if ti.static(not self.serial):
             for i in range(model.n_particles):
                 if self.hits[i] > 0:
@@ -428,7 +428,7 @@ class SelfContact:
     @ti.kernel
     def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
               t: ti.f64):
-        dr, m, ih = ti.cast(d, model.real), ti.cast(mu, model.real), ti.cast(inv_h, model.real)
-        self._respond(model, state, dr, m, ih)
+        m, ih = ti.cast(mu, model.real), ti.cast(inv_h, model.real)
+        self._respond(model, state, m, ih)
         self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real))
         self._gaps(model, state, ti.cast(2.0 * far + d, model.real))
