@@ -40,6 +40,8 @@ from crushfx.physics.fields import FieldGroup
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
+EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many step motions:
+# then GAMMA x gap still allows 4 steps' motion (larger gaps never limit it)
 GAMMA = 0.4  # per step, a vertex moves at most this fraction of its gap (< 1/2: no cached pair closes)
 
 
@@ -105,6 +107,10 @@ class SelfContact:
         self.ee_pairs = g.vector(2, ti.i32, self.capacity)  # (edge, edge)
         self.vt_reach = g.scalar(real, self.capacity)  # m, the pair's contact distance: min(d, rest distance)
         self.ee_reach = g.scalar(real, self.capacity)
+        self.vt_lower = g.scalar(real, self.capacity)  # m, a lower bound on the pair's distance (end of last step)
+        self.ee_lower = g.scalar(real, self.capacity)
+        self.stepped = g.scalar(real, n)  # m, |x - x_prev|: how far the vertex has moved in this step
+        self.exact_below = g.scalar(real)  # m, pairs whose bound falls under this get their exact distance
         self.n_vt = g.scalar(ti.i32)
         self.n_ee = g.scalar(ti.i32)
         self.redetect = g.scalar(ti.i32)
@@ -248,22 +254,46 @@ class SelfContact:
         return found
 
     @ti.func
+    def _vt_bound(self, model: ti.template(), p):
+        """A lower bound on pair p's distance now (vertex-triangle): its bound at the end of the last step less its
+        corners' motion in this step (no point of a primitive moves farther than its farthest corner)."""
+        vt = self.vt_pairs[p]
+        tri = model.tri_indices[vt[1]]
+        away = ti.max(self.stepped[tri[0]], self.stepped[tri[1]], self.stepped[tri[2]])
+        return self.vt_lower[p] - self.stepped[vt[0]] - away
+
+    @ti.func
+    def _ee_bound(self, p):
+        ef = self.ee_pairs[p]
+        ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
+        return self.ee_lower[p] - ti.max(self.stepped[ea[0]], self.stepped[ea[1]]) - ti.max(self.stepped[fa[0]],
+                                                                                            self.stepped[fa[1]])
+
+    @ti.func
     def _gaps(self, model: ti.template(), state: ti.template(), r):
-        """gap[i]: the smallest current distance of a cached pair with corner i (r when there is none)."""
+        """gap[i]: a lower bound on the current distance of every cached pair with corner i (r when it has none).
+        Each pair's own bound is carried from step to step (less its corners' motion) and replaced by its exact
+        distance only once it falls under ``exact_below`` (4x the largest motion of a step / GAMMA-safe): far pairs
+        cost a few loads. Minima are exact in any order, so the loops run in parallel."""
         for i in range(model.n_particles):
             self.gap[i] = r
-        ti.loop_config(serialize=self.serial)
+        below = self.exact_below[None]
         for p in range(ti.min(self.n_vt[None], self.capacity)):
             vt = self.vt_pairs[p]
             tri = model.tri_indices[vt[1]]
-            dist = self._vt_distance(state.particle_x, vt[0], vt[1], model)
+            dist = self._vt_bound(model, p)
+            if dist < below:
+                dist = self._vt_distance(state.particle_x, vt[0], vt[1], model)
+            self.vt_lower[p] = dist
             ti.atomic_min(self.gap[vt[0]], dist)
             for q in ti.static(range(3)):
                 ti.atomic_min(self.gap[tri[q]], dist)
-        ti.loop_config(serialize=self.serial)
         for p in range(ti.min(self.n_ee[None], self.capacity)):
             ef = self.ee_pairs[p]
-            dist = self._ee_distance(state.particle_x, ef[0], ef[1])
+            dist = self._ee_bound(p)
+            if dist < below:
+                dist = self._ee_distance(state.particle_x, ef[0], ef[1])
+            self.ee_lower[p] = dist
             for q in ti.static(range(2)):
                 ti.atomic_min(self.gap[self.edge_ends[ef[0]][q]], dist)
                 ti.atomic_min(self.gap[self.edge_ends[ef[1]][q]], dist)
@@ -291,6 +321,7 @@ class SelfContact:
                             if slot < self.capacity:
                                 self.vt_pairs[slot] = ti.Vector([v, t])
                                 self.vt_reach[slot] = ti.min(d, self._vt_distance(self.rest_x, v, t, model))
+                                self.vt_lower[slot] = dist
 
     @ti.func
     def _query_ee(self, state: ti.template(), d, r, inv_h):
@@ -320,6 +351,7 @@ class SelfContact:
                             if slot < self.capacity:
                                 self.ee_pairs[slot] = ti.Vector([e, f])
                                 self.ee_reach[slot] = ti.min(d, self._ee_distance(self.rest_x, e, f))
+                                self.ee_lower[slot] = dist
 
     @ti.kernel
     def _detect(self, model: ti.template(), state: ti.template(), d: ti.f64, r: ti.f64, inv_h: ti.f64):
@@ -330,6 +362,7 @@ class SelfContact:
         self.overflow[None] = 0
         for i in range(model.n_particles):
             self.x0[i] = state.particle_x[i]
+            self.stepped[i] = 0
         self._build_grid(state, model.n_particles, ih, False, self.slot_items)
         self._query_vt(model, state, dr, rr, ih)
         self._build_grid(state, self.n_edges, ih, True, self.edge_items)
@@ -377,20 +410,23 @@ class SelfContact:
     def _respond(self, model: ti.template(), state: ti.template(), m, ih):
         ti.loop_config(serialize=self.serial)
         for p in range(ti.min(self.n_vt[None], self.capacity)):
-            vt = self.vt_pairs[p]
-            tri = model.tri_indices[vt[1]]
-            x = ti.static(state.particle_x)
-            b = point_triangle(x[vt[0]], x[tri[0]], x[tri[1]], x[tri[2]], model.real)
-            self._push(model, state, ti.Vector([vt[0], tri[0], tri[1], tri[2]]),
-                       ti.Vector([1.0, -b[0], -b[1], -b[2]], dt=model.real), self.vt_reach[p], m, ih)
+            if self._vt_bound(model, p) < self.vt_reach[p]:  # else it cannot be touching: skip the closest point
+                vt = self.vt_pairs[p]
+                tri = model.tri_indices[vt[1]]
+                x = ti.static(state.particle_x)
+                b = point_triangle(x[vt[0]], x[tri[0]], x[tri[1]], x[tri[2]], model.real)
+                self._push(model, state, ti.Vector([vt[0], tri[0], tri[1], tri[2]]),
+                           ti.Vector([1.0, -b[0], -b[1], -b[2]], dt=model.real), self.vt_reach[p], m, ih)
         ti.loop_config(serialize=self.serial)
         for p in range(ti.min(self.n_ee[None], self.capacity)):
-            ef = self.ee_pairs[p]
-            ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
-            x = ti.static(state.particle_x)
-            st = segment_segment(x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], model.real)
-            self._push(model, state, ti.Vector([ea[0], ea[1], fa[0], fa[1]]),
-                       ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real), self.ee_reach[p], m, ih)
+            if self._ee_bound(p) < self.ee_reach[p]:
+                ef = self.ee_pairs[p]
+                ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
+                x = ti.static(state.particle_x)
+                st = segment_segment(x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], model.real)
+                self._push(model, state, ti.Vector([ea[0], ea[1], fa[0], fa[1]]),
+                           ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real), self.ee_reach[p], m,
+                           ih)
         if ti.static(not self.serial):
             for i in range(model.n_particles):
                 if self.hits[i] > 0:
@@ -424,11 +460,17 @@ class SelfContact:
                     state.particle_v[i] = (state.particle_x[i] - x_prev) * ih
                 if length > REDETECT * far:
                     self.redetect[None] = 1
+            self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()  # pinned ones move too
 
     @ti.kernel
     def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
               t: ti.f64):
         m, ih = ti.cast(mu, model.real), ti.cast(inv_h, model.real)
+        largest = ti.cast(0.0, model.real)
+        for i in range(model.n_particles):  # this step's motion so far, for the pairs' bounds in the response
+            self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()
+            ti.atomic_max(largest, self.stepped[i])
+        self.exact_below[None] = EXACT_BELOW * largest
         self._respond(model, state, m, ih)
         self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real))
         self._gaps(model, state, ti.cast(2.0 * far + d, model.real))
