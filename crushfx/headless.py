@@ -3,9 +3,11 @@ export the surface and a JSON trace. Every output is written to a temporary name
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
+import taichi as ti
 from tqdm import tqdm
 
 from crushfx.errors import UnstableError
@@ -44,14 +46,17 @@ def export_frame(sim, directory: Path, frame: int, fmt: str) -> None:
 
 def render_headless(sim, out: Path, frames: int, export_dir=None, export_format: str = "ply", trace=None,
                     progress: bool = True, start_frame: int = 0, save_state=None,
-                    checkpoint_every: int | None = None) -> Path | None:
+                    checkpoint_every: int | None = None, timer=None) -> Path | None:
     """Render frames ``start_frame`` .. ``frames - 1`` of ``sim`` to ``out``; returns the written path. On a
     non-finite state the frames rendered so far are kept (a valid, shorter video) and UnstableError propagates.
 
     ``save_state`` (.npz): a checkpoint of the last frame's state at the end, and every ``checkpoint_every``
     frames. SIGINT / SIGTERM stop the run at the end of the current frame: video and trace are finished with the
     frames so far, a checkpoint goes to ``save_state`` (or ``<out>.interrupted.npz``) and
-    :class:`crushfx.checkpoint.Interrupted` propagates."""
+    :class:`crushfx.checkpoint.Interrupted` propagates.
+
+    ``timer`` (:class:`crushfx.render.recorder.StageTimer`): per frame, ms spent in update / draw / read back
+    (Offscreen), encode (handing the frame to the encoder thread) and simulate (the next frame's steps)."""
     from crushfx import checkpoint
     from crushfx.render.recorder import Offscreen, VideoWriter
 
@@ -61,7 +66,7 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     export = Path(export_dir) if export_dir else None
     if export is not None:
         export.mkdir(parents=True, exist_ok=True)
-    offscreen = Offscreen(sim, cfg.render)
+    offscreen = Offscreen(sim, cfg.render, timer)
     writer = VideoWriter(out, cfg.render.fps)
     tracer = TraceWriter(trace) if trace else None
     bar = tqdm(total=frames - start_frame, desc=f"render {out.name}", unit="frame", disable=not progress)
@@ -70,17 +75,27 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     try:
         with stop:
             for frame in range(start_frame, frames):
-                writer.append(offscreen.frame())
+                image = offscreen.frame()
+                t0 = time.perf_counter()
+                writer.append(image)
+                if timer is not None:
+                    timer.add("encode", t0)
                 if export is not None:
                     export_frame(sim, export, frame, export_format)
                 if tracer is not None:
                     tracer.write(frame, sim)
                 bar.update(1)
                 if frame + 1 < frames and not stop.requested:
+                    t0 = time.perf_counter()
                     sim.step_frame()
+                    if timer is not None:
+                        ti.sync()
+                        timer.add("simulate", t0)
                     shown = frame + 1
                     if save_state is not None and checkpoint_every and shown % checkpoint_every == 0:
                         checkpoint.save_state(sim, save_state, shown)
+                if timer is not None:
+                    timer.next_frame()
                 if stop.requested:
                     raise checkpoint.interrupted(sim, stop, shown, save_state, out)
     except (UnstableError, KeyboardInterrupt):

@@ -1,10 +1,16 @@
 """Headless rendering: an offscreen GGUI window whose frames go to an mp4 or gif through imageio.
 
 Frames are written to a hidden temporary name beside the output and renamed into place when the file is
-complete, so a crash never leaves a truncated file under the final name.
+complete, so a crash never leaves a truncated file under the final name. Encoding runs on a worker thread
+(bounded queue) while the next frame simulates; see :class:`VideoWriter`.
 """
 
+import ctypes
+import ctypes.util
 import os
+import queue
+import threading
+import time
 from pathlib import Path
 
 import imageio.v2 as imageio
@@ -16,61 +22,144 @@ from crushfx.render.camera import light_scene, make_camera
 from crushfx.render.view import SceneView
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
+COVER_LEVELS = 8  # a pixel "covered" differs from the background by more than this many levels in some channel
+M_PERTURB = -6  # glibc mallopt parameter: fill freshly allocated and freed heap blocks with a byte pattern
+
+
+def steady_heap() -> bool:
+    """Turn on glibc's heap perturbation (``mallopt(M_PERTURB)``, the MALLOC_PERTURB_ variable) for this process.
+
+    GGUI 1.7 on lavapipe drops the body's mesh from a few draws in a hundred (measured: 27 of 900 draws of one
+    unchanged state; the walls are drawn, the body is not). GGUI allocates every renderable's buffers per draw and
+    frees them right after submitting; with heap perturbation on, 0 of 1800 draws lost the body (RESEARCH.md
+    "GGUI offscreen"). The mechanism inside the driver is not pinned down; the recorder keeps a coverage check as a
+    guard. True when set (glibc only; elsewhere a no-op that returns False)."""
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name) if name else None
+        return bool(libc is not None and libc.mallopt(M_PERTURB, 0xA5))
+    except (OSError, AttributeError):
+        return False
+
+
+@ti.kernel
+def _rgb8(src: ti.types.ndarray(dtype=ti.f32, ndim=3), dst: ti.types.ndarray(dtype=ti.u8, ndim=3),
+          bg: ti.types.vector(3, ti.i32), levels: ti.i32) -> ti.i32:
+    """src (W, H, 4) colours in [0, 1], origin bottom-left -> dst (H, W, 3) uint8, top row first (rounded).
+    Returns the number of pixels that differ from ``bg`` (0..255 per channel) by more than ``levels`` somewhere."""
+    w, h = src.shape[0], src.shape[1]
+    covered = 0
+    for i, j in ti.ndrange(w, h):
+        off = 0
+        for c in ti.static(range(3)):
+            v = ti.cast(ti.math.clamp(src[i, j, c], 0.0, 1.0) * 255.0 + 0.5, ti.i32)
+            dst[h - 1 - j, i, c] = ti.cast(v, ti.u8)
+            off = ti.max(off, ti.abs(v - bg[c]))
+        if off > levels:
+            covered += 1
+    return covered
+
+
+def _background_levels(background) -> ti.Vector:
+    return ti.Vector([int(c) for c in (np.asarray(background, float) * 255.0).astype(np.int16)], ti.i32)
+
+
+def frame_and_coverage(window, background) -> tuple[np.ndarray, int]:
+    """The window's colour buffer as an (H, W, 3) uint8 image, top row first, and its coverage: the number of pixels
+    off ``background`` (RGB in [0, 1]) by more than COVER_LEVELS. One Taichi kernel does both."""
+    img = window.get_image_buffer_as_numpy()  # (W, H, 4) float32, origin bottom-left
+    out = np.empty((img.shape[1], img.shape[0], 3), np.uint8)
+    cover = _rgb8(img, out, _background_levels(background), COVER_LEVELS)
+    return out, int(cover)
 
 
 def frame_from_window(window) -> np.ndarray:
     """The window's colour buffer as an (H, W, 3) uint8 image, top row first."""
-    img = window.get_image_buffer_as_numpy()  # (W, H, 4) float, origin bottom-left
-    rgb = np.clip(img[:, :, :3], 0.0, 1.0).transpose(1, 0, 2)[::-1]
-    return (rgb * 255.0 + 0.5).astype(np.uint8)
+    return frame_and_coverage(window, (0.0, 0.0, 0.0))[0]
 
 
 def _coverage(image: np.ndarray, background) -> int:
-    """Number of pixels that differ from the background colour by more than a few levels."""
+    """Number of pixels of an (H, W, 3) uint8 image that differ from the background colour by more than
+    COVER_LEVELS (the numpy reference of the kernel's count)."""
     bg = np.asarray(background, float) * 255.0
-    return int((np.abs(image.astype(np.int16) - bg.astype(np.int16)).max(axis=2) > 8).sum())
+    return int((np.abs(image.astype(np.int16) - bg.astype(np.int16)).max(axis=2) > COVER_LEVELS).sum())
+
+
+class StageTimer:
+    """Wall-clock ms per named stage and frame: :meth:`add` sums into the current frame (a redrawn frame's draws
+    add up), :meth:`next_frame` closes it, adding ``frame``: the wall time since the previous close (or since the
+    timer was made). ``frames``: one {stage: ms} dict per closed frame."""
+
+    def __init__(self):
+        self.frames: list[dict[str, float]] = []
+        self.current: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def add(self, stage: str, t0: float) -> float:
+        """Add the time since ``t0`` (perf_counter seconds) to ``stage``; returns perf_counter now."""
+        now = time.perf_counter()
+        self.current[stage] = self.current.get(stage, 0.0) + 1e3 * (now - t0)
+        return now
+
+    def next_frame(self) -> None:
+        self.add("frame", self._last)
+        self._last = time.perf_counter()
+        self.frames.append(self.current)
+        self.current = {}
 
 
 class Offscreen:
-    """An invisible GGUI window drawing one simulation's scene."""
+    """An invisible GGUI window drawing one simulation's scene. With a :class:`StageTimer`, each frame adds its
+    ``update`` (render buffers), ``draw`` (scene submission) and ``read back`` (render, copy, convert) times."""
 
-    def __init__(self, sim, render: RenderConfig):
+    def __init__(self, sim, render: RenderConfig, timer: StageTimer | None = None):
         self.render = render
+        self.timer = timer
+        steady_heap()
         self.window = ti.ui.Window("CrushFX", (render.width, render.height), show_window=False, vsync=False)
         self.canvas = self.window.get_canvas()
         self.scene = self.window.get_scene()
         self.camera = make_camera(render)
         self.view = SceneView(sim, render)
         self._last_cover = 0  # coverage of the previous frame, pixels
+        self.redraws = 0  # extra draws the coverage guard asked for
 
-    # GGUI 1.7 offscreen on lavapipe now and then (a few frames in a hundred, measured) returns a frame in which the
-    # body's mesh is missing while the walls are drawn, sometimes for two draws running. A frame whose coverage
-    # (pixels off the background) falls below 90 % of the previous frame's is drawn again, up to MAX_DRAWS times,
-    # keeping the draw that covers most; a body that really shrinks that fast only costs the extra draws.
+    # Guard against dropped meshes (see steady_heap): a frame whose coverage (pixels off the background) falls
+    # below 90 % of the previous frame's is drawn again, up to MAX_DRAWS times, keeping the draw that covers most;
+    # a body that really shrinks that fast only costs the extra draws. The coverage comes with the conversion.
     MAX_DRAWS = 6
 
     def frame(self) -> np.ndarray:
         """The current state drawn as an (H, W, 3) uint8 image."""
+        t0 = time.perf_counter()
         self.view.update()
-        image = self._draw()
-        cover = _coverage(image, self.render.background)
+        if self.timer is not None:
+            ti.sync()
+            t0 = self.timer.add("update", t0)
+        image, cover = self._draw()
         for _ in range(self.MAX_DRAWS - 1):
             if cover >= 0.9 * self._last_cover:
                 break
-            again = self._draw()
-            again_cover = _coverage(again, self.render.background)
+            self.redraws += 1
+            again, again_cover = self._draw()
             if again_cover > cover:
                 image, cover = again, again_cover
         self._last_cover = cover
         return image
 
-    def _draw(self) -> np.ndarray:
+    def _draw(self) -> tuple[np.ndarray, int]:
+        t0 = time.perf_counter()
         self.canvas.set_background_color(tuple(self.render.background))
         self.scene.set_camera(self.camera)
         light_scene(self.scene, self.render)
         self.view.draw(self.scene)
         self.canvas.scene(self.scene)
-        return frame_from_window(self.window)
+        if self.timer is not None:
+            t0 = self.timer.add("draw", t0)
+        out = frame_and_coverage(self.window, self.render.background)
+        if self.timer is not None:
+            self.timer.add("read back", t0)
+        return out
 
     def close(self) -> None:
         self.view.destroy()
@@ -78,7 +167,14 @@ class Offscreen:
 
 
 class VideoWriter:
-    """Append frames to ``path`` (.mp4 or .gif); ``finish()`` renames the complete file into place."""
+    """Append frames to ``path`` (.mp4 or .gif); ``finish()`` renames the complete file into place.
+
+    A worker thread encodes while the caller goes on (x264 runs in imageio's ffmpeg process; the pipe write
+    releases the GIL). At most ``QUEUE`` frames wait; ``append`` blocks beyond that. An encoder error is raised by
+    the next ``append`` or by ``finish``; ``finish`` writes every frame appended before it, ``abort`` drops the
+    queue and removes the temporary file."""
+
+    QUEUE = 4
 
     def __init__(self, path: str | Path, fps: int):
         self.path = Path(path)
@@ -91,14 +187,54 @@ class VideoWriter:
         else:
             self.writer = imageio.get_writer(self.tmp, fps=fps, codec="libx264", quality=7, macro_block_size=2,
                                              pixelformat="yuv420p", ffmpeg_log_level="error")
-        self.frames = 0
+        self.frames = 0  # appended
+        self.encoded = 0  # handed to the encoder by the worker
+        self.encode_ms = 0.0  # worker time spent in the encoder
+        self._queue: queue.Queue = queue.Queue(self.QUEUE)
+        self._error: BaseException | None = None
+        self._closed = False
+        self._worker = threading.Thread(target=self._work, name="crushfx-encode", daemon=True)
+        self._worker.start()
+
+    def _work(self) -> None:
+        while True:
+            frame = self._queue.get()
+            if frame is None:
+                return
+            if self._error is not None:
+                continue  # drain after a failure so a blocked append wakes up
+            try:
+                t0 = time.perf_counter()
+                self.writer.append_data(frame)
+                self.encode_ms += 1e3 * (time.perf_counter() - t0)
+                self.encoded += 1
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+                self._error = exc
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise RuntimeError(f"{self.path}: encoding failed: {self._error}") from self._error
 
     def append(self, frame: np.ndarray) -> None:
-        self.writer.append_data(frame)
+        self._raise()
+        self._queue.put(frame)
         self.frames += 1
 
+    def _stop_worker(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._queue.put(None)
+            self._worker.join()
+
     def finish(self) -> Path | None:
-        """Close and rename into place; with no frame written, remove the temporary file and return None."""
+        """Encode what is queued, close and rename into place; with no frame written, remove the temporary file
+        and return None. An encoder failure removes the temporary file and raises."""
+        try:
+            self._stop_worker()
+            self._raise()
+        except BaseException:
+            self.abort()
+            raise
         self.writer.close()
         if self.frames == 0:
             self.tmp.unlink(missing_ok=True)
@@ -108,6 +244,9 @@ class VideoWriter:
 
     def abort(self) -> None:
         try:
+            if not self._closed:
+                self._error = self._error or RuntimeError("aborted")  # the worker skips what is left
+                self._stop_worker()
             self.writer.close()
         finally:
             self.tmp.unlink(missing_ok=True)

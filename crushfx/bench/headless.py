@@ -1,0 +1,92 @@
+"""``python -m crushfx.bench headless``: ms per headless frame split into simulate / update / draw / read back /
+encode for each scene, and the ratio of the whole frame to the simulation alone.
+
+Each run renders ``--warmup`` + ``--frames`` frames with :func:`crushfx.headless.render_headless` and a
+:class:`crushfx.render.recorder.StageTimer`; figures are medians over the frames after the warm-up, then medians over
+``--repeats`` runs. ``x_sim`` = (median frame wall time) / (median simulate time) of the same run;
+``x_sim_alone`` divides by a simulation-only run of the same frames right after (no rendering thread competing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from crushfx.bench.common import save, table
+
+STAGES = ("simulate", "update", "draw", "read back", "encode")
+
+
+def _sim_alone(cfg, frames: int, warmup: int) -> float:
+    """Median ms per frame of the same scene stepped without rendering."""
+    import taichi as ti
+
+    import crushfx
+
+    sim = crushfx.Simulation(cfg)
+    try:
+        ms = []
+        for f in range(warmup + frames):
+            t0 = time.perf_counter()
+            sim.step_frame()
+            ti.sync()
+            if f >= warmup:
+                ms.append(1e3 * (time.perf_counter() - t0))
+    finally:
+        sim.close()
+    return float(np.median(ms))
+
+
+def run_scene(path: str, frames: int, warmup: int, width: int, height: int) -> dict:
+    """One timed run of a scene: medians per stage (ms), frame wall time, redraws, encoder-thread ms."""
+    import crushfx
+    from crushfx.headless import render_headless
+    from crushfx.render.recorder import StageTimer
+
+    cfg = crushfx.load_config(path, [f"render.width={width}", f"render.height={height}"])
+    sim = crushfx.Simulation(cfg)
+    timer = StageTimer()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            render_headless(sim, Path(tmp) / "bench.mp4", frames=warmup + frames + 1, progress=False, timer=timer)
+    finally:
+        sim.close()
+    rows = timer.frames[warmup:warmup + frames]
+    out = {"scene": Path(path).stem, "size": f"{width}x{height}", "frames": len(rows)}
+    for stage in (*STAGES, "frame"):
+        out[stage] = float(np.median([r.get(stage, 0.0) for r in rows]))
+    out["x_sim"] = out["frame"] / out["simulate"]
+    out["sim_alone"] = _sim_alone(cfg, frames, warmup)
+    out["x_sim_alone"] = out["frame"] / out["sim_alone"]
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m crushfx.bench headless", description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", default="configs/can_crush.toml,configs/metal_ball.toml", help="comma list of configs")
+    p.add_argument("--frames", type=int, default=60, help="timed frames per run (after the warm-up)")
+    p.add_argument("--warmup", type=int, default=10, help="frames left out (kernel compilation)")
+    p.add_argument("--width", type=int, default=960)
+    p.add_argument("--height", type=int, default=540)
+    p.add_argument("--repeats", type=int, default=3, help="runs to take medians over")
+    args = p.parse_args(argv)
+    import crushfx
+
+    crushfx.init("cpu")
+    rows = []
+    for path in args.scenes.split(","):
+        runs = [run_scene(path, args.frames, args.warmup, args.width, args.height) for _ in range(args.repeats)]
+        row = dict(runs[0])
+        for key in (*STAGES, "frame", "x_sim", "sim_alone", "x_sim_alone"):
+            row[key] = float(np.median([r[key] for r in runs]))
+        row["x_sim_runs"] = [round(r["x_sim"], 2) for r in runs]
+        rows.append(row)
+    print(table(rows, ["scene", "size", *STAGES, "frame", "x_sim", "sim_alone", "x_sim_alone", "x_sim_runs"]))
+    print(f"ms per frame, medians over {args.frames} frames after {args.warmup} warm-up frames, then over "
+          f"{args.repeats} run(s); x_sim = frame / simulate of the same run")
+    save("headless", rows)
+    return 0
