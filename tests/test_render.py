@@ -42,3 +42,86 @@ def test_no_frame_loses_the_body(tmp_path):
     cover = (np.abs(frames - bg).max(axis=3) > 8).sum(axis=(1, 2))
     ratio = cover[1:-1] / (0.5 * (cover[:-2] + cover[2:]))
     assert ratio.min() > 0.9, np.nonzero(ratio <= 0.9)[0] + 1
+
+
+def test_conversion_kernel_matches_numpy():
+    """The read-back kernel equals the numpy reference exactly: (W, H, 4) floats, origin bottom-left -> (H, W, 3)
+    uint8 top row first, rounded, clamped; its coverage equals the numpy count. Odd sizes cross the tile edges."""
+    from crushfx.render.recorder import COVER_LEVELS, _background_levels, _coverage, _rgb8
+
+    rng = np.random.default_rng(3)
+    img = (rng.integers(0, 256, (37, 23, 4)) / 255.0).astype(np.float32)
+    img[0, 0, :3] = (-0.2, 1.3, 0.5)  # out of range: clamped
+    img[5, 7, :3] = 0.1  # near the background
+    background = (0.1, 0.1, 0.1)
+    ref = (np.clip(img[:, :, :3], 0.0, 1.0).transpose(1, 0, 2)[::-1] * 255.0 + 0.5).astype(np.uint8)
+    out = np.zeros((23, 37, 3), np.uint8)
+    cover = _rgb8(img, out, _background_levels(background), COVER_LEVELS)
+    assert np.array_equal(out, ref)
+    assert cover == _coverage(ref, background)
+    assert 0 < cover < 37 * 23
+
+
+def test_heap_fix_alone_keeps_the_body():
+    """The cause-side fix without the redraw guard: 150 draws of one unchanged metal-ball state all cover the same
+    pixels. Without the heap perturbation 22 of 300 such draws lost the body (measured), so an unfixed renderer
+    passes this with probability about 1e-5."""
+    from crushfx.render.recorder import Offscreen, steady_heap
+
+    if not steady_heap():
+        pytest.skip("no glibc mallopt here")
+    cfg = crushfx.load_config("configs/metal_ball.toml", ["render.width=320", "render.height=180"])
+    sim = crushfx.Simulation(cfg)
+    off = Offscreen(sim, cfg.render)
+    try:
+        sim.step_frame()
+        off.view.update()
+        covers = np.array([off._draw()[1] for _ in range(150)])
+    finally:
+        off.close()
+        sim.close()
+    assert covers.min() == covers.max() > 1000, np.unique(covers, return_counts=True)
+
+
+def _gray_frames(n):
+    return [np.full((48, 64, 3), 20 * i, np.uint8) for i in range(n)]
+
+
+def test_video_writer_thread_writes_every_frame_in_order(tmp_path):
+    """Frames queued to the encoder thread all reach the file, in order (uniform grey levels survive x264 within a
+    few levels); the file appears under its name only after finish()."""
+    from crushfx.render.recorder import VideoWriter
+
+    path = tmp_path / "g.mp4"
+    writer = VideoWriter(path, 10)
+    for frame in _gray_frames(12):  # more than the queue holds: append blocks, nothing is dropped
+        writer.append(frame)
+    assert not path.exists()
+    assert writer.finish() == path
+    means = [float(f.mean()) for f in iio.imiter(path)]
+    assert len(means) == 12
+    assert np.allclose(means, [20 * i for i in range(12)], atol=3), means
+    assert not writer.tmp.exists()
+
+
+def test_video_writer_thread_reports_encoder_errors(tmp_path):
+    """An encoder failure on the worker thread reaches the caller (append or finish raises, naming the file), and
+    neither the final file nor the temporary one is left."""
+    from crushfx.render.recorder import VideoWriter
+
+    path = tmp_path / "bad.mp4"
+    writer = VideoWriter(path, 10)
+    real, calls = writer.writer.append_data, []
+
+    def failing(frame):
+        calls.append(1)
+        if len(calls) == 3:
+            raise OSError("disk full")
+        real(frame)
+
+    writer.writer.append_data = failing
+    with pytest.raises(RuntimeError, match="bad.mp4: encoding failed: disk full"):  # noqa: PT012 - append or finish
+        for frame in _gray_frames(10):
+            writer.append(frame)
+        writer.finish()
+    assert not path.exists() and not writer.tmp.exists()

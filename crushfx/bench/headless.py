@@ -1,5 +1,5 @@
-"""``python -m crushfx.bench headless``: ms per headless frame split into simulate / update / draw / read back /
-encode for each scene, and the ratio of the whole frame to the simulation alone.
+"""``python -m crushfx.bench headless``: ms per headless frame split into simulate / update / draw / render (GGUI
+renders and reads back) / convert / encode for each scene, and the ratio of the whole frame to the simulation.
 
 Each run renders ``--warmup`` + ``--frames`` frames with :func:`crushfx.headless.render_headless` and a
 :class:`crushfx.render.recorder.StageTimer`; figures are medians over the frames after the warm-up, then medians over
@@ -18,7 +18,7 @@ import numpy as np
 
 from crushfx.bench.common import save, table
 
-STAGES = ("simulate", "update", "draw", "read back", "encode")
+STAGES = ("simulate", "update", "draw", "render", "convert", "encode")
 
 
 def _sim_alone(cfg, frames: int, warmup: int) -> float:

@@ -29,7 +29,7 @@ from crushfx.physics.fields import FieldGroup
 from crushfx.render import input as inp
 from crushfx.render.camera import light_scene, make_camera
 from crushfx.render.panel import LIVE, REBUILD_NOW, REBUILD_ON_RESET, Panel, Readout, Tuning, pick_spring
-from crushfx.render.recorder import VideoWriter, frame_from_window
+from crushfx.render.recorder import VideoWriter, frame_from_window, steady_heap
 from crushfx.render.view import SceneView
 
 RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
@@ -112,6 +112,7 @@ class Sandbox:
         self.base_cfg = sim.cfg
         self.scene_path = scene_path
         render = sim.cfg.render
+        steady_heap()  # GGUI's dropped meshes (see recorder.steady_heap)
         self.window = ti.ui.Window(f"CrushFX: {scene_path.stem}", (render.width, render.height), vsync=False)
         self.canvas = self.window.get_canvas()
         self.scene = self.window.get_scene()
