@@ -55,8 +55,10 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     frames so far, a checkpoint goes to ``save_state`` (or ``<out>.interrupted.npz``) and
     :class:`crushfx.checkpoint.Interrupted` propagates.
 
-    ``timer`` (:class:`crushfx.render.recorder.StageTimer`): per frame, ms spent in update / draw / read back
-    (Offscreen), encode (handing the frame to the encoder thread) and simulate (the next frame's steps)."""
+    Each frame is submitted to GGUI, the next one simulates while a worker thread renders it, then it is converted
+    and queued to the encoder thread. ``timer`` (:class:`crushfx.render.recorder.StageTimer`): per frame, ms spent in
+    update / draw / wait / render / convert (Offscreen), simulate (the next frame's steps) and encode (handing the
+    frame to the encoder thread)."""
     from crushfx import checkpoint
     from crushfx.render.recorder import Offscreen, VideoWriter
 
@@ -75,16 +77,11 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     try:
         with stop:
             for frame in range(start_frame, frames):
-                image = offscreen.frame()
-                t0 = time.perf_counter()
-                writer.append(image)
-                if timer is not None:
-                    timer.add("encode", t0)
+                offscreen.submit()  # GGUI renders this frame on a worker thread while the next one simulates
                 if export is not None:
                     export_frame(sim, export, frame, export_format)
                 if tracer is not None:
                     tracer.write(frame, sim)
-                bar.update(1)
                 if frame + 1 < frames and not stop.requested:
                     t0 = time.perf_counter()
                     sim.step_frame()
@@ -94,11 +91,15 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
                     shown = frame + 1
                     if save_state is not None and checkpoint_every and shown % checkpoint_every == 0:
                         checkpoint.save_state(sim, save_state, shown)
+                _write(offscreen, writer, timer)
+                bar.update(1)
                 if timer is not None:
                     timer.next_frame()
                 if stop.requested:
                     raise checkpoint.interrupted(sim, stop, shown, save_state, out)
     except (UnstableError, KeyboardInterrupt):
+        if offscreen.pending:  # the frame drawn before the failed step
+            _write(offscreen, writer, timer)
         writer.finish()
         if tracer is not None:
             tracer.finish()
@@ -115,6 +116,15 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     if save_state is not None:
         checkpoint.save_state(sim, save_state, shown)
     return path
+
+
+def _write(offscreen, writer, timer) -> None:
+    """Collect the submitted frame and hand it to the encoder thread."""
+    image = offscreen.collect()
+    t0 = time.perf_counter()
+    writer.append(image)
+    if timer is not None:
+        timer.add("encode", t0)
 
 
 def frame_is_blank(frame: np.ndarray) -> bool:

@@ -1,5 +1,7 @@
-"""``python -m crushfx.bench headless``: ms per headless frame split into simulate / update / draw / render (GGUI
-renders and reads back) / convert / encode for each scene, and the ratio of the whole frame to the simulation.
+"""``python -m crushfx.bench headless``: ms per headless frame split into simulate / update / draw / wait / convert /
+encode for each scene, and the ratio of the whole frame to the simulation. ``render`` (GGUI rendering and reading the
+image back, on a worker thread while the next frame simulates) overlaps the others; ``wait`` is the part of it the
+frame waits for.
 
 Each run renders ``--warmup`` + ``--frames`` frames with :func:`crushfx.headless.render_headless` and a
 :class:`crushfx.render.recorder.StageTimer`; figures are medians over the frames after the warm-up, then medians over
@@ -18,7 +20,7 @@ import numpy as np
 
 from crushfx.bench.common import save, table
 
-STAGES = ("simulate", "update", "draw", "render", "convert", "encode")
+STAGES = ("simulate", "update", "draw", "wait", "convert", "encode", "render")
 
 
 def _sim_alone(cfg, frames: int, warmup: int) -> float:

@@ -11,6 +11,7 @@ import os
 import queue
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import imageio.v2 as imageio
@@ -119,9 +120,18 @@ class StageTimer:
 
 
 class Offscreen:
-    """An invisible GGUI window drawing one simulation's scene. With a :class:`StageTimer`, each frame adds its
-    ``update`` (render buffers), ``draw`` (scene submission), ``render`` (GGUI's get_image_buffer_as_numpy: lavapipe
-    draws, GGUI copies the image out as floats) and ``convert`` (to uint8 with the coverage) times."""
+    """An invisible GGUI window drawing one simulation's scene.
+
+    :meth:`frame` draws the current state and returns it. :meth:`submit` + :meth:`collect` split that in two so the
+    caller can step the simulation in between: ``submit`` fills the render buffers and hands the scene to GGUI, a
+    worker thread then runs GGUI's ``get_image_buffer_as_numpy`` (lavapipe renders there; it releases the GIL), and
+    ``collect`` waits for that image and converts it on the calling thread (Taichi kernels are launched from one
+    thread only). Between the two nothing may touch this window; the render buffers keep the submitted state, so a
+    redraw in ``collect`` draws the submitted frame even after the simulation moved on.
+
+    With a :class:`StageTimer`, each frame adds ``update`` (render buffers), ``draw`` (scene submission), ``wait``
+    (waiting in ``collect`` for the render), ``render`` (the worker's time in GGUI: lavapipe draws, GGUI copies the
+    image out as floats; overlapped with the caller's work) and ``convert`` (to uint8 with the coverage)."""
 
     def __init__(self, sim, render: RenderConfig, timer: StageTimer | None = None):
         self.render = render
@@ -134,6 +144,8 @@ class Offscreen:
         self.view = SceneView(sim, render)
         self._last_cover = 0  # coverage of the previous frame, pixels
         self.redraws = 0  # extra draws the coverage guard asked for
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="crushfx-render")
+        self._pending: Future | None = None
 
     # Guard against dropped meshes (see steady_heap): a frame whose coverage (pixels off the background) falls
     # below 90 % of the previous frame's is drawn again, up to MAX_DRAWS times, keeping the draw that covers most;
@@ -142,12 +154,41 @@ class Offscreen:
 
     def frame(self) -> np.ndarray:
         """The current state drawn as an (H, W, 3) uint8 image."""
+        self.submit()
+        return self.collect()
+
+    @property
+    def pending(self) -> bool:
+        """True between :meth:`submit` and :meth:`collect`."""
+        return self._pending is not None
+
+    def submit(self) -> None:
+        """Fill the render buffers from the current state and start rendering them on the worker thread."""
+        if self._pending is not None:
+            raise RuntimeError("Offscreen.submit: the previous frame was not collected")
         t0 = time.perf_counter()
         self.view.update()
         if self.timer is not None:
             ti.sync()
-            t0 = self.timer.add("update", t0)
-        image, cover = self._draw()
+            self.timer.add("update", t0)
+        self._submit_scene()
+        self._pending = self._pool.submit(self._render)
+
+    def collect(self) -> np.ndarray:
+        """The submitted frame as an (H, W, 3) uint8 image (redrawn while the coverage guard asks)."""
+        if self._pending is None:
+            raise RuntimeError("Offscreen.collect: nothing submitted")
+        t0 = time.perf_counter()
+        try:
+            img, render_ms = self._pending.result()
+        finally:
+            self._pending = None
+        if self.timer is not None:
+            t0 = self.timer.add("wait", t0)
+            self.timer.current["render"] = self.timer.current.get("render", 0.0) + render_ms
+        image, cover = frame_and_coverage(self.window, self.render.background, img)
+        if self.timer is not None:
+            self.timer.add("convert", t0)
         for _ in range(self.MAX_DRAWS - 1):
             if cover >= 0.9 * self._last_cover:
                 break
@@ -158,7 +199,7 @@ class Offscreen:
         self._last_cover = cover
         return image
 
-    def _draw(self) -> tuple[np.ndarray, int]:
+    def _submit_scene(self) -> None:
         t0 = time.perf_counter()
         self.canvas.set_background_color(tuple(self.render.background))
         self.scene.set_camera(self.camera)
@@ -166,16 +207,25 @@ class Offscreen:
         self.view.draw(self.scene)
         self.canvas.scene(self.scene)
         if self.timer is not None:
-            t0 = self.timer.add("draw", t0)
-        img = self.window.get_image_buffer_as_numpy()  # lavapipe renders the submitted scene here
-        if self.timer is not None:
-            t0 = self.timer.add("render", t0)
-        out = frame_and_coverage(self.window, self.render.background, img)
-        if self.timer is not None:
-            self.timer.add("convert", t0)
-        return out
+            self.timer.add("draw", t0)
+
+    def _render(self) -> tuple[np.ndarray, float]:
+        """Worker thread: GGUI renders the submitted scene and returns it as (W, H, 4) floats; and its ms."""
+        t0 = time.perf_counter()
+        img = self.window.get_image_buffer_as_numpy()
+        return img, 1e3 * (time.perf_counter() - t0)
+
+    def _draw(self) -> tuple[np.ndarray, int]:
+        """Submit, render and convert on the calling thread (the guard's redraws)."""
+        self._submit_scene()
+        img, _ms = self._render()
+        return frame_and_coverage(self.window, self.render.background, img)
 
     def close(self) -> None:
+        if self._pending is not None:  # let GGUI finish before the window goes
+            self._pending.exception()
+            self._pending = None
+        self._pool.shutdown(wait=True)
         self.view.destroy()
         self.window.destroy()
 
