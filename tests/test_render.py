@@ -1,5 +1,6 @@
 """Smoke render of every scene in configs/: a few frames offscreen, not blank, and the scene moves."""
 
+import sys
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -63,13 +64,13 @@ def test_conversion_kernel_matches_numpy():
 
 
 def test_heap_fix_alone_keeps_the_body():
-    """The cause-side fix without the redraw guard: 150 draws of one unchanged metal-ball state all cover the same
-    pixels. Without the heap perturbation 22 of 300 such draws lost the body (measured), so an unfixed renderer
-    passes this with probability about 1e-5."""
-    from crushfx.render.recorder import Offscreen, steady_heap
+    """The cause-side fix that Offscreen applies, without the redraw guard: 150 draws of one unchanged metal-ball
+    state all cover the same pixels. Without the heap perturbation 5 to 22 of 200-300 such draws lost the body
+    (measured), so an unfixed renderer passes this with probability below 3 %."""
+    from crushfx.render.recorder import Offscreen
 
-    if not steady_heap():
-        pytest.skip("no glibc mallopt here")
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the fix is glibc's heap perturbation")
     cfg = crushfx.load_config("configs/metal_ball.toml", ["render.width=320", "render.height=180"])
     sim = crushfx.Simulation(cfg)
     off = Offscreen(sim, cfg.render)

@@ -249,8 +249,11 @@ class VideoWriter:
         if self.path.suffix.lower() == ".gif":
             self.writer = imageio.get_writer(self.tmp, mode="I", duration=1000.0 / fps, loop=0)
         else:
+            # x264's veryfast preset: 30 % less encoder CPU than the default (medium) on can_crush, same error
+            # against the source frames, a slightly smaller file (BENCHMARKS.md "Headless rendering")
             self.writer = imageio.get_writer(self.tmp, fps=fps, codec="libx264", quality=7, macro_block_size=2,
-                                             pixelformat="yuv420p", ffmpeg_log_level="error")
+                                             pixelformat="yuv420p", ffmpeg_log_level="error",
+                                             output_params=["-preset", "veryfast"])
         self.frames = 0  # appended
         self.encoded = 0  # handed to the encoder by the worker
         self.encode_ms = 0.0  # worker time spent in the encoder
