@@ -7,6 +7,8 @@ Each run renders ``--warmup`` + ``--frames`` frames with :func:`crushfx.headless
 :class:`crushfx.render.recorder.StageTimer`; figures are medians over the frames after the warm-up, then medians over
 ``--repeats`` runs. ``x_sim`` = (median frame wall time) / (median simulate time) of the same run;
 ``x_sim_alone`` divides by a simulation-only run of the same frames right after (no rendering thread competing).
+``other``: the frame's wall time outside the timed main-thread stages; ``redrawn``: frames the coverage guard drew
+again (of the timed ones).
 """
 
 from __future__ import annotations
@@ -61,6 +63,9 @@ def run_scene(path: str, frames: int, warmup: int, width: int, height: int) -> d
     out = {"scene": Path(path).stem, "size": f"{width}x{height}", "frames": len(rows)}
     for stage in (*STAGES, "frame"):
         out[stage] = float(np.median([r.get(stage, 0.0) for r in rows]))
+    main = [s for s in STAGES if s != "render"]
+    out["other"] = float(np.median([r["frame"] - sum(r.get(s, 0.0) for s in main) for r in rows]))
+    out["redrawn"] = sum(1 for r in rows if r.get("redraw", 0.0) > 0)
     out["x_sim"] = out["frame"] / out["simulate"]
     out["sim_alone"] = _sim_alone(cfg, frames, warmup)
     out["x_sim_alone"] = out["frame"] / out["sim_alone"]
@@ -83,11 +88,12 @@ def main(argv=None) -> int:
     for path in args.scenes.split(","):
         runs = [run_scene(path, args.frames, args.warmup, args.width, args.height) for _ in range(args.repeats)]
         row = dict(runs[0])
-        for key in (*STAGES, "frame", "x_sim", "sim_alone", "x_sim_alone"):
+        for key in (*STAGES, "other", "redrawn", "frame", "x_sim", "sim_alone", "x_sim_alone"):
             row[key] = float(np.median([r[key] for r in runs]))
         row["x_sim_runs"] = [round(r["x_sim"], 2) for r in runs]
         rows.append(row)
-    print(table(rows, ["scene", "size", *STAGES, "frame", "x_sim", "sim_alone", "x_sim_alone", "x_sim_runs"]))
+    print(table(rows, ["scene", "size", *STAGES, "other", "redrawn", "frame", "x_sim", "sim_alone", "x_sim_alone",
+                       "x_sim_runs"]))
     print(f"ms per frame, medians over {args.frames} frames after {args.warmup} warm-up frames, then over "
           f"{args.repeats} run(s); x_sim = frame / simulate of the same run")
     save("headless", rows)

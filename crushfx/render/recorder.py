@@ -131,7 +131,8 @@ class Offscreen:
 
     With a :class:`StageTimer`, each frame adds ``update`` (render buffers), ``draw`` (scene submission), ``wait``
     (waiting in ``collect`` for the render), ``render`` (the worker's time in GGUI: lavapipe draws, GGUI copies the
-    image out as floats; overlapped with the caller's work) and ``convert`` (to uint8 with the coverage)."""
+    image out as floats; overlapped with the caller's work), ``convert`` (to uint8 with the coverage) and, when the
+    guard redraws, ``redraw``."""
 
     def __init__(self, sim, render: RenderConfig, timer: StageTimer | None = None):
         self.render = render
@@ -193,7 +194,10 @@ class Offscreen:
             if cover >= 0.9 * self._last_cover:
                 break
             self.redraws += 1
+            t0 = time.perf_counter()
             again, again_cover = self._draw()
+            if self.timer is not None:
+                self.timer.add("redraw", t0)
             if again_cover > cover:
                 image, cover = again, again_cover
         self._last_cover = cover
