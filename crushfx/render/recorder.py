@@ -28,13 +28,16 @@ M_PERTURB = -6  # glibc mallopt parameter: fill freshly allocated and freed heap
 
 
 def steady_heap() -> bool:
-    """Turn on glibc's heap perturbation (``mallopt(M_PERTURB)``, the MALLOC_PERTURB_ variable) for this process.
+    """Turn on glibc's heap perturbation (``mallopt(M_PERTURB)``, what MALLOC_PERTURB_ does) for this process.
 
-    GGUI 1.7 on lavapipe drops the body's mesh from a few draws in a hundred (measured: 27 of 900 draws of one
-    unchanged state; the walls are drawn, the body is not). GGUI allocates every renderable's buffers per draw and
-    frees them right after submitting; with heap perturbation on, 0 of 1800 draws lost the body (RESEARCH.md
-    "GGUI offscreen"). The mechanism inside the driver is not pinned down; the recorder keeps a coverage check as a
-    guard. True when set (glibc only; elsewhere a no-op that returns False)."""
+    GGUI 1.7 on lavapipe drops the body's mesh from a few draws in a hundred: the walls are drawn, the body is not.
+    Drawing one unchanged state again and again, 44 of 900 draws of the sphere scenes (metal_ball, bouncy, bubble)
+    lost the body, 12 of 200 in a shown window; with heap perturbation on, 0 of 900 and 0 of 600 (BENCHMARKS.md
+    "Headless rendering"). ``ti.sync()`` before drawing, a pause before the read-back and single-threaded llvmpipe
+    (LP_NUM_THREADS=0) did not help. GGUI allocates every renderable's buffers per draw and frees them right after
+    submitting; which read in the driver the perturbation makes deterministic is not pinned down, so the recorder
+    keeps its coverage check as a guard. Costs a memset per malloc/free. True when set (glibc only; elsewhere a
+    no-op that returns False)."""
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name) if name else None
