@@ -126,3 +126,31 @@ def test_video_writer_thread_reports_encoder_errors(tmp_path):
             writer.append(frame)
         writer.finish()
     assert not path.exists() and not writer.tmp.exists()
+
+
+def test_failed_step_keeps_the_frames_drawn_before_it(tmp_path):
+    """The frame rendering on the worker thread while the next step fails is still written: a step that raises
+    UnstableError on its third call leaves a complete video of frames 0, 1, 2 and propagates the error."""
+    from crushfx.errors import UnstableError
+
+    cfg = crushfx.load_config("configs/metal_ball.toml", ["render.width=160", "render.height=96"])
+    sim = crushfx.Simulation(cfg)
+    real, calls = sim.step_frame, []
+
+    def failing():
+        calls.append(1)
+        if len(calls) == 3:
+            raise UnstableError("non-finite (test)")
+        real()
+
+    sim.step_frame = failing
+    out = tmp_path / "short.mp4"
+    try:
+        with pytest.raises(UnstableError, match="test"):
+            render_headless(sim, out, frames=10, progress=False)
+    finally:
+        sim.close()
+    frames = np.stack(list(iio.imiter(out)))
+    assert frames.shape[0] == 3
+    assert not any(frame_is_blank(f) for f in frames)
+    assert not list(tmp_path.glob(".*partial*"))
