@@ -56,10 +56,10 @@ def _rgb8(src: ti.types.ndarray(dtype=ti.f32, ndim=3), dst: ti.types.ndarray(dty
     Returns the number of pixels that differ from ``bg`` (0..255 per channel) by more than ``levels`` somewhere."""
     w, h = src.shape[0], src.shape[1]
     covered = 0
-    for ti_, tj in ti.ndrange((w + TILE - 1) // TILE, (h + TILE - 1) // TILE):
+    for bi, bj in ti.ndrange((w + TILE - 1) // TILE, (h + TILE - 1) // TILE):
         n = 0
         for a, b in ti.ndrange(TILE, TILE):
-            i, j = ti_ * TILE + a, tj * TILE + b
+            i, j = bi * TILE + a, bj * TILE + b
             if i < w and j < h:
                 off = 0
                 for c in ti.static(range(3)):
