@@ -1,5 +1,6 @@
-"""``python -m crushfx.bench {accuracy,stability,throughput,fracture,determinism,all}``: the speed/accuracy trade,
-measured.
+"""``python -m crushfx.bench {accuracy,stability,throughput,fracture,determinism,headless,all}``: benchmarks.
+
+The speed/accuracy trade, measured.
 
 Each subcommand prints its table, writes ``recordings/bench/<name>.json`` and a PNG plot next to it. Defaults run in
 a few minutes on 2 cores; flags make bigger sweeps (``--sizes``, ``--scenes``). Bodies are built with
