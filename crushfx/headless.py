@@ -3,9 +3,11 @@ export the surface and a JSON trace. Every output is written to a temporary name
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
+import taichi as ti
 from tqdm import tqdm
 
 from crushfx.errors import UnstableError
@@ -39,7 +41,7 @@ class TraceWriter:
 
 def render_headless(sim, out: Path, frames: int, export_dir=None, export_format: str = "ply", trace=None,
                     progress: bool = True, start_frame: int = 0, save_state=None,
-                    checkpoint_every: int | None = None) -> Path | None:
+                    checkpoint_every: int | None = None, timer=None) -> Path | None:
     """Render frames ``start_frame`` .. ``frames - 1`` of ``sim`` to ``out``; returns the written path. On a
     non-finite state the frames rendered so far are kept (a valid, shorter video) and UnstableError propagates.
 
@@ -49,7 +51,12 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     ``save_state`` (.npz): a checkpoint of the last frame's state at the end, and every ``checkpoint_every``
     frames. SIGINT / SIGTERM stop the run at the end of the current frame: video and trace are finished with the
     frames so far, a checkpoint goes to ``save_state`` (or ``<out>.interrupted.npz``) and
-    :class:`crushfx.checkpoint.Interrupted` propagates."""
+    :class:`crushfx.checkpoint.Interrupted` propagates.
+
+    Each frame is submitted to GGUI, the next one simulates while a worker thread renders it, then it is converted
+    and queued to the encoder thread. ``timer`` (:class:`crushfx.render.recorder.StageTimer`): per frame, ms spent in
+    update / draw / wait / render / convert (Offscreen), simulate (the next frame's steps) and encode (handing the
+    frame to the encoder thread)."""
     from crushfx import checkpoint
     from crushfx.render.recorder import Offscreen, VideoWriter
 
@@ -57,7 +64,7 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
         checkpoint.check_resumable(sim)
     cfg = sim.cfg
     exporter = open_exporter(export_dir, export_format, sim, start_frame) if export_dir else None
-    offscreen = Offscreen(sim, cfg.render)
+    offscreen = Offscreen(sim, cfg.render, timer)
     writer = VideoWriter(out, cfg.render.fps)
     tracer = TraceWriter(trace) if trace else None
     bar = tqdm(total=frames - start_frame, desc=f"render {out.name}", unit="frame", disable=not progress)
@@ -66,20 +73,29 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     try:
         with stop:
             for frame in range(start_frame, frames):
-                writer.append(offscreen.frame())
+                offscreen.submit()  # GGUI renders this frame on a worker thread while the next one simulates
                 if exporter is not None:
                     exporter.add_frame(frame, sim)
                 if tracer is not None:
                     tracer.write(frame, sim)
-                bar.update(1)
                 if frame + 1 < frames and not stop.requested:
+                    t0 = time.perf_counter()
                     sim.step_frame()
+                    if timer is not None:
+                        ti.sync()
+                        timer.add("simulate", t0)
                     shown = frame + 1
                     if save_state is not None and checkpoint_every and shown % checkpoint_every == 0:
                         checkpoint.save_state(sim, save_state, shown)
+                _write(offscreen, writer, timer)
+                bar.update(1)
+                if timer is not None:
+                    timer.next_frame()
                 if stop.requested:
                     raise checkpoint.interrupted(sim, stop, shown, save_state, out)
     except (UnstableError, KeyboardInterrupt):
+        if offscreen.pending:  # the frame drawn before the failed step
+            _write(offscreen, writer, timer)
         writer.finish()
         if exporter is not None:
             exporter.finish()
@@ -102,6 +118,15 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     if save_state is not None:
         checkpoint.save_state(sim, save_state, shown)
     return path
+
+
+def _write(offscreen, writer, timer) -> None:
+    """Collect the submitted frame and hand it to the encoder thread."""
+    image = offscreen.collect()
+    t0 = time.perf_counter()
+    writer.append(image)
+    if timer is not None:
+        timer.add("encode", t0)
 
 
 def frame_is_blank(frame: np.ndarray) -> bool:
