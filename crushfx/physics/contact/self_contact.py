@@ -39,6 +39,7 @@ from crushfx.physics.contact.proximity import point_triangle, segment_segment
 from crushfx.physics.fields import FieldGroup
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
+MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
 EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many step motions:
 # then GAMMA x gap still allows 4 steps' motion (larger gaps never limit it)
@@ -56,6 +57,14 @@ def auto_thickness(positions: np.ndarray, triangles: np.ndarray) -> float:
 @ti.func
 def _cell(p, inv_h):
     return ti.floor(p * inv_h, ti.i32)
+
+
+@ti.func
+def _cell_range(lo, hi, inv_h):
+    """Cells of the box lo..hi, at most MAX_SPAN per axis: a box can only be wider when the state is blowing up
+    (the solver reports that at the end of the step), and the loops over its cells must stay bounded."""
+    clo = _cell(lo, inv_h)
+    return clo, ti.min(_cell(hi, inv_h), clo + MAX_SPAN - 1)
 
 
 @ti.func
@@ -138,7 +147,9 @@ class SelfContact:
     def detect(self) -> None:
         """Cache the candidate pairs and bounds at the current positions."""
         self._detect(self.model, self.state, self.thickness, self.radius, 1.0 / self.cell)
-        while self.overflow[None]:  # edges grew past the cells: larger cells, fewer cells per edge
+        for _ in range(6):  # edges grew past the cells: larger cells, fewer cells per edge
+            if not self.overflow[None]:
+                break
             self.cell *= 2.0
             self._detect(self.model, self.state, self.thickness, self.radius, 1.0 / self.cell)
         self.detections += 1
@@ -169,7 +180,7 @@ class SelfContact:
             e = self.edge_ends[k]
             lo = ti.min(state.particle_x[e[0]], state.particle_x[e[1]])
             hi = ti.max(state.particle_x[e[0]], state.particle_x[e[1]])
-        return _cell(lo, inv_h), _cell(hi, inv_h)
+        return _cell_range(lo, hi, inv_h)
 
     @ti.func
     def _first_in_slot(self, lo, c, mask) -> ti.i32:
@@ -308,7 +319,7 @@ class SelfContact:
             x = ti.static(state.particle_x)
             lo = ti.min(x[tri[0]], x[tri[1]], x[tri[2]]) - r
             hi = ti.max(x[tri[0]], x[tri[1]], x[tri[2]]) + r
-            clo, chi = _cell(lo, inv_h), _cell(hi, inv_h)
+            clo, chi = _cell_range(lo, hi, inv_h)
             for cx, cy, cz in ti.ndrange((clo[0], chi[0] + 1), (clo[1], chi[1] + 1), (clo[2], chi[2] + 1)):
                 c = ti.Vector([cx, cy, cz])
                 s = _slot(c, mask)
@@ -334,7 +345,7 @@ class SelfContact:
             x = ti.static(state.particle_x)
             lo = ti.min(x[fa[0]], x[fa[1]]) - r
             hi = ti.max(x[fa[0]], x[fa[1]]) + r
-            clo, chi = _cell(lo, inv_h), _cell(hi, inv_h)
+            clo, chi = _cell_range(lo, hi, inv_h)
             for cx, cy, cz in ti.ndrange((clo[0], chi[0] + 1), (clo[1], chi[1] + 1), (clo[2], chi[2] + 1)):
                 c = ti.Vector([cx, cy, cz])
                 s = _slot(c, mask)
