@@ -47,6 +47,34 @@ def render_strip(scene: Path, out_dir: Path, frames: int | None, gif: bool, widt
     return path
 
 
+def render_closeup(scene: Path, out_dir: Path, frames: tuple[int, ...], camera, lookat, width: int,
+                   height: int) -> Path:
+    """Frames ``frames`` of ``scene`` side by side, seen from ``camera`` (m) looking at ``lookat``: a close look at
+    the folds of a crushed can (do they stack, or pass through each other?)."""
+    import crushfx
+    from crushfx.render.recorder import Offscreen
+
+    cfg = crushfx.load_config(scene, [f"render.width={width}", f"render.height={height}",
+                                      f"render.camera_position={list(camera)}", f"render.camera_lookat={list(lookat)}",
+                                      "render.fov=24.0"])
+    sim = crushfx.Simulation(cfg)
+    offscreen = Offscreen(sim, cfg.render)
+    shots = []
+    try:
+        for frame in range(max(frames) + 1):
+            if frame in frames:
+                shots.append(offscreen.frame())
+            sim.step_frame()
+    finally:
+        offscreen.close()
+        sim.close()
+    path = out_dir / f"{scene.stem}_closeup.png"
+    tmp = path.with_name(f".{path.stem}.partial.png")
+    imageio.imwrite(tmp, np.concatenate(shots, axis=1))
+    os.replace(tmp, path)
+    return path
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="crushfx.gallery", description=__doc__.splitlines()[0])
     p.add_argument("scenes", nargs="*", help="scene files (default: configs/*.toml)")
@@ -55,12 +83,17 @@ def main(argv=None) -> int:
     p.add_argument("--gif", action="store_true", help="also write an animated GIF per scene")
     p.add_argument("--width", type=int, default=480)
     p.add_argument("--height", type=int, default=270)
+    p.add_argument("--closeup", action="store_true", help="only the close-up of the crushed can's folds")
     args = p.parse_args(argv)
     import crushfx
 
     crushfx.init("cpu")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.closeup:  # the press has left by frame 100; the can rests until 150
+        can = ROOT / "configs" / "can_crush.toml"
+        print(render_closeup(can, out, (100, 149), (0.13, 0.06, 0.15), (0.0, 0.02, 0.0), 640, 480))
+        return 0
     scenes = [Path(s) for s in args.scenes] or sorted((ROOT / "configs").glob("*.toml"))
     for scene in scenes:
         print(render_strip(scene, out, args.frames, args.gif, args.width, args.height))

@@ -21,6 +21,7 @@ from crushfx.bench.throughput import _throughput_child, bench_throughput
 STANDALONE = {
     "fracture": "crushfx.bench.fracture",  # fracture's cost against the same scene without it; split vs snap
     "determinism": "crushfx.bench.determinism",  # solver.deterministic against atomics
+    "contact": "crushfx.bench.contact",  # self-contact on against off: the can, a folded sheet
     "headless": "crushfx.bench.headless",  # ms per headless frame: simulate / draw / read back / encode
 }
 

@@ -1,0 +1,103 @@
+"""``python -m crushfx.bench contact [--frames 100] [--sheet 316] [--repeats 3]``: the cost of self-contact.
+
+1. The default can over its crush (``--frames`` frames from the start, press down and back): ms per frame with
+   ``contact.self`` on and off, same process, runs alternated; the ratio is the median of per-pair ratios.
+2. A sheet of ``--sheet`` x ``--sheet`` vertices folded in two (a lower and an upper layer 1.5 thicknesses apart,
+   joined by a half circle), falling onto the floor under gravity so its layers press together: ms per step on
+   and off. Detections and cached pairs are reported with the "on" figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+import crushfx
+from crushfx.bench.common import save, table
+
+
+def folded_sheet(n: int, width: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """An n x n grid of ``width`` m folded in two along x: (vertices (n*n, 3), triangles)."""
+    h = width / (n - 1)
+    radius = 0.75 * 0.2 * h * 1.4  # the layers start 1.5 auto thicknesses (0.2 x the ~1.4 h median edge) apart
+    s = np.arange(n) * h  # arc length along the strip
+    half = 0.5 * (s[-1] - np.pi * radius)
+    x = np.where(s < half, half - s, 0.0)
+    ang = np.clip((s - half) / radius, 0.0, np.pi)
+    bend = (s >= half) & (s <= half + np.pi * radius)
+    y = np.where(bend, radius - radius * np.cos(ang), np.where(s > half, 2 * radius, 0.0))
+    x = np.where(bend, -radius * np.sin(ang), x)
+    x = np.where(s > half + np.pi * radius, s - half - np.pi * radius, x)
+    zs = np.arange(n) * h
+    verts = np.array([[xi, yi + 0.01, z] for z in zs for xi, yi in zip(x, y, strict=True)])
+    tris = []
+    for k in range(n - 1):
+        for i in range(n - 1):
+            a = k * n + i
+            tris += [[a, a + n, a + 1], [a + 1, a + n, a + n + 1]]
+    return verts, np.array(tris)
+
+
+def _time_can(contact: bool, frames: int) -> float:
+    cfg = crushfx.load_config("configs/can_crush.toml", overrides=[f"contact.self={str(contact).lower()}"])
+    sim = crushfx.Simulation(cfg)
+    try:
+        sim.step_frame()  # compile
+        t0 = time.perf_counter()
+        for _ in range(frames - 1):
+            sim.step_frame()
+        return (time.perf_counter() - t0) / (frames - 1) * 1e3
+    finally:
+        sim.close()
+
+
+def _time_sheet(contact: bool, n: int, steps: int) -> tuple[float, dict]:
+    v, t = folded_sheet(n)
+    cfg = {"solver": {"dt": 2e-4}, "springs": {"stiffness": 1000.0, "damping": 0.05, "strain_iterations": 0},
+           "body": {"mass": 1e-3 * n * n}, "contact": {"self": contact},
+           "walls": [{"type": "plane", "point": [0, 0, 0], "normal": [0, 1, 0]}]}
+    sim = crushfx.Simulation.from_mesh(v, triangles=t, config=cfg)
+    try:
+        sim.step(2)  # compile
+        t0 = time.perf_counter()
+        sim.step(steps)
+        ms = (time.perf_counter() - t0) / steps * 1e3
+        st = sim.stats()
+        return ms, {k: st[k] for k in ("contact_pairs", "contact_detections") if k in st}
+    finally:
+        sim.close()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m crushfx.bench contact", description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=100, help="can frames from the start (the crush is 0-80)")
+    p.add_argument("--sheet", type=int, default=100, help="folded sheet side in vertices (316: 100k vertices)")
+    p.add_argument("--steps", type=int, default=200, help="sheet steps timed")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    crushfx.init("cpu", threads=args.threads)
+    rows = []
+    can = {True: [], False: []}
+    sheet = {True: [], False: []}
+    info = {}
+    for _ in range(args.repeats):
+        for on in (False, True):
+            can[on].append(_time_can(on, args.frames))
+            ms, extra = _time_sheet(on, args.sheet, args.steps)
+            sheet[on].append(ms)
+            info.update(extra)
+    cases = (("can_crush (frame)", can, "ms_per_frame"),
+             (f"folded sheet {args.sheet}x{args.sheet} (step)", sheet, "ms_per_step"))
+    for name, runs, unit in cases:
+        ratio = statistics.median(a / b for a, b in zip(runs[True], runs[False], strict=True))
+        rows.append({"case": name, "unit": unit, "off": statistics.median(runs[False]),
+                     "on": statistics.median(runs[True]), "x_off": ratio})
+    rows[-1].update(info)
+    print(table(rows, ["case", "unit", "off", "on", "x_off", "contact_pairs", "contact_detections"]))
+    print(f"medians of {args.repeats} run(s), {args.threads} thread(s); x_off = median of per-run on/off ratios")
+    save("contact", rows)
+    return 0
