@@ -13,6 +13,7 @@ import importlib
 import sys
 
 from crushfx.bench.accuracy import ACCURACY_SCENES, bench_accuracy
+from crushfx.bench.common import INTEGRATORS
 from crushfx.bench.stability import bench_stability
 from crushfx.bench.throughput import _throughput_child, bench_throughput
 
@@ -35,12 +36,14 @@ def main(argv=None) -> int:
         s.add_argument("--scenes", default=ACCURACY_SCENES, help="accuracy: comma list of oscillator,sheet,can")
         s.add_argument("--steps", type=int, default=200, help="stability: steps per cell")
         s.add_argument("--bisect", type=int, default=5, help="stability: bisections of each explicit boundary")
-        s.add_argument("--sizes", default="32,64,128", help="throughput: grid sides (632 gives 400k vertices)")
+        s.add_argument("--sizes", default="32,64,128",
+                       help="throughput: grid sides (32, 100, 316, 632: 1k-400k vertices)")
         s.add_argument("--grid", type=int, default=0, help="throughput: only this grid side (Warp set-up: 128)")
         s.add_argument("--seconds", type=float, default=1.0, help="throughput: timing per case, s")
         s.add_argument("--threads", type=int, default=2)
         s.add_argument("--repeats", type=int, default=3, help="throughput: runs to take medians over")
         s.add_argument("--can", action="store_true")
+        s.add_argument("--integrators", default=",".join(INTEGRATORS), help="throughput: comma list to time")
     args = p.parse_args(argv)
     if args.cmd == "_child":
         _throughput_child(args)

@@ -1,5 +1,10 @@
 """``python -m crushfx.bench throughput``: steps per second and ns per spring per step against size, per
-integrator and thread count, beside the hand-written references (crushfx/bench/reference.py) of the same run."""
+integrator and thread count, beside the hand-written references (crushfx/bench/reference.py: a one-loop
+double-buffered gather and a serialized-frame scatter) of the same run.
+
+Grid set-up (issue #12.2): stretch+shear+bend springs (about 6 per vertex), k = 1000 N/m, damping 0.05 N s/m,
+1 g per vertex, spacing 1 cm, dt = 2e-4 s, gravity, a frictionless floor 1 m below; STEPS_PER_CALL substeps per
+``step(n)`` call (and per reference call)."""
 
 from __future__ import annotations
 
@@ -11,17 +16,22 @@ import time
 
 import numpy as np
 
-from crushfx.bench.common import INTEGRATORS, OUT, pyplot, save, sim_from_mesh, table
+from crushfx.bench import reference
+from crushfx.bench.common import OUT, pyplot, save, sim_from_mesh, table
+
+STEPS_PER_CALL = 20
+GRID = {"spacing": 0.01, "k": 1000.0, "mass": 1e-3, "damping": 0.05, "dt": 2e-4, "floor": -1.0}
 
 
-def _grid_body(n: int, integrator: str, substeps: int, dt: float, damping: float, k: float, mass_per: float):
+def _grid_body(n: int, integrator: str):
     from crushfx.bench.scenes import cloth_grid
 
-    v, t, e = cloth_grid(n, 0.1)
-    cfg = {"body": {"mass": mass_per * len(v)},
-           "springs": {"stiffness": k, "damping": damping, "strain_iterations": 0},
-           "solver": {"integrator": integrator, "dt": dt, "substeps": substeps},
-           "walls": [{"type": "plane", "point": [0, -1.0, 0]}]}
+    g = GRID
+    v, t, e = cloth_grid(n, g["spacing"])
+    cfg = {"body": {"mass": g["mass"] * len(v)},
+           "springs": {"stiffness": g["k"], "damping": g["damping"], "strain_iterations": 0},
+           "solver": {"integrator": integrator, "dt": g["dt"], "substeps": STEPS_PER_CALL},
+           "walls": [{"type": "plane", "point": [0, g["floor"], 0], "friction": 0.0}]}
     return sim_from_mesh(cfg, v, edges=e, triangles=t)
 
 
@@ -39,32 +49,34 @@ def _time_steps(sim, steps_per_call: int, min_seconds: float) -> tuple[float, in
 def _throughput_child(args) -> list[dict]:
     """Runs in a subprocess whose Taichi has ``--threads`` CPU threads; prints JSON rows."""
     import crushfx
-    from crushfx.bench import reference
 
     crushfx.init("cpu", threads=args.threads)
     rows = []
     for n in [int(s) for s in args.sizes.split(",")]:
-        for integrator in INTEGRATORS:
-            # Warp cloth set-up: k = 1000, 0.1 kg per particle, damping 10, 16 substeps of a 1/60 s frame
-            sim = _grid_body(n, integrator, 16, 1.0 / 960, 10.0, 1000.0, 0.1)
+        for integrator in args.integrators.split(","):
+            sim = _grid_body(n, integrator)
             launches0 = sim.solver.launches
-            per_step, steps = _time_steps(sim, 16, args.seconds)
-            launches = (sim.solver.launches - launches0) / (steps + 16)
+            per_step, steps = _time_steps(sim, STEPS_PER_CALL, args.seconds)
+            launches = (sim.solver.launches - launches0) / (steps + STEPS_PER_CALL)
             st = sim.stats()
             rows.append({"body": f"grid {n}x{n}", "threads": args.threads, "integrator": integrator,
                          "vertices": sim.n_particles, "springs": st["springs"], "steps_per_s": 1 / per_step,
-                         "ns_per_spring_step": per_step / st["springs"] * 1e9, "ms_per_frame": 16 * per_step * 1e3,
-                         "launches_per_step": launches, "finite": st["finite"]})
+                         "ns_per_spring_step": per_step / st["springs"] * 1e9,
+                         "ms_per_call": STEPS_PER_CALL * per_step * 1e3, "launches_per_step": launches,
+                         "finite": st["finite"]})
             sim.close()
-        ref = reference.GatherCloth(n)
-        per_step = ref.time(16, args.seconds)
-        rows.append({"body": f"grid {n}x{n}", "threads": args.threads, "integrator": "reference_gather",
-                     "vertices": n * n, "springs": ref.n_springs, "steps_per_s": 1 / per_step,
-                     "ns_per_spring_step": per_step / ref.n_springs * 1e9, "ms_per_frame": 16 * per_step * 1e3,
-                     "launches_per_step": 1.0, "finite": True})
-        ref.close()
+        for name, form in reference.REFERENCES.items():
+            ref = form(n, **GRID)
+            per_step = ref.time(STEPS_PER_CALL, args.seconds)
+            launches = 1.0 / STEPS_PER_CALL if form is reference.SerialScatter else 1.0
+            rows.append({"body": f"grid {n}x{n}", "threads": args.threads, "integrator": name,
+                         "vertices": ref.n, "springs": ref.n_springs, "steps_per_s": 1 / per_step,
+                         "ns_per_spring_step": per_step / ref.n_springs * 1e9,
+                         "ms_per_call": STEPS_PER_CALL * per_step * 1e3, "launches_per_step": launches,
+                         "finite": bool(np.isfinite(ref.positions()).all())})
+            ref.close()
     if args.can:
-        for integrator in INTEGRATORS:
+        for integrator in args.integrators.split(","):
             cfg = crushfx.load_config("configs/can_crush.toml", overrides=[f"solver.integrator=\"{integrator}\""])
             sim = crushfx.Simulation(cfg)
             launches0 = sim.solver.launches
@@ -73,7 +85,7 @@ def _throughput_child(args) -> list[dict]:
             rows.append({"body": "can_crush.toml", "threads": args.threads, "integrator": integrator,
                          "vertices": sim.n_particles, "springs": st["springs"], "steps_per_s": 1 / per_step,
                          "ns_per_spring_step": per_step / st["springs"] * 1e9,
-                         "ms_per_frame": cfg.solver.substeps * per_step * 1e3,
+                         "ms_per_call": cfg.solver.substeps * per_step * 1e3,
                          "launches_per_step": (sim.solver.launches - launches0) / (steps + cfg.solver.substeps),
                          "finite": st["finite"]})
             sim.close()
@@ -83,20 +95,20 @@ def _throughput_child(args) -> list[dict]:
 
 def _median_rows(runs: list[list[dict]]) -> list[dict]:
     """Per (body, threads, integrator): the median of every timing over the runs, and the median per-run ratio of
-    ns per spring per step to the hand-written reference of the same run and thread count."""
+    ns per spring per step to the best (fastest) hand-written reference of the same run, body and thread count."""
     key = lambda r: (r["body"], r["threads"], r["integrator"])  # noqa: E731
     out = []
     for proto in runs[0]:
         same = [next(r for r in run if key(r) == key(proto)) for run in runs]
         row = dict(proto)
-        for field in ("steps_per_s", "ns_per_spring_step", "ms_per_frame", "launches_per_step"):
+        for field in ("steps_per_s", "ns_per_spring_step", "ms_per_call", "launches_per_step"):
             row[field] = float(np.median([r[field] for r in same]))
         row["finite"] = all(r["finite"] for r in same)
-        refs = [next((r for r in run if (r["body"], r["threads"]) == key(proto)[:2]
-                      and r["integrator"] == "reference_gather"), None) for run in runs]
-        if all(refs):
-            row["x_reference"] = float(np.median([r["ns_per_spring_step"] / ref["ns_per_spring_step"]
-                                                  for r, ref in zip(same, refs, strict=True)]))
+        bests = [min((r["ns_per_spring_step"] for r in run if (r["body"], r["threads"]) == key(proto)[:2]
+                      and r["integrator"].startswith("ref_")), default=None) for run in runs]
+        if all(bests):
+            row["x_best_ref"] = float(np.median([r["ns_per_spring_step"] / best
+                                                 for r, best in zip(same, bests, strict=True)]))
         out.append(row)
     return out
 
@@ -109,22 +121,23 @@ def bench_throughput(args) -> list[dict]:
         run = []
         for threads in (1, 2):
             cmd = [sys.executable, "-m", "crushfx.bench", "_child", "--threads", str(threads), "--sizes", sizes,
-                   "--seconds", str(args.seconds)] + (["--can"] if not args.grid else [])
+                   "--seconds", str(args.seconds), "--integrators", args.integrators]
+            cmd += ["--can"] if not args.grid else []
             out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ), check=True).stdout
             run += json.loads(out.strip().splitlines()[-1])
         runs.append(run)
     rows = _median_rows(runs)
     print(table(rows, ["body", "threads", "integrator", "vertices", "springs", "steps_per_s",
-                        "ns_per_spring_step", "x_reference", "ms_per_frame", "launches_per_step", "finite"]))
-    print(f"medians of {args.repeats} run(s); x_reference = median over runs of (this / reference_gather) in the "
-          "same run and thread count")
-    print("grid: Warp cloth set-up (stretch+shear+bend springs, k = 1000, 0.1 kg per particle, spacing 0.1, "
-          "damping 10, 16 substeps per 1/60 s frame, floor); reference_gather: hand-written Taichi gather")
+                        "ns_per_spring_step", "x_best_ref", "ms_per_call", "launches_per_step", "finite"]))
+    print(f"medians of {args.repeats} run(s); x_best_ref = median over runs of (this / the faster of "
+          "ref_one_loop_gather and ref_serial_scatter) in the same run and thread count")
+    print(f"grid: stretch+shear+bend springs, k = 1000 N/m, damping 0.05 N s/m, 1 g per vertex, spacing 1 cm, "
+          f"dt = 2e-4 s, floor; {STEPS_PER_CALL} substeps per call")
     name = f"throughput_grid{args.grid}" if args.grid else "throughput"
     save(name, rows)
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for integrator in (*INTEGRATORS, "reference_gather"):
+    for integrator in (*args.integrators.split(","), *reference.REFERENCES):
         for threads, style in ((1, "--"), (2, "-")):
             pts = sorted((r["vertices"], r["ns_per_spring_step"]) for r in rows if r["integrator"] == integrator
                          and r["threads"] == threads and r["body"].startswith("grid"))

@@ -2,7 +2,8 @@
 
 Spring force (DESIGN.md contract), on particle i from spring (i, j) with unit d = (x_i - x_j) / L:
     f_i = -k (L - Lr) d - c ((v_i - v_j) . d) d
-gathered per particle over the CSR adjacency: each spring is evaluated at both ends, no atomics.
+gathered per particle over the CSR adjacency (each spring is evaluated at both ends, no atomics), or, in a serial
+loop, scattered from each spring once to its two ends (pair_force).
 """
 
 
@@ -38,8 +39,15 @@ class ExternalForces:
 @ti.func
 def spring_force(model: ti.template(), state: ti.template(), damping, i):
     """Sum of spring forces (N) on particle i, gathered over its adjacency list."""
-    xi = state.particle_x[i]
-    vi = state.particle_v[i]
+    return gather_force(model, state, state.particle_x, state.particle_v, damping, i)
+
+
+@ti.func
+def gather_force(model: ti.template(), state: ti.template(), xs: ti.template(), vs: ti.template(), damping, i):
+    """Sum of spring forces (N) on particle i at positions ``xs`` and velocities ``vs`` ((N,) vector fields: the
+    state's own, or the other buffer of a double-buffered step), gathered over its adjacency list."""
+    xi = xs[i]
+    vi = vs[i]
     f = ti.Vector.zero(model.real, 3)
     for a in range(model.adj_start[i], model.adj_start[i + 1]):
         j = model.adj_other[a]
@@ -49,11 +57,26 @@ def spring_force(model: ti.template(), state: ti.template(), damping, i):
         else:
             s = model.adj_spring[a]
             rest, k = state.spring_rest_length[s], model.spring_stiffness[s]
-        d = state.particle_x[j] - xi  # points from i to j
+        d = xs[j] - xi  # points from i to j
         length = d.norm()
         if length > 1e-12:
             n = d / length
-            f += (k * (length - rest) + damping * (state.particle_v[j] - vi).dot(n)) * n
+            f += (k * (length - rest) + damping * (vs[j] - vi).dot(n)) * n
+    return f
+
+
+@ti.func
+def pair_force(model: ti.template(), state: ti.template(), damping, s):
+    """Force (N) of spring s = (i, j) on its end i (j gets minus it): the scatter form, each spring evaluated once
+    (the serialized frame adds it to both ends with plain adds)."""
+    ij = model.spring_ends[s]
+    d = state.particle_x[ij[1]] - state.particle_x[ij[0]]  # points from i to j
+    length = d.norm()
+    f = ti.Vector.zero(model.real, 3)
+    if length > 1e-12:
+        n = d / length
+        dv = state.particle_v[ij[1]] - state.particle_v[ij[0]]
+        f = (model.spring_stiffness[s] * (length - state.spring_rest_length[s]) + damping * dv.dot(n)) * n
     return f
 
 

@@ -163,28 +163,33 @@ class WallSet:
 
     @ti.func
     def collide(self, state: ti.template(), i, tr):
-        """Raycast particle i's step x_prev -> x (ending at time tr) against every wall; the fused explicit step
-        calls this right after the particle's own drift."""
+        """Raycast particle i's step x_prev -> x (ending at time tr) against every wall, in place in ``state``."""
         if not state.particle_pinned[i]:
-            x, v, x_prev = state.particle_x[i], state.particle_v[i], state.particle_x_prev[i]
-            for _pass in ti.static(range(self.PASSES)):
-                for k in range(self.n_planes):
-                    p, u = self._motion(k, tr)
-                    n = self.plane_normal[k]
-                    d1 = (x - p).dot(n)
-                    if d1 < 0:  # the path ends behind the wall: it hit it
-                        if self.plane_revert[k] and (x_prev - p).dot(n) >= 0:
-                            x = x_prev
-                        else:
-                            x -= d1 * n
-                        v_rel = v - u
-                        vn = v_rel.dot(n)
-                        if vn < 0:
-                            vt = v_rel - vn * n
-                            dvn = -(1 + self.plane_restitution[k]) * vn
-                            vt_len = vt.norm()
-                            if vt_len > 0:
-                                vt *= ti.max(0.0, 1 - self.plane_friction[k] * dvn / vt_len)
-                            v = u + vt - self.plane_restitution[k] * vn * n
+            x, v = self.raycast(state.particle_x[i], state.particle_v[i], state.particle_x_prev[i], tr)
             state.particle_x[i] = x
             state.particle_v[i] = v
+
+    @ti.func
+    def raycast(self, x, v, x_prev, tr):
+        """The response of a free particle's step x_prev -> x with velocity v (ending at time tr) to every wall:
+        returns its new (x, v). The fused explicit step calls this right after the particle's own drift."""
+        for _pass in ti.static(range(self.PASSES)):
+            for k in range(self.n_planes):
+                p, u = self._motion(k, tr)
+                n = self.plane_normal[k]
+                d1 = (x - p).dot(n)
+                if d1 < 0:  # the path ends behind the wall: it hit it
+                    if self.plane_revert[k] and (x_prev - p).dot(n) >= 0:
+                        x = x_prev
+                    else:
+                        x -= d1 * n
+                    v_rel = v - u
+                    vn = v_rel.dot(n)
+                    if vn < 0:
+                        vt = v_rel - vn * n
+                        dvn = -(1 + self.plane_restitution[k]) * vn
+                        vt_len = vt.norm()
+                        if vt_len > 0:
+                            vt *= ti.max(0.0, 1 - self.plane_friction[k] * dvn / vt_len)
+                        v = u + vt - self.plane_restitution[k] * vn * n
+        return x, v

@@ -4,8 +4,9 @@ A parallel top-level loop costs about 15-20 us of thread wake-up and a kernel ca
 (DESIGN.md "Performance facts"); an explicit step of kick + drift + strain limit + plasticity + walls is then
 4 launches and 5 parallel loops, which drowns a scene of a few thousand springs. Here the phases run in the
 solver's order, with the same ti.func bodies as their own kernels, inside one serial loop over the substeps:
-one launch per step(n), no wake-ups, and the serial loop's adds need no atomics. Two threads pay only above
-about 100k springs, so the solver uses this below :data:`SERIAL_SPRINGS`.
+one launch per step(n), no wake-ups, and the serial loop's adds need no atomics, so the spring forces are
+scattered (each spring evaluated once, added to both ends) rather than gathered per particle (each twice). Two
+threads pay only above about 100k springs, so the solver uses this below :data:`SERIAL_SPRINGS`.
 
 CPU backends only (``crushfx.runtime.serial_ok()``): on a GPU backend the whole kernel is one GPU thread, and on
 Vulkan (lavapipe measured) a long-running single invocation is cut short without an error, so only the first few
@@ -14,6 +15,8 @@ substeps take effect (issue #13: 1.08 mm of the 8.96 mm a free ball travels in a
 
 
 import taichi as ti
+
+from crushfx.physics.forces import pair_force
 
 SERIAL_SPRINGS = 30_000  # fewer springs than this: the serialized frame is faster than parallel phase kernels
 
@@ -52,10 +55,21 @@ class SerialFrame:
         ti.loop_config(serialize=True)
         for step in range(n):
             kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
-            for i in range(model.n_particles):
-                self.integrator._kick(model, state, ext, i, h, c, kick)
+            for i in range(model.n_particles):  # particle_v_next accumulates each particle's force (N)
+                state.particle_v_next[i] = ext.force(i, state.particle_x[i], state.particle_v[i],
+                                                     model.particle_mass[i])
+                if ti.static(self.integrator.has_extra):
+                    state.particle_v_next[i] += self.integrator.extra_force[i]
+            for s in range(model.n_springs):  # scattered: each spring once, plain adds in this serial loop
+                f = pair_force(model, state, c, s)
+                state.particle_v_next[model.spring_ends[s][0]] += f
+                state.particle_v_next[model.spring_ends[s][1]] -= f
             t = ti.cast(t0 + (step + 1) * dt, model.real)
             for i in range(model.n_particles):
+                v = state.particle_pin_velocity[i]
+                if not state.particle_pinned[i]:
+                    v = state.particle_v[i] + kick * h * state.particle_v_next[i] * model.particle_inv_mass[i]
+                state.particle_v_next[i] = v
                 self.integrator._drift(state, i, h, t)
             if ti.static(self.has_strain):
                 for _sweep in range(self.sweeps):
