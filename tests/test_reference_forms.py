@@ -45,3 +45,4 @@ def test_references_agree_with_crushfx(make_sim, monkeypatch, form, serial):
     assert x[:, 1].min() == pytest.approx(FLOOR, abs=1e-7)  # the floor was reached
     assert np.ptp(np.linalg.norm(x[1:] - x[:-1], axis=1)) > 1e-4  # the springs were deformed
     assert np.abs(x - xr).max() < 1e-6
+

@@ -39,16 +39,17 @@ class ExternalForces:
 @ti.func
 def spring_force(model: ti.template(), state: ti.template(), damping, i):
     """Sum of spring forces (N) on particle i, gathered over its adjacency list."""
-    return gather_force(model, state, state.particle_x, state.particle_v, damping, i)
+    return gather_force(model, state, state.particle_x, state.particle_v, damping, i,
+                        ti.Vector.zero(model.real, 3))
 
 
 @ti.func
-def gather_force(model: ti.template(), state: ti.template(), xs: ti.template(), vs: ti.template(), damping, i):
-    """Sum of spring forces (N) on particle i at positions ``xs`` and velocities ``vs`` ((N,) vector fields: the
-    state's own, or the other buffer of a double-buffered step), gathered over its adjacency list."""
+def gather_force(model: ti.template(), state: ti.template(), xs: ti.template(), vs: ti.template(), damping, i, f0):
+    """f0 (N) plus the spring forces on particle i at positions ``xs`` and velocities ``vs`` ((N,) vector fields:
+    the state's own, or the other buffer of a double-buffered step), gathered over its adjacency list."""
     xi = xs[i]
     vi = vs[i]
-    f = ti.Vector.zero(model.real, 3)
+    f = f0
     for a in range(model.adj_start[i], model.adj_start[i + 1]):
         j = model.adj_other[a]
         rest, k = ti.cast(0.0, model.real), ti.cast(0.0, model.real)
@@ -67,17 +68,20 @@ def gather_force(model: ti.template(), state: ti.template(), xs: ti.template(), 
 
 @ti.func
 def pair_force(model: ti.template(), state: ti.template(), damping, s):
-    """Force (N) of spring s = (i, j) on its end i (j gets minus it): the scatter form, each spring evaluated once
-    (the serialized frame adds it to both ends with plain adds)."""
+    """Spring s = (i, j) as (magnitude (N), unit n from i to j): its force is magnitude * n on i and
+    magnitude * (-n) on j. The scatter form, each spring evaluated once (the serialized frame adds both with
+    plain adds). It sums in another order than the gather: the two forms agree to round-off, not bit for bit
+    (tests/test_reference_forms.py), so the solver picks one by scene size only, never by thread count."""
     ij = model.spring_ends[s]
     d = state.particle_x[ij[1]] - state.particle_x[ij[0]]  # points from i to j
     length = d.norm()
-    f = ti.Vector.zero(model.real, 3)
+    n = ti.Vector.zero(model.real, 3)
+    magnitude = ti.cast(0.0, model.real)
     if length > 1e-12:
         n = d / length
         dv = state.particle_v[ij[1]] - state.particle_v[ij[0]]
-        f = (model.spring_stiffness[s] * (length - state.spring_rest_length[s]) + damping * dv.dot(n)) * n
-    return f
+        magnitude = model.spring_stiffness[s] * (length - state.spring_rest_length[s]) + damping * dv.dot(n)
+    return magnitude, n
 
 
 @ti.kernel

@@ -117,7 +117,7 @@ class Solver:
         self.fracture_frame = FractureFrame(self.integrator, self.fracture.elements, self.strain_limit,
                                             self.plasticity, self.walls) \
             if self.fracture is not None and kind.explicit and runtime.serial_ok() and self.fracture.elements.serial \
-            and arrays.n_springs < frame.SERIAL_SPRINGS else None
+            and arrays.n_springs < frame.GATHER_SERIAL_SPRINGS else None
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)

@@ -141,11 +141,11 @@ class WallSet:
     def _motion(self, k, t):
         """Point and velocity of plane k at time t (the kernel twin of :func:`press_displacement`)."""
         vel = self.plane_velocity[k]
-        speed = vel.norm()
-        travel = self.plane_travel[k]
         disp = vel * 0
         u = vel * 0
-        if speed > 0:
+        if vel.norm_sqr() > 0:  # a press (a plain wall skips the square root)
+            speed = vel.norm()
+            travel = self.plane_travel[k]
             t_end = travel / speed
             if travel <= 0 or t <= t_end:
                 disp, u = vel * t, vel
@@ -173,23 +173,30 @@ class WallSet:
     def raycast(self, x, v, x_prev, tr):
         """The response of a free particle's step x_prev -> x with velocity v (ending at time tr) to every wall:
         returns its new (x, v). The fused explicit step calls this right after the particle's own drift."""
-        for _pass in ti.static(range(self.PASSES)):
-            for k in range(self.n_planes):
-                p, u = self._motion(k, tr)
-                n = self.plane_normal[k]
-                d1 = (x - p).dot(n)
-                if d1 < 0:  # the path ends behind the wall: it hit it
-                    if self.plane_revert[k] and (x_prev - p).dot(n) >= 0:
-                        x = x_prev
-                    else:
-                        x -= d1 * n
-                    v_rel = v - u
-                    vn = v_rel.dot(n)
-                    if vn < 0:
-                        vt = v_rel - vn * n
-                        dvn = -(1 + self.plane_restitution[k]) * vn
-                        vt_len = vt.norm()
-                        if vt_len > 0:
-                            vt *= ti.max(0.0, 1 - self.plane_friction[k] * dvn / vt_len)
-                        v = u + vt - self.plane_restitution[k] * vn * n
+        hit = True
+        # one wall: a second pass finds the particle on it and its velocity no longer inward, so it is skipped
+        for _pass in ti.static(range(self.PASSES if self.n_planes > 1 else 1)):
+            if hit:  # a pass that hit nothing changed nothing: another would repeat it
+                hit = False
+                for k in range(self.n_planes):
+                    p, u = self._motion(k, tr)
+                    n = self.plane_normal[k]
+                    d1 = (x - p).dot(n)
+                    if d1 < 0:  # the path ends behind the wall: it hit it
+                        hit = True
+                        if self.plane_revert[k] and (x_prev - p).dot(n) >= 0:
+                            x = x_prev
+                        else:
+                            x -= d1 * n
+                        v_rel = v - u
+                        vn = v_rel.dot(n)
+                        if vn < 0:
+                            vt = v_rel - vn * n
+                            dvn = -(1 + self.plane_restitution[k]) * vn
+                            mu = self.plane_friction[k]
+                            if mu > 0:
+                                vt_len = vt.norm()
+                                if vt_len > 0:
+                                    vt *= ti.max(0.0, 1 - mu * dvn / vt_len)
+                            v = u + vt - self.plane_restitution[k] * vn * n
         return x, v

@@ -80,18 +80,30 @@ class SymplecticEuler:
                  vs: ti.template(), xd: ti.template(), vd: ti.template(), i, h, c, kick, t):
         """Particle i's whole step from buffers (xs, vs) into (xd, vd): kick, drift, walls when fused."""
         x0, v0 = xs[i], vs[i]
-        v = state.particle_pin_velocity[i]
-        if not state.particle_pinned[i]:
-            m = model.particle_mass[i]
-            f = gather_force(model, state, xs, vs, c, i) + ext.force(i, x0, v0, m)
-            if ti.static(self.has_extra):
-                f += self.extra_force[i]
-            v = v0 + kick * h * f * model.particle_inv_mass[i]
+        f = gather_force(model, state, xs, vs, c, i, self._external(model, ext, i, x0, v0))
+        xd[i], vd[i] = self._move(model, state, i, x0, v0, f, h, kick, t)
+
+    @ti.func
+    def _external(self, model: ti.template(), ext: ti.template(), i, x, v):
+        """External (+ extra) force (N) on particle i at (x, v)."""
+        f = ext.force(i, x, v, model.particle_mass[i])
+        if ti.static(self.has_extra):
+            f += self.extra_force[i]
+        return f
+
+    @ti.func
+    def _move(self, model: ti.template(), state: ti.template(), i, x0, v0, f, h, kick, t):
+        """Particle i from (x0, v0) under the total force f (N): kick, drift, walls when fused; returns (x, v).
+        A pinned particle moves at its pin velocity, whatever f."""
+        pinned = state.particle_pinned[i]
+        v = v0 + kick * h * f * model.particle_inv_mass[i]
+        if pinned:
+            v = state.particle_pin_velocity[i]
         x = x0 + h * v
         if ti.static(self.has_walls):
-            if not state.particle_pinned[i]:
+            if not pinned:
                 x, v = self.walls.raycast(x, v, x0, t)
-        xd[i], vd[i] = x, v
+        return x, v
 
     @ti.kernel
     def _step(self, model: ti.template(), state: ti.template(), ext: ti.template(), xs: ti.template(),

@@ -5,8 +5,8 @@ A parallel top-level loop costs about 15-20 us of thread wake-up and a kernel ca
 4 launches and 5 parallel loops, which drowns a scene of a few thousand springs. Here the phases run in the
 solver's order, with the same ti.func bodies as their own kernels, inside one serial loop over the substeps:
 one launch per step(n), no wake-ups, and the serial loop's adds need no atomics, so the spring forces are
-scattered (each spring evaluated once, added to both ends) rather than gathered per particle (each twice). Two
-threads pay only above about 100k springs, so the solver uses this below :data:`SERIAL_SPRINGS`.
+scattered (each spring evaluated once, added to both ends) rather than gathered per particle (each twice). The
+solver uses this below :data:`SERIAL_SPRINGS`.
 
 CPU backends only (``crushfx.runtime.serial_ok()``): on a GPU backend the whole kernel is one GPU thread, and on
 Vulkan (lavapipe measured) a long-running single invocation is cut short without an error, so only the first few
@@ -18,7 +18,12 @@ import taichi as ti
 
 from crushfx.physics.forces import pair_force
 
-SERIAL_SPRINGS = 30_000  # fewer springs than this: the serialized frame is faster than parallel phase kernels
+# Fewer springs than this: the serialized frame. Its scatter evaluates each spring once where the parallel gather
+# evaluates it twice (1.5x less time on one thread, BENCHMARKS.md "Throughput"), so the parallel step pays only
+# where two threads speed the gather up by more than that: above about 100k vertices on a quiet 2-core machine.
+# By scene size only: a choice by thread count would change the round-off with it (tests/test_reliability.py).
+SERIAL_SPRINGS = 1_000_000
+GATHER_SERIAL_SPRINGS = 30_000  # the same for fracture's serialized frame, which still gathers (measured before)
 
 
 @ti.data_oriented
@@ -32,6 +37,7 @@ class SerialFrame:
         self.has_plastic = plasticity is not None
         self.has_walls = walls is not None and not integrator.has_walls
         self.sweeps = strain_limit.iterations if self.has_strain else 0
+        self.moves_after = self.has_strain or self.has_walls  # a phase after the integrator moves particles
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
         """n steps of dt (s) from time t0; returns the kernel launches (1)."""
@@ -52,25 +58,26 @@ class SerialFrame:
         inv_h = ti.cast(1.0 / dt, model.real)
         ms = ti.cast(max_strain, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
+        it = self.integrator
         ti.loop_config(serialize=True)
         for step in range(n):
             kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
-            for i in range(model.n_particles):  # particle_v_next accumulates each particle's force (N)
-                state.particle_v_next[i] = ext.force(i, state.particle_x[i], state.particle_v[i],
-                                                     model.particle_mass[i])
-                if ti.static(self.integrator.has_extra):
-                    state.particle_v_next[i] += self.integrator.extra_force[i]
+            if step == 0 or ti.static(self.moves_after):  # particle_v_next accumulates each particle's force (N)
+                for i in range(model.n_particles):
+                    state.particle_v_next[i] = it._external(model, ext, i, state.particle_x[i], state.particle_v[i])
             for s in range(model.n_springs):  # scattered: each spring once, plain adds in this serial loop
-                f = pair_force(model, state, c, s)
-                state.particle_v_next[model.spring_ends[s][0]] += f
-                state.particle_v_next[model.spring_ends[s][1]] -= f
+                ij = model.spring_ends[s]
+                magnitude, u = pair_force(model, state, c, s)
+                state.particle_v_next[ij[0]] += magnitude * u
+                state.particle_v_next[ij[1]] += magnitude * -u
             t = ti.cast(t0 + (step + 1) * dt, model.real)
             for i in range(model.n_particles):
-                v = state.particle_pin_velocity[i]
-                if not state.particle_pinned[i]:
-                    v = state.particle_v[i] + kick * h * state.particle_v_next[i] * model.particle_inv_mass[i]
-                state.particle_v_next[i] = v
-                self.integrator._drift(state, i, h, t)
+                x0, v0 = state.particle_x[i], state.particle_v[i]
+                x, v = it._move(model, state, i, x0, v0, state.particle_v_next[i], h, kick, t)
+                state.particle_x_prev[i], state.particle_x[i], state.particle_v[i] = x0, x, v
+                # the next step's external force, while (x, v) are at hand; a later phase may move them: then the
+                # loop above recomputes it
+                state.particle_v_next[i] = it._external(model, ext, i, x, v)
             if ti.static(self.has_strain):
                 for _sweep in range(self.sweeps):
                     for s in range(model.n_springs):
