@@ -19,10 +19,11 @@ import taichi as ti
 from crushfx.physics.forces import pair_force
 
 # Fewer springs than this: the serialized frame. Its scatter evaluates each spring once where the parallel gather
-# evaluates it twice (1.5x less time on one thread, BENCHMARKS.md "Throughput"), so the parallel step pays only
-# where two threads speed the gather up by more than that: above about 100k vertices on a quiet 2-core machine.
-# By scene size only: a choice by thread count would change the round-off with it (tests/test_reliability.py).
-SERIAL_SPRINGS = 1_000_000
+# evaluates it twice (1.5x less time than a one-thread gather, BENCHMARKS.md "Throughput"), so the parallel step
+# pays only where its threads speed the gather up by more than that: on the 2-core machine measured, nowhere up to
+# 2.4M springs (400k vertices), hence a bound above that; more cores were not measured. By scene size only: a
+# choice by thread count would change the round-off with it (tests/test_reliability.py).
+SERIAL_SPRINGS = 4_000_000
 GATHER_SERIAL_SPRINGS = 30_000  # the same for fracture's serialized frame, which still gathers (measured before)
 
 
