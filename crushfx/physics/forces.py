@@ -2,7 +2,8 @@
 
 Spring force (DESIGN.md contract), on particle i from spring (i, j) with unit d = (x_i - x_j) / L:
     f_i = -k (L - Lr) d - c ((v_i - v_j) . d) d
-gathered per particle over the CSR adjacency: each spring is evaluated at both ends, no atomics.
+gathered per particle over the CSR adjacency (each spring is evaluated at both ends, no atomics), or, in a serial
+loop, scattered from each spring once to its two ends (pair_force).
 """
 
 
@@ -38,9 +39,17 @@ class ExternalForces:
 @ti.func
 def spring_force(model: ti.template(), state: ti.template(), damping, i):
     """Sum of spring forces (N) on particle i, gathered over its adjacency list."""
-    xi = state.particle_x[i]
-    vi = state.particle_v[i]
-    f = ti.Vector.zero(model.real, 3)
+    return gather_force(model, state, state.particle_x, state.particle_v, damping, i,
+                        ti.Vector.zero(model.real, 3))
+
+
+@ti.func
+def gather_force(model: ti.template(), state: ti.template(), xs: ti.template(), vs: ti.template(), damping, i, f0):
+    """f0 (N) plus the spring forces on particle i at positions ``xs`` and velocities ``vs`` ((N,) vector fields:
+    the state's own, or the other buffer of a double-buffered step), gathered over its adjacency list."""
+    xi = xs[i]
+    vi = vs[i]
+    f = f0
     for a in range(model.adj_start[i], model.adj_start[i + 1]):
         j = model.adj_other[a]
         rest, k = ti.cast(0.0, model.real), ti.cast(0.0, model.real)
@@ -49,12 +58,30 @@ def spring_force(model: ti.template(), state: ti.template(), damping, i):
         else:
             s = model.adj_spring[a]
             rest, k = state.spring_rest_length[s], model.spring_stiffness[s]
-        d = state.particle_x[j] - xi  # points from i to j
+        d = xs[j] - xi  # points from i to j
         length = d.norm()
         if length > 1e-12:
             n = d / length
-            f += (k * (length - rest) + damping * (state.particle_v[j] - vi).dot(n)) * n
+            f += (k * (length - rest) + damping * (vs[j] - vi).dot(n)) * n
     return f
+
+
+@ti.func
+def pair_force(model: ti.template(), state: ti.template(), damping, s):
+    """Spring s = (i, j) as (magnitude (N), unit n from i to j): its force is magnitude * n on i and
+    magnitude * (-n) on j. The scatter form, each spring evaluated once (the serialized frame adds both with
+    plain adds). It sums in another order than the gather: the two forms agree to round-off, not bit for bit
+    (tests/test_reference_forms.py), so the solver picks one by scene size only, never by thread count."""
+    ij = model.spring_ends[s]
+    d = state.particle_x[ij[1]] - state.particle_x[ij[0]]  # points from i to j
+    length = d.norm()
+    n = ti.Vector.zero(model.real, 3)
+    magnitude = ti.cast(0.0, model.real)
+    if length > 1e-12:
+        n = d / length
+        dv = state.particle_v[ij[1]] - state.particle_v[ij[0]]
+        magnitude = model.spring_stiffness[s] * (length - state.spring_rest_length[s]) + damping * dv.dot(n)
+    return magnitude, n
 
 
 @ti.kernel

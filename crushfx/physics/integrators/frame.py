@@ -4,8 +4,9 @@ A parallel top-level loop costs about 15-20 us of thread wake-up and a kernel ca
 (DESIGN.md "Performance facts"); an explicit step of kick + drift + strain limit + plasticity + walls is then
 4 launches and 5 parallel loops, which drowns a scene of a few thousand springs. Here the phases run in the
 solver's order, with the same ti.func bodies as their own kernels, inside one serial loop over the substeps:
-one launch per step(n), no wake-ups, and the serial loop's adds need no atomics. Two threads pay only above
-about 100k springs, so the solver uses this below :data:`SERIAL_SPRINGS`.
+one launch per step(n), no wake-ups, and the serial loop's adds need no atomics, so the spring forces are
+scattered (each spring evaluated once, added to both ends) rather than gathered per particle (each twice). The
+solver uses this below :data:`SERIAL_SPRINGS`.
 
 CPU backends only (``crushfx.runtime.serial_ok()``): on a GPU backend the whole kernel is one GPU thread, and on
 Vulkan (lavapipe measured) a long-running single invocation is cut short without an error, so only the first few
@@ -15,7 +16,15 @@ substeps take effect (issue #13: 1.08 mm of the 8.96 mm a free ball travels in a
 
 import taichi as ti
 
-SERIAL_SPRINGS = 30_000  # fewer springs than this: the serialized frame is faster than parallel phase kernels
+from crushfx.physics.forces import pair_force
+
+# Fewer springs than this: the serialized frame. Its scatter evaluates each spring once where the parallel gather
+# evaluates it twice (1.5x less time than a one-thread gather, BENCHMARKS.md "Throughput"), so the parallel step
+# pays only where its threads speed the gather up by more than that: on the 2-core machine measured, nowhere up to
+# 2.4M springs (400k vertices), hence a bound above that; more cores were not measured. By scene size only: a
+# choice by thread count would change the round-off with it (tests/test_reliability.py).
+SERIAL_SPRINGS = 4_000_000
+GATHER_SERIAL_SPRINGS = 30_000  # the same for fracture's serialized frame, which still gathers (measured before)
 
 
 @ti.data_oriented
@@ -29,6 +38,7 @@ class SerialFrame:
         self.has_plastic = plasticity is not None
         self.has_walls = walls is not None and not integrator.has_walls
         self.sweeps = strain_limit.iterations if self.has_strain else 0
+        self.moves_after = self.has_strain or self.has_walls  # a phase after the integrator moves particles
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
         """n steps of dt (s) from time t0; returns the kernel launches (1)."""
@@ -49,14 +59,26 @@ class SerialFrame:
         inv_h = ti.cast(1.0 / dt, model.real)
         ms = ti.cast(max_strain, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
+        it = self.integrator
         ti.loop_config(serialize=True)
         for step in range(n):
             kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
-            for i in range(model.n_particles):
-                self.integrator._kick(model, state, ext, i, h, c, kick)
+            if step == 0 or ti.static(self.moves_after):  # particle_v_next accumulates each particle's force (N)
+                for i in range(model.n_particles):
+                    state.particle_v_next[i] = it._external(model, ext, i, state.particle_x[i], state.particle_v[i])
+            for s in range(model.n_springs):  # scattered: each spring once, plain adds in this serial loop
+                ij = model.spring_ends[s]
+                magnitude, u = pair_force(model, state, c, s)
+                state.particle_v_next[ij[0]] += magnitude * u
+                state.particle_v_next[ij[1]] += magnitude * -u
             t = ti.cast(t0 + (step + 1) * dt, model.real)
             for i in range(model.n_particles):
-                self.integrator._drift(state, i, h, t)
+                x0, v0 = state.particle_x[i], state.particle_v[i]
+                x, v = it._move(model, state, i, x0, v0, state.particle_v_next[i], h, kick, t)
+                state.particle_x_prev[i], state.particle_x[i], state.particle_v[i] = x0, x, v
+                # the next step's external force, while (x, v) are at hand; a later phase may move them: then the
+                # loop above recomputes it
+                state.particle_v_next[i] = it._external(model, ext, i, x, v)
             if ti.static(self.has_strain):
                 for _sweep in range(self.sweeps):
                     for s in range(model.n_springs):
