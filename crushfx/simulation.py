@@ -205,6 +205,6 @@ class Simulation(OwnsSolver):
         self.solver.time = 0.0
         self.solver.n_steps = 0
         if self.solver.contact is not None:
-            self.solver.contact.invalidate()
+            self.solver.contact.rebuild(self.arrays)  # the uncracked topology again, when there was fracture
         self._apply_pins_from_config()
         self._set_initial_velocity()

@@ -242,3 +242,17 @@ def test_the_metal_ball_keeps_its_dent_in_free_flight(make_sim):
     sim.step(int(round(2.0 / sim.dt)))  # 2 s of free flight (no gravity, nothing to hit)
     later = diameter - np.ptp(sim.positions()[:, 1])
     assert later == pytest.approx(dent, rel=0.10)
+
+
+def test_cracked_pieces_never_pass_through_each_other(make_sim):
+    """The glass pane shatters under the punch; its shards (split nodes, new edges: the contact lists are rebuilt at
+    every crack) keep clear of each other and of the rest. Coincident nodes on the two faces of a fresh crack are
+    one point, so the audit welds them."""
+    cfg = crushfx.load_config("configs/glass_pane.toml", overrides=["contact.self=true"])
+    sim = make_sim(cfg)
+    for frame in range(40):
+        sim.step(cfg.solver.substeps)
+        if frame % 5 == 4:
+            assert count_intersecting_pairs(*sim.mesh(), weld=True) == 0, f"frame {frame + 1}"
+    st = sim.stats()
+    assert st["fractures"] > 20 and st["contact_pairs"] > 0 and st["finite"]

@@ -91,9 +91,6 @@ class Solver:
         self.walls = WallSet(list(cfg.walls), self.real) if cfg.walls else None
         # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
         # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
-        if cfg.contact.enabled and cfg.fracture.enabled:
-            raise ConfigError("contact.self: self-contact does not work with fracture.enabled yet (its candidate "
-                              "lists are not rebuilt when the mesh cracks); turn one of them off")
         self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok(),
                                    walls=self.walls) \
             if cfg.contact.enabled and len(arrays.triangles) else None
@@ -117,6 +114,7 @@ class Solver:
         self.fracture_frame = FractureFrame(self.integrator, self.fracture.elements, self.strain_limit,
                                             self.plasticity, self.walls) \
             if self.fracture is not None and kind.explicit and runtime.serial_ok() and self.fracture.elements.serial \
+            and self.contact is None \
             and arrays.n_springs < frame.GATHER_SERIAL_SPRINGS else None
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
@@ -259,6 +257,8 @@ class Solver:
         if not self.fracture.remesh(steps):
             return
         before = self.dt_stable
+        if self.contact is not None:
+            self.contact.rebuild(self.arrays)  # new edges and neighbours; the next step detects again
         self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed
         self._refresh_dt()
         if self.cfg.solver.dt != "auto" and self.integrator.explicit and before >= self.dt > self.dt_stable:

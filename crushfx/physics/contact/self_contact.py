@@ -37,6 +37,7 @@ from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
 from crushfx.physics.fields import FieldGroup
+from crushfx.physics.model import fill_rows
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
@@ -52,6 +53,13 @@ def auto_thickness(positions: np.ndarray, triangles: np.ndarray) -> float:
     e = unique_edges(triangles)
     lengths = np.linalg.norm(positions[e[:, 1]] - positions[e[:, 0]], axis=1)
     return float(AUTO_THICKNESS * np.median(lengths[lengths > 0]))
+
+
+def _near_entries(filter_rings: int, arrays, edge_capacity: int) -> int:
+    """Room for the topological filter's neighbour lists: the rest mesh's, or (fracture adds edges) 2 entries per
+    edge of capacity at ring 1, scaled by the rings asked for."""
+    near = ring_springs(arrays.n_particles, arrays.triangles, max(filter_rings, 1))[0]
+    return max(2 * len(near), 2 * edge_capacity * max(filter_rings, 1) ** 2)
 
 
 @ti.func
@@ -78,7 +86,9 @@ class SelfContact:
 
     def __init__(self, cfg, arrays, model, state, serial: bool, walls=None):
         """``walls``: the scene's WallSet; each vertex's step is raycast against it again after the response, so a
-        contact push never leaves a particle behind a wall, and before the bounds, so no wall undoes them."""
+        contact push never leaves a particle behind a wall, and before the bounds, so no wall undoes them.
+
+        Fields are sized to the model's capacity (fracture's headroom): :meth:`rebuild` takes a cracked mesh."""
         self.model, self.state, self.serial, self.walls = model, state, serial, walls
         self.has_walls = walls is not None and walls.n_planes > 0
         tris = arrays.triangles
@@ -90,9 +100,9 @@ class SelfContact:
         self.friction = float(cfg.friction)
         lengths = np.linalg.norm(x[edges[:, 1]] - x[edges[:, 0]], axis=1)
         self.cell = 1.5 * float(max(lengths.mean(), self.radius))  # grid cell size, m (1.5: fastest on the can)
-        n, ne = arrays.n_particles, len(edges)
-        self.n_edges = ne
-        self.table = 1 << int(np.ceil(np.log2(max(4 * ne, 2))))  # hash slots, a power of two
+        self.filter_rings = cfg.filter_rings
+        n, ne = model.n_particles, 3 * model.n_triangles  # capacities (a mesh has at most 3 edges per triangle)
+        self.table = 1 << int(np.ceil(np.log2(max(4 * len(edges), 2))))  # hash slots, a power of two
         self.capacity = cfg.max_pairs_per_vertex * n
         real = model.real
         g = self.fields = FieldGroup()
@@ -100,13 +110,13 @@ class SelfContact:
         self.x0 = g.vector(3, real, n)  # m, positions at the last detection
         self.gap = g.scalar(real, n)  # m, smallest distance of a cached pair the vertex is a corner of
         self.edge_ends = g.vector(2, ti.i32, ne)
-        # the topological filter: every vertex's neighbours within filter_rings rings, with the ring
-        self.filter_rings = cfg.filter_rings
-        near, ring = ring_springs(n, tris, max(cfg.filter_rings, 1))
-        start, others, pair = csr_adjacency(n, near)
+        self.n_live = g.scalar(ti.i32)  # live particles, triangles, edges (fracture adds them)
+        self.n_tris = g.scalar(ti.i32)
+        self.n_edges = g.scalar(ti.i32)
+        # the topological filter: every vertex's neighbours within max(filter_rings, 1) rings, with the ring
         self.near_start = g.scalar(ti.i32, n + 1)
-        self.near_other = g.scalar(ti.i32, len(others))
-        self.near_ring = g.scalar(ti.i32, len(others))
+        self.near_other = g.scalar(ti.i32, _near_entries(cfg.filter_rings, arrays, ne))
+        self.near_ring = g.scalar(ti.i32, self.near_other.shape[0])
         self.slot_count = g.scalar(ti.i32, self.table)
         self.slot_start = g.scalar(ti.i32, self.table + 1)
         self.slot_items = g.scalar(ti.i32, n)  # vertex ids by slot
@@ -127,13 +137,28 @@ class SelfContact:
         self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
         g.finalize()
-        self.rest_x.from_numpy(x.astype(model.np_real))
-        self.edge_ends.from_numpy(edges.astype(np.int32))
-        self.near_start.from_numpy(start.astype(np.int32))
-        if len(others):
-            self.near_other.from_numpy(others.astype(np.int32))
-            self.near_ring.from_numpy(ring[pair].astype(np.int32))
         self.detections = 0
+        self.rebuild(arrays)
+
+    def rebuild(self, arrays) -> None:
+        """Take the body's current topology (at build time, and after fracture cracked it): its rest positions,
+        edges and topological filter; the next step detects again."""
+        n, tris = arrays.n_particles, arrays.triangles
+        edges = unique_edges(tris)
+        if len(edges) > self.edge_ends.shape[0]:
+            raise ConfigError(f"fracture.max_new_triangles: self-contact's edge headroom ({self.edge_ends.shape[0]}) "
+                              "is used up; raise it")
+        near, ring = ring_springs(n, tris, max(self.filter_rings, 1))
+        start, others, pair = csr_adjacency(n, near)
+        if len(others) > self.near_other.shape[0]:
+            raise ConfigError("fracture.max_new_triangles: self-contact's neighbour headroom is used up; raise it")
+        r = self.model.np_real
+        fill_rows(self.rest_x, arrays.positions, r)
+        fill_rows(self.edge_ends, edges, np.int32)
+        fill_rows(self.near_start, start, np.int32, fill=start[-1])
+        fill_rows(self.near_other, others, np.int32)
+        fill_rows(self.near_ring, ring[pair] if len(pair) else np.zeros(0), np.int32)
+        self.n_live[None], self.n_tris[None], self.n_edges[None] = n, len(tris), len(edges)
         self.stale = True
 
     def invalidate(self) -> None:
@@ -286,7 +311,7 @@ class SelfContact:
         Each pair's own bound is carried from step to step (less its corners' motion) and replaced by its exact
         distance only once it falls under ``exact_below`` (4x the largest motion of a step / GAMMA-safe): far pairs
         cost a few loads. Minima are exact in any order, so the loops run in parallel."""
-        for i in range(model.n_particles):
+        for i in range(self.n_live[None]):
             self.gap[i] = r
         below = self.exact_below[None]
         for p in range(ti.min(self.n_vt[None], self.capacity)):
@@ -314,7 +339,7 @@ class SelfContact:
         """Every (vertex, triangle) pair closer than r, outside the topological filter."""
         mask = self.table - 1
         ti.loop_config(serialize=self.serial)
-        for t in range(model.n_triangles):
+        for t in range(self.n_tris[None]):
             tri = model.tri_indices[t]
             x = ti.static(state.particle_x)
             lo = ti.min(x[tri[0]], x[tri[1]], x[tri[2]]) - r
@@ -340,7 +365,7 @@ class SelfContact:
         by r against the edge boxes in the grid, each pair (e < f) taken in the lowest cell the two ranges share."""
         mask = self.table - 1
         ti.loop_config(serialize=self.serial)
-        for f in range(self.n_edges):
+        for f in range(self.n_edges[None]):
             fa = self.edge_ends[f]
             x = ti.static(state.particle_x)
             lo = ti.min(x[fa[0]], x[fa[1]]) - r
@@ -371,12 +396,12 @@ class SelfContact:
         self.n_ee[None] = 0
         self.redetect[None] = 0
         self.overflow[None] = 0
-        for i in range(model.n_particles):
+        for i in range(self.n_live[None]):
             self.x0[i] = state.particle_x[i]
             self.stepped[i] = 0
-        self._build_grid(state, model.n_particles, ih, False, self.slot_items)
+        self._build_grid(state, self.n_live[None], ih, False, self.slot_items)
         self._query_vt(model, state, dr, rr, ih)
-        self._build_grid(state, self.n_edges, ih, True, self.edge_items)
+        self._build_grid(state, self.n_edges[None], ih, True, self.edge_items)
         self._query_ee(state, dr, rr, ih)
         self._gaps(model, state, rr)
 
@@ -439,7 +464,7 @@ class SelfContact:
                            ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real), self.ee_reach[p], m,
                            ih)
         if ti.static(not self.serial):
-            for i in range(model.n_particles):
+            for i in range(self.n_live[None]):
                 if self.hits[i] > 0:
                     state.particle_x[i] += self.dx[i] / self.hits[i]
                     state.particle_v[i] += self.dv[i] / self.hits[i]
@@ -452,7 +477,7 @@ class SelfContact:
         """Each free vertex moves at most GAMMA x its gap in this step and b_far from x0 (bounds b. above), after
         the walls had their say. Both bounds pull toward points in front of a static wall, so it stays in front; a
         moving press can be left behind by at most its own motion since x_prev, which the next step's walls undo."""
-        for i in range(model.n_particles):
+        for i in range(self.n_live[None]):
             if ti.static(self.has_walls):
                 self.walls.collide(state, i, t)
             if not state.particle_pinned[i]:
@@ -478,7 +503,7 @@ class SelfContact:
               t: ti.f64):
         m, ih = ti.cast(mu, model.real), ti.cast(inv_h, model.real)
         largest = ti.cast(0.0, model.real)
-        for i in range(model.n_particles):  # this step's motion so far, for the pairs' bounds in the response
+        for i in range(self.n_live[None]):  # this step's motion so far, for the pairs' bounds in the response
             self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()
             ti.atomic_max(largest, self.stepped[i])
         self.exact_below[None] = EXACT_BELOW * largest
