@@ -22,6 +22,7 @@ class Integrator(StrEnum):
     SYMPLECTIC_EULER = "symplectic_euler"
     VERLET = "verlet"  # position (Stoermer) Verlet, second order
     IMPLICIT_EULER = "implicit_euler"  # linearised backward Euler (Baraff-Witkin), matrix-free CG
+    XPBD = "xpbd"  # extended position-based dynamics as small steps (Macklin 2016, 2019): fast, always stable
 
 
 class WallType(StrEnum):
@@ -66,6 +67,7 @@ class SolverConfig:
     precision: str = _f("f32", choices=("f32", "f64"))
     cg_iterations: int = _f(100, ge=1, le=10_000)  # implicit_euler: most conjugate-gradient iterations per step
     cg_tolerance: float = _f(1e-5, gt=0.0, lt=1.0)  # implicit_euler: stop at |r|_M^-1 <= tol |r0|_M^-1
+    iterations: int = _f(1, ge=1, le=1000)  # xpbd: constraint passes per substep (1: small steps)
     # bit-identical runs across thread counts: order-independent reductions (implicit_euler's CG dot products
     # are summed in a fixed order, fracture's crack candidates are found serially); false: atomic float sums
     deterministic: bool = True
@@ -382,6 +384,9 @@ def _validate(cfg: Config) -> None:
     if not cfg.body.mesh:
         raise ConfigError("body.mesh: must name a procedural mesh or a file")
     _validate_direct(cfg.direct)
+    if cfg.solver.integrator is Integrator.XPBD and cfg.fracture.enabled:
+        raise ConfigError("fracture.enabled: not available with solver.integrator = \"xpbd\" (use symplectic_euler, "
+                          "verlet or implicit_euler for fracture scenes)")
     if cfg.fracture.enabled and any(not 0.0 <= c <= 1.0 for c in cfg.fracture.crack_color):
         raise ConfigError(f"fracture.crack_color: components in [0, 1], got {list(cfg.fracture.crack_color)}")
     if cfg.fracture.notch_from != cfg.fracture.notch_to and math.hypot(*cfg.fracture.notch_normal) < 1e-12:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from crushfx import builder, memory, runtime
@@ -34,6 +36,9 @@ class Simulation(OwnsSolver):
             runtime.init("cpu")
         self.arrays = _arrays if _arrays is not None else builder.build_body(self.cfg)
         self.solver = Solver(self.cfg, self.arrays)
+        if self.solver.frame_substeps != self.cfg.solver.substeps:  # xpbd's dt = "auto" chose the frame's substeps
+            self.cfg = dataclasses.replace(self.cfg, solver=dataclasses.replace(
+                self.cfg.solver, substeps=self.solver.frame_substeps))
         self._apply_pins_from_config()
         self._set_initial_velocity()
 

@@ -19,7 +19,7 @@ from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
 from crushfx.physics.contact.walls import WallSet
 from crushfx.physics.forces import ExternalForces
-from crushfx.physics.integrators import frame
+from crushfx.physics.integrators import frame, xpbd
 from crushfx.physics.integrators.explicit import SymplecticEuler, Verlet
 from crushfx.physics.integrators.implicit import ImplicitEuler
 from crushfx.physics.model import Model, State
@@ -31,6 +31,35 @@ INTEGRATORS = {Integrator.SYMPLECTIC_EULER: SymplecticEuler, Integrator.VERLET: 
 # anyway, while CG iterations grow ~ omega dt), and never above IMPLICIT_DT_MAX (gravity and contact motion).
 IMPLICIT_DT_FACTOR = 10.0
 IMPLICIT_DT_MAX = 2e-3  # s
+# dt = "auto" for xpbd: a rendered frame of 1 / render.fps s is cut into n substeps, n = the larger of
+# solver.substeps and the count that keeps the scene's fastest expected motion (xpbd_speed) under XPBD_TRAVEL of
+# the XPBD_EDGE_PERCENTILE-th percentile edge per substep (so a few tiny polar or cap edges do not set the pace).
+# The raycast stops tunnelling at any speed; this keeps an impact from moving one particle past its neighbours
+# within a substep. Stiff bodies need more than that (bouncy: at 28 substeps its 3.5 m/s, k = 3000 N/m ball
+# bouncing with restitution 0.9 tangled its 3.8 mm polar edges; at 60 it stays within 0.15 strain): their scenes
+# set solver.substeps.
+XPBD_TRAVEL = 0.5
+XPBD_EDGE_PERCENTILE = 10
+
+
+def xpbd_speed(cfg: Config, arrays: BodyArrays) -> float:
+    """The fastest motion (m/s) a scene is expected to make: its initial velocity, plus its fastest press or pin, plus
+    a fall from rest over the body's size, sqrt(2 |g| size). WASD pushes are input and not foreseen."""
+    x = arrays.positions
+    size = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0))) if len(x) else 0.0
+    kinematic = [np.linalg.norm(w.velocity) for w in cfg.walls] + [np.linalg.norm(p.velocity) for p in cfg.pins]
+    fall = math.sqrt(2 * float(np.linalg.norm(cfg.gravity)) * size)
+    return float(np.linalg.norm(cfg.body.velocity)) + max(kinematic, default=0.0) + fall
+
+
+def xpbd_substeps(cfg: Config, arrays: BodyArrays) -> int:
+    """Substeps per rendered frame that dt = "auto" takes for xpbd (see XPBD_TRAVEL): dt = 1 / (fps n)."""
+    edges = arrays.rest_lengths[arrays.spring_ring <= 1] if arrays.n_springs else np.zeros(0)
+    edge = float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
+    if edge <= 0:
+        return cfg.solver.substeps
+    need = math.ceil(xpbd_speed(cfg, arrays) / (cfg.render.fps * XPBD_TRAVEL * edge))
+    return max(cfg.solver.substeps, need)
 
 
 def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=None) -> float:
@@ -86,6 +115,10 @@ class Solver:
         # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.
         fusable = self.strain_limit is None and self.plasticity is None and self.fracture is None
+        self.frame_substeps = cfg.solver.substeps  # steps per rendered frame (xpbd with dt = "auto" chooses them)
+        if cfg.solver.integrator is Integrator.XPBD:
+            self._init_xpbd(cfg, arrays)
+            return
         kind = INTEGRATORS[cfg.solver.integrator]
         self.fused_walls = fusable and kind.explicit and self.walls is not None
         self.integrator = kind(self.model, self.state, self.external, walls=self.walls if self.fused_walls else None,
@@ -97,6 +130,22 @@ class Solver:
         # Small explicit scenes: every phase of every substep in one serialized kernel (physics/integrators/frame.py).
         self.frame = frame.SerialFrame(self.integrator, self.strain_limit, self.plasticity, self.walls) \
             if kind.explicit and arrays.n_springs < frame.SERIAL_SPRINGS and self.fracture is None else None
+        self._init_common(cfg, arrays)
+
+    def _init_xpbd(self, cfg: Config, arrays: BodyArrays) -> None:
+        """XPBD runs every phase itself (strain limit, plasticity, walls, pick) in one advance(n)."""
+        on_cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self.integrator = xpbd.XPBD(self.model, self.state, self.external, walls=self.walls,
+                                    strain_limit=self.strain_limit, plasticity=self.plasticity,
+                                    iterations=cfg.solver.iterations,
+                                    serial=on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS, springs=arrays.springs)
+        self.fused_walls, self.fused, self.frame = self.walls is not None, True, None
+        self.launches = 0
+        if cfg.solver.dt == "auto":
+            self.frame_substeps = xpbd_substeps(cfg, arrays)
+        self._init_common(cfg, arrays)
+
+    def _init_common(self, cfg: Config, arrays: BodyArrays) -> None:
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)
@@ -115,6 +164,8 @@ class Solver:
     # -- parameters ---------------------------------------------------------------------------------
     def _choose_dt(self, dt) -> float:
         if dt == "auto":
+            if self.cfg.solver.integrator is Integrator.XPBD:  # unconditionally stable: the frame's substeps
+                return 1.0 / (self.cfg.render.fps * self.frame_substeps)
             if not math.isfinite(self.dt_stable):
                 return 1e-3
             if not self.integrator.explicit:

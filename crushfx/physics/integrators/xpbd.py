@@ -1,0 +1,242 @@
+"""Extended position-based dynamics (XPBD, Macklin, Mueller, Chentanez 2016) run as small steps (Macklin et al.
+2019, "Small Steps in Physics Simulation": many substeps, one constraint iteration each): the fast end of the
+speed/accuracy trade, unconditionally stable.
+
+One substep of h:
+  predict      x_prev = x,  v += h a (gravity + push),  x += h v      (pins: v = their velocity)
+  constraints  ``iterations`` Gauss-Seidel passes over every spring, then once the pick attachment:
+               spring s, C = L - Lr, compliance alpha = 1 / k (so ``springs.stiffness`` is the same material as
+               under the force-based integrators), alpha~ = alpha / h^2, damping gamma = alpha~ beta~ / h with
+               beta~ = h^2 c, i.e. gamma = c / (k h) (XPBD eq. 26: the spring's dashpot c, velocity-level):
+                   dlambda = (-C - alpha~ lambda - gamma grad C . (x - x_prev)) / ((1 + gamma) (w_i + w_j) + alpha~)
+                   x_i += w_i dlambda grad_i C
+               the strain limit as an inequality constraint of zero compliance (L kept in Lr (1 +- max_strain)).
+  plasticity   the same bilinear rule as the explicit step (physics/constraints.py Plasticity.yield_spring).
+  velocities   v = (x - x_prev) / h, then every wall raycasts x_prev -> x (physics/contact/walls.py collide:
+               projection, restitution and Coulomb friction on v): no speed lets a particle through.
+
+A hanging mass m on one spring of stiffness k settles at m g / k exactly (the compliant projection with one
+iteration solves (C + h^2 g ...) / (1 + alpha~ m) = h^2 g at rest; tests/test_xpbd.py).
+
+Two loop forms, the same arithmetic in the same order (bit-identical results): springs are visited in a fixed
+colour order (a greedy edge colouring: no two springs of one colour share a particle).
+  serial   (CPU, small scenes): all n substeps of a step(n) in one serialized kernel, Gauss-Seidel in colour
+           order (one launch per call; DESIGN.md "Performance facts").
+  parallel (large scenes, and every non-CPU arch): per substep a predict kernel, one parallel kernel per colour
+           (race-free: a colour's springs touch distinct particles), a finish kernel.
+``advance(1, ...)`` runs exactly one substep, so a contact phase can run between substeps with x_prev (the
+substep's start) and x (its end) in the state.
+"""
+
+
+import numpy as np
+import taichi as ti
+
+from crushfx.physics.fields import FieldGroup
+
+SERIAL_SPRINGS = 30_000  # fewer springs than this (on the CPU): the serialized frame
+
+
+def color_springs(springs: np.ndarray, n_particles: int) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy edge colouring: (order (S,) spring indices grouped by colour, starts (C+1,) of each colour's range).
+    Springs of one colour share no particle. Build-time only (a Python loop over springs)."""
+    used = np.zeros(n_particles, dtype=object)  # bitmask of the colours at each particle
+    used[:] = 0
+    colors = np.empty(len(springs), np.int64)
+    for s, (i, j) in enumerate(springs.tolist()):
+        taken = used[i] | used[j]
+        c = (~taken & (taken + 1)).bit_length() - 1  # lowest free colour
+        colors[s] = c
+        used[i] |= 1 << c
+        used[j] |= 1 << c
+    order = np.argsort(colors, kind="stable")
+    counts = np.bincount(colors, minlength=1) if len(springs) else np.zeros(1, np.int64)
+    return order.astype(np.int32), np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
+@ti.data_oriented
+class XPBD:
+    """XPBD small steps on the body's springs, with the strain limit, plasticity, the pick and the walls.
+
+    ``strain_limit`` / ``plasticity``: the solver's phase objects (their attributes, tuned live by the window, are
+    read on every call) or None. ``iterations``: constraint passes per substep (1: small steps). ``serial``: the
+    serialized whole-frame kernel (CPU only) instead of the coloured parallel kernels."""
+
+    explicit = False
+
+    def __init__(self, model, state, external, walls=None, strain_limit=None, plasticity=None, iterations: int = 1,
+                 serial: bool = True, springs: np.ndarray | None = None):
+        self.model, self.state, self.external = model, state, external
+        self.walls, self.strain_limit, self.plasticity = walls, strain_limit, plasticity
+        self.has_walls, self.has_strain, self.has_plastic = walls is not None, strain_limit is not None, \
+            plasticity is not None
+        self.iterations, self.serial = int(iterations), bool(serial)
+        self.has_lambda = self.iterations > 1  # one pass: lambda starts and stays at 0, no field needed
+        order, starts = color_springs(springs if springs is not None else np.zeros((0, 2), np.int64),
+                                      model.n_particles)
+        self.color_starts = [int(s) for s in starts]
+        g = self.fields = FieldGroup()
+        self.order = g.scalar(ti.i32, max(len(order), 1))
+        if self.has_lambda:
+            self.spring_lambda = g.scalar(model.real, model.n_springs)
+        g.finalize()
+        if len(order):
+            self.order.from_numpy(order)
+        self.n_order = len(order)
+        self.last_launches = 0
+
+    def _params(self):
+        sl, pl = self.strain_limit, self.plasticity
+        return (sl.max_strain if self.has_strain else 0.0, pl.yield_strain if self.has_plastic else 0.0,
+                pl.hardening if self.has_plastic else 0.0)
+
+    def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
+        """n substeps of dt (s) from time t0; returns the kernel launches."""
+        ms, y, hard = self._params()
+        m, s, e = self.model, self.state, self.external
+        if self.serial:
+            self._frame(m, s, e, dt, damping, t0, n, ms, y, hard)
+            return 1
+        launches = 0
+        for step in range(n):
+            self._predict_k(m, s, e, dt)
+            for _ in range(self.iterations):
+                for c in range(len(self.color_starts) - 1):
+                    self._springs_k(m, s, self.color_starts[c], self.color_starts[c + 1], dt, damping, ms)
+                launches += len(self.color_starts) - 1
+            self._finish_k(m, s, e, dt, t0 + (step + 1) * dt, y, hard)
+            launches += 2
+        return launches
+
+    # -- the phases, as functions both loop forms inline ---------------------------------------------------------
+    @ti.func
+    def _w(self, model: ti.template(), state: ti.template(), i):
+        """Inverse mass of particle i, 0 when pinned (kinematic)."""
+        return model.particle_inv_mass[i] * (1 - state.particle_pinned[i])
+
+    @ti.func
+    def _predict(self, model: ti.template(), state: ti.template(), ext: ti.template(), i, h):
+        x = state.particle_x[i]
+        state.particle_x_prev[i] = x
+        v = state.particle_pin_velocity[i]
+        if not state.particle_pinned[i]:
+            v = state.particle_v[i] + h * ext.accel[None]
+        state.particle_v[i] = v
+        state.particle_x[i] = x + h * v
+
+    @ti.func
+    def _spring(self, model: ti.template(), state: ti.template(), s, h, c, ms):
+        """Compliant distance constraint of spring s with its dashpot, then its strain limit (hard inequality)."""
+        ij = model.spring_ends[s]
+        i, j = ij[0], ij[1]
+        wi, wj = self._w(model, state, i), self._w(model, state, j)
+        w = wi + wj
+        k = model.spring_stiffness[s]
+        lr = state.spring_rest_length[s]
+        if w > 0 and k > 0:
+            d = state.particle_x[i] - state.particle_x[j]
+            length = d.norm()
+            if length > 1e-12:
+                n = d / length
+                alpha = 1.0 / (k * h * h)  # alpha~ = compliance / h^2
+                gamma = c / (k * h)  # XPBD eq. 26 with beta~ = h^2 c
+                motion = n.dot(state.particle_x[i] - state.particle_x_prev[i]
+                               - state.particle_x[j] + state.particle_x_prev[j])
+                lam = ti.cast(0.0, model.real)
+                if ti.static(self.has_lambda):
+                    lam = self.spring_lambda[s]
+                dl = (-(length - lr) - alpha * lam - gamma * motion) / ((1 + gamma) * w + alpha)
+                if ti.static(self.has_lambda):
+                    self.spring_lambda[s] = lam + dl
+                state.particle_x[i] += wi * dl * n
+                state.particle_x[j] -= wj * dl * n
+        if ti.static(self.has_strain):
+            if w > 0:
+                d = state.particle_x[i] - state.particle_x[j]
+                length = d.norm()
+                target = ti.math.clamp(length, lr * (1 - ms), lr * (1 + ms))
+                if target != length and length > 1e-12:
+                    corr = (length - target) / (length * w) * d
+                    state.particle_x[i] -= wi * corr
+                    state.particle_x[j] += wj * corr
+
+    @ti.func
+    def _pick(self, model: ti.template(), state: ti.template(), ext: ti.template(), h):
+        """The mouse drag as a compliant attachment of the picked particle to its target (alpha = 1 / k_pick),
+        damped like a spring (gamma = c_pick / (k_pick h))."""
+        i = ext.pick_index[None]
+        k = ext.pick_stiffness[None]
+        if i >= 0 and k > 0:
+            w = self._w(model, state, i)
+            if w > 0:
+                alpha = 1.0 / (k * h * h)
+                gamma = ext.pick_damping[None] / (k * h)
+                x = state.particle_x[i]
+                cvec = x - ext.pick_target[None]
+                state.particle_x[i] = x - w * (cvec + gamma * (x - state.particle_x_prev[i])) / ((1 + gamma) * w
+                                                                                                   + alpha)
+
+    @ti.func
+    def _velocity(self, state: ti.template(), i, inv_h, t):
+        """v = (x - x_prev) / h (pins keep their velocity), then the wall raycast x_prev -> x."""
+        if not state.particle_pinned[i]:
+            state.particle_v[i] = (state.particle_x[i] - state.particle_x_prev[i]) * inv_h
+        if ti.static(self.has_walls):
+            self.walls.collide(state, i, t)
+
+    # -- serial: a whole step(n) in one kernel ------------------------------------------------------------------
+    @ti.kernel
+    def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
+               t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
+        h, c = ti.cast(dt, model.real), ti.cast(damping, model.real)
+        inv_h = ti.cast(1.0 / dt, model.real)
+        ms = ti.cast(max_strain, model.real)
+        y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
+        ti.loop_config(serialize=True)
+        for step in range(n):
+            for i in range(model.n_particles):
+                self._predict(model, state, ext, i, h)
+            if ti.static(self.has_lambda):
+                for s in range(model.n_springs):
+                    self.spring_lambda[s] = 0.0
+            for _it in range(self.iterations):
+                for q in range(self.n_order):
+                    self._spring(model, state, self.order[q], h, c, ms)
+            self._pick(model, state, ext, h)
+            if ti.static(self.has_plastic):
+                for s in range(model.n_springs):
+                    self.plasticity.yield_spring(model, state, s, y, hard)
+            t = ti.cast(t0 + (step + 1) * dt, model.real)
+            for i in range(model.n_particles):
+                self._velocity(state, i, inv_h, t)
+
+    # -- parallel: per substep, predict, one kernel per colour, finish ------------------------------------------
+    @ti.kernel
+    def _predict_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64):
+        h = ti.cast(dt, model.real)
+        for i in range(model.n_particles):
+            self._predict(model, state, ext, i, h)
+        if ti.static(self.has_lambda):
+            for s in range(model.n_springs):
+                self.spring_lambda[s] = 0.0
+
+    @ti.kernel
+    def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64,
+                   damping: ti.f64, max_strain: ti.f64):
+        h, c, ms = ti.cast(dt, model.real), ti.cast(damping, model.real), ti.cast(max_strain, model.real)
+        for q in range(lo, hi):  # one colour: no two of these springs share a particle
+            self._spring(model, state, self.order[q], h, c, ms)
+
+    @ti.kernel
+    def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, t: ti.f64,
+                  yield_strain: ti.f64, hardening: ti.f64):
+        h = ti.cast(dt, model.real)
+        inv_h = ti.cast(1.0 / dt, model.real)
+        y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
+        for _ in range(1):  # a serial top-level loop: the single pick attachment
+            self._pick(model, state, ext, h)
+        if ti.static(self.has_plastic):
+            for s in range(model.n_springs):
+                self.plasticity.yield_spring(model, state, s, y, hard)
+        for i in range(model.n_particles):
+            self._velocity(state, i, inv_h, ti.cast(t, model.real))
