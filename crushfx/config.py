@@ -79,6 +79,8 @@ class SpringConfig:
     damping: float = _f(0.05, ge=0.0)  # N s/m along the spring
     bending_rings: int = _f(2, ge=1, le=6)  # springs to the 1st..n-th neighbour ring (seed 000)
     bending_scale: float = _f(1.0, ge=0.0)  # ring-r spring stiffness = stiffness * bending_scale**(r-1)
+    dihedral_stiffness: float = _f(0.0, ge=0.0)  # xpbd: N m / rad of a dihedral hinge per interior edge (0: none)
+    dihedral_damping: float = _f(0.0, ge=0.0)  # xpbd: N m s / rad, the hinges' dashpot
     max_strain: float = _f(0.5, gt=0.0, lt=1.0)  # strain limit: L stays within Lr (1 +- max_strain)
     strain_iterations: int = _f(4, ge=0, le=200)  # strain-limit relaxation sweeps per step (0: off)
 
@@ -384,6 +386,9 @@ def _validate(cfg: Config) -> None:
     if not cfg.body.mesh:
         raise ConfigError("body.mesh: must name a procedural mesh or a file")
     _validate_direct(cfg.direct)
+    if cfg.springs.dihedral_stiffness > 0 and cfg.solver.integrator is not Integrator.XPBD:
+        raise ConfigError("springs.dihedral_stiffness: dihedral hinges are an xpbd constraint; set "
+                          "solver.integrator = \"xpbd\" or leave it 0 (the n-ring springs bend the other integrators)")
     if cfg.solver.integrator is Integrator.XPBD and cfg.fracture.enabled:
         raise ConfigError("fracture.enabled: not available with solver.integrator = \"xpbd\" (use symplectic_euler, "
                           "verlet or implicit_euler for fracture scenes)")

@@ -197,6 +197,8 @@ class Simulation(OwnsSolver):
             self.solver.set_stiffness(self.arrays.stiffness)
         else:
             self.solver.state.reset(self.arrays)
+        if hasattr(self.solver.integrator, "reset"):  # xpbd: the hinges' rest angles
+            self.solver.integrator.reset()
         self.solver.time = 0.0
         self.solver.n_steps = 0
         self._apply_pins_from_config()

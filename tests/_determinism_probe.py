@@ -2,7 +2,8 @@
 
 Used by tests/test_reliability.py in subprocesses with CRUSHFX_THREADS=1 and 2 (a thread count is fixed at
 ti.init, so each count needs its own process). Cases cover every kernel form a step can use: the serialized
-small-scene frame, parallel spring kernels (> frame.SERIAL_SPRINGS springs), implicit Euler's CG reductions,
+small-scene frame, parallel spring kernels (> frame.SERIAL_SPRINGS springs), xpbd's serial frame and coloured
+parallel kernels, implicit Euler's CG reductions,
 parallel fracture elements with remeshing (> fem.SERIAL_TRIANGLES triangles), and the direct model."""
 
 import hashlib
@@ -12,8 +13,11 @@ import sys
 import crushfx
 
 CASES = {
-    "can_serial": ("configs/can_crush.toml", [], 3 * 40),
-    "sphere_parallel": ("configs/metal_ball.toml", ["body.params={radius = 0.1, n_lon = 96, n_lat = 48}"], 60),
+    "can_serial": ("configs/can_crush.toml", ["solver.integrator=\"symplectic_euler\""], 3 * 40),
+    "sphere_parallel": ("configs/metal_ball.toml", ["solver.integrator=\"symplectic_euler\"",
+                                                    "body.params={radius = 0.1, n_lon = 96, n_lat = 48}"], 60),
+    "xpbd_serial": ("configs/can_crush.toml", [], 3 * 50),
+    "xpbd_parallel": ("configs/metal_ball.toml", ["body.params={radius = 0.1, n_lon = 96, n_lat = 48}"], 60),
     "implicit": ("configs/can_crush.toml", ["solver.integrator=\"implicit_euler\"", "solver.dt=2e-4",
                                              "solver.precision=\"f64\"", "walls.1.point=[0.0, 0.11, 0.0]",
                                              "walls.1.velocity=[0.0, -5.0, 0.0]",

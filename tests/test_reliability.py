@@ -124,10 +124,11 @@ def probe(threads: int, *names: str) -> dict:
 
 def test_positions_bit_identical_across_thread_counts():
     """solver.deterministic (default): the same scene gives the same position bytes with 1 and 2 threads, for every
-    kernel form (serialized frame, parallel springs, implicit CG reductions in f64, parallel fracture with remeshing,
-    direct model). (With solver.deterministic = false the f64 implicit case differs between 1 and 2 threads.)"""
+    kernel form (serialized frame, parallel springs, xpbd serial and coloured, implicit CG reductions in f64,
+    parallel fracture with remeshing, direct model). (With solver.deterministic = false the f64 implicit case
+    differs between 1 and 2 threads.)"""
     one, two = probe(1), probe(2)
-    assert one.keys() == two.keys() and len(one) == 5
+    assert one.keys() == two.keys() and len(one) == 7
     assert one["fracture_parallel"]["fractures"] > 0  # the remesher ran
     for case in one:
         assert one[case]["sha"] == two[case]["sha"], case

@@ -1,5 +1,5 @@
-"""``python -m crushfx.bench {accuracy,stability,throughput,fracture,determinism,all}``: the speed/accuracy trade,
-measured.
+"""``python -m crushfx.bench {accuracy,stability,throughput,fracture,determinism,realtime,all}``: the speed/accuracy
+trade, measured.
 
 Each subcommand prints its table, writes ``recordings/bench/<name>.json`` and a PNG plot next to it. Defaults run in
 a few minutes on 2 cores; flags make bigger sweeps (``--sizes``, ``--scenes``). Bodies are built with
@@ -20,6 +20,7 @@ from crushfx.bench.throughput import _throughput_child, bench_throughput
 STANDALONE = {
     "fracture": "crushfx.bench.fracture",  # fracture's cost against the same scene without it; split vs snap
     "determinism": "crushfx.bench.determinism",  # solver.deterministic against atomics
+    "realtime": "crushfx.bench.realtime",  # real-time factor per scene and integrator, simulation and window
 }
 
 

@@ -76,7 +76,8 @@ def bench_accuracy(args) -> list[dict]:
             ref, ref_t = sim.positions(), sim.time
             sim.close()
         for integrator in INTEGRATORS:
-            grid = (np.concatenate([[10 * dts[0], 3 * dts[0]], dts]) if integrator == "implicit_euler" else dts)
+            large = integrator in ("implicit_euler", "xpbd")  # unconditionally stable: larger steps too
+            grid = np.concatenate([[10 * dts[0], 3 * dts[0]], dts]) if large else dts
             for precision in ("f32", "f64"):
                 for dt in grid:
                     sim, t_end = _scene(name, integrator, float(dt), precision)

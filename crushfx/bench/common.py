@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler")
+INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 OUT = Path("recordings/bench")
 
 

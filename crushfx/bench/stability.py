@@ -95,7 +95,7 @@ def bench_stability(args) -> list[dict]:
           f"half-decade dt grid, then {args.bisect} log-bisections of each explicit boundary")
     save("stability", {"cells": rows, "summary": summary})
     plt = pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), sharey=True)
+    fig, axes = plt.subplots(1, len(INTEGRATORS), figsize=(4.7 * len(INTEGRATORS), 4.2), sharey=True)
     for ax, integrator in zip(axes, INTEGRATORS, strict=True):
         grid = np.array([[next(r["stable"] for r in rows if r["integrator"] == integrator and r["k"] == k
                                and r["dt"] == dt) for dt in dts] for k in ks], float)

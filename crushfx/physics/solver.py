@@ -19,7 +19,7 @@ from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
 from crushfx.physics.contact.walls import WallSet
 from crushfx.physics.forces import ExternalForces
-from crushfx.physics.integrators import frame, xpbd
+from crushfx.physics.integrators import bending, frame, xpbd
 from crushfx.physics.integrators.explicit import SymplecticEuler, Verlet
 from crushfx.physics.integrators.implicit import ImplicitEuler
 from crushfx.physics.model import Model, State
@@ -135,10 +135,14 @@ class Solver:
     def _init_xpbd(self, cfg: Config, arrays: BodyArrays) -> None:
         """XPBD runs every phase itself (strain limit, plasticity, walls, pick) in one advance(n)."""
         on_cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self.bending = bending.Bending(arrays.triangles, arrays.positions, cfg.springs.dihedral_stiffness,
+                                       cfg.springs.dihedral_damping, self.real) \
+            if cfg.springs.dihedral_stiffness > 0 and len(arrays.triangles) else None
         self.integrator = xpbd.XPBD(self.model, self.state, self.external, walls=self.walls,
                                     strain_limit=self.strain_limit, plasticity=self.plasticity,
                                     iterations=cfg.solver.iterations,
-                                    serial=on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS, springs=arrays.springs)
+                                    serial=on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS, springs=arrays.springs,
+                                    bending=self.bending)
         self.fused_walls, self.fused, self.frame = self.walls is not None, True, None
         self.launches = 0
         if cfg.solver.dt == "auto":
@@ -157,7 +161,8 @@ class Solver:
 
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
-        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture):
+        for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture,
+                      getattr(self, "bending", None)):
             if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 

@@ -11,7 +11,9 @@ One substep of h:
                    dlambda = (-C - alpha~ lambda - gamma grad C . (x - x_prev)) / ((1 + gamma) (w_i + w_j) + alpha~)
                    x_i += w_i dlambda grad_i C
                the strain limit as an inequality constraint of zero compliance (L kept in Lr (1 +- max_strain)).
-  plasticity   the same bilinear rule as the explicit step (physics/constraints.py Plasticity.yield_spring).
+               with ``springs.dihedral_stiffness`` > 0, the dihedral hinges after the springs (bending.py).
+  plasticity   the same bilinear rule as the explicit step (physics/constraints.py Plasticity.yield_spring), and
+               the hinges' plastic rest angle.
   velocities   v = (x - x_prev) / h, then every wall raycasts x_prev -> x (physics/contact/walls.py collide:
                projection, restitution and Coulomb friction on v): no speed lets a particle through.
 
@@ -38,17 +40,19 @@ SERIAL_SPRINGS = 30_000  # fewer springs than this (on the CPU): the serialized 
 
 
 def color_springs(springs: np.ndarray, n_particles: int) -> tuple[np.ndarray, np.ndarray]:
-    """Greedy edge colouring: (order (S,) spring indices grouped by colour, starts (C+1,) of each colour's range).
-    Springs of one colour share no particle. Build-time only (a Python loop over springs)."""
-    used = np.zeros(n_particles, dtype=object)  # bitmask of the colours at each particle
-    used[:] = 0
+    """Greedy colouring of constraints (S, k) particle indices (springs: k = 2, hinges: k = 4): (order (S,)
+    constraint indices grouped by colour, starts (C+1,) of each colour's range). Constraints of one colour share no
+    particle. Build-time only (a Python loop over constraints)."""
+    used = [0] * n_particles  # bitmask of the colours at each particle
     colors = np.empty(len(springs), np.int64)
-    for s, (i, j) in enumerate(springs.tolist()):
-        taken = used[i] | used[j]
+    for s, row in enumerate(np.asarray(springs).tolist()):
+        taken = 0
+        for i in row:
+            taken |= used[i]
         c = (~taken & (taken + 1)).bit_length() - 1  # lowest free colour
         colors[s] = c
-        used[i] |= 1 << c
-        used[j] |= 1 << c
+        for i in row:
+            used[i] |= 1 << c
     order = np.argsort(colors, kind="stable")
     counts = np.bincount(colors, minlength=1) if len(springs) else np.zeros(1, np.int64)
     return order.astype(np.int32), np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
@@ -65,23 +69,30 @@ class XPBD:
     explicit = False
 
     def __init__(self, model, state, external, walls=None, strain_limit=None, plasticity=None, iterations: int = 1,
-                 serial: bool = True, springs: np.ndarray | None = None):
+                 serial: bool = True, springs: np.ndarray | None = None, bending=None):
         self.model, self.state, self.external = model, state, external
         self.walls, self.strain_limit, self.plasticity = walls, strain_limit, plasticity
         self.has_walls, self.has_strain, self.has_plastic = walls is not None, strain_limit is not None, \
             plasticity is not None
         self.iterations, self.serial = int(iterations), bool(serial)
+        self.bending = bending  # physics/integrators/bending.py Bending, or None
+        self.has_bend = bending is not None and bending.n > 0
         self.has_lambda = self.iterations > 1  # one pass: lambda starts and stays at 0, no field needed
         order, starts = color_springs(springs if springs is not None else np.zeros((0, 2), np.int64),
                                       model.n_particles)
         self.color_starts = [int(s) for s in starts]
         g = self.fields = FieldGroup()
         self.order = g.scalar(ti.i32, max(len(order), 1))
+        bend_order, bend_starts = color_springs(bending.hinges, model.n_particles) if self.has_bend else ([], [0])
+        self.bend_starts = [int(s) for s in bend_starts]
+        self.bend_order = g.scalar(ti.i32, max(len(bend_order), 1))
         if self.has_lambda:
             self.spring_lambda = g.scalar(model.real, model.n_springs)
         g.finalize()
         if len(order):
             self.order.from_numpy(order)
+        if len(bend_order):
+            self.bend_order.from_numpy(bend_order)
         self.n_order = len(order)
         self.last_launches = 0
 
@@ -90,12 +101,18 @@ class XPBD:
         return (sl.max_strain if self.has_strain else 0.0, pl.yield_strain if self.has_plastic else 0.0,
                 pl.hardening if self.has_plastic else 0.0)
 
+    def reset(self) -> None:
+        """Back to the undeformed hinges (the state's own reset restores positions and rest lengths)."""
+        if self.bending is not None:
+            self.bending.reset()
+
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
         """n substeps of dt (s) from time t0; returns the kernel launches."""
         ms, y, hard = self._params()
+        kb, cb = (self.bending.stiffness, self.bending.damping) if self.has_bend else (0.0, 0.0)
         m, s, e = self.model, self.state, self.external
         if self.serial:
-            self._frame(m, s, e, dt, damping, t0, n, ms, y, hard)
+            self._frame(m, s, e, dt, damping, t0, n, ms, y, hard, kb, cb)
             return 1
         launches = 0
         for step in range(n):
@@ -103,7 +120,9 @@ class XPBD:
             for _ in range(self.iterations):
                 for c in range(len(self.color_starts) - 1):
                     self._springs_k(m, s, self.color_starts[c], self.color_starts[c + 1], dt, damping, ms)
-                launches += len(self.color_starts) - 1
+                for c in range(len(self.bend_starts) - 1):
+                    self._bends_k(m, s, self.bend_starts[c], self.bend_starts[c + 1], dt, kb, cb)
+                launches += len(self.color_starts) + len(self.bend_starts) - 2
             self._finish_k(m, s, e, dt, t0 + (step + 1) * dt, y, hard)
             launches += 2
         return launches
@@ -187,8 +206,10 @@ class XPBD:
     # -- serial: a whole step(n) in one kernel ------------------------------------------------------------------
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
-               t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
-        h, c = ti.cast(dt, model.real), ti.cast(damping, model.real)
+               t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64, kb_: ti.f64,
+               cb_: ti.f64):
+        h, c, kb = ti.cast(dt, model.real), ti.cast(damping, model.real), ti.cast(kb_, model.real)
+        cb = ti.cast(cb_, model.real)
         inv_h = ti.cast(1.0 / dt, model.real)
         ms = ti.cast(max_strain, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
@@ -202,10 +223,16 @@ class XPBD:
             for _it in range(self.iterations):
                 for q in range(self.n_order):
                     self._spring(model, state, self.order[q], h, c, ms)
+                if ti.static(self.has_bend):
+                    for q in range(self.bending.n):
+                        self.bending.solve(model, state, self.bend_order[q], h, kb, cb)
             self._pick(model, state, ext, h)
             if ti.static(self.has_plastic):
                 for s in range(model.n_springs):
                     self.plasticity.yield_spring(model, state, s, y, hard)
+                if ti.static(self.has_bend):
+                    for b in range(self.bending.n):
+                        self.bending.yield_hinge(state, b, y, hard)
             t = ti.cast(t0 + (step + 1) * dt, model.real)
             for i in range(model.n_particles):
                 self._velocity(state, i, inv_h, t)
@@ -228,6 +255,13 @@ class XPBD:
             self._spring(model, state, self.order[q], h, c, ms)
 
     @ti.kernel
+    def _bends_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, kb: ti.f64,
+                 cb: ti.f64):
+        h, k, c = ti.cast(dt, model.real), ti.cast(kb, model.real), ti.cast(cb, model.real)
+        for q in range(lo, hi):  # one colour: no two of these hinges share a particle
+            self.bending.solve(model, state, self.bend_order[q], h, k, c)
+
+    @ti.kernel
     def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, t: ti.f64,
                   yield_strain: ti.f64, hardening: ti.f64):
         h = ti.cast(dt, model.real)
@@ -238,5 +272,8 @@ class XPBD:
         if ti.static(self.has_plastic):
             for s in range(model.n_springs):
                 self.plasticity.yield_spring(model, state, s, y, hard)
+            if ti.static(self.has_bend):
+                for b in range(self.bending.n):
+                    self.bending.yield_hinge(state, b, y, hard)
         for i in range(model.n_particles):
             self._velocity(state, i, inv_h, ti.cast(t, model.real))

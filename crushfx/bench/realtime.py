@@ -1,0 +1,153 @@
+"""``python -m crushfx.bench realtime``: the real-time factor (simulated seconds per wall second) of every spring
+scene in configs/ under every integrator, simulation only, and in the interactive window under Xvfb.
+
+Simulation only: the scene as its file says, with ``solver.integrator`` set; after 2 warm-up frames, frames are
+timed one by one until ``--seconds`` of wall time (at least 3, at most ``--frames``); the factor is frame_dt /
+the median wall time per frame. xpbd is skipped on fracture scenes (not available there). Window: ``python main.py
+SCENE --trace`` on a private Xvfb screen at the scene's render size (960x540 by default) for ``--window-frames``
+frames; the factor is the simulated time over the wall time of the frames after the first 20 (compile, warm-up).
+Writes recordings/bench/realtime.json and realtime.png (a bar per scene and integrator, 1x marked).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from crushfx.bench.common import OUT, pyplot, save, table
+
+INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
+WINDOW_SCENES = ("metal_ball", "can_crush")
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def spring_scenes() -> list[str]:
+    import crushfx
+
+    out = []
+    for path in sorted((ROOT / "configs").glob("*.toml")):
+        if crushfx.load_config(path).model.value == "springs":
+            out.append(path.stem)
+    return out
+
+
+def sim_only(scene: str, integrator: str, seconds: float, max_frames: int) -> dict:
+    """Median wall time per frame and the real-time factor of one scene under one integrator."""
+    import crushfx
+
+    path = ROOT / "configs" / f"{scene}.toml"
+    row = {"scene": scene, "integrator": integrator}
+    if integrator == "xpbd" and crushfx.load_config(path).fracture.enabled:
+        return {**row, "note": "fracture: not with xpbd"}
+    cfg = crushfx.load_config(path, [f'solver.integrator="{integrator}"'])
+    with crushfx.Simulation(cfg) as sim:
+        for _ in range(2):
+            sim.step_frame()
+        walls = []
+        start = time.perf_counter()
+        while len(walls) < max_frames and (len(walls) < 3 or time.perf_counter() - start < seconds):
+            t = time.perf_counter()
+            sim.step_frame()
+            walls.append(time.perf_counter() - t)
+        wall = float(np.median(walls))
+        return {**row, "particles": sim.n_particles, "springs": sim.arrays.n_springs, "dt": sim.dt,
+                "substeps": sim.cfg.solver.substeps, "frame_dt": sim.frame_dt, "ms_per_frame": 1e3 * wall,
+                "frames": len(walls), "realtime": sim.frame_dt / wall}
+
+
+def _xvfb():
+    """A private Xvfb server: (process, DISPLAY)."""
+    read, write = os.pipe()
+    proc = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+                            pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write)
+    with os.fdopen(read) as f:
+        number = f.readline().strip()
+    return proc, f":{number}"
+
+
+def window(scene: str, frames: int) -> dict:
+    """The scene in the real window under Xvfb: real-time factor over the frames after the first 20."""
+    row = {"scene": scene, "mode": "window"}
+    if shutil.which("Xvfb") is None:
+        return {**row, "note": "no Xvfb"}
+    proc, display = _xvfb()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            trace = Path(tmp) / "T.jsonl"
+            res = subprocess.run([sys.executable, "main.py", f"configs/{scene}.toml", "--trace", str(trace),
+                                  "--benchmark-frames", str(frames)], cwd=ROOT, capture_output=True, text=True,
+                                 env={**os.environ, "DISPLAY": display}, timeout=600)
+            if res.returncode != 0 or not trace.exists():
+                return {**row, "note": f"window exited {res.returncode}: {res.stderr.strip()[-200:]}"}
+            rows = [json.loads(line) for line in trace.read_text().splitlines()]
+    finally:
+        proc.terminate()
+        proc.wait()
+    skip = min(20, len(rows) // 2)
+    a, b = rows[skip], rows[-1]
+    sim_ms = float(np.median([r["sim_ms"] for r in rows[skip:]]))
+    draw_ms = float(np.median([r["draw_ms"] for r in rows[skip:]]))
+    wall = b["wall"] - a["wall"]
+    return {**row, "frames": len(rows) - skip, "sim_ms": sim_ms, "draw_ms": draw_ms,
+            "fps": (len(rows) - 1 - skip) / wall, "realtime": (b["time"] - a["time"]) / wall}
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    plt = pyplot()
+    scenes = sorted({r["scene"] for r in rows if "realtime" in r})
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    width = 0.8 / len(INTEGRATORS)
+    for k, integ in enumerate(INTEGRATORS):
+        vals = [next((r["realtime"] for r in rows if r["scene"] == s and r.get("integrator") == integ
+                      and "realtime" in r), np.nan) for s in scenes]
+        ax.bar(np.arange(len(scenes)) + (k - 1.5) * width, vals, width, label=integ)
+    ax.axhline(1.0, color="k", lw=1, ls="--")
+    ax.set_yscale("log")
+    ax.set_xticks(np.arange(len(scenes)), scenes, rotation=20)
+    ax.set_ylabel("real-time factor (simulation only)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m crushfx.bench realtime", description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", default="", help="comma list of configs/ stems (default: every spring scene)")
+    p.add_argument("--integrators", default=",".join(INTEGRATORS))
+    p.add_argument("--seconds", type=float, default=2.0, help="wall time per case, s")
+    p.add_argument("--frames", type=int, default=60, help="most frames per case")
+    p.add_argument("--window", default=",".join(WINDOW_SCENES), help="scenes run in the window (empty: none)")
+    p.add_argument("--window-frames", type=int, default=150)
+    args = p.parse_args(argv)
+    import crushfx
+
+    crushfx.init("cpu")
+    known = spring_scenes()
+    scenes = [s for s in args.scenes.split(",") if s] or known
+    integrators = [s for s in args.integrators.split(",") if s]
+    for name, values, valid in (("--scenes", scenes, known), ("--integrators", integrators, INTEGRATORS)):
+        bad = [v for v in values if v not in valid]
+        if bad:
+            print(f"{name}: unknown {', '.join(bad)} (valid: {', '.join(valid)})", file=sys.stderr)
+            return 2
+    rows = [sim_only(s, i, args.seconds, args.frames) for s in scenes for i in integrators]
+    print(table(rows, ["scene", "integrator", "particles", "springs", "dt", "substeps", "ms_per_frame", "realtime",
+                       "note"]))
+    wrows = [window(s, args.window_frames) for s in args.window.split(",") if s]
+    if wrows:
+        print(table(wrows, ["scene", "mode", "frames", "sim_ms", "draw_ms", "fps", "realtime", "note"]))
+    path = save("realtime", {"simulation": rows, "window": wrows, "cpu_count": os.cpu_count()})
+    plot(rows, OUT / "realtime.png")
+    print(f"wrote {path} and {OUT / 'realtime.png'}")
+    return 0
