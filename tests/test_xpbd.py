@@ -220,12 +220,14 @@ def test_pick_attachment_pulls_to_the_target(make_sim):
 
 
 def test_serial_and_coloured_parallel_paths_agree(make_sim, monkeypatch):
-    """The serialized frame and the per-colour parallel kernels visit the springs in the same colour order: a sheet
-    with strain limit, plasticity and a floor ends bit-identical (f64)."""
+    """The serialized frame and the per-colour parallel kernels visit the constraints in the same colour order: a
+    sheet with strain limit, plasticity, hinges and a floor ends in the same state (f64; bit-identical without hinges,
+    with them LLVM contracts the hinge arithmetic differently in the two kernels: 1e-16 m measured)."""
     v, t, e = cloth_grid(8, 0.05)
     cfg = {"solver": {"integrator": "xpbd", "dt": 1e-3, "precision": "f64"},
            "body": {"mass": 0.1, "velocity": [0, -2, 0]},
-           "springs": {"stiffness": 20.0, "damping": 0.05, "max_strain": 0.1, "strain_iterations": 2},
+           "springs": {"stiffness": 20.0, "damping": 0.05, "max_strain": 0.1, "strain_iterations": 2,
+                       "dihedral_stiffness": 1e-3, "dihedral_damping": 1e-5},
            "plasticity": {"enabled": True, "yield_strain": 0.01},
            "walls": [{"type": "plane", "point": [0, -0.01, 0], "normal": [0, 1, 0]}]}
     out = []
@@ -234,15 +236,18 @@ def test_serial_and_coloured_parallel_paths_agree(make_sim, monkeypatch):
         sim = make_sim(cfg, vertices=v, triangles=t, edges=e)
         sim.set_velocities(np.outer(-8.0 * v[:, 0] / v[:, 0].max(), [0, 1, 0]))
         sim.step(40)
-        out.append((sim.positions(), sim.rest_lengths(), sim.solver.integrator.serial))
+        out.append((sim.positions(), sim.rest_lengths(), sim.solver.integrator.serial,
+                    sim.solver.bending.angles()[0]))
     assert out[0][2] and not out[1][2]
-    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
+    assert np.abs(out[0][0] - out[1][0]).max() < 1e-12 and np.abs(out[0][1] - out[1][1]).max() < 1e-12
+    assert np.abs(out[0][3] - out[1][3]).max() < 1e-9 and np.any(out[0][3] != 0)  # hinges yielded too
     assert np.any(out[0][1] != np.linalg.norm(v[e[:, 1]] - v[e[:, 0]], axis=1))  # plasticity did act
-    colors_ok = xpbd.color_springs(e, len(v))
-    order, starts = colors_ok
-    for c in range(len(starts) - 1):
-        ends = e[order[starts[c]:starts[c + 1]]].ravel()
-        assert len(np.unique(ends)) == len(ends)  # a colour's springs share no particle
+    for rows in (e, sim.solver.bending.hinges):
+        order, starts = xpbd.color_springs(rows, len(v))
+        assert sorted(order) == list(range(len(rows)))
+        for c in range(len(starts) - 1):
+            ends = rows[order[starts[c]:starts[c + 1]]].ravel()
+            assert len(np.unique(ends)) == len(ends)  # a colour's constraints share no particle
 
 
 def test_dt_auto_takes_the_frame_in_substeps(make_sim):
@@ -256,10 +261,71 @@ def test_dt_auto_takes_the_frame_in_substeps(make_sim):
     assert slow.cfg.solver.substeps == 7 and slow.dt == pytest.approx(1 / 350, rel=1e-12)
 
 
-@pytest.mark.parametrize("key,value", [("solver.integrator", "xpdb"), ("solver.iterations", "0"),
-                                       ("solver.substeps", "0"), ("fracture.enabled", "true")])
-def test_bad_input_is_one_line_exit_2(key, value, capsys):
-    extra = ["--set", "solver.integrator=\"xpbd\""] if key != "solver.integrator" else []
+@pytest.mark.parametrize("key,value,integrator", [
+    ("solver.integrator", "xpdb", None), ("solver.iterations", "0", "xpbd"), ("solver.substeps", "0", "xpbd"),
+    ("fracture.enabled", "true", "xpbd"), ("springs.dihedral_stiffness", "1.0", "verlet")])
+def test_bad_input_is_one_line_exit_2(key, value, integrator, capsys):
+    extra = ["--set", f"solver.integrator=\"{integrator}\""] if integrator else []
     code = main(["configs/can_crush.toml", "--headless", "--frames", "1", *extra, "--set", f"{key}={value}"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and key in err[0]
+
+
+HINGE_V = np.array([[1.0, 0, 0.5], [-1.0, 0, 0.5], [0, 0, 0], [0, 0, 1.0]])  # x1 free, x2 x3 x4 pinned
+HINGE_T = np.array([[0, 2, 3], [1, 3, 2]])
+
+
+def _hinge(make_sim, kb, gravity=(0, -G, 0), **plastic):
+    cfg = {"gravity": list(gravity), "body": {"mass": 0.4},
+           "solver": {"integrator": "xpbd", "dt": 1e-3, "precision": "f64"},
+           "springs": {"stiffness": 1e6, "damping": 0.0, "bending_rings": 1, "strain_iterations": 0,
+                       "dihedral_stiffness": kb, "dihedral_damping": 0.2}}
+    if plastic:
+        cfg["plasticity"] = {"enabled": True, **plastic}
+    sim = make_sim(cfg, vertices=HINGE_V, triangles=HINGE_T)
+    sim.pin([1, 2, 3])
+    return sim
+
+
+def _fold(sim) -> float:
+    x = sim.positions()[0]
+    return math.atan2(-x[1], x[0])
+
+
+def test_dihedral_hinge_balances_gravity(make_sim):
+    """A 0.1 kg flap 1 m from its hinge axis under gravity: k_b theta = m g r cos(theta) (compliance 1 / k_b; the
+    1e6 N/m edge springs keep r), solved by bisection; within 1 % (measured 3e-5)."""
+    kb, m, r = 2.0, 0.1, 1.0
+    sim = _hinge(make_sim, kb)
+    assert len(sim.solver.bending.hinges) == 1 and sim.solver.bending.rest0[0] == pytest.approx(0.0, abs=1e-12)
+    sim.step(10000)
+    lo, hi = 0.0, math.pi / 2
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if kb * mid < m * G * r * math.cos(mid) else (lo, mid)
+    assert _fold(sim) == pytest.approx(lo, rel=1e-2)
+
+
+def test_dihedral_plastic_rest_angle(make_sim):
+    """The hinge yields like a spring: folded to theta past ey = yield + h p and held, theta_r moves so that
+    |theta - theta_r| = ey (h = 0: theta_r = theta - ey); released, it springs back only by ey (within 1 %).
+    Below yield, nothing moves."""
+    for y, h, fold in ((0.1, 0.0, 0.6), (0.1, 1.5, 0.6), (0.1, 0.0, 0.08)):
+        sim = _hinge(make_sim, 2.0, gravity=(0, 0, 0), yield_strain=y, hardening=h)
+        x = sim.positions()
+        x[0] = [math.cos(fold), -math.sin(fold), 0.5]
+        sim.set_positions(x)
+        sim.pin([0])
+        sim.step(3)
+        rest, p = (a[0] for a in sim.solver.bending.angles())
+        if fold < y:
+            assert rest == 0.0 and p == 0.0
+            continue
+        assert fold - rest == pytest.approx(y + h * p, rel=1e-6) and p == pytest.approx(rest, rel=1e-9)
+        if h == 0:
+            assert rest == pytest.approx(fold - y, rel=1e-2)
+        sim.unpin([0])
+        sim.step(8000)
+        assert _fold(sim) == pytest.approx(rest, rel=1e-2)  # at rest at its new angle
+        sim.reset()
+        assert sim.solver.bending.angles()[0][0] == 0.0  # reset restores the flat hinge

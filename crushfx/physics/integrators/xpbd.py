@@ -20,8 +20,9 @@ One substep of h:
 A hanging mass m on one spring of stiffness k settles at m g / k exactly (the compliant projection with one
 iteration solves (C + h^2 g ...) / (1 + alpha~ m) = h^2 g at rest; tests/test_xpbd.py).
 
-Two loop forms, the same arithmetic in the same order (bit-identical results): springs are visited in a fixed
-colour order (a greedy edge colouring: no two springs of one colour share a particle).
+Two loop forms, the same arithmetic in the same order: constraints are visited in a fixed colour order (a greedy
+colouring: no two springs, or hinges, of one colour share a particle), so both give the same result (bit-identical
+for springs; the hinge arithmetic may be contracted differently by LLVM in the two kernels, 1e-16 m measured).
   serial   (CPU, small scenes): all n substeps of a step(n) in one serialized kernel, Gauss-Seidel in colour
            order (one launch per call; DESIGN.md "Performance facts").
   parallel (large scenes, and every non-CPU arch): per substep a predict kernel, one parallel kernel per colour
