@@ -146,39 +146,36 @@ class XPBD:
 
     @ti.func
     def _spring(self, model: ti.template(), state: ti.template(), s, h, c, ms):
-        """Compliant distance constraint of spring s with its dashpot, then its strain limit (hard inequality)."""
+        """Compliant distance constraint of spring s with its dashpot, then its strain limit (a hard inequality on
+        the same direction: the compliant move leaves the length at L + w dlambda, which the limit then clamps), the
+        two moves applied together."""
         ij = model.spring_ends[s]
         i, j = ij[0], ij[1]
         wi, wj = self._w(model, state, i), self._w(model, state, j)
         w = wi + wj
-        k = model.spring_stiffness[s]
-        lr = state.spring_rest_length[s]
-        if w > 0 and k > 0:
-            d = state.particle_x[i] - state.particle_x[j]
-            length = d.norm()
-            if length > 1e-12:
-                n = d / length
+        xi, xj = state.particle_x[i], state.particle_x[j]
+        d = xi - xj
+        length = d.norm()
+        if w > 0 and length > 1e-12:
+            n = d / length
+            k = model.spring_stiffness[s]
+            lr = state.spring_rest_length[s]
+            dl = ti.cast(0.0, model.real)
+            if k > 0:
                 alpha = 1.0 / (k * h * h)  # alpha~ = compliance / h^2
                 gamma = c / (k * h)  # XPBD eq. 26 with beta~ = h^2 c
-                motion = n.dot(state.particle_x[i] - state.particle_x_prev[i]
-                               - state.particle_x[j] + state.particle_x_prev[j])
+                motion = n.dot(d - state.particle_x_prev[i] + state.particle_x_prev[j])
                 lam = ti.cast(0.0, model.real)
                 if ti.static(self.has_lambda):
                     lam = self.spring_lambda[s]
                 dl = (-(length - lr) - alpha * lam - gamma * motion) / ((1 + gamma) * w + alpha)
                 if ti.static(self.has_lambda):
                     self.spring_lambda[s] = lam + dl
-                state.particle_x[i] += wi * dl * n
-                state.particle_x[j] -= wj * dl * n
-        if ti.static(self.has_strain):
-            if w > 0:
-                d = state.particle_x[i] - state.particle_x[j]
-                length = d.norm()
-                target = ti.math.clamp(length, lr * (1 - ms), lr * (1 + ms))
-                if target != length and length > 1e-12:
-                    corr = (length - target) / (length * w) * d
-                    state.particle_x[i] -= wi * corr
-                    state.particle_x[j] += wj * corr
+            if ti.static(self.has_strain):
+                moved = length + w * dl
+                dl += (ti.math.clamp(moved, lr * (1 - ms), lr * (1 + ms)) - moved) / w
+            state.particle_x[i] = xi + wi * dl * n
+            state.particle_x[j] = xj - wj * dl * n
 
     @ti.func
     def _pick(self, model: ti.template(), state: ti.template(), ext: ti.template(), h):
