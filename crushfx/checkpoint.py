@@ -54,6 +54,9 @@ def _physics_config(cfg) -> str:
 
 def check_resumable(sim) -> None:
     """Raise ConfigError when this simulation's state cannot be checkpointed faithfully."""
+    if getattr(getattr(sim, "solver", None), "bending", None) is not None:
+        raise ConfigError("--save-state/--resume: scenes with springs.dihedral_stiffness > 0 cannot be checkpointed "
+                          "(the hinges' plastic rest angles are not saved)")
     if getattr(getattr(sim, "solver", None), "fracture", None) is not None:
         raise ConfigError("--save-state/--resume: fracture scenes cannot be checkpointed (the cracked topology "
                           "is not saved); run them without --save-state, --checkpoint-every and --resume")

@@ -7,6 +7,7 @@ the median wall time per frame. xpbd is skipped on fracture scenes (not availabl
 SCENE --trace`` on a private Xvfb screen at the scene's render size (960x540 by default) for ``--window-frames``
 frames; the factor is the simulated time over the wall time of the frames after the first 20 (compile, warm-up).
 Writes recordings/bench/realtime.json and realtime.png (a bar per scene and integrator, 1x marked).
+``--bending``: instead, the can crushed under n-ring springs against dihedral hinges (realtime_bending.json).
 """
 
 from __future__ import annotations
@@ -102,6 +103,41 @@ def window(scene: str, frames: int) -> dict:
             "fps": (len(rows) - 1 - skip) / wall, "realtime": (b["time"] - a["time"]) / wall}
 
 
+BENDING = {  # name: overrides of configs/can_crush.toml (xpbd)
+    "rings 2 (scene)": [],
+    "rings 1 + hinges 5e-4": ["springs.bending_rings=1", "springs.dihedral_stiffness=5e-4"],
+    "rings 1 + hinges 2e-3": ["springs.bending_rings=1", "springs.dihedral_stiffness=2e-3"],
+    "rings 2 + hinges 5e-4": ["springs.dihedral_stiffness=5e-4"],
+    "explicit reference": ['solver.integrator="symplectic_euler"'],
+}
+
+
+def bending(seconds: float = 0.6) -> list[dict]:
+    """The can crushed and released under each bending model: the top's lowest point, where it ends at
+    ``seconds`` (the press is back up at 0.13 s), springback = (end - lowest) / (start - lowest), yielded springs,
+    and the cost (ms per 1/30 s of simulated time)."""
+    import crushfx
+
+    rows = []
+    for name, overrides in BENDING.items():
+        cfg = crushfx.load_config(ROOT / "configs" / "can_crush.toml", overrides)
+        with crushfx.Simulation(cfg) as sim:
+            top0 = low = sim.positions()[:, 1].max()
+            wall, timed = 0.0, 0
+            while sim.time < seconds:
+                t = time.perf_counter()
+                sim.step_frame()
+                if sim.n_steps > sim.cfg.solver.substeps:  # the first frame compiles: not timed
+                    wall, timed = wall + time.perf_counter() - t, timed + 1
+                low = min(low, sim.positions()[:, 1].max())
+            top = sim.positions()[:, 1].max()
+            s = sim.stats()
+            rows.append({"bending": name, "top_start": top0, "top_lowest": low, "top_end": top,
+                         "springback": (top - low) / (top0 - low), "yielded": s["plastic_springs"] / s["springs"],
+                         "ms_per_30th_s": 1e3 * wall / (timed * sim.frame_dt * 30)})
+    return rows
+
+
 def plot(rows: list[dict], path: Path) -> None:
     plt = pyplot()
     scenes = sorted({r["scene"] for r in rows if "realtime" in r})
@@ -129,10 +165,17 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=60, help="most frames per case")
     p.add_argument("--window", default=",".join(WINDOW_SCENES), help="scenes run in the window (empty: none)")
     p.add_argument("--window-frames", type=int, default=150)
+    p.add_argument("--bending", action="store_true", help="only: the can under n-ring springs vs dihedral hinges")
     args = p.parse_args(argv)
     import crushfx
 
     crushfx.init("cpu")
+    if args.bending:
+        rows = bending()
+        print(table(rows, ["bending", "top_start", "top_lowest", "top_end", "springback", "yielded",
+                           "ms_per_30th_s"]))
+        print(f"wrote {save('realtime_bending', rows)}")
+        return 0
     known = spring_scenes()
     scenes = [s for s in args.scenes.split(",") if s] or known
     integrators = [s for s in args.integrators.split(",") if s]
