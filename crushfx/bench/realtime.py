@@ -127,7 +127,7 @@ def bending(seconds: float = 0.6) -> list[dict]:
             while sim.time < seconds:
                 t = time.perf_counter()
                 sim.step_frame()
-                if sim.n_steps > sim.cfg.solver.substeps:  # the first frame compiles: not timed
+                if sim.solver.n_steps > sim.cfg.solver.substeps:  # the first frame compiles: not timed
                     wall, timed = wall + time.perf_counter() - t, timed + 1
                 low = min(low, sim.positions()[:, 1].max())
             top = sim.positions()[:, 1].max()

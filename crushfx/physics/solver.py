@@ -116,6 +116,7 @@ class Solver:
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.
         fusable = self.strain_limit is None and self.plasticity is None and self.fracture is None
         self.frame_substeps = cfg.solver.substeps  # steps per rendered frame (xpbd with dt = "auto" chooses them)
+        self.bending = None  # xpbd's dihedral hinges (physics/integrators/bending.py), when the scene has them
         if cfg.solver.integrator is Integrator.XPBD:
             self._init_xpbd(cfg, arrays)
             return
@@ -133,7 +134,8 @@ class Solver:
         self._init_common(cfg, arrays)
 
     def _init_xpbd(self, cfg: Config, arrays: BodyArrays) -> None:
-        """XPBD runs every phase itself (strain limit, plasticity, walls, pick) in one advance(n)."""
+        """XPBD runs every phase itself (strain limit, plasticity, walls, pick) in one advance(n); advance(1) is
+        exactly one substep (x_prev its start), so a phase that must run between substeps can loop over it."""
         on_cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.bending = bending.Bending(arrays.triangles, arrays.positions, cfg.springs.dihedral_stiffness,
                                        cfg.springs.dihedral_damping, self.real) \
@@ -162,7 +164,7 @@ class Solver:
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
         for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture,
-                      getattr(self, "bending", None)):
+                      self.bending):
             if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 
