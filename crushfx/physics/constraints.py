@@ -80,12 +80,7 @@ class Plasticity:
     def yield_spring(self, model: ti.template(), state: ti.template(), s, y, h):
         """Spring s past its yield strain y + h p: move its rest length Lr so that |e| = ey (the quadratic above)."""
         ij = model.spring_ends[s]
-        self.yield_at(model, state, s, (state.particle_x[ij[1]] - state.particle_x[ij[0]]).norm(), y, h)
-
-    @ti.func
-    def yield_at(self, model: ti.template(), state: ti.template(), s, length, y, h):
-        """The rule of ``yield_spring`` for spring s at a given length (m): xpbd applies it right after projecting
-        the spring, with the length it left."""
+        length = (state.particle_x[ij[1]] - state.particle_x[ij[0]]).norm()
         lr = state.spring_rest_length[s]
         l0 = model.spring_rest_length0[s]
         p = state.spring_plastic_strain[s]

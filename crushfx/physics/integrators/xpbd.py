@@ -12,9 +12,8 @@ One substep of h:
                    x_i += w_i dlambda grad_i C
                the strain limit as an inequality constraint of zero compliance (L kept in Lr (1 +- max_strain)).
                with ``springs.dihedral_stiffness`` > 0, the dihedral hinges after the springs (bending.py).
-  plasticity   the same bilinear rule as the explicit step (physics/constraints.py Plasticity), applied to each
-               spring at the length its projection left (with one pass; after the passes with more), and the
-               hinges' plastic rest angle.
+  plasticity   the same bilinear rule as the explicit step (physics/constraints.py Plasticity.yield_spring), and
+               the hinges' plastic rest angle.
   velocities   v = (x - x_prev) / h, then every wall raycasts x_prev -> x (physics/contact/walls.py collide:
                projection, restitution and Coulomb friction on v): no speed lets a particle through.
 
@@ -80,7 +79,6 @@ class XPBD:
         self.bending = bending  # physics/integrators/bending.py Bending, or None
         self.has_bend = bending is not None and bending.n > 0
         self.has_lambda = self.iterations > 1  # one pass: lambda starts and stays at 0, no field needed
-        self.fused_plastic = self.has_plastic and self.iterations == 1  # yield inside the single pass
         order, starts = color_springs(springs if springs is not None else np.zeros((0, 2), np.int64),
                                       model.n_particles)
         self.color_starts = [int(s) for s in starts]
@@ -122,7 +120,7 @@ class XPBD:
             self._predict_k(m, s, e, dt)
             for _ in range(self.iterations):
                 for c in range(len(self.color_starts) - 1):
-                    self._springs_k(m, s, self.color_starts[c], self.color_starts[c + 1], dt, damping, ms, y, hard)
+                    self._springs_k(m, s, self.color_starts[c], self.color_starts[c + 1], dt, damping, ms)
                 for c in range(len(self.bend_starts) - 1):
                     self._bends_k(m, s, self.bend_starts[c], self.bend_starts[c + 1], dt, kb, cb)
                 launches += len(self.color_starts) + len(self.bend_starts) - 2
@@ -147,11 +145,10 @@ class XPBD:
         state.particle_x[i] = x + h * v
 
     @ti.func
-    def _spring(self, model: ti.template(), state: ti.template(), s, h, c, ms, y, hard):
+    def _spring(self, model: ti.template(), state: ti.template(), s, h, c, ms):
         """Compliant distance constraint of spring s with its dashpot, then its strain limit (a hard inequality on
         the same direction: the compliant move leaves the length at L + w dlambda, which the limit then clamps), the
-        two moves applied together; with one pass, plasticity at the length the spring is left at (fused: no second
-        sweep over the springs)."""
+        two moves applied together."""
         ij = model.spring_ends[s]
         i, j = ij[0], ij[1]
         wi, wj = self._w(model, state, i), self._w(model, state, j)
@@ -159,7 +156,6 @@ class XPBD:
         xi, xj = state.particle_x[i], state.particle_x[j]
         d = xi - xj
         length = d.norm()
-        final = length
         if w > 0 and length > 1e-12:
             n = d / length
             k = model.spring_stiffness[s]
@@ -180,9 +176,6 @@ class XPBD:
                 dl += (ti.math.clamp(moved, lr * (1 - ms), lr * (1 + ms)) - moved) / w
             state.particle_x[i] = xi + wi * dl * n
             state.particle_x[j] = xj - wj * dl * n
-            final = length + w * dl
-        if ti.static(self.fused_plastic):
-            self.plasticity.yield_at(model, state, s, final, y, hard)
 
     @ti.func
     def _pick(self, model: ti.template(), state: ti.template(), ext: ti.template(), h):
@@ -227,17 +220,17 @@ class XPBD:
                     self.spring_lambda[s] = 0.0
             for _it in range(self.iterations):
                 for q in range(self.n_order):
-                    self._spring(model, state, self.order[q], h, c, ms, y, hard)
+                    self._spring(model, state, self.order[q], h, c, ms)
                 if ti.static(self.has_bend):
                     for q in range(self.bending.n):
                         self.bending.solve(model, state, self.bend_order[q], h, kb, cb)
             self._pick(model, state, ext, h)
-            if ti.static(self.has_plastic and not self.fused_plastic):
+            if ti.static(self.has_plastic):
                 for s in range(model.n_springs):
                     self.plasticity.yield_spring(model, state, s, y, hard)
-            if ti.static(self.has_plastic and self.has_bend):
-                for b in range(self.bending.n):
-                    self.bending.yield_hinge(state, b, y, hard)
+                if ti.static(self.has_bend):
+                    for b in range(self.bending.n):
+                        self.bending.yield_hinge(state, b, y, hard)
             t = ti.cast(t0 + (step + 1) * dt, model.real)
             for i in range(model.n_particles):
                 self._velocity(state, i, inv_h, t)
@@ -254,11 +247,10 @@ class XPBD:
 
     @ti.kernel
     def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64,
-                   damping: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
+                   damping: ti.f64, max_strain: ti.f64):
         h, c, ms = ti.cast(dt, model.real), ti.cast(damping, model.real), ti.cast(max_strain, model.real)
-        y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
         for q in range(lo, hi):  # one colour: no two of these springs share a particle
-            self._spring(model, state, self.order[q], h, c, ms, y, hard)
+            self._spring(model, state, self.order[q], h, c, ms)
 
     @ti.kernel
     def _bends_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, kb: ti.f64,
@@ -275,11 +267,11 @@ class XPBD:
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
         for _ in range(1):  # a serial top-level loop: the single pick attachment
             self._pick(model, state, ext, h)
-        if ti.static(self.has_plastic and not self.fused_plastic):
+        if ti.static(self.has_plastic):
             for s in range(model.n_springs):
                 self.plasticity.yield_spring(model, state, s, y, hard)
-        if ti.static(self.has_plastic and self.has_bend):
-            for b in range(self.bending.n):
-                self.bending.yield_hinge(state, b, y, hard)
+            if ti.static(self.has_bend):
+                for b in range(self.bending.n):
+                    self.bending.yield_hinge(state, b, y, hard)
         for i in range(model.n_particles):
             self._velocity(state, i, inv_h, ti.cast(t, model.real))
