@@ -45,7 +45,9 @@ def test_resume_is_bit_identical_to_the_uninterrupted_run(tmp_path, capsys):
     for k in ra:
         assert ra[k].dtype == rc[k].dtype and np.array_equal(ra[k], rc[k]), k
     ma, mc = checkpoint.read_meta(a), checkpoint.read_meta(c)
-    assert (ma["time"], ma["steps"], ma["frame"]) == (mc["time"], mc["steps"], mc["frame"]) == (ma["time"], 7 * 40, 7)
+    substeps = crushfx.load_config("configs/can_crush.toml").solver.substeps  # xpbd's "auto" keeps the scene's 50
+    assert (ma["time"], ma["steps"], ma["frame"]) == (mc["time"], mc["steps"], mc["frame"]) == (ma["time"],
+                                                                                               7 * substeps, 7)
     assert not list(tmp_path.glob(".*partial*"))
 
 
@@ -136,7 +138,8 @@ def test_positions_bit_identical_across_thread_counts():
 
 # -- non-finite state: caught within the frame, the message names step, worst spring and a stable dt ----------
 def test_spring_model_blow_up_names_step_spring_and_stable_dt(make_sim):
-    sim = make_sim("configs/can_crush.toml")
+    # the explicit step (the scene's xpbd is stable at any dt)
+    sim = make_sim(crushfx.load_config("configs/can_crush.toml", ['solver.integrator="symplectic_euler"']))
     sim.solver.dt = 20 * sim.solver.dt_stable  # far past the explicit limit
     with pytest.raises(crushfx.UnstableError) as err:
         for _ in range(50):
