@@ -87,7 +87,8 @@ def test_process_exit_codes(tmp_path):
     assert bad.returncode == 2 and "solver.substeps" in one_error_line(bad.stderr)
     out = tmp_path / "boom.mp4"
     boom = run_cli("configs/can_crush.toml", "--headless", "--frames", "20", "--out", str(out), "--no-progress",
-                   "--set", "solver.dt=1e-3", "--set", "springs.strain_iterations=0")
+                   "--set", "solver.dt=1e-3", "--set", "springs.strain_iterations=0",
+                   "--set", 'solver.integrator="symplectic_euler"')  # explicit: xpbd (the scene's) is stable at any dt
     assert boom.returncode == 3, boom.stderr
     assert "stable dt" in boom.stderr and "t =" in boom.stderr and "spring" in boom.stderr
     assert out.exists()  # the frames before the blow-up are kept as a complete, shorter video
