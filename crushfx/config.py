@@ -22,6 +22,7 @@ class Integrator(StrEnum):
     SYMPLECTIC_EULER = "symplectic_euler"
     VERLET = "verlet"  # position (Stoermer) Verlet, second order
     IMPLICIT_EULER = "implicit_euler"  # linearised backward Euler (Baraff-Witkin), matrix-free CG
+    XPBD = "xpbd"  # extended position-based dynamics as small steps (Macklin 2016, 2019): fast, always stable
 
 
 class WallType(StrEnum):
@@ -66,6 +67,7 @@ class SolverConfig:
     precision: str = _f("f32", choices=("f32", "f64"))
     cg_iterations: int = _f(100, ge=1, le=10_000)  # implicit_euler: most conjugate-gradient iterations per step
     cg_tolerance: float = _f(1e-5, gt=0.0, lt=1.0)  # implicit_euler: stop at |r|_M^-1 <= tol |r0|_M^-1
+    iterations: int = _f(1, ge=1, le=1000)  # xpbd: constraint passes per substep (1: small steps)
     # bit-identical runs across thread counts: order-independent reductions (implicit_euler's CG dot products
     # are summed in a fixed order, fracture's crack candidates are found serially); false: atomic float sums
     deterministic: bool = True
@@ -77,6 +79,8 @@ class SpringConfig:
     damping: float = _f(0.05, ge=0.0)  # N s/m along the spring
     bending_rings: int = _f(2, ge=1, le=6)  # springs to the 1st..n-th neighbour ring (seed 000)
     bending_scale: float = _f(1.0, ge=0.0)  # ring-r spring stiffness = stiffness * bending_scale**(r-1)
+    dihedral_stiffness: float = _f(0.0, ge=0.0)  # xpbd: N m / rad of a dihedral hinge per interior edge (0: none)
+    dihedral_damping: float = _f(0.0, ge=0.0)  # xpbd: N m s / rad, the hinges' dashpot
     max_strain: float = _f(0.5, gt=0.0, lt=1.0)  # strain limit: L stays within Lr (1 +- max_strain)
     strain_iterations: int = _f(4, ge=0, le=200)  # strain-limit relaxation sweeps per step (0: off)
 
@@ -404,6 +408,12 @@ def _validate(cfg: Config) -> None:
     if not cfg.body.mesh:
         raise ConfigError("body.mesh: must name a procedural mesh or a file")
     _validate_direct(cfg.direct)
+    if cfg.springs.dihedral_stiffness > 0 and cfg.solver.integrator is not Integrator.XPBD:
+        raise ConfigError("springs.dihedral_stiffness: dihedral hinges are an xpbd constraint; set "
+                          "solver.integrator = \"xpbd\" or leave it 0 (the n-ring springs bend the other integrators)")
+    if cfg.solver.integrator is Integrator.XPBD and cfg.fracture.enabled:
+        raise ConfigError("fracture.enabled: not available with solver.integrator = \"xpbd\" (use symplectic_euler, "
+                          "verlet or implicit_euler for fracture scenes)")
     if cfg.fracture.enabled and any(not 0.0 <= c <= 1.0 for c in cfg.fracture.crack_color):
         raise ConfigError(f"fracture.crack_color: components in [0, 1], got {list(cfg.fracture.crack_color)}")
     if cfg.fracture.notch_from != cfg.fracture.notch_to and math.hypot(*cfg.fracture.notch_normal) < 1e-12:
