@@ -210,10 +210,12 @@ def _crush(make_sim, scene: str, axis: int):
     x = sim.positions()
     initial = np.ptp(x[:, axis])
     crushed = initial
+    chunk = max(1, sim.cfg.solver.substeps // 10)  # xpbd frames are 1/30 s: the press comes and goes in two
     for frame in range(cfg.render.frames):
-        sim.step(cfg.solver.substeps)
-        x = sim.positions()
-        crushed = min(crushed, np.ptp(x[:, axis]))
+        for _ in range(sim.cfg.solver.substeps // chunk):
+            sim.step(chunk)
+            x = sim.positions()
+            crushed = min(crushed, np.ptp(x[:, axis]))
         if frame % 5 == 4:
             assert count_intersecting_pairs(*sim.mesh()) == 0, f"{scene}: frame {frame + 1}"
     return crushed, np.ptp(x[:, axis]), initial

@@ -54,14 +54,22 @@ def xpbd_speed(cfg: Config, arrays: BodyArrays) -> float:
     return float(np.linalg.norm(cfg.body.velocity)) + max(kinematic, default=0.0) + fall
 
 
-def xpbd_substeps(cfg: Config, arrays: BodyArrays) -> int:
-    """Substeps per rendered frame that dt = "auto" takes for xpbd (see XPBD_TRAVEL): dt = 1 / (fps n)."""
+def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = None) -> int:
+    """Substeps per rendered frame that dt = "auto" takes for xpbd (see XPBD_TRAVEL): dt = 1 / (fps n). With
+    self-contact of ``thickness`` (m), also enough that no wall moves more than CONTACT_WALL_TRAVEL of it in a
+    substep: walls win over the contact bounds, so a press must not drive one layer into the next within a step."""
     edges = arrays.rest_lengths[arrays.spring_ring <= 1] if arrays.n_springs else np.zeros(0)
     edge = float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
     if edge <= 0:
         return cfg.solver.substeps
     need = math.ceil(xpbd_speed(cfg, arrays) / (cfg.render.fps * XPBD_TRAVEL * edge))
+    if thickness:
+        wall = max((float(np.linalg.norm(w.velocity)) for w in cfg.walls), default=0.0)
+        need = max(need, math.ceil(wall / (cfg.render.fps * CONTACT_WALL_TRAVEL * thickness)))
     return max(cfg.solver.substeps, need)
+
+
+CONTACT_WALL_TRAVEL = 0.4  # with self-contact, a wall moves at most this fraction of the thickness per substep
 
 
 def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=None) -> float:
@@ -167,7 +175,7 @@ class Solver:
         self.fused_walls, self.fused, self.frame, self.fracture_frame = self.walls is not None, True, None, None
         self.launches = 0
         if cfg.solver.dt == "auto":
-            self.frame_substeps = xpbd_substeps(cfg, arrays)
+            self.frame_substeps = xpbd_substeps(cfg, arrays, self.contact.thickness if self.contact else None)
         self._init_common(cfg, arrays)
 
     def _init_common(self, cfg: Config, arrays: BodyArrays) -> None:

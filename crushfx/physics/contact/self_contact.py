@@ -409,21 +409,26 @@ class SelfContact:
     @ti.func
     def _push(self, model: ti.template(), state: ti.template(), ids, w, d, mu, inv_h):
         """One pair with corners ``ids`` (4,) and signed weights ``w`` (4,): gap g = sum w_k x_k, the closest points'
-        separation. Projects |g| up to d (correction w_k im_k lambda n per corner), removes the approaching normal
+        separation. Its normal n is the same points' separation at the start of the step (x_prev, never crossed: a
+        large step may carry the points through each other before the bound is applied, and then g points the wrong
+        way). Projects g . n up to d (correction w_k im_k lambda n per corner), removes the approaching normal
         relative velocity (impulse j) and applies Coulomb friction of up to mu max(j, lambda / h) tangentially (the
         normal impulse: what stops the approach, or what the projection implies in resting contact, not both)."""
-        x, v = ti.static(state.particle_x, state.particle_v)
+        x, v, xp = ti.static(state.particle_x, state.particle_v, state.particle_x_prev)
         gap = ti.Vector.zero(model.real, 3)
+        gap0 = ti.Vector.zero(model.real, 3)
         vrel = ti.Vector.zero(model.real, 3)
         im = ti.Vector.zero(model.real, 4)
         for k in ti.static(range(4)):
             gap += w[k] * x[ids[k]]
+            gap0 += w[k] * xp[ids[k]]
             vrel += w[k] * v[ids[k]]
             im[k] = model.particle_inv_mass[ids[k]] * (1 - state.particle_pinned[ids[k]])
-        dist = gap.norm()
+        side = gap0.norm()
+        n = gap0 / side if side > 0 else gap / ti.max(gap.norm(), 1e-30)
+        dist = gap.dot(n)  # signed: negative when the step carried them through
         weight = (w * w * im).sum()
-        if dist < d and dist > 0 and weight > 0:
-            n = gap / dist
+        if dist < d and weight > 0:
             lam = (d - dist) / weight
             vn = vrel.dot(n)
             j = ti.max(-vn, 0.0) / weight
@@ -473,12 +478,13 @@ class SelfContact:
                 self.hits[i] = 0
 
     @ti.func
-    def _clamp(self, model: ti.template(), state: ti.template(), ih, far, t):
+    def _clamp(self, model: ti.template(), state: ti.template(), ih, far, t, walls: ti.template()):
         """Each free vertex moves at most GAMMA x its gap in this step and b_far from x0 (bounds b. above), after
-        the walls had their say. Both bounds pull toward points in front of a static wall, so it stays in front; a
-        moving press can be left behind by at most its own motion since x_prev, which the next step's walls undo."""
+        the walls (``walls``) had their say. Both bounds pull toward points in front of a static wall, so it stays
+        in front; a moving press can be left behind by at most its own motion since x_prev, which the next step's
+        walls undo (with xpbd, dt = "auto" keeps a press under 0.4 thicknesses per substep for this)."""
         for i in range(self.n_live[None]):
-            if ti.static(self.has_walls):
+            if ti.static(walls and self.has_walls):
                 self.walls.collide(state, i, t)
             if not state.particle_pinned[i]:
                 x_prev = state.particle_x_prev[i]
@@ -507,6 +513,9 @@ class SelfContact:
             self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()
             ti.atomic_max(largest, self.stepped[i])
         self.exact_below[None] = EXACT_BELOW * largest
+        # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
+        # the response back (the second bound, after it, then only limits the push itself)
+        self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real), False)
         self._respond(model, state, m, ih)
-        self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real))
+        self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real), True)
         self._gaps(model, state, ti.cast(2.0 * far + d, model.real))
