@@ -71,6 +71,10 @@ def save_state(sim, path: str | Path, frame: int) -> Path:
     arrays = {f"state/{k}": f.to_numpy() for k, f in _fields(sim.solver.state).items()}
     meta = {"format": FORMAT, "frame": int(frame), "config": _physics_config(sim.cfg),
             "n_particles": int(sim.n_particles), "time": float(sim.time)}
+    contact = getattr(getattr(sim, "solver", None), "contact", None)
+    if contact is not None:  # the cached pairs and bounds: a resumed run detects when the uninterrupted one does
+        arrays.update({f"contact/{k}": f.to_numpy() for k, f in _fields(contact).items()})
+        meta["contact"] = {"detections": contact.detections, "stale": contact.stale, "cell": contact.cell}
     if _is_direct(sim):
         meta.update(model="direct", steps=int(sim.n_steps), next_key=int(sim._next_key), running=bool(sim.running),
                     direction=sim.solver.direction.tolist(),
@@ -155,7 +159,23 @@ def load_state(sim, path: str | Path) -> int:
             sim.refresh()
         else:
             _restore_springs(sim, meta, data)
+            _restore_contact(sim, meta, data, path)
     return int(meta["frame"])
+
+
+def _restore_contact(sim, meta: dict, data, path) -> None:
+    contact = sim.solver.contact
+    if contact is None:
+        return
+    if "contact" not in meta:
+        raise ConfigError(f"--resume {path}: saved without self-contact state (another contact.self)")
+    for name, field in _fields(contact).items():
+        key = f"contact/{name}"
+        if key not in data.files or data[key].shape != field.shape + _components(field):
+            raise ConfigError(f"--resume {path}: contact field {name} is missing or has another shape")
+        field.from_numpy(data[key])
+    c = meta["contact"]
+    contact.detections, contact.stale, contact.cell = int(c["detections"]), bool(c["stale"]), float(c["cell"])
 
 
 def _components(field) -> tuple:

@@ -45,7 +45,9 @@ def test_resume_is_bit_identical_to_the_uninterrupted_run(tmp_path, capsys):
     for k in ra:
         assert ra[k].dtype == rc[k].dtype and np.array_equal(ra[k], rc[k]), k
     ma, mc = checkpoint.read_meta(a), checkpoint.read_meta(c)
-    substeps = crushfx.load_config("configs/can_crush.toml").solver.substeps  # xpbd's "auto" keeps the scene's 50
+    sim = crushfx.Simulation(crushfx.load_config("configs/can_crush.toml"))
+    substeps = sim.cfg.solver.substeps  # xpbd's "auto" chooses them (with contact: a press under 0.4 thicknesses)
+    sim.close()
     assert (ma["time"], ma["steps"], ma["frame"]) == (mc["time"], mc["steps"], mc["frame"]) == (ma["time"],
                                                                                                7 * substeps, 7)
     assert not list(tmp_path.glob(".*partial*"))
@@ -152,7 +154,8 @@ def test_spring_model_blow_up_names_step_spring_and_stable_dt(make_sim):
 
 
 def test_fracture_blow_up_is_caught(make_sim):
-    sim = make_sim(crushfx.load_config("configs/glass_pane.toml"))
+    # without self-contact: its displacement bounds would keep the unstable state finite (and wrong) for longer
+    sim = make_sim(crushfx.load_config("configs/glass_pane.toml", overrides=["contact.self=false"]))
     sim.solver.dt = 50 * sim.solver.dt_stable
     with pytest.raises(crushfx.UnstableError) as err:
         for _ in range(50):
