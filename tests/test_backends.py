@@ -25,6 +25,10 @@ from crushfx import runtime
 
 ROOT = Path(__file__).resolve().parent.parent
 POS_TOL = 1e-7  # m
+# Self-contact's response is Gauss-Seidel on the CPU and Jacobi (averaged per vertex) on GPU backends: the same
+# physics, not the same bits. Once layers touch (the cans under the press after 1 and 3 xpbd frames), positions
+# agree within a tenth of the can's contact thickness (1.14 mm); before any contact (the early horizon) to POS_TOL.
+CONTACT_TOL = 1e-4  # m
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _backend_probe as probe  # noqa: E402
 
@@ -115,7 +119,9 @@ def test_every_scene_agrees_with_the_cpu(vulkan, cpu_scenes):
                 np.testing.assert_allclose(vk[f"{key}/com"], ref[f"{key}/com"], atol=POS_TOL, err_msg=key)
                 assert _hausdorff(a, b) <= POS_TOL, (label, key)
                 continue
-            np.testing.assert_allclose(a, b, rtol=0, atol=POS_TOL, err_msg=f"{label}: {key}")
+            contact = crushfx.load_config(ROOT / "configs" / f"{stem}.toml").contact.enabled
+            tol = CONTACT_TOL if contact and not key.endswith("/early") else POS_TOL
+            np.testing.assert_allclose(a, b, rtol=0, atol=tol, err_msg=f"{label}: {key}")
 
 
 def test_f64_refused_where_the_backend_lacks_it(make_sim, monkeypatch):
