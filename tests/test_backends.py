@@ -5,7 +5,7 @@ of configs/; this CPU process computes the same scenes twice, with the CPU's ser
 with the GPU's parallel forms (runtime.serial_ok() patched false), and the test compares.
 
 Tolerances (float32 everywhere): positions agree to POS_TOL = 1e-7 m, about 7 ulps at the scenes' 0.1-0.3 m
-(measured: at most 3e-8 m over 3 frames; contact and the press did not amplify more in that horizon). Horizons:
+(measured: at most 3e-8 m over 3 explicit frames; xpbd and self-contact scenes get XPBD_TOL and CONTACT_TOL). Horizons:
 5 steps (before any crack, yield or strain-limit correction; resting bodies already touch the floor), 1 frame and
 3 frames (cracks in glass_pane, sheet_tear and ductile_tear; contact with the press in the cans). After a crack,
 particles created by a split are numbered in the order the parallel node loop found the events, so the scenes
@@ -29,6 +29,9 @@ POS_TOL = 1e-7  # m
 # physics, not the same bits. Once layers touch (the cans under the press after 1 and 3 xpbd frames), positions
 # agree within a tenth of the can's contact thickness (1.14 mm); before any contact (the early horizon) to POS_TOL.
 CONTACT_TOL = 1e-4  # m
+# xpbd's big substeps (a frame of 1/30 s in 30-60 of them) compound float32 rounding differences (Vulkan contracts
+# multiply-adds) faster than the explicit steps: 1.6e-7 m after one frame of bouncy was seen.
+XPBD_TOL = 1e-6  # m
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _backend_probe as probe  # noqa: E402
 
@@ -119,8 +122,12 @@ def test_every_scene_agrees_with_the_cpu(vulkan, cpu_scenes):
                 np.testing.assert_allclose(vk[f"{key}/com"], ref[f"{key}/com"], atol=POS_TOL, err_msg=key)
                 assert _hausdorff(a, b) <= POS_TOL, (label, key)
                 continue
-            contact = crushfx.load_config(ROOT / "configs" / f"{stem}.toml").contact.enabled
-            tol = CONTACT_TOL if contact and not key.endswith("/early") else POS_TOL
+            scene = crushfx.load_config(ROOT / "configs" / f"{stem}.toml")
+            tol = POS_TOL
+            if not key.endswith("/early") and scene.solver.integrator == "xpbd":
+                tol = XPBD_TOL
+            if not key.endswith("/early") and scene.contact.enabled:
+                tol = CONTACT_TOL
             np.testing.assert_allclose(a, b, rtol=0, atol=tol, err_msg=f"{label}: {key}")
 
 

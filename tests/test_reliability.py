@@ -98,6 +98,16 @@ def test_sigterm_finishes_video_trace_and_checkpoint_then_resume_matches(tmp_pat
     assert all(np.array_equal(ru[k], rr[k]) for k in ru)
 
 
+@pytest.fixture(scope="module")
+def checkpoint_dir(tmp_path_factory):
+    """A folder with b.npz (the can after 3 frames) and junk.npz (random bytes), made once for the cases below."""
+    d = tmp_path_factory.mktemp("checkpoints")
+    (d / "junk.npz").write_bytes(os.urandom(300))
+    assert main(["configs/can_crush.toml", "--headless", "--frames", "3", "--out", str(d / "b.mp4"),
+                 "--save-state", str(d / "b.npz"), *SMALL]) == 0
+    return d
+
+
 @pytest.mark.parametrize("args,needle", [
     (["configs/glass_pane.toml", "--save-state", "{d}/x.npz"], "fracture scenes cannot be checkpointed"),
     (["configs/can_crush.toml", "--resume", "{d}/missing.npz"], "no such checkpoint"),
@@ -108,12 +118,9 @@ def test_sigterm_finishes_video_trace_and_checkpoint_then_resume_matches(tmp_pat
     (["configs/can_crush.toml", "--checkpoint-every", "2"], "needs --save-state"),
     (["configs/can_crush.toml", "--save-state", "{d}/x.txt"], "must end in .npz"),
 ])
-def test_bad_checkpoint_use_is_one_line_and_exit_2(tmp_path, capsys, args, needle):
-    (tmp_path / "junk.npz").write_bytes(os.urandom(300))
-    assert main(["configs/can_crush.toml", "--headless", "--frames", "3", "--out", str(tmp_path / "b.mp4"),
-                 "--save-state", str(tmp_path / "b.npz"), *SMALL]) == 0
+def test_bad_checkpoint_use_is_one_line_and_exit_2(checkpoint_dir, tmp_path, capsys, args, needle):
     capsys.readouterr()
-    code = main([a.format(d=tmp_path) for a in args] + ["--headless", "--out", str(tmp_path / "o.mp4"), *SMALL])
+    code = main([a.format(d=checkpoint_dir) for a in args] + ["--headless", "--out", str(tmp_path / "o.mp4"), *SMALL])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert code == 2 and len(err) == 1 and needle in err[0], err
 
