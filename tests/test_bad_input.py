@@ -97,11 +97,17 @@ OPTIONS = st.lists(st.one_of(
                      "body.mesh=missing.obj", "body.params={n_around = 0}", "ply", "nan"])), max_size=5)
 
 
+@pytest.fixture(scope="module")
+def fuzz_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("fuzz")
+
+
 @SLOW
 @given(OPTIONS)
-def test_cli_argument_fuzz_exits_0_or_2_with_one_line(capsys, argv):
-    """Random argument vectors after a scene: every refusal is exit 2 with one stderr line; nothing raises."""
-    code = main(["configs/can_crush.toml", "--no-progress", "--frames", "1", "--out", "/tmp/crushfx_fuzz.mp4",
+def test_cli_argument_fuzz_exits_0_or_2_with_one_line(capsys, fuzz_dir, argv):
+    """Random argument vectors after a scene: every refusal is exit 2 with one stderr line; nothing raises. The
+    video goes under the test's own temporary folder."""
+    code = main(["configs/can_crush.toml", "--no-progress", "--frames", "1", "--out", str(fuzz_dir / "fuzz.mp4"),
                  "--set", "render.width=64", "--set", "render.height=48", "--headless", *argv])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
     assert code in (0, 2), err
