@@ -56,7 +56,8 @@ def check_complete_wedge(out: Path) -> list[dict]:
         assert (cfg.render.width, cfg.render.height) == (96, 64)
         m = json.loads((folder / "metrics.json").read_text())
         assert m["exit_code"] == 0 and m["finite"] is True and m["frames"] == 4
-        assert m["steps"] == 3 * cfg.solver.substeps  # 4 frames rendered: 3 frames stepped
+        substeps = m["steps"] // 3  # 4 frames rendered: 3 frames stepped (xpbd's dt "auto" chooses the substeps)
+        assert m["steps"] == 3 * substeps and substeps >= cfg.solver.substeps
         assert m["axis"] == [0.0, -1.0, 0.0]  # the press's normal
         assert 0 < m["crushed_height"] <= m["initial_height"] and m["final_height"] >= m["crushed_height"]
         assert m["springback"] == pytest.approx((m["final_height"] - m["crushed_height"]) / m["crushed_height"])
@@ -134,7 +135,8 @@ def test_interrupted_wedge_rerun_completes_the_rest(tmp_path):
 
 def test_unstable_variant_is_recorded_as_failed(tmp_path):
     out = tmp_path / "w"
-    done = wedge(out, "--workers", "2", params=["--param", 'solver.dt=["auto", 2e-3]'])
+    done = wedge(out, "--workers", "2", "--set", 'solver.integrator="symplectic_euler"',
+                 params=["--param", 'solver.dt=["auto", 2e-3]'])  # explicit: 2e-3 s is far past its stable dt
     assert done.returncode == 1
     rows = {r["solver.dt"]: r for r in read_csv(out)}
     ok, bad = rows["auto"], rows["0.002"]
