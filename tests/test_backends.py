@@ -40,21 +40,36 @@ import _backend_probe as probe  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def vulkan(tmp_path_factory):
+def probes(tmp_path_factory):
+    """The Vulkan subprocess, and meanwhile (it is mostly single-threaded shader compilation) the CPU references:
+    ((oracles, scenes) on Vulkan, (serial, parallel) CPU scenes)."""
     out = tmp_path_factory.mktemp("vulkan")
-    res = subprocess.run([sys.executable, str(ROOT / "tests" / "_backend_probe.py"), "vulkan", str(out)], cwd=ROOT,
-                         capture_output=True, text=True, timeout=400)
-    assert res.returncode == 0, res.stderr[-3000:]
-    return json.loads((out / "oracles.json").read_text()), dict(np.load(out / "scenes.npz"))
+    log = open(out / "probe.log", "w")  # a file, not a pipe: nobody reads a pipe while the CPU scenes run
+    proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "_backend_probe.py"), "vulkan", str(out)], cwd=ROOT,
+                            stdout=log, stderr=subprocess.STDOUT)
+    try:
+        serial = probe.scenes()
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(runtime, "serial_ok", lambda: False)
+            parallel = probe.scenes()
+        proc.wait(timeout=400)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        log.close()
+    assert proc.returncode == 0, (out / "probe.log").read_text()[-3000:]
+    return (json.loads((out / "oracles.json").read_text()), dict(np.load(out / "scenes.npz"))), (serial, parallel)
 
 
 @pytest.fixture(scope="module")
-def cpu_scenes():
-    serial = probe.scenes()
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(runtime, "serial_ok", lambda: False)
-        parallel = probe.scenes()
-    return serial, parallel
+def vulkan(probes):
+    return probes[0]
+
+
+@pytest.fixture(scope="module")
+def cpu_scenes(probes):
+    return probes[1]
 
 
 def test_oracles_on_vulkan(vulkan):

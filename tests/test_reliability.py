@@ -125,12 +125,17 @@ def test_bad_checkpoint_use_is_one_line_and_exit_2(checkpoint_dir, tmp_path, cap
     assert code == 2 and len(err) == 1 and needle in err[0], err
 
 
-def probe(threads: int, *names: str) -> dict:
-    env = {**os.environ, "CRUSHFX_THREADS": str(threads)}
-    res = subprocess.run([sys.executable, str(ROOT / "tests" / "_determinism_probe.py"), *names], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=300)
-    assert res.returncode == 0, res.stderr
-    return {row["case"]: row for row in map(json.loads, (ln for ln in res.stdout.splitlines() if ln.startswith("{")))}
+def probes(thread_counts, *names: str) -> list[dict]:
+    """The determinism probe with each thread count, the processes side by side (a thread count is fixed at
+    ti.init): per count, {case: row}."""
+    procs = [subprocess.Popen([sys.executable, str(ROOT / "tests" / "_determinism_probe.py"), *names], cwd=ROOT,
+                              env={**os.environ, "CRUSHFX_THREADS": str(n)}, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for n in thread_counts]
+    outs = [p.communicate(timeout=400) for p in procs]  # each reads its own pipes: neither can block the other
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err
+    return [{row["case"]: row for row in map(json.loads, (ln for ln in out.splitlines() if ln.startswith("{")))}
+            for out, _ in outs]
 
 
 def test_positions_bit_identical_across_thread_counts():
@@ -138,7 +143,7 @@ def test_positions_bit_identical_across_thread_counts():
     kernel form (serialized frame, parallel springs, xpbd serial and coloured, implicit CG reductions in f64,
     parallel fracture with remeshing, direct model). (With solver.deterministic = false the f64 implicit case
     differs between 1 and 2 threads.)"""
-    one, two = probe(1), probe(2)
+    one, two = probes((1, 2))
     assert one.keys() == two.keys() and len(one) == 7
     assert one["fracture_parallel"]["fractures"] > 0  # the remesher ran
     for case in one:
