@@ -411,9 +411,6 @@ def _validate(cfg: Config) -> None:
     if cfg.springs.dihedral_stiffness > 0 and cfg.solver.integrator is not Integrator.XPBD:
         raise ConfigError("springs.dihedral_stiffness: dihedral hinges are an xpbd constraint; set "
                           "solver.integrator = \"xpbd\" or leave it 0 (the n-ring springs bend the other integrators)")
-    if cfg.solver.integrator is Integrator.XPBD and cfg.fracture.enabled:
-        raise ConfigError("fracture.enabled: not available with solver.integrator = \"xpbd\" (use symplectic_euler, "
-                          "verlet or implicit_euler for fracture scenes)")
     if cfg.fracture.enabled and any(not 0.0 <= c <= 1.0 for c in cfg.fracture.crack_color):
         raise ConfigError(f"fracture.crack_color: components in [0, 1], got {list(cfg.fracture.crack_color)}")
     if cfg.fracture.notch_from != cfg.fracture.notch_to and math.hypot(*cfg.fracture.notch_normal) < 1e-12:

@@ -209,6 +209,10 @@ class Simulation(OwnsSolver):
             self.solver.state.reset(self.arrays)
         if hasattr(self.solver.integrator, "reset"):  # xpbd: the hinges' rest angles
             self.solver.integrator.reset()
+        if self.solver.xpbd_fracture is not None:  # xpbd with fracture: the uncracked hinges and constraint lists
+            if self.solver.bending is not None:
+                self.solver.bending.reset()
+            self.solver.xpbd_fracture.rebuild()
         self.solver.time = 0.0
         self.solver.n_steps = 0
         if self.solver.contact is not None:

@@ -21,6 +21,7 @@ from crushfx.physics.contact.self_contact import SelfContact
 from crushfx.physics.contact.walls import WallSet
 from crushfx.physics.forces import ExternalForces
 from crushfx.physics.fracture.frame import FractureFrame
+from crushfx.physics.fracture.xpbd_frame import XPBDFracture
 from crushfx.physics.integrators import bending, frame, xpbd
 from crushfx.physics.integrators.explicit import SymplecticEuler, Verlet
 from crushfx.physics.integrators.implicit import ImplicitEuler
@@ -136,6 +137,7 @@ class Solver:
         fusable = self.strain_limit is None and self.plasticity is None and self.fracture is None
         self.frame_substeps = cfg.solver.substeps  # steps per rendered frame (xpbd with dt = "auto" chooses them)
         self.bending = None  # xpbd's dihedral hinges (physics/integrators/bending.py), when the scene has them
+        self.xpbd_fracture = None  # xpbd's fracture frame (physics/fracture/xpbd_frame.py), with fracture on
         if cfg.solver.integrator is Integrator.XPBD:
             self._init_xpbd(cfg, arrays)
             return
@@ -164,15 +166,24 @@ class Solver:
         """XPBD runs every phase itself (strain limit, plasticity, walls, pick) in one advance(n); advance(1) is
         exactly one substep (x_prev its start), so a phase that must run between substeps can loop over it."""
         on_cpu = runtime.serial_ok()
+        fr = self.fracture
+        # with fracture: hinge slots for the remeshed triangles (an interior edge per 2 of 3 triangle edges)
         self.bending = bending.Bending(arrays.triangles, arrays.positions, cfg.springs.dihedral_stiffness,
-                                       cfg.springs.dihedral_damping, self.real) \
+                                       cfg.springs.dihedral_damping, self.real,
+                                       capacity=3 * self.model.n_triangles // 2 + 1 if fr is not None else None) \
             if cfg.springs.dihedral_stiffness > 0 and len(arrays.triangles) else None
+        serial = on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS
         self.integrator = xpbd.XPBD(self.model, self.state, self.external, walls=self.walls,
                                     strain_limit=self.strain_limit, plasticity=self.plasticity,
-                                    iterations=cfg.solver.iterations,
-                                    serial=on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS, springs=arrays.springs,
-                                    bending=self.bending)
-        self.fused_walls, self.fused, self.frame, self.fracture_frame = self.walls is not None, True, None, None
+                                    iterations=cfg.solver.iterations, serial=serial,
+                                    springs=arrays.springs if fr is None else None,
+                                    bending=self.bending if fr is None else None)
+        self.fused_walls, self.fused, self.frame, self.fracture_frame = self.walls is not None, fr is None, None, None
+        # With fracture, its own frame (physics/fracture/xpbd_frame.py) runs the substeps: springs, the membrane
+        # constraints and hinges over lists it rebuilds after each remesh, and the crack test after each substep.
+        self.xpbd_fracture = XPBDFracture(self.integrator, fr, self.bending, cfg.solver.iterations,
+                                          serial=serial and fr.elements.serial) if fr is not None else None
+        self.fracture_frame = self.xpbd_fracture
         self.launches = 0
         if cfg.solver.dt == "auto":
             self.frame_substeps = xpbd_substeps(cfg, arrays, self.contact.thickness if self.contact else None)
@@ -191,7 +202,8 @@ class Solver:
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
         for owner in (self.model, self.state, self.external, self.walls, self.integrator, self.fracture,
-                      self.strain_limit, self.contact, self.fracture_frame, self.bending):
+                      self.strain_limit, self.contact, self.fracture_frame, self.bending,
+                      getattr(self.xpbd_fracture, "membrane", None)):
             if getattr(owner, "fields", None) is not None:
                 owner.fields.destroy()
 
@@ -306,11 +318,15 @@ class Solver:
         done = 0
         while done < n:
             dt = self.dt
-            k = self.fracture_frame.advance(n - done, dt, self.damping, self.time, self.n_steps == 0,
-                                            self.cfg.fracture, self.cfg.plasticity)
+            if self.contact is not None:  # (xpbd only: the explicit frame is not built with self-contact)
+                self.contact.begin_step()
+            k = self.fracture_frame.advance(1 if self.contact is not None else n - done, dt, self.damping, self.time,
+                                            self.n_steps == 0, self.cfg.fracture, self.cfg.plasticity)
             self.launches += 1
             for _ in range(k):
                 self.time += dt
+            if self.contact is not None:
+                self.launches += self._contact(dt)
             self.n_steps += k
             done += k
             self._remesh(k)
@@ -322,6 +338,11 @@ class Solver:
         if not self.fracture.remesh(steps):
             return
         before = self.dt_stable
+        if self.xpbd_fracture is not None:  # the hinges of the new triangles, then every constraint list recoloured
+            if self.bending is not None:
+                topo = self.fracture.topo
+                self.bending.rebuild(self.arrays.triangles, topo.rest_x, topo.parent)
+            self.xpbd_fracture.rebuild()
         if self.contact is not None:
             self.contact.rebuild(self.arrays)  # new edges and neighbours; the next step detects again
         self.stiffness = self.arrays.stiffness.copy()  # springs were cut and redistributed

@@ -20,6 +20,8 @@ import numpy as np
 import taichi as ti
 
 from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fracture.remesh import inherit_springs
+from crushfx.physics.model import fill_rows
 
 
 def hinges(triangles: np.ndarray) -> np.ndarray:
@@ -59,25 +61,48 @@ class Bending:
     """The hinges of a body in fields: indices (B, 4), rest angle theta_r (B,) rad, its accumulated plastic
     change p (B,) rad; ``stiffness`` k_b N m / rad."""
 
-    def __init__(self, triangles: np.ndarray, positions: np.ndarray, stiffness: float, damping: float, real):
+    def __init__(self, triangles: np.ndarray, positions: np.ndarray, stiffness: float, damping: float, real,
+                 capacity: int | None = None):
+        """``capacity``: hinge slots for a body that fractures (``rebuild`` after each remesh; the loops then run
+        over a live count, physics/fracture/xpbd_frame.py); None: sized exactly to the mesh's hinges."""
         self.hinges = hinges(triangles)
+        self.hinges0 = self.hinges
         self.rest0 = hinge_angles(np.asarray(positions, np.float64), self.hinges)
         self.n = len(self.hinges)
+        self.cap = max(self.n, capacity or 0)
         self.stiffness, self.damping = float(stiffness), float(damping)
         self.real = real
         g = self.fields = FieldGroup()
-        self.idx = g.vector(4, ti.i32, self.n)
-        self.rest = g.scalar(real, self.n)
-        self.plastic = g.scalar(real, self.n)
+        self.idx = g.vector(4, ti.i32, self.cap)
+        self.rest = g.scalar(real, self.cap)
+        self.plastic = g.scalar(real, self.cap)
         g.finalize()
-        if self.n:
-            self.idx.from_numpy(self.hinges.astype(np.int32))
         self.reset()
 
     def reset(self) -> None:
-        if self.n:
-            self.rest.from_numpy(self.rest0.astype(np.float64 if self.real == ti.f64 else np.float32))
-        self.plastic.fill(0)
+        self.hinges, self.n = self.hinges0, len(self.hinges0)
+        self._upload(self.rest0, np.zeros(self.n))
+
+    def _upload(self, rest: np.ndarray, plastic: np.ndarray) -> None:
+        r = np.float64 if self.real == ti.f64 else np.float32
+        fill_rows(self.idx, self.hinges.astype(np.int32), np.int32)
+        fill_rows(self.rest, rest, r)
+        fill_rows(self.plastic, plastic, r)
+
+    def rebuild(self, triangles: np.ndarray, rest_positions: np.ndarray, parent: np.ndarray) -> None:
+        """The hinges of a remeshed body (fracture): every hinge whose edge joins the same pre-crack particles
+        (``parent`` (N,), -1 for new ones) as an old hinge keeps that hinge's rest angle and plastic change; a new
+        one (a cut edge) starts at its angle in ``rest_positions`` (N, 3) m. Raises ValueError past the capacity."""
+        new = hinges(triangles)
+        if len(new) > self.cap:
+            raise ValueError(f"bending: {len(new)} hinges exceed the capacity {self.cap}")
+        rest, plastic = self.angles()
+        idx = inherit_springs(new[:, 2:], parent, self.hinges[:, 2:]) if len(new) else np.zeros(0, np.int64)
+        keep, j = idx >= 0, np.maximum(idx, 0)
+        fresh = hinge_angles(np.asarray(rest_positions, np.float64), new)
+        self.hinges, self.n = new, len(new)
+        self._upload(np.where(keep, rest[j] if len(rest) else 0.0, fresh),
+                     np.where(keep, plastic[j] if len(plastic) else 0.0, 0.0))
 
     def angles(self) -> tuple[np.ndarray, np.ndarray]:
         """Host copies: (rest angles (B,), accumulated plastic angle change (B,)), rad."""

@@ -1,0 +1,228 @@
+"""Fracture under xpbd: substeps of springs, membrane constraints and hinges, with the crack test after each one.
+
+Per substep, in this order (physics/integrators/xpbd.py for the shared phases, whose ti.funcs run here):
+
+    predict -> ``iterations`` passes of: springs, membrane triangles (physics/integrators/membrane.py), hinges
+    -> pick -> plasticity (springs, hinges) -> v = (x - x_prev) / h -> the membrane's viscous stress on v
+    (membrane.py ``damp``) -> the wall raycasts
+    -> the crack test: fem.py's element stress (eqs. 1-16, from the substep's end positions and velocities) and
+       each node's separation tensor (eq. 17) against ``fracture.toughness``.
+
+The elements' forces are not applied (the membrane constraints carry the elasticity); the test reads the same
+stress the explicit path would at that state. A substep whose test found a candidate ends the call: the host
+remeshes (physics/fracture/phase.py ``remesh``), the solver calls ``rebuild()`` (every constraint list again:
+springs, triangles, hinges, each greedily coloured so that no two constraints of a colour share a particle), and
+the next call goes on from there. So a crack is made at the end of the substep that found it, as in the explicit
+path (which tests before integrating the next step).
+
+Two forms with the same arithmetic in the same order (constraints in colour order): serial (CPU, small meshes: up
+to n substeps in one serialized kernel, stopping after the first with a candidate) and parallel (per substep a
+predict kernel, one kernel per colour, a finish kernel, the element kernel and a read of its 0-D event counter).
+Fields are sized to fracture's capacity (springs, triangles, hinges = 3/2 the triangle slots); the loops run over
+0-D live counts, so a remesh changes no kernel.
+"""
+
+import numpy as np
+import taichi as ti
+
+from crushfx.physics.fields import FieldGroup
+from crushfx.physics.integrators.membrane import Membrane
+from crushfx.physics.integrators.xpbd import color_springs
+from crushfx.physics.model import fill_rows
+
+
+@ti.data_oriented
+class XPBDFracture:
+    """``integrator``: an XPBD built without springs or hinges of its own (its funcs, walls, strain limit and
+    plasticity are used); ``fracture``: phase.py Fracture; ``bending``: integrators/bending.py Bending built with
+    a capacity, or None; ``serial``: the serialized form (CPU only)."""
+
+    def __init__(self, integrator, fracture, bending=None, iterations: int = 1, serial: bool = True):
+        self.it, self.fracture, self.el = integrator, fracture, fracture.elements
+        self.model, self.state = integrator.model, integrator.state
+        self.bending = bending
+        self.has_bend = bending is not None
+        self.iterations, self.serial = int(iterations), bool(serial)
+        self.membrane = Membrane(self.el, iterations, self.model.real)
+        self.has_lambda = self.it.has_lambda
+        g = self.fields = FieldGroup()
+        self.spring_order = g.scalar(ti.i32, self.model.n_springs)
+        self.tri_order = g.scalar(ti.i32, self.model.n_triangles)
+        self.hinge_order = g.scalar(ti.i32, bending.cap if self.has_bend else 1)
+        self.counts = g.vector(3, ti.i32, None)  # live springs, triangles, hinges
+        self.steps_done = g.scalar(ti.i32)
+        g.finalize()
+        self.starts = ([0], [0], [0])
+        self.rebuild()
+
+    def rebuild(self) -> None:
+        """Colour the current springs, triangles and hinges into the order fields (after a remesh or reset; the
+        hinges themselves are rebuilt by the caller, Bending.rebuild / reset)."""
+        a = self.fracture.arrays
+        n = a.n_particles
+        lists = (a.springs, a.triangles, self.bending.hinges if self.has_bend else np.zeros((0, 4), np.int64))
+        starts = []
+        for field, rows in zip((self.spring_order, self.tri_order, self.hinge_order), lists, strict=True):
+            order, start = color_springs(np.asarray(rows, np.int64), n)
+            fill_rows(field, order, np.int32)
+            starts.append([int(s) for s in start])
+        self.starts = tuple(starts)
+        self.counts[None] = [len(rows) for rows in lists]
+
+    def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool, fc, pc) -> int:
+        """Up to n substeps of dt (s) from time t0; stops after the first with a crack candidate. ``fc``, ``pc``:
+        the fracture and plasticity configs. Returns the substeps run (>= 1 when n >= 1)."""
+        sl, pl, it = self.it.strain_limit, self.it.plasticity, self.it
+        ms = sl.max_strain if it.has_strain else 0.0
+        y, hard = (pl.yield_strain, pl.hardening) if it.has_plastic else (0.0, 0.0)
+        kb, cb = (self.bending.stiffness, self.bending.damping) if self.has_bend else (0.0, 0.0)
+        mat = (fc.lam, fc.mu, fc.phi, fc.psi)
+        m, s, e = self.model, self.state, it.external
+        if self.serial:
+            self._frame(m, s, e, dt, damping, t0, n, ms, y, hard, kb, cb, *mat, fc.toughness, pc.yield_strain,
+                        pc.hardening)
+            return int(self.steps_done[None])
+        for step in range(n):
+            it._predict_k(m, s, e, dt)
+            self._clear_k()
+            for _ in range(self.iterations):
+                for lo, hi in zip(self.starts[0][:-1], self.starts[0][1:], strict=True):
+                    self._springs_k(m, s, lo, hi, dt, damping, ms)
+                for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
+                    self._tris_k(m, s, lo, hi, dt, *mat)
+                for lo, hi in zip(self.starts[2][:-1], self.starts[2][1:], strict=True):
+                    self._hinges_k(m, s, lo, hi, dt, kb, cb)
+            self._finish_k(m, s, e, dt, t0 + (step + 1) * dt, y, hard)
+            for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
+                self._damp_k(m, s, lo, hi, dt, fc.phi, fc.psi)
+            self._walls_k(s, t0 + (step + 1) * dt)
+            self.fracture.forces()
+            if self.el.event_count[None] > 0:
+                return step + 1
+        return n
+
+    # -- serial: up to n substeps in one kernel -----------------------------------------------------------------
+    @ti.func
+    def _pass(self, model: ti.template(), state: ti.template(), h, c, ms, la, mu, ph, ps, kb, cb):
+        """One Gauss-Seidel pass over every constraint, in colour order."""
+        for q in range(self.counts[None][0]):
+            self.it._spring(model, state, self.spring_order[q], h, c, ms)
+        for q in range(self.counts[None][1]):
+            self.membrane.solve(model, state, self.tri_order[q], h, la, mu, ph, ps)
+        if ti.static(self.has_bend):
+            for q in range(self.counts[None][2]):
+                self.bending.solve(model, state, self.hinge_order[q], h, kb, cb)
+
+    @ti.func
+    def _velocity(self, state: ti.template(), i, inv_h):
+        """v = (x - x_prev) / h (pins keep their velocity); the walls come after the membrane's damping."""
+        if not state.particle_pinned[i]:
+            state.particle_v[i] = (state.particle_x[i] - state.particle_x_prev[i]) * inv_h
+
+    @ti.func
+    def _yield(self, model: ti.template(), state: ti.template(), y, hard):
+        if ti.static(self.it.has_plastic):
+            for s in range(model.n_springs):
+                self.it.plasticity.yield_spring(model, state, s, y, hard)
+            if ti.static(self.has_bend):
+                for b in range(self.counts[None][2]):
+                    self.bending.yield_hinge(state, b, y, hard)
+
+    @ti.kernel
+    def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
+               t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64, kb_: ti.f64,
+               cb_: ti.f64, lam: ti.f64, mu: ti.f64, phi: ti.f64, psi: ti.f64, toughness: ti.f64, e_yield: ti.f64,
+               e_hard: ti.f64):
+        r = model.real
+        h, c, inv_h, ms = ti.cast(dt, r), ti.cast(damping, r), ti.cast(1.0 / dt, r), ti.cast(max_strain, r)
+        y, hard, kb, cb = ti.cast(yield_strain, r), ti.cast(hardening, r), ti.cast(kb_, r), ti.cast(cb_, r)
+        la, mu_, ph, ps = ti.cast(lam, r), ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r)
+        tough, ey, eh = ti.cast(toughness, r), ti.cast(e_yield, r), ti.cast(e_hard, r)
+        el = self.el
+        step, stop = 0, n
+        el.event_count[None] = 0
+        while step < stop:  # top-level while: serial
+            for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
+                self.it._predict(model, state, ext, i, h)
+            if ti.static(self.has_lambda):
+                for s in range(model.n_springs):
+                    self.it.spring_lambda[s] = 0.0
+                for t in range(el.live_triangles[None]):
+                    self.membrane.clear(t)
+            for _it in range(self.iterations):
+                self._pass(model, state, h, c, ms, la, mu_, ph, ps, kb, cb)
+            self.it._pick(model, state, ext, h)
+            self._yield(model, state, y, hard)
+            tr = ti.cast(t0 + (step + 1) * dt, r)
+            for i in range(el.live_particles[None]):
+                self._velocity(state, i, inv_h)
+            for q in range(self.counts[None][1]):
+                self.membrane.damp(model, state, self.tri_order[q], h, ph, ps)
+            if ti.static(self.it.has_walls):
+                for i in range(el.live_particles[None]):
+                    self.it.walls.collide(state, i, tr)
+            for e in range(el.live_triangles[None]):  # the crack test on the substep's end state (fem.py)
+                if el.tri_area[e] > 0:
+                    el._element(model, state, e, la, mu_, ph, ps, ey, eh)
+            for i in range(el.live_particles[None]):
+                el._node(state, i, tough)
+            step += 1
+            if el.event_count[None] > 0:
+                stop = step
+        self.steps_done[None] = step
+
+    # -- parallel: per substep, one kernel per colour -----------------------------------------------------------
+    @ti.kernel
+    def _clear_k(self):
+        if ti.static(self.has_lambda):
+            for s in range(self.model.n_springs):
+                self.it.spring_lambda[s] = 0.0
+            for t in range(self.el.live_triangles[None]):
+                self.membrane.clear(t)
+
+    @ti.kernel
+    def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64,
+                   damping: ti.f64, max_strain: ti.f64):
+        h, c, ms = ti.cast(dt, model.real), ti.cast(damping, model.real), ti.cast(max_strain, model.real)
+        for q in range(lo, hi):  # one colour: no two of these springs share a particle
+            self.it._spring(model, state, self.spring_order[q], h, c, ms)
+
+    @ti.kernel
+    def _tris_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, lam: ti.f64,
+                mu: ti.f64, phi: ti.f64, psi: ti.f64):
+        r = model.real
+        for q in range(lo, hi):  # one colour: no two of these triangles share a particle
+            self.membrane.solve(model, state, self.tri_order[q], ti.cast(dt, r), ti.cast(lam, r), ti.cast(mu, r),
+                                ti.cast(phi, r), ti.cast(psi, r))
+
+    @ti.kernel
+    def _hinges_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, kb: ti.f64,
+                  cb: ti.f64):
+        if ti.static(self.has_bend):
+            h, k, c = ti.cast(dt, model.real), ti.cast(kb, model.real), ti.cast(cb, model.real)
+            for q in range(lo, hi):  # one colour: no two of these hinges share a particle
+                self.bending.solve(model, state, self.hinge_order[q], h, k, c)
+
+    @ti.kernel
+    def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, t: ti.f64,
+                  yield_strain: ti.f64, hardening: ti.f64):
+        h, inv_h = ti.cast(dt, model.real), ti.cast(1.0 / dt, model.real)
+        y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
+        for _ in range(1):  # a serial top-level loop: the single pick attachment
+            self.it._pick(model, state, ext, h)
+        self._yield(model, state, y, hard)
+        for i in range(self.el.live_particles[None]):
+            self._velocity(state, i, inv_h)
+
+    @ti.kernel
+    def _damp_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, phi: ti.f64,
+                psi: ti.f64):
+        r = model.real
+        for q in range(lo, hi):  # one colour: no two of these triangles share a particle
+            self.membrane.damp(model, state, self.tri_order[q], ti.cast(dt, r), ti.cast(phi, r), ti.cast(psi, r))
+
+    @ti.kernel
+    def _walls_k(self, state: ti.template(), t: ti.f64):
+        if ti.static(self.it.has_walls):
+            for i in range(self.el.live_particles[None]):
+                self.it.walls.collide(state, i, ti.cast(t, self.model.real))
