@@ -3,7 +3,7 @@ scene in configs/ under every integrator, simulation only, and in the interactiv
 
 Simulation only: the scene as its file says, with ``solver.integrator`` set; after 2 warm-up frames, frames are
 timed one by one until ``--seconds`` of wall time (at least 3, at most ``--frames``); the factor is frame_dt /
-the median wall time per frame. xpbd is skipped on fracture scenes (not available there). Window: ``python main.py
+the median wall time per frame (fracture scenes too: xpbd runs them with membrane constraints). Window: ``python main.py
 SCENE --trace`` on a private Xvfb screen at the scene's render size (960x540 by default) for ``--window-frames``
 frames; the factor is the simulated time over the wall time of the frames after the first 20 (compile, warm-up).
 Writes recordings/bench/realtime.json and realtime.png (a bar per scene and integrator, 1x marked).
@@ -47,8 +47,6 @@ def sim_only(scene: str, integrator: str, seconds: float, max_frames: int) -> di
 
     path = ROOT / "configs" / f"{scene}.toml"
     row = {"scene": scene, "integrator": integrator}
-    if integrator == "xpbd" and crushfx.load_config(path).fracture.enabled:
-        return {**row, "note": "fracture: not with xpbd"}
     cfg = crushfx.load_config(path, [f'solver.integrator="{integrator}"'])
     with crushfx.Simulation(cfg) as sim:
         for _ in range(2):

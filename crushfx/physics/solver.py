@@ -58,7 +58,8 @@ def xpbd_speed(cfg: Config, arrays: BodyArrays) -> float:
 def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = None) -> int:
     """Substeps per rendered frame that dt = "auto" takes for xpbd (see XPBD_TRAVEL): dt = 1 / (fps n). With
     self-contact of ``thickness`` (m), also enough that no wall moves more than CONTACT_WALL_TRAVEL of it in a
-    substep: walls win over the contact bounds, so a press must not drive one layer into the next within a step."""
+    substep: walls win over the contact bounds, so a press must not drive one layer into the next within a step.
+    With fracture, also enough for XPBD_FRACTURE_CFL."""
     edges = arrays.rest_lengths[arrays.spring_ring <= 1] if arrays.n_springs else np.zeros(0)
     edge = float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
     if edge <= 0:
@@ -67,10 +68,28 @@ def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = Non
     if thickness:
         wall = max((float(np.linalg.norm(w.velocity)) for w in cfg.walls), default=0.0)
         need = max(need, math.ceil(wall / (cfg.render.fps * CONTACT_WALL_TRAVEL * thickness)))
+    if cfg.fracture.enabled:
+        need = max(need, math.ceil(membrane_wave_speed(cfg, arrays) / (cfg.render.fps * XPBD_FRACTURE_CFL * edge)))
     return max(cfg.solver.substeps, need)
 
 
 CONTACT_WALL_TRAVEL = 0.4  # with self-contact, a wall moves at most this fraction of the thickness per substep
+# With fracture, a substep is at most this fraction of the time the membrane's fastest (pressure) wave takes to cross
+# the percentile edge: a crack runs at a good part of that speed, and the crack test runs once per substep, so a
+# longer substep finds many over-toughness nodes at once, away from the tip, and the crack branches. Measured on
+# sheet_tear (c = 60 m/s, 1 cm edges, 30 fps): 60 substeps (10x this bound) shattered the sheet, 300 (2/3) branched,
+# 400 (1/2) tore cleanly but 40 % late, 600 (1/3) tore like the explicit reference (18 nodes at t = 0.03 s);
+# more iterations per substep did not help (10 at 60 substeps: 52 nodes, branched).
+XPBD_FRACTURE_CFL = 1.0 / 3.0
+
+
+def membrane_wave_speed(cfg: Config, arrays: BodyArrays) -> float:
+    """sqrt((lambda + 2 mu) / rho) (m/s): the fracture membrane's pressure-wave speed, rho = body mass / rest area."""
+    x, t = arrays.positions, arrays.triangles
+    area = 0.5 * float(np.linalg.norm(np.cross(x[t[:, 1]] - x[t[:, 0]], x[t[:, 2]] - x[t[:, 0]]), axis=1).sum()) \
+        if len(t) else 0.0
+    rho = float(arrays.masses.sum()) / area if area > 0 else math.inf
+    return math.sqrt(max(cfg.fracture.lam + 2 * cfg.fracture.mu, 0.0) / rho)
 
 
 def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=None) -> float:
