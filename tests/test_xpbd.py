@@ -263,7 +263,7 @@ def test_dt_auto_takes_the_frame_in_substeps(make_sim):
 
 @pytest.mark.parametrize("key,value,integrator", [
     ("solver.integrator", "xpdb", None), ("solver.iterations", "0", "xpbd"), ("solver.substeps", "0", "xpbd"),
-    ("fracture.enabled", "true", "xpbd"), ("springs.dihedral_stiffness", "1.0", "verlet")])
+    ("fracture.toughness", "0", "xpbd"), ("springs.dihedral_stiffness", "1.0", "verlet")])
 def test_bad_input_is_one_line_exit_2(key, value, integrator, capsys):
     extra = ["--set", f"solver.integrator=\"{integrator}\""] if integrator else []
     code = main(["configs/can_crush.toml", "--headless", "--frames", "1", *extra, "--set", f"{key}={value}"])
