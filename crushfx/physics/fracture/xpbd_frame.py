@@ -92,7 +92,7 @@ class XPBDFracture:
                     self._tris_k(m, s, lo, hi, dt, *mat)
                 for lo, hi in zip(self.starts[2][:-1], self.starts[2][1:], strict=True):
                     self._hinges_k(m, s, lo, hi, dt, kb, cb)
-            self._finish_k(m, s, e, dt, t0 + (step + 1) * dt, y, hard)
+            self._finish_k(m, s, e, dt, y, hard)
             for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
                 self._damp_k(m, s, lo, hi, dt, fc.phi, fc.psi)
             self._walls_k(s, t0 + (step + 1) * dt)
@@ -204,7 +204,7 @@ class XPBDFracture:
                 self.bending.solve(model, state, self.hinge_order[q], h, k, c)
 
     @ti.kernel
-    def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, t: ti.f64,
+    def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64,
                   yield_strain: ti.f64, hardening: ti.f64):
         h, inv_h = ti.cast(dt, model.real), ti.cast(1.0 / dt, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)

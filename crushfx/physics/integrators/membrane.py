@@ -20,19 +20,23 @@ stress the constraint holds. The Macklin & Mueller 2021 hydrostatic / deviatoric
 material (a different energy, equal only to first order) and needs an inversion-safe 2D volume term that a
 membrane in 3D does not have; Green strain is invariant to rotation and to out-of-plane motion, as the elements are.
 
-One projection of triangle t (XPBD eq. 18 and 26 in block form, Macklin, Mueller, Chentanez 2016; lambda is the
-3-vector multiplier, J = dC/dx (3x9), W the corners' inverse masses, 0 when pinned, h the substep), multiplied
-through by h^2 K so that neither K nor alpha is inverted (mu = 0 or lambda = 0 stay well defined):
+One projection of triangle t (XPBD eq. 18 in block form, Macklin, Mueller, Chentanez 2016; lambda is the 3-vector
+multiplier, J = dC/dx (3x9), W the corners' inverse masses, 0 when pinned, h the substep), multiplied through by
+h^2 K so that neither K nor alpha is inverted (mu = 0 or lambda = 0 stay well defined):
 
-    ((h^2 K + h B) J W J^T + I) dlambda = -h^2 K C - h B J (x - x_prev) - lambda,   x_k += w_k J_k^T dlambda
+    (h^2 K J W J^T + I) dlambda = -h^2 K C - lambda,   x_k += w_k J_k^T dlambda
 
 with the rows of J per corner k (beta_k: row k of beta, f_1, f_2 the columns of F):
     dE11/dx_k = beta_k1 f_1,  dE22/dx_k = beta_k2 f_2,  dE12/dx_k = (beta_k1 f_2 + beta_k2 f_1) / 2.
-At rest (x = x_prev, lambda = 0) the fixed point is K C J = the external load: the St Venant-Kirchhoff
-equilibrium (tests/test_xpbd_fracture.py: a hanging strip settles where the explicit integrator puts it).
+At rest the fixed point of a substep is K C J = the external load: the St Venant-Kirchhoff equilibrium, up to the
+one-pass Gauss-Seidel bias of order h^2 g / edge (tests/test_xpbd_fracture.py: a strip hanging under its own weight
+settles within 0.6 % of the explicit elements at 200 substeps per frame; +2 % at 100, +55 % at 20).
 
-Gives up: the constraint is linearised once per pass (XPBD), so large strains within one substep converge over
-several substeps; one Gauss-Seidel pass per substep (small steps) is what makes it stable at any substep.
+The viscous stress is not in the projection (XPBD eq. 26's gamma = alpha~ beta~ / h): with psi / (h mu) ~ 10 (a
+damped test strip) the damping term there resists each constraint's neighbours' not-yet-corrected moves and the
+strip hung 8x too far. Instead, after v = (x - x_prev) / h, ``damp`` applies it implicitly to the velocities,
+per triangle: (M + h J^T B J) dv = -h J^T B J v, i.e. (h B J W J^T + I) y = h B J v, v_k -= w_k J_k^T y. It is
+zero at rest (no effect on the equilibrium) and unconditionally stable.
 """
 
 import taichi as ti
