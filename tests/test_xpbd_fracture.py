@@ -43,9 +43,10 @@ def self_weight_elongation(lam: float) -> float:
 @pytest.mark.parametrize("lam", [0.0, MU])
 def test_membrane_constraints_have_the_elements_stiffness(make_sim, lam):
     """The xpbd membrane (Green-strain constraints, compliance K^-1 of the St Venant-Kirchhoff energy) hangs where
-    the explicit elements put it: within 2 % (measured 0.6 % at lambda = 0), at 200 substeps per frame (h = 0.17 ms;
-    the one-pass Gauss-Seidel sag bias is O(h^2 g / edge): +2 % at 100 substeps, +55 % at 20). With lambda = 0 both
-    are also within 2 % of the continuum's exact self-weight elongation (explicit measured +0.9 %: discretisation)."""
+    the explicit elements put it: within 2 % (measured +0.5 % at lambda = 0, +0.6 % at lambda = mu), at 200
+    substeps per frame (h = 0.17 ms; the one-pass Gauss-Seidel sag bias is O(h^2 g / edge): +2 % at 100 substeps,
+    +55 % at 20). With lambda = 0 both are also within 2 % of the continuum's exact self-weight elongation
+    (measured: explicit +0.7 %, xpbd +1.2 %; the linear elements' discretisation)."""
     explicit = settled_elongation(make_sim(hanging_cfg("symplectic_euler", lam)))
     sim = make_sim(hanging_cfg("xpbd", lam, substeps=200))
     assert sim.dt == pytest.approx(1 / (30 * 200), rel=1e-12)
