@@ -114,17 +114,18 @@ def test_pulled_strip_cracks_perpendicular_to_the_pull(make_sim):
     assert_constraints_rebuilt(sim)
 
 
-def test_serial_and_parallel_forms_agree(make_sim):
+def test_serial_and_parallel_forms_agree_and_runs_repeat(make_sim):
     """The serialized frame and the per-colour kernels run the same arithmetic in the same order: the same cracks
-    and the same positions (f64, to round-off) over substeps that crack."""
-    sims = [make_sim(xpbd_strip(solver={"precision": "f64"})) for _ in range(2)]
+    and the same positions (f64, to round-off) over substeps that crack; two serial runs are bit-identical."""
+    sims = [make_sim(xpbd_strip(solver={"precision": "f64"})) for _ in range(3)]
     sims[1].solver.xpbd_fracture.serial = False
     for sim in sims:
         for _ in range(60):
             sim.step(1)
-    a, b = sims
+    a, b, c = sims
     assert a.stats()["fractures"] == b.stats()["fractures"] > 0
     assert np.allclose(a.positions(), b.positions(), rtol=0, atol=1e-9)
+    assert np.array_equal(a.positions(), c.positions()) and np.array_equal(a.arrays.triangles, c.arrays.triangles)
 
 
 def test_config_accepts_fracture_with_xpbd():
