@@ -64,64 +64,69 @@ class Membrane:
             self.tri_lambda[t] = ti.Vector.zero(self.real, 3)
 
     @ti.func
-    def solve(self, model: ti.template(), state: ti.template(), t, h, lam, mu, phi, psi):
-        """One projection of triangle t (the module docstring); an empty slot (area 0) or a pinned one is skipped."""
-        el = self.el
-        area = el.tri_area[t]
+    def _corners(self, model: ti.template(), state: ti.template(), t):
+        """(corner indices, their inverse masses w (0 when pinned), f1, f2 = the columns of F = P beta, beta)."""
         idx = model.tri_indices[t]
         w = ti.Vector([model.particle_inv_mass[idx[k]] * (1 - state.particle_pinned[idx[k]])
                        for k in ti.static(range(3))])
+        beta = self.el.tri_beta[t]
+        x0, x1, x2 = state.particle_x[idx[0]], state.particle_x[idx[1]], state.particle_x[idx[2]]
+        f1 = beta[0, 0] * x0 + beta[1, 0] * x1 + beta[2, 0] * x2  # fem.py eq. 7
+        f2 = beta[0, 1] * x0 + beta[1, 1] * x1 + beta[2, 1] * x2
+        return idx, w, f1, f2, beta
+
+    @ti.func
+    def _jwj(self, w, beta, f1, f2):
+        """J W J^T (3x3) from the corner gradients (module docstring) in closed form: with s_ab = sum_k w_k
+        beta_ka beta_kb and the dot products d_ij = f_i . f_j, no 3x9 Jacobian is built."""
+        s00 = w[0] * beta[0, 0] ** 2 + w[1] * beta[1, 0] ** 2 + w[2] * beta[2, 0] ** 2
+        s01 = w[0] * beta[0, 0] * beta[0, 1] + w[1] * beta[1, 0] * beta[1, 1] + w[2] * beta[2, 0] * beta[2, 1]
+        s11 = w[0] * beta[0, 1] ** 2 + w[1] * beta[1, 1] ** 2 + w[2] * beta[2, 1] ** 2
+        d11, d22, d12 = f1.dot(f1), f2.dot(f2), f1.dot(f2)
+        a02 = 0.5 * (s00 * d12 + s01 * d11)
+        a12 = 0.5 * (s01 * d22 + s11 * d12)
+        a22 = 0.25 * (s00 * d22 + 2.0 * s01 * d12 + s11 * d11)
+        return ti.Matrix([[s00 * d11, s01 * d12, a02], [s01 * d12, s11 * d22, a12], [a02, a12, a22]])
+
+    @ti.func
+    def _spread(self, beta, f1, f2, y):
+        """J^T y per corner: corner k gets beta_k1 u + beta_k2 v (3-vectors u, v)."""
+        return f1 * y[0] + 0.5 * f2 * y[2], f2 * y[1] + 0.5 * f1 * y[2]
+
+    @ti.func
+    def solve(self, model: ti.template(), state: ti.template(), t, h, lam, mu, phi, psi):
+        """One projection of triangle t (the module docstring); an empty slot (area 0) or a pinned one is skipped."""
+        area = self.el.tri_area[t]
+        idx, w, f1, f2, beta = self._corners(model, state, t)
         if area > 0 and w.sum() > 0:
-            beta = el.tri_beta[t]
-            x = ti.Matrix.cols([state.particle_x[idx[0]], state.particle_x[idx[1]], state.particle_x[idx[2]]])
-            f = x @ beta  # fem.py eq. 7
-            e = 0.5 * (f.transpose() @ f - ti.Matrix.identity(self.real, 2))
+            c = ti.Vector([0.5 * (f1.dot(f1) - 1.0), 0.5 * (f2.dot(f2) - 1.0), 0.5 * f1.dot(f2)])  # Green strain
             if ti.static(self.plastic):
-                e -= 0.5 * el.tri_plastic[t]
-            c = ti.Vector([e[0, 0], e[1, 1], e[0, 1]])
-            f1 = ti.Vector([f[0, 0], f[1, 0], f[2, 0]])
-            f2 = ti.Vector([f[0, 1], f[1, 1], f[2, 1]])
-            a = ti.Matrix.zero(self.real, 3, 3)  # J W J^T
-            for k in ti.static(range(3)):
-                gk = self._grad(beta, f1, f2, k)
-                a += w[k] * gk.transpose() @ gk
+                ep = self.el.tri_plastic[t]
+                c -= 0.5 * ti.Vector([ep[0, 0], ep[1, 1], ep[0, 1]])
             kk = area * ti.Matrix([[lam + 2 * mu, lam, 0.0], [lam, lam + 2 * mu, 0.0], [0.0, 0.0, 4 * mu]])
             lam_t = ti.Vector.zero(self.real, 3)
             if ti.static(self.has_lambda):
                 lam_t = self.tri_lambda[t]
-            m = (h * h * kk) @ a + ti.Matrix.identity(self.real, 3)
+            m = (h * h * kk) @ self._jwj(w, beta, f1, f2) + ti.Matrix.identity(self.real, 3)
             dl = m.inverse() @ (-(h * h) * (kk @ c) - lam_t)
             if ti.static(self.has_lambda):
                 self.tri_lambda[t] = lam_t + dl
+            u, v = self._spread(beta, f1, f2, dl)
             for k in ti.static(range(3)):
-                state.particle_x[idx[k]] += w[k] * (self._grad(beta, f1, f2, k) @ dl)
-
-    @ti.func
-    def _grad(self, beta, f1, f2, k):
-        """dC/dx_k (3x3, 1/m): column p is the gradient of row p of C = (E11, E22, E12) at corner k."""
-        return ti.Matrix.cols([beta[k, 0] * f1, beta[k, 1] * f2, 0.5 * (beta[k, 0] * f2 + beta[k, 1] * f1)])
+                state.particle_x[idx[k]] += w[k] * (beta[k, 0] * u + beta[k, 1] * v)
 
     @ti.func
     def damp(self, model: ti.template(), state: ti.template(), t, h, phi, psi):
         """The viscous stress of triangle t on the substep's velocities, implicitly (the module docstring)."""
-        el = self.el
-        area = el.tri_area[t]
-        idx = model.tri_indices[t]
-        w = ti.Vector([model.particle_inv_mass[idx[k]] * (1 - state.particle_pinned[idx[k]])
-                       for k in ti.static(range(3))])
+        area = self.el.tri_area[t]
+        idx, w, f1, f2, beta = self._corners(model, state, t)
         if area > 0 and w.sum() > 0 and phi + psi > 0:
-            beta = el.tri_beta[t]
-            x = ti.Matrix.cols([state.particle_x[idx[0]], state.particle_x[idx[1]], state.particle_x[idx[2]]])
-            f = x @ beta
-            f1 = ti.Vector([f[0, 0], f[1, 0], f[2, 0]])
-            f2 = ti.Vector([f[0, 1], f[1, 1], f[2, 1]])
-            a = ti.Matrix.zero(self.real, 3, 3)  # J W J^T
-            rate = ti.Vector.zero(self.real, 3)  # J v = dC/dt
-            for k in ti.static(range(3)):
-                gk = self._grad(beta, f1, f2, k)
-                a += w[k] * gk.transpose() @ gk
-                rate += gk.transpose() @ state.particle_v[idx[k]]
+            v0, v1, v2 = state.particle_v[idx[0]], state.particle_v[idx[1]], state.particle_v[idx[2]]
+            g1 = beta[0, 0] * v0 + beta[1, 0] * v1 + beta[2, 0] * v2  # fem.py eq. 8: F' = V beta
+            g2 = beta[0, 1] * v0 + beta[1, 1] * v1 + beta[2, 1] * v2
+            rate = ti.Vector([f1.dot(g1), f2.dot(g2), 0.5 * (f1.dot(g2) + f2.dot(g1))])  # J v = dE/dt
             hb = h * area * ti.Matrix([[phi + 2 * psi, phi, 0.0], [phi, phi + 2 * psi, 0.0], [0.0, 0.0, 4 * psi]])
-            y = (hb @ a + ti.Matrix.identity(self.real, 3)).inverse() @ (hb @ rate)
+            y = (hb @ self._jwj(w, beta, f1, f2) + ti.Matrix.identity(self.real, 3)).inverse() @ (hb @ rate)
+            u, v = self._spread(beta, f1, f2, y)
             for k in ti.static(range(3)):
-                state.particle_v[idx[k]] -= w[k] * (self._grad(beta, f1, f2, k) @ y)
+                state.particle_v[idx[k]] -= w[k] * (beta[k, 0] * u + beta[k, 1] * v)
