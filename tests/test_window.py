@@ -228,14 +228,17 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
     t = np.array([r["time"] for r in rows])
     wall = np.array([r["wall"] for r in rows])
     frame_dt = t[0]  # the first row is written after one frame of substeps from t = 0
-    # Paused: no frame is simulated, except one per N; the trace shows three long pauses with single frames between.
-    gaps = np.nonzero(np.diff(wall) > 0.3)[0]
-    assert len(gaps) == 3, f"expected pause, N, N, resume; wall gaps at rows {gaps}"
-    assert gaps[1] == gaps[0] + 1 and gaps[2] == gaps[1] + 1
-    np.testing.assert_allclose(np.diff(t[gaps[0] : gaps[2] + 2]), frame_dt, rtol=1e-9)  # each N: one frame
+    # Paused: no frame is simulated, except one per N: exactly two rows are marked paused, one after the other, each
+    # one frame on; and the wall clock shows the pauses around them (the sleeps between the keys: >= 0.4 s each).
+    # Slow frames elsewhere (a loaded machine) do not matter.
+    stepped = np.nonzero([r.get("paused", False) for r in rows])[0]
+    assert len(stepped) == 2 and stepped[1] == stepped[0] + 1, f"expected two N frames, got rows {stepped}"
+    a, b = stepped
+    np.testing.assert_allclose(np.diff(t[a - 1 : b + 1]), frame_dt, rtol=1e-9)  # each N: one frame
+    assert np.all(np.diff(wall)[[a - 1, a, b]] > 0.3), "no pause before, between and after the N frames"
     # R: the simulation restarts from t = 0 (the next row is one frame in).
     drops = np.nonzero(np.diff(t) < 0)[0]
-    assert len(drops) == 1 and drops[0] > gaps[2]
+    assert len(drops) == 1 and drops[0] > b
     assert math.isclose(t[drops[0] + 1], frame_dt, rel_tol=1e-9)
 
 

@@ -324,7 +324,8 @@ class Sandbox:
 
     def _trace(self, sim_ms: float, draw_ms: float) -> None:
         extra = {"sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3),
-                 "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps}
+                 "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps,
+                 "paused": self.paused}  # True on a frame stepped with N while paused
         if self.pick >= 0 and self.pick_ray is not None:
             origin, d = self.pick_ray
             extra.update(pick=self.pick, pick_x=self.sim.positions()[self.pick].tolist(),
