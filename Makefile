@@ -6,6 +6,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 SYSTEM_PACKAGES := mesa-vulkan-drivers libvulkan1 xvfb xdotool
 STAMP := $(VENV)/.installed
+# pytest-xdist processes for `make test`: compiling kernels is single-threaded, so two use both cores
+TEST_WORKERS ?= 2
 
 .PHONY: setup system demo test lint bench clean
 
@@ -38,7 +40,7 @@ lint: $(STAMP)
 
 test: setup
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 bench: setup
 	$(PY) -m crushfx.bench all

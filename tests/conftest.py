@@ -1,9 +1,18 @@
-"""Shared test set-up: one Taichi CPU init per session, and precision-aware tolerances."""
+"""Shared test set-up: one Taichi CPU init per session, and precision-aware tolerances.
 
-import numpy as np
-import pytest
+The suite compiles kernels without Taichi's advanced IR optimizations (TI_ADVANCED_OPTIMIZATION=0, inherited by
+the CLI and probe subprocesses): building the default can's kernels takes 43 % less CPU time (7.0 -> 4.0 s), and
+nearly every test builds a new scene, whose fields' addresses are compiled into its kernels. The physics is the
+same; the oracles and the bit-identity comparisons hold within one setting. Set it to 1 to test as shipped."""
 
-import crushfx
+import os
+
+os.environ.setdefault("TI_ADVANCED_OPTIMIZATION", "0")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import crushfx  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -38,6 +38,9 @@ XPBD_TOL = 2e-5  # m
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _backend_probe as probe  # noqa: E402
 
+# one worker runs this module under pytest-xdist (make test): its module-scoped fixture is made once
+pytestmark = pytest.mark.xdist_group("backends")
+
 
 @pytest.fixture(scope="module")
 def probes(tmp_path_factory):

@@ -23,6 +23,9 @@ from crushfx.cli import main
 from crushfx.export import EXPORT_FORMATS, open_exporter
 from crushfx.geometry import load_mesh
 
+# one worker runs this module under pytest-xdist (make test): its module-scoped fixture is made once
+pytestmark = pytest.mark.xdist_group("export")
+
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = ["--headless", "--no-progress", "--set", "render.width=96", "--set", "render.height=64"]
 FRAMES = 3

@@ -20,6 +20,9 @@ from crushfx import checkpoint
 from crushfx.cli import main
 from crushfx.render import window
 
+# one worker runs this module under pytest-xdist (make test): its module-scoped fixture is made once
+pytestmark = pytest.mark.xdist_group("reliability")
+
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = ["--no-progress", "--set", "render.width=160", "--set", "render.height=120"]
 

@@ -21,6 +21,9 @@ from PIL import Image
 import crushfx
 from crushfx.wedge import report
 
+# one worker runs this module under pytest-xdist (make test): its module-scoped fixture is made once
+pytestmark = pytest.mark.xdist_group("wedge")
+
 ROOT = Path(__file__).resolve().parent.parent
 CAN = ROOT / "configs" / "can_crush.toml"
 SMALL = ["--frames", "4", "--set", "render.width=96", "--set", "render.height=64", "--no-progress"]

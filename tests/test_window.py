@@ -45,6 +45,7 @@ camera_lookat = {LOOKAT.tolist()}
 
 pytestmark = [
     pytest.mark.window,
+    pytest.mark.xdist_group("window"),  # one Xvfb for the module under pytest-xdist
     pytest.mark.skipif(shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
                        reason="needs Xvfb and xdotool (apt-get install xvfb xdotool)"),
 ]
