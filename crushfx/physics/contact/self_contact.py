@@ -42,8 +42,8 @@ from crushfx.physics.model import fill_rows
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
-EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many step motions:
-# then GAMMA x gap still allows 4 steps' motion (larger gaps never limit it)
+EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many of its own step
+# motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
 GAMMA = 0.4  # per step, a vertex moves at most this fraction of its gap (< 1/2: no cached pair closes)
 
 
@@ -110,6 +110,8 @@ class SelfContact:
         self.x0 = g.vector(3, real, n)  # m, positions at the last detection
         self.gap = g.scalar(real, n)  # m, smallest distance of a cached pair the vertex is a corner of
         self.edge_ends = g.vector(2, ti.i32, ne)
+        self.edge_lo = g.vector(3, real, ne)  # m, each edge's box at the last detection
+        self.edge_hi = g.vector(3, real, ne)
         self.n_live = g.scalar(ti.i32)  # live particles, triangles, edges (fracture adds them)
         self.n_tris = g.scalar(ti.i32)
         self.n_edges = g.scalar(ti.i32)
@@ -129,7 +131,6 @@ class SelfContact:
         self.vt_lower = g.scalar(real, self.capacity)  # m, a lower bound on the pair's distance (end of last step)
         self.ee_lower = g.scalar(real, self.capacity)
         self.stepped = g.scalar(real, n)  # m, |x - x_prev|: how far the vertex has moved in this step
-        self.exact_below = g.scalar(real)  # m, pairs whose bound falls under this get their exact distance
         self.n_vt = g.scalar(ti.i32)
         self.n_ee = g.scalar(ti.i32)
         self.redetect = g.scalar(ti.i32)
@@ -202,9 +203,7 @@ class SelfContact:
         p = state.particle_x[k]
         lo, hi = p, p
         if ti.static(edges):
-            e = self.edge_ends[k]
-            lo = ti.min(state.particle_x[e[0]], state.particle_x[e[1]])
-            hi = ti.max(state.particle_x[e[0]], state.particle_x[e[1]])
+            lo, hi = self.edge_lo[k], self.edge_hi[k]
         return _cell_range(lo, hi, inv_h)
 
     @ti.func
@@ -270,6 +269,13 @@ class SelfContact:
         return (pe - pf).norm()
 
     @ti.func
+    def _spheres_within(self, a0, a1, b0, b1, r) -> ti.i32:
+        """The balls around the two segments' midpoints that hold them are less than r apart: a cheap necessary
+        condition for the segments to be closer than r."""
+        reach = 0.5 * ((a1 - a0).norm() + (b1 - b0).norm()) + r
+        return (0.5 * (a0 + a1 - b0 - b1)).norm_sqr() < reach * reach
+
+    @ti.func
     def _near(self, u, v, rings) -> ti.i32:
         """u and v are the same vertex or within ``rings`` rings of each other on the rest mesh."""
         found = u == v
@@ -290,35 +296,47 @@ class SelfContact:
         return found
 
     @ti.func
-    def _vt_bound(self, model: ti.template(), p):
-        """A lower bound on pair p's distance now (vertex-triangle): its bound at the end of the last step less its
-        corners' motion in this step (no point of a primitive moves farther than its farthest corner)."""
+    def _vt_motion(self, model: ti.template(), p):
+        """How far the two primitives of pair p (vertex-triangle) have moved in this step: (the vertex's motion, the
+        farthest of its triangle's corners') - no point of a primitive moves farther than its farthest corner."""
         vt = self.vt_pairs[p]
         tri = model.tri_indices[vt[1]]
-        away = ti.max(self.stepped[tri[0]], self.stepped[tri[1]], self.stepped[tri[2]])
-        return self.vt_lower[p] - self.stepped[vt[0]] - away
+        return self.stepped[vt[0]], ti.max(self.stepped[tri[0]], self.stepped[tri[1]], self.stepped[tri[2]])
+
+    @ti.func
+    def _ee_motion(self, p):
+        ef = self.ee_pairs[p]
+        ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
+        return ti.max(self.stepped[ea[0]], self.stepped[ea[1]]), ti.max(self.stepped[fa[0]], self.stepped[fa[1]])
+
+    @ti.func
+    def _vt_bound(self, model: ti.template(), p):
+        """A lower bound on pair p's distance now (vertex-triangle): its bound at the end of the last step less both
+        primitives' motion in this step."""
+        a, b = self._vt_motion(model, p)
+        return self.vt_lower[p] - a - b
 
     @ti.func
     def _ee_bound(self, p):
-        ef = self.ee_pairs[p]
-        ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
-        return self.ee_lower[p] - ti.max(self.stepped[ea[0]], self.stepped[ea[1]]) - ti.max(self.stepped[fa[0]],
-                                                                                            self.stepped[fa[1]])
+        a, b = self._ee_motion(p)
+        return self.ee_lower[p] - a - b
 
     @ti.func
     def _gaps(self, model: ti.template(), state: ti.template(), r):
         """gap[i]: a lower bound on the current distance of every cached pair with corner i (r when it has none).
         Each pair's own bound is carried from step to step (less its corners' motion) and replaced by its exact
-        distance only once it falls under ``exact_below`` (4x the largest motion of a step / GAMMA-safe): far pairs
-        cost a few loads. Minima are exact in any order, so the loops run in parallel."""
+        distance only once it falls under EXACT_BELOW times the larger of the two primitives' motions: GAMMA x gap
+        then still allows each of its corners 4 steps of that motion, so a resting or slow pair costs a few loads
+        however fast the press is. The carried value is a lower bound whatever the threshold (it only decides how
+        conservative the bound is). Minima are exact in any order, so the loops run in parallel."""
         for i in range(self.n_live[None]):
             self.gap[i] = r
-        below = self.exact_below[None]
         for p in range(ti.min(self.n_vt[None], self.capacity)):
             vt = self.vt_pairs[p]
             tri = model.tri_indices[vt[1]]
-            dist = self._vt_bound(model, p)
-            if dist < below:
+            a, b = self._vt_motion(model, p)
+            dist = self.vt_lower[p] - a - b
+            if dist < EXACT_BELOW * ti.max(a, b):
                 dist = self._vt_distance(state.particle_x, vt[0], vt[1], model)
             self.vt_lower[p] = dist
             ti.atomic_min(self.gap[vt[0]], dist)
@@ -326,8 +344,9 @@ class SelfContact:
                 ti.atomic_min(self.gap[tri[q]], dist)
         for p in range(ti.min(self.n_ee[None], self.capacity)):
             ef = self.ee_pairs[p]
-            dist = self._ee_bound(p)
-            if dist < below:
+            a, b = self._ee_motion(p)
+            dist = self.ee_lower[p] - a - b
+            if dist < EXACT_BELOW * ti.max(a, b):
                 dist = self._ee_distance(state.particle_x, ef[0], ef[1])
             self.ee_lower[p] = dist
             for q in ti.static(range(2)):
@@ -350,9 +369,10 @@ class SelfContact:
                 s = _slot(c, mask)
                 for k in range(self.slot_start[s], self.slot_start[s + 1]):
                     v = self.slot_items[k]
-                    if (_cell(x[v], inv_h) == c).all() and (x[v] >= lo).all() and (x[v] <= hi).all():
+                    if (_cell(x[v], inv_h) == c).all() and (x[v] >= lo).all() and (x[v] <= hi).all() \
+                            and not self._near_any(ti.Vector([v]), tri, self.filter_rings):
                         dist = self._vt_distance(x, v, t, model)
-                        if dist < r and not self._near_any(ti.Vector([v]), tri, self.filter_rings):
+                        if dist < r:
                             slot = ti.atomic_add(self.n_vt[None], 1)
                             if slot < self.capacity:
                                 self.vt_pairs[slot] = ti.Vector([v, t])
@@ -368,26 +388,30 @@ class SelfContact:
         for f in range(self.n_edges[None]):
             fa = self.edge_ends[f]
             x = ti.static(state.particle_x)
-            lo = ti.min(x[fa[0]], x[fa[1]]) - r
-            hi = ti.max(x[fa[0]], x[fa[1]]) + r
+            lo, hi = self.edge_lo[f] - r, self.edge_hi[f] + r
             clo, chi = _cell_range(lo, hi, inv_h)
             for cx, cy, cz in ti.ndrange((clo[0], chi[0] + 1), (clo[1], chi[1] + 1), (clo[2], chi[2] + 1)):
                 c = ti.Vector([cx, cy, cz])
                 s = _slot(c, mask)
                 for k in range(self.slot_start[s], self.slot_start[s + 1]):
                     e = self.edge_items[k]
-                    ea = self.edge_ends[e]
-                    pa, pb = x[ea[0]], x[ea[1]]
-                    elo, ehi = ti.min(pa, pb), ti.max(pa, pb)
-                    first = (ti.max(_cell(elo, inv_h), clo) == c).all() and (_cell(ehi, inv_h) >= c).all()
-                    if e < f and first and (ehi >= lo).all() and (elo <= hi).all():
-                        dist = self._ee_distance(x, e, f)
-                        if dist < r and not self._near_any(ea, fa, self.filter_rings):
-                            slot = ti.atomic_add(self.n_ee[None], 1)
-                            if slot < self.capacity:
-                                self.ee_pairs[slot] = ti.Vector([e, f])
-                                self.ee_reach[slot] = ti.min(d, self._ee_distance(self.rest_x, e, f))
-                                self.ee_lower[slot] = dist
+                    if ti.static(self.serial):  # a serial fill leaves each slot's items in ascending order
+                        if e >= f:
+                            break
+                    if e < f:
+                        elo, ehi = self.edge_lo[e], self.edge_hi[e]
+                        if (ehi >= lo).all() and (elo <= hi).all() and (ti.max(_cell(elo, inv_h), clo) == c).all() \
+                                and (_cell(ehi, inv_h) >= c).all():
+                            ea = self.edge_ends[e]
+                            if not self._near_any(ea, fa, self.filter_rings) and self._spheres_within(
+                                    x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], r):
+                                dist = self._ee_distance(x, e, f)
+                                if dist < r:
+                                    slot = ti.atomic_add(self.n_ee[None], 1)
+                                    if slot < self.capacity:
+                                        self.ee_pairs[slot] = ti.Vector([e, f])
+                                        self.ee_reach[slot] = ti.min(d, self._ee_distance(self.rest_x, e, f))
+                                        self.ee_lower[slot] = dist
 
     @ti.kernel
     def _detect(self, model: ti.template(), state: ti.template(), d: ti.f64, r: ti.f64, inv_h: ti.f64):
@@ -399,6 +423,10 @@ class SelfContact:
         for i in range(self.n_live[None]):
             self.x0[i] = state.particle_x[i]
             self.stepped[i] = 0
+        for e in range(self.n_edges[None]):
+            ends = self.edge_ends[e]
+            self.edge_lo[e] = ti.min(state.particle_x[ends[0]], state.particle_x[ends[1]])
+            self.edge_hi[e] = ti.max(state.particle_x[ends[0]], state.particle_x[ends[1]])
         self._build_grid(state, self.n_live[None], ih, False, self.slot_items)
         self._query_vt(model, state, dr, rr, ih)
         self._build_grid(state, self.n_edges[None], ih, True, self.edge_items)
@@ -508,11 +536,8 @@ class SelfContact:
     def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
               t: ti.f64):
         m, ih = ti.cast(mu, model.real), ti.cast(inv_h, model.real)
-        largest = ti.cast(0.0, model.real)
         for i in range(self.n_live[None]):  # this step's motion so far, for the pairs' bounds in the response
             self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()
-            ti.atomic_max(largest, self.stepped[i])
-        self.exact_below[None] = EXACT_BELOW * largest
         # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
         # the response back (the second bound, after it, then only limits the push itself)
         self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real), False)
