@@ -44,7 +44,8 @@ MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cel
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
 EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many of its own step
 # motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
-GAMMA = 0.4  # per step, a vertex moves at most this fraction of its gap (< 1/2: no cached pair closes)
+GAMMA = 0.4  # a vertex moves at most this fraction of its gap from its anchor (< 1/2: no cached pair closes)
+REFRESH = 0.5  # the gaps are measured again (and the anchors moved) once a vertex has used this much of GAMMA x gap
 
 
 def auto_thickness(positions: np.ndarray, triangles: np.ndarray) -> float:
@@ -130,10 +131,13 @@ class SelfContact:
         self.ee_reach = g.scalar(real, self.capacity)
         self.vt_lower = g.scalar(real, self.capacity)  # m, a lower bound on the pair's distance (end of last step)
         self.ee_lower = g.scalar(real, self.capacity)
-        self.stepped = g.scalar(real, n)  # m, |x - x_prev|: how far the vertex has moved in this step
+        self.anchor = g.vector(3, real, n)  # m, positions when the gaps were last measured
+        self.stepped = g.scalar(real, n)  # m, |x - anchor|: how far the vertex has moved since then
         self.n_vt = g.scalar(ti.i32)
         self.n_ee = g.scalar(ti.i32)
         self.redetect = g.scalar(ti.i32)
+        self.refresh = g.scalar(ti.i32)  # 1: measure the gaps again at the end of this step
+        self.refreshes = g.scalar(ti.i32)  # gap measurements so far (stats)
         self.dx = g.vector(3, real, n) if not serial else None  # Jacobi accumulators (GPU backends)
         self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
@@ -328,10 +332,14 @@ class SelfContact:
         distance only once it falls under EXACT_BELOW times the larger of the two primitives' motions: GAMMA x gap
         then still allows each of its corners 4 steps of that motion, so a resting or slow pair costs a few loads
         however fast the press is. The carried value is a lower bound whatever the threshold (it only decides how
-        conservative the bound is). Minima are exact in any order, so the loops run in parallel."""
-        for i in range(self.n_live[None]):
+        conservative the bound is). Minima are exact in any order, so the loops run in parallel. Only when
+        ``refresh`` is set (else no loop has work): the positions become the new anchors."""
+        on = self.refresh[None]
+        self.refreshes[None] += on
+        for i in range(self.n_live[None] * on):
             self.gap[i] = r
-        for p in range(ti.min(self.n_vt[None], self.capacity)):
+            self.anchor[i] = state.particle_x[i]
+        for p in range(ti.min(self.n_vt[None], self.capacity) * on):
             vt = self.vt_pairs[p]
             tri = model.tri_indices[vt[1]]
             a, b = self._vt_motion(model, p)
@@ -342,7 +350,7 @@ class SelfContact:
             ti.atomic_min(self.gap[vt[0]], dist)
             for q in ti.static(range(3)):
                 ti.atomic_min(self.gap[tri[q]], dist)
-        for p in range(ti.min(self.n_ee[None], self.capacity)):
+        for p in range(ti.min(self.n_ee[None], self.capacity) * on):
             ef = self.ee_pairs[p]
             a, b = self._ee_motion(p)
             dist = self.ee_lower[p] - a - b
@@ -420,6 +428,7 @@ class SelfContact:
         self.n_ee[None] = 0
         self.redetect[None] = 0
         self.overflow[None] = 0
+        self.refresh[None] = 1
         for i in range(self.n_live[None]):
             self.x0[i] = state.particle_x[i]
             self.stepped[i] = 0
@@ -514,30 +523,34 @@ class SelfContact:
         for i in range(self.n_live[None]):
             if ti.static(walls and self.has_walls):
                 self.walls.collide(state, i, t)
+            b = GAMMA * self.gap[i]
             if not state.particle_pinned[i]:
-                x_prev = state.particle_x_prev[i]
-                move = state.particle_x[i] - x_prev
-                length, b = move.norm(), GAMMA * self.gap[i]
+                x_prev, anchor = state.particle_x_prev[i], self.anchor[i]
+                move = state.particle_x[i] - anchor
+                length = move.norm()
                 clamped = length > b
-                if clamped:
-                    state.particle_x[i] = x_prev + move * (b / length)
+                if clamped:  # onto the ball of radius b around the anchor (x_prev is in it)
+                    state.particle_x[i] = anchor + move * (b / length)
                 drift = state.particle_x[i] - self.x0[i]
                 length = drift.norm()
-                if length > far:  # the projection onto the ball around x0 keeps the step's bound (x_prev is in it)
+                if length > far:  # the projection onto the ball around x0 keeps the first bound (anchor is in it)
                     state.particle_x[i] = self.x0[i] + drift * (far / length)
                     clamped = True
                 if clamped:
                     state.particle_v[i] = (state.particle_x[i] - x_prev) * ih
                 if length > REDETECT * far:
                     self.redetect[None] = 1
-            self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()  # pinned ones move too
+            self.stepped[i] = (state.particle_x[i] - self.anchor[i]).norm()  # pinned ones move too
+            if ti.static(walls) and self.stepped[i] > REFRESH * b:
+                self.refresh[None] = 1
 
     @ti.kernel
     def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
               t: ti.f64):
         m, ih = ti.cast(mu, model.real), ti.cast(inv_h, model.real)
-        for i in range(self.n_live[None]):  # this step's motion so far, for the pairs' bounds in the response
-            self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()
+        self.refresh[None] = 0
+        for i in range(self.n_live[None]):  # the motion since the anchor, for the pairs' bounds in the response
+            self.stepped[i] = (state.particle_x[i] - self.anchor[i]).norm()
         # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
         # the response back (the second bound, after it, then only limits the push itself)
         self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real), False)
