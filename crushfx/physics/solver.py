@@ -266,6 +266,9 @@ class Solver:
             return
         if self.frame is not None or self.fused:  # with self-contact: one whole step per call, then the contact
             runner = self.frame if self.frame is not None else self.integrator
+            if getattr(runner, "serial", False) and hasattr(runner, "advance_contact"):
+                self._step_contact_frame(runner, n)  # all of them in one kernel, stopping for a detection
+                return
             for _ in range(n):
                 self.contact.begin_step()
                 self.launches += runner.advance(1, dt, self.damping, self.time, self.n_steps == 0)
@@ -297,6 +300,22 @@ class Solver:
             self.launches += self.strain_limit.launches if self.strain_limit is not None else 0
             self.launches += (self.plasticity is not None) + (self.walls is not None)
             self.n_steps += 1
+
+    def _step_contact_frame(self, runner, n: int) -> None:
+        """n steps through a serialized frame with the contact phase inlined after each: one launch per run of steps
+        between detections, the same arithmetic as one advance(1) and contact.apply per step."""
+        dt, done = self.dt, 0
+        while done < n:
+            self.contact.begin_step()
+            k = runner.advance_contact(self.contact, n - done, dt, self.damping, self.time)
+            for _ in range(k):
+                self.time += dt
+            self.n_steps += k
+            done += k
+            self.launches += 1
+            if self.contact.redetect[None]:
+                self.contact.detect()
+                self.launches += 1
 
     def _contact(self, dt: float) -> int:
         return self.contact.apply(dt, self.time)

@@ -138,6 +138,8 @@ class SelfContact:
         self.redetect = g.scalar(ti.i32)
         self.refresh = g.scalar(ti.i32)  # 1: measure the gaps again at the end of this step
         self.refreshes = g.scalar(ti.i32)  # gap measurements so far (stats)
+        self.done = g.scalar(ti.i32)  # substeps a fused frame kernel ran (integrators' advance_contact)
+        self.clock = g.scalar(ti.f64) if serial else None  # s, a fused frame's time, summed in f64 like the solver's
         self.dx = g.vector(3, real, n) if not serial else None  # Jacobi accumulators (GPU backends)
         self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
@@ -336,9 +338,11 @@ class SelfContact:
         ``refresh`` is set (else no loop has work): the positions become the new anchors."""
         on = self.refresh[None]
         self.refreshes[None] += on
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None] * on):
             self.gap[i] = r
             self.anchor[i] = state.particle_x[i]
+        ti.loop_config(serialize=self.serial)
         for p in range(ti.min(self.n_vt[None], self.capacity) * on):
             vt = self.vt_pairs[p]
             tri = model.tri_indices[vt[1]]
@@ -350,6 +354,7 @@ class SelfContact:
             ti.atomic_min(self.gap[vt[0]], dist)
             for q in ti.static(range(3)):
                 ti.atomic_min(self.gap[tri[q]], dist)
+        ti.loop_config(serialize=self.serial)
         for p in range(ti.min(self.n_ee[None], self.capacity) * on):
             ef = self.ee_pairs[p]
             a, b = self._ee_motion(p)
@@ -520,6 +525,7 @@ class SelfContact:
         the walls (``walls``) had their say. Both bounds pull toward points in front of a static wall, so it stays
         in front; a moving press can be left behind by at most its own motion since x_prev, which the next step's
         walls undo (with xpbd, dt = "auto" keeps a press under 0.4 thicknesses per substep for this)."""
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
             if ti.static(walls and self.has_walls):
                 self.walls.collide(state, i, t)
@@ -544,16 +550,23 @@ class SelfContact:
             if ti.static(walls) and self.stepped[i] > REFRESH * b:
                 self.refresh[None] = 1
 
-    @ti.kernel
-    def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
-              t: ti.f64):
-        m, ih = ti.cast(mu, model.real), ti.cast(inv_h, model.real)
+    @ti.func
+    def substep(self, model: ti.template(), state: ti.template(), d, m, ih, far, t):
+        """The contact phase of one step of 1 / ih s ending at time t (s) (``model.real`` arguments): 2. a.-c. above.
+        Sets ``redetect`` when the cache must be rebuilt before the next step. The serialized frames inline it."""
         self.refresh[None] = 0
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):  # the motion since the anchor, for the pairs' bounds in the response
             self.stepped[i] = (state.particle_x[i] - self.anchor[i]).norm()
         # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
         # the response back (the second bound, after it, then only limits the push itself)
-        self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real), False)
+        self._clamp(model, state, ih, far, t, False)
         self._respond(model, state, m, ih)
-        self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real), True)
-        self._gaps(model, state, ti.cast(2.0 * far + d, model.real))
+        self._clamp(model, state, ih, far, t, True)
+        self._gaps(model, state, 2.0 * far + d)
+
+    @ti.kernel
+    def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
+              t: ti.f64):
+        self.substep(model, state, ti.cast(d, model.real), ti.cast(mu, model.real), ti.cast(inv_h, model.real),
+                     ti.cast(far, model.real), ti.cast(t, model.real))

@@ -202,6 +202,31 @@ class XPBD:
             self.walls.collide(state, i, t)
 
     # -- serial: a whole step(n) in one kernel ------------------------------------------------------------------
+    @ti.func
+    def _serial_substep(self, model: ti.template(), state: ti.template(), ext: ti.template(), h, c, ms, y, hard, kb,
+                        cb, inv_h, t):
+        """One whole substep ending at time t, every loop serial (inside the serialized frame kernels)."""
+        for i in range(model.n_particles):
+            self._predict(model, state, ext, i, h)
+        if ti.static(self.has_lambda):
+            for s in range(model.n_springs):
+                self.spring_lambda[s] = 0.0
+        for _it in range(self.iterations):
+            for q in range(self.n_order):
+                self._spring(model, state, self.order[q], h, c, ms)
+            if ti.static(self.has_bend):
+                for q in range(self.bending.n):
+                    self.bending.solve(model, state, self.bend_order[q], h, kb, cb)
+        self._pick(model, state, ext, h)
+        if ti.static(self.has_plastic):
+            for s in range(model.n_springs):
+                self.plasticity.yield_spring(model, state, s, y, hard)
+            if ti.static(self.has_bend):
+                for b in range(self.bending.n):
+                    self.bending.yield_hinge(state, b, y, hard)
+        for i in range(model.n_particles):
+            self._velocity(state, i, inv_h, t)
+
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
                t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64, kb_: ti.f64,
@@ -213,27 +238,40 @@ class XPBD:
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
         ti.loop_config(serialize=True)
         for step in range(n):
-            for i in range(model.n_particles):
-                self._predict(model, state, ext, i, h)
-            if ti.static(self.has_lambda):
-                for s in range(model.n_springs):
-                    self.spring_lambda[s] = 0.0
-            for _it in range(self.iterations):
-                for q in range(self.n_order):
-                    self._spring(model, state, self.order[q], h, c, ms)
-                if ti.static(self.has_bend):
-                    for q in range(self.bending.n):
-                        self.bending.solve(model, state, self.bend_order[q], h, kb, cb)
-            self._pick(model, state, ext, h)
-            if ti.static(self.has_plastic):
-                for s in range(model.n_springs):
-                    self.plasticity.yield_spring(model, state, s, y, hard)
-                if ti.static(self.has_bend):
-                    for b in range(self.bending.n):
-                        self.bending.yield_hinge(state, b, y, hard)
-            t = ti.cast(t0 + (step + 1) * dt, model.real)
-            for i in range(model.n_particles):
-                self._velocity(state, i, inv_h, t)
+            self._serial_substep(model, state, ext, h, c, ms, y, hard, kb, cb, inv_h,
+                                 ti.cast(t0 + (step + 1) * dt, model.real))
+
+    def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float) -> int:
+        """Up to n substeps of dt (s) from time t0, each followed by ``contact``'s phase (SelfContact.substep), in one
+        serialized kernel: it stops after the first substep whose contact phase asks for a detection. Returns the
+        substeps done (the caller detects, then goes on). The same arithmetic in the same order as n times
+        advance(1) then contact.apply (tests/test_contact.py), the time summed as the solver sums it."""
+        ms, y, hard = self._params()
+        kb, cb = (self.bending.stiffness, self.bending.damping) if self.has_bend else (0.0, 0.0)
+        self._frame_contact(self.model, self.state, self.external, contact, dt, damping, t0, n, ms, y, hard, kb, cb,
+                            contact.thickness, contact.friction, contact.far)
+        return contact.done[None]
+
+    @ti.kernel
+    def _frame_contact(self, model: ti.template(), state: ti.template(), ext: ti.template(), contact: ti.template(),
+                       dt: ti.f64, damping: ti.f64, t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64,
+                       hardening: ti.f64, kb_: ti.f64, cb_: ti.f64, d_: ti.f64, mu_: ti.f64, far_: ti.f64):
+        h, c, kb = ti.cast(dt, model.real), ti.cast(damping, model.real), ti.cast(kb_, model.real)
+        cb = ti.cast(cb_, model.real)
+        inv_h = ti.cast(1.0 / dt, model.real)
+        ms = ti.cast(max_strain, model.real)
+        y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
+        d, mu, far = ti.cast(d_, model.real), ti.cast(mu_, model.real), ti.cast(far_, model.real)
+        contact.done[None] = 0
+        contact.clock[None] = t0
+        ti.loop_config(serialize=True)
+        for step in range(n):
+            if contact.done[None] == step and not contact.redetect[None]:  # else: stopped for a detection
+                contact.clock[None] += dt  # the end of this substep, summed like the solver's time
+                t = ti.cast(contact.clock[None], model.real)
+                self._serial_substep(model, state, ext, h, c, ms, y, hard, kb, cb, inv_h, t)
+                contact.substep(model, state, d, mu, inv_h, far, t)
+                contact.done[None] = step + 1
 
     # -- parallel: per substep, predict, one kernel per colour, finish ------------------------------------------
     @ti.kernel
