@@ -151,6 +151,35 @@ def test_press_squeezing_a_folded_sheet_keeps_its_layers_apart(make_sim):
     assert x[upper, 1].max() < 0.008  # squeezed well below the 12 mm of the fold
 
 
+@pytest.mark.parametrize("integrator", ["xpbd", "symplectic_euler"])
+def test_fused_contact_frame_is_bit_identical_to_the_per_step_path(make_sim, monkeypatch, integrator):
+    """The serialized frames run the contact phase inside their kernel (advance_contact, stopping for each
+    detection): the same positions and velocities, bit for bit, as one advance(1) and contact.apply per step."""
+    from crushfx.physics.integrators import frame, xpbd
+
+    d = 0.003
+    verts, tris, _, _ = _fold(8, 6, 0.08, 0.006, 0.04, 4)
+    walls = [{"type": "plane", "point": [0, -0.001, 0], "normal": [0, 1, 0]},
+             {"type": "press", "point": [0, 0.013, 0], "normal": [0, -1, 0], "velocity": [0, -0.5, 0],
+              "travel": 0.014 - 1.3 * d}]
+    cfg = contact_cfg(contact={"thickness": d}, springs={"stiffness": 50.0}, walls=walls, gravity=[0, 0, 0],
+                      solver={"integrator": integrator})
+    out = []
+    for fused in (True, False):
+        if not fused:
+            monkeypatch.delattr(xpbd.XPBD, "advance_contact")
+            monkeypatch.delattr(frame.SerialFrame, "advance_contact")
+        sim = make_sim(cfg, vertices=verts, triangles=tris)
+        for _ in range(12):
+            sim.step(25)
+        out.append((sim.positions(), sim.velocities(), sim.solver.contact.detections, sim.solver.launches))
+    (x1, v1, det1, launches1), (x2, v2, det2, launches2) = out
+    assert det1 == det2 > 3  # detections happened mid-call, and at the same steps
+    assert launches1 < launches2  # the fused path did run
+    assert np.array_equal(x1, x2) and np.array_equal(v1, v2)
+    assert x1[:, 1].max() < 0.012  # the press did squeeze the fold
+
+
 def test_twisted_tube_stays_intersection_free(make_sim):
     around, along, radius, length = 12, 14, 0.02, 0.12
     ang = np.linspace(0, 2 * np.pi, around, endpoint=False)

@@ -39,6 +39,7 @@ class SerialFrame:
         self.has_walls = walls is not None and not integrator.has_walls
         self.sweeps = strain_limit.iterations if self.has_strain else 0
         self.moves_after = self.has_strain or self.has_walls  # a phase after the integrator moves particles
+        self.serial = True  # for the solver: advance_contact runs self-contact inside the frame
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
         """n steps of dt (s) from time t0; returns the kernel launches (1)."""
@@ -51,6 +52,17 @@ class SerialFrame:
                     pl.hardening if self.has_plastic else 0.0)
         return 1
 
+    def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float) -> int:
+        """Up to n steps, each followed by ``contact``'s phase (SelfContact.substep), in one kernel that stops after
+        the first step whose contact phase asks for a detection; returns the steps done (physics/integrators/xpbd.py
+        XPBD.advance_contact, the same contract). Never the first step of a run (the solver's restart kick)."""
+        sl, pl = self.strain_limit, self.plasticity
+        self._frame_contact(self.integrator.model, self.integrator.state, self.integrator.external, contact, dt,
+                            damping, t0, n, sl.max_strain if self.has_strain else 0.0,
+                            pl.yield_strain if self.has_plastic else 0.0, pl.hardening if self.has_plastic else 0.0,
+                            contact.thickness, contact.friction, contact.far)
+        return contact.done[None]
+
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
                t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
@@ -59,33 +71,60 @@ class SerialFrame:
         inv_h = ti.cast(1.0 / dt, model.real)
         ms = ti.cast(max_strain, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
-        it = self.integrator
         ti.loop_config(serialize=True)
         for step in range(n):
             kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
-            if step == 0 or ti.static(self.moves_after):  # particle_v_next accumulates each particle's force (N)
-                for i in range(model.n_particles):
-                    state.particle_v_next[i] = it._external(model, ext, i, state.particle_x[i], state.particle_v[i])
-            for s in range(model.n_springs):  # scattered: each spring once, plain adds in this serial loop
-                ij = model.spring_ends[s]
-                magnitude, u = pair_force(model, state, c, s)
-                state.particle_v_next[ij[0]] += magnitude * u
-                state.particle_v_next[ij[1]] += magnitude * -u
-            t = ti.cast(t0 + (step + 1) * dt, model.real)
+            self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, step == 0 or ti.static(self.moves_after),
+                       ti.cast(t0 + (step + 1) * dt, model.real))
+
+    @ti.kernel
+    def _frame_contact(self, model: ti.template(), state: ti.template(), ext: ti.template(), contact: ti.template(),
+                       dt: ti.f64, damping: ti.f64, t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64,
+                       hardening: ti.f64, d_: ti.f64, mu_: ti.f64, far_: ti.f64):
+        h, c = ti.cast(dt, model.real), ti.cast(damping, model.real)
+        inv_h = ti.cast(1.0 / dt, model.real)
+        ms = ti.cast(max_strain, model.real)
+        y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
+        d, mu, far = ti.cast(d_, model.real), ti.cast(mu_, model.real), ti.cast(far_, model.real)
+        contact.done[None] = 0
+        contact.clock[None] = t0
+        ti.loop_config(serialize=True)
+        for step in range(n):
+            if contact.done[None] == step and not contact.redetect[None]:  # else: stopped for a detection
+                contact.clock[None] += dt  # the end of this step, summed like the solver's time
+                t = ti.cast(contact.clock[None], model.real)
+                # the contact phase moves particles: every step recomputes the external force (as advance(1) does)
+                self._step(model, state, ext, h, c, inv_h, ms, y, hard, ti.cast(1.0, model.real), True, t)
+                contact.substep(model, state, d, mu, inv_h, far, t)
+                contact.done[None] = step + 1
+
+    @ti.func
+    def _step(self, model: ti.template(), state: ti.template(), ext: ti.template(), h, c, inv_h, ms, y, hard, kick,
+              forces, t):
+        """One step ending at time t, every phase; ``forces``: recompute the external force first."""
+        it = self.integrator
+        if forces:  # particle_v_next accumulates each particle's force (N)
             for i in range(model.n_particles):
-                x0, v0 = state.particle_x[i], state.particle_v[i]
-                x, v = it._move(model, state, i, x0, v0, state.particle_v_next[i], h, kick, t)
-                state.particle_x_prev[i], state.particle_x[i], state.particle_v[i] = x0, x, v
-                # the next step's external force, while (x, v) are at hand; a later phase may move them: then the
-                # loop above recomputes it
-                state.particle_v_next[i] = it._external(model, ext, i, x, v)
-            if ti.static(self.has_strain):
-                for _sweep in range(self.sweeps):
-                    for s in range(model.n_springs):
-                        self.strain_limit.project(model, state, s, inv_h, ms)
-            if ti.static(self.has_plastic):
+                state.particle_v_next[i] = it._external(model, ext, i, state.particle_x[i], state.particle_v[i])
+        for s in range(model.n_springs):  # scattered: each spring once, plain adds in this serial loop
+            ij = model.spring_ends[s]
+            magnitude, u = pair_force(model, state, c, s)
+            state.particle_v_next[ij[0]] += magnitude * u
+            state.particle_v_next[ij[1]] += magnitude * -u
+        for i in range(model.n_particles):
+            x0, v0 = state.particle_x[i], state.particle_v[i]
+            x, v = it._move(model, state, i, x0, v0, state.particle_v_next[i], h, kick, t)
+            state.particle_x_prev[i], state.particle_x[i], state.particle_v[i] = x0, x, v
+            # the next step's external force, while (x, v) are at hand; a later phase may move them: then the
+            # loop above recomputes it
+            state.particle_v_next[i] = it._external(model, ext, i, x, v)
+        if ti.static(self.has_strain):
+            for _sweep in range(self.sweeps):
                 for s in range(model.n_springs):
-                    self.plasticity.yield_spring(model, state, s, y, hard)
-            if ti.static(self.has_walls):
-                for i in range(model.n_particles):
-                    self.walls.collide(state, i, t)
+                    self.strain_limit.project(model, state, s, inv_h, ms)
+        if ti.static(self.has_plastic):
+            for s in range(model.n_springs):
+                self.plasticity.yield_spring(model, state, s, y, hard)
+        if ti.static(self.has_walls):
+            for i in range(model.n_particles):
+                self.walls.collide(state, i, t)
