@@ -8,23 +8,29 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    patch of the mesh) keeps its rest distance as its own contact distance, so nothing is pushed apart at the start
    while it is still guarded. The pairs
    are cached until a vertex has moved ``REDETECT`` of b_far = (R - d) / 2 from X0.
-2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel):
+2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel; or :meth:`SelfContact.substep` inlined
+   in the serialized frames' own kernel, physics/integrators/xpbd.py and frame.py ``advance_contact``, which run
+   every step up to the next detection in one launch):
    a. response: each cached pair closer than d is pushed apart to d, the correction shared among its corners by
       their weights and inverse masses (a position projection, PBD style: it needs no stiffness, so it leaves the
       explicit stable dt alone); its approaching normal relative velocity is removed and Coulomb friction takes up
       to ``friction`` times the normal impulse from its tangential relative velocity;
-   b. bounds: each free vertex's motion in the step is clamped to ``GAMMA`` times its gap (the smallest distance
-      of a cached pair it is a corner of, at the start of the step), and its displacement since X0 to b_far (its
-      velocity then follows the clamped motion);
-   c. the gaps are measured again for the next step.
+   b. bounds: each free vertex's displacement from its anchor (its position when the gaps were last measured) is
+      clamped to ``GAMMA`` times its gap (the smallest distance of a cached pair it is a corner of, then), and its
+      displacement since X0 to b_far (its velocity then follows the clamped motion);
+   c. once some vertex has used ``REFRESH`` of its GAMMA x gap, the gaps are measured again and the anchors move to
+      the current positions (each pair's carried lower bound less its corners' displacement, or its exact distance
+      when that bound nears the displacement; every step while things move fast, rarely at rest).
 Why nothing crosses (the conservative bound of Chen et al. 2025, "Offset Geometric Contact"): points of a
 primitive are convex combinations of its corners, so the distance of two primitives changes by at most the sum of
-their corners' displacements. A cached pair at distance delta at the start of a step stays at least
-(1 - 2 GAMMA) delta > 0 apart through it. A pair that was not cached was farther than R at X0 and its corners have
-moved at most b_far since, so it is still farther than R - 2 b_far = d: not touching, and outside the thickness,
-so the response misses nothing. Two triangles can only begin to intersect through a vertex-triangle or edge-edge
-contact, and none reaches distance 0. Pinned particles are kinematic and are not bounded; pairs inside the
-topological filter are not guarded (with ``filter_rings = 0``, the default, those are pairs sharing a vertex).
+their corners' displacements. A cached pair at distance >= delta when the gaps were measured has corners whose
+gaps were <= delta, each kept within GAMMA delta of its anchor (a ball: the straight motion of a step stays in it
+too), so it stays at least (1 - 2 GAMMA) delta > 0 apart until the next measurement. A pair that was not cached
+was farther than R at X0 and its corners have moved at most b_far since, so it is still farther than
+R - 2 b_far = d: not touching, and outside the thickness, so the response misses nothing. Two triangles can only
+begin to intersect through a vertex-triangle or edge-edge contact, and none reaches distance 0. Pinned particles
+are kinematic and are not bounded; pairs inside the topological filter are not guarded (with ``filter_rings = 0``,
+the default, those are pairs sharing a vertex).
 
 On the CPU every loop is serialized (deterministic, Gauss-Seidel response); on GPU backends the loops are parallel
 and the response is Jacobi, each correction averaged over the pairs that touch a vertex.
@@ -521,7 +527,7 @@ class SelfContact:
 
     @ti.func
     def _clamp(self, model: ti.template(), state: ti.template(), ih, far, t, walls: ti.template()):
-        """Each free vertex moves at most GAMMA x its gap in this step and b_far from x0 (bounds b. above), after
+        """Each free vertex moves at most GAMMA x its gap from its anchor and b_far from x0 (bounds b. above), after
         the walls (``walls``) had their say. Both bounds pull toward points in front of a static wall, so it stays
         in front; a moving press can be left behind by at most its own motion since x_prev, which the next step's
         walls undo (with xpbd, dt = "auto" keeps a press under 0.4 thicknesses per substep for this)."""
