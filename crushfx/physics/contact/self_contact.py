@@ -7,7 +7,9 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    share a vertex, or with corners within ``contact.filter_rings`` rings). A pair closer than d at rest (a fine
    patch of the mesh) keeps its rest distance as its own contact distance, so nothing is pushed apart at the start
    while it is still guarded. The pairs
-   are cached until a vertex has moved ``REDETECT`` of b_far = (R - d) / 2 from X0.
+   are cached until a vertex has moved ``REDETECT`` of b_far = (R - d) / 2 from X0 + T, T a translation common to
+   all vertices (0 at the detection; it follows the free vertices' mean drift whenever that keeps every vertex
+   within ``FOLLOW`` b_far of it, so a body that falls or slides as a whole is not detected again for it).
 2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel; or :meth:`SelfContact.substep` inlined
    in the serialized frames' own kernel, physics/integrators/xpbd.py and frame.py ``advance_contact``, which run
    every step up to the next detection in one launch):
@@ -17,7 +19,7 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
       to ``friction`` times the normal impulse from its tangential relative velocity;
    b. bounds: each free vertex's displacement from its anchor (its position when the gaps were last measured) is
       clamped to ``GAMMA`` times its gap (the smallest distance of a cached pair it is a corner of, then), and its
-      displacement since X0 to b_far (its velocity then follows the clamped motion);
+      displacement from X0 + T to b_far (its velocity then follows the clamped motion);
    c. once some vertex has used ``REFRESH`` of its GAMMA x gap, the gaps are measured again and the anchors move to
       the current positions (each pair's carried lower bound less its corners' displacement, or its exact distance
       when that bound nears the displacement; every step while things move fast, rarely at rest).
@@ -26,11 +28,12 @@ primitive are convex combinations of its corners, so the distance of two primiti
 their corners' displacements. A cached pair at distance >= delta when the gaps were measured has corners whose
 gaps were <= delta, each kept within GAMMA delta of its anchor (a ball: the straight motion of a step stays in it
 too), so it stays at least (1 - 2 GAMMA) delta > 0 apart until the next measurement. A pair that was not cached
-was farther than R at X0 and its corners have moved at most b_far since, so it is still farther than
-R - 2 b_far = d: not touching, and outside the thickness, so the response misses nothing. Two triangles can only
-begin to intersect through a vertex-triangle or edge-edge contact, and none reaches distance 0. Pinned particles
-are kinematic and are not bounded; pairs inside the topological filter are not guarded (with ``filter_rings = 0``,
-the default, those are pairs sharing a vertex).
+was farther than R at X0 and its corners' displacements since then are each within b_far of the same T, so the
+separation of any two of its points changed by at most 2 b_far: it is still farther than R - 2 b_far = d: not
+touching, and outside the thickness, so the response misses nothing. Two triangles can only begin to intersect
+through a vertex-triangle or edge-edge contact, and none reaches distance 0. Pinned particles are kinematic and are
+not bounded; pairs inside the topological filter are not guarded (with ``filter_rings = 0``, the default, those are
+pairs sharing a vertex).
 
 On the CPU every loop is serialized (deterministic, Gauss-Seidel response); on GPU backends the loops are parallel
 and the response is Jacobi, each correction averaged over the pairs that touch a vertex.
@@ -51,6 +54,7 @@ REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far fr
 EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many of its own step
 # motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
 GAMMA = 0.4  # a vertex moves at most this fraction of its gap from its anchor (< 1/2: no cached pair closes)
+FOLLOW = 0.5  # T follows the mean drift when that leaves every vertex within this fraction of b_far of x0 + T
 REFRESH = 0.5  # the gaps are measured again (and the anchors moved) once a vertex has used this much of GAMMA x gap
 
 
@@ -115,6 +119,10 @@ class SelfContact:
         g = self.fields = FieldGroup()
         self.rest_x = g.vector(3, real, n)  # m, positions at rest (the topological filter)
         self.x0 = g.vector(3, real, n)  # m, positions at the last detection
+        self.shift = g.vector(3, real)  # m, the common translation T the b_far bound is measured from
+        self.shift_sum = g.vector(3, real)  # m, scratch: the free vertices' summed drift, then the candidate T
+        self.shift_n = g.scalar(ti.i32)
+        self.shift_dev = g.scalar(real)  # m, scratch: the largest drift from x0 + candidate T
         self.gap = g.scalar(real, n)  # m, smallest distance of a cached pair the vertex is a corner of
         self.edge_ends = g.vector(2, ti.i32, ne)
         self.edge_lo = g.vector(3, real, ne)  # m, each edge's box at the last detection
@@ -443,6 +451,7 @@ class SelfContact:
         for i in range(self.n_live[None]):
             self.x0[i] = state.particle_x[i]
             self.stepped[i] = 0
+        self.shift[None] = ti.Vector.zero(model.real, 3)
         for e in range(self.n_edges[None]):
             ends = self.edge_ends[e]
             self.edge_lo[e] = ti.min(state.particle_x[ends[0]], state.particle_x[ends[1]])
@@ -543,10 +552,11 @@ class SelfContact:
                 clamped = length > b
                 if clamped:  # onto the ball of radius b around the anchor (x_prev is in it)
                     state.particle_x[i] = anchor + move * (b / length)
-                drift = state.particle_x[i] - self.x0[i]
+                centre = self.x0[i] + self.shift[None]
+                drift = state.particle_x[i] - centre
                 length = drift.norm()
-                if length > far:  # the projection onto the ball around x0 keeps the first bound (anchor is in it)
-                    state.particle_x[i] = self.x0[i] + drift * (far / length)
+                if length > far:  # the projection onto the ball around x0 + T keeps the first bound (anchor is in it)
+                    state.particle_x[i] = centre + drift * (far / length)
                     clamped = True
                 if clamped:
                     state.particle_v[i] = (state.particle_x[i] - x_prev) * ih
@@ -557,10 +567,34 @@ class SelfContact:
                 self.refresh[None] = 1
 
     @ti.func
+    def _follow(self, model: ti.template(), state: ti.template(), far):
+        """At the start of a step, move T (the translation the b_far bound is measured from) to the free vertices'
+        mean drift since x0, if every vertex's anchor and start of step are then within FOLLOW x b_far of x0 + T:
+        a body that translates (falls, slides) as a whole then needs no detection. Sound for any common T: two
+        points' separation changes by (their drift - T) - (the other's drift - T), at most 2 b_far."""
+        self.shift_sum[None] = ti.Vector.zero(model.real, 3)
+        self.shift_n[None] = 0
+        self.shift_dev[None] = 0.0
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n_live[None]):
+            if not state.particle_pinned[i]:
+                self.shift_sum[None] += state.particle_x_prev[i] - self.x0[i]
+                self.shift_n[None] += 1
+        self.shift_sum[None] /= ti.max(self.shift_n[None], 1)
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n_live[None]):
+            centre = self.x0[i] + self.shift_sum[None]
+            ti.atomic_max(self.shift_dev[None], ti.max((self.anchor[i] - centre).norm(),
+                                                       (state.particle_x_prev[i] - centre).norm()))
+        if self.shift_dev[None] <= FOLLOW * far:
+            self.shift[None] = self.shift_sum[None]
+
+    @ti.func
     def substep(self, model: ti.template(), state: ti.template(), d, m, ih, far, t):
         """The contact phase of one step of 1 / ih s ending at time t (s) (``model.real`` arguments): 2. a.-c. above.
         Sets ``redetect`` when the cache must be rebuilt before the next step. The serialized frames inline it."""
         self.refresh[None] = 0
+        self._follow(model, state, far)
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):  # the motion since the anchor, for the pairs' bounds in the response
             self.stepped[i] = (state.particle_x[i] - self.anchor[i]).norm()
