@@ -180,6 +180,21 @@ def test_fused_contact_frame_is_bit_identical_to_the_per_step_path(make_sim, mon
     assert x1[:, 1].max() < 0.012  # the press did squeeze the fold
 
 
+def test_a_fold_falling_as_a_whole_is_detected_once(make_sim):
+    """The b_far bound is measured from a translation that follows the body's mean drift: a folded sheet in free fall
+    (4.4 mm in 30 ms, three times b_far) keeps its first candidate pairs, and its layers their distance."""
+    d = 0.003
+    verts, tris, lower, upper = _fold(8, 6, 0.06, 0.006, 0.04, 4)
+    sim = make_sim(contact_cfg(contact={"thickness": d}, springs={"stiffness": 50.0}), vertices=verts, triangles=tris)
+    sim.step(300)
+    x = sim.positions()
+    c = sim.solver.contact
+    assert x[:, 1].mean() - verts[:, 1].mean() < -0.004 < -2 * c.far  # it did fall
+    assert c.detections == 1 and c.pairs() > 0
+    gap = x[upper, 1].reshape(4, -1) - x[lower, 1].reshape(4, -1)[:, ::-1]
+    assert np.abs(gap - 0.012).max() < 1e-4 and count_intersecting_pairs(x, tris) == 0
+
+
 def test_twisted_tube_stays_intersection_free(make_sim):
     around, along, radius, length = 12, 14, 0.02, 0.12
     ang = np.linspace(0, 2 * np.pi, around, endpoint=False)
