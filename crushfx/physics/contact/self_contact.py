@@ -7,24 +7,33 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    share a vertex, or with corners within ``contact.filter_rings`` rings). A pair closer than d at rest (a fine
    patch of the mesh) keeps its rest distance as its own contact distance, so nothing is pushed apart at the start
    while it is still guarded. The pairs
-   are cached until a vertex has moved ``REDETECT`` of b_far = (R - d) / 2 from X0.
-2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel):
+   are cached until a vertex has moved ``REDETECT`` of b_far = (R - d) / 2 from X0 + T, T a translation common to
+   all vertices (0 at the detection; it follows the free vertices' mean drift whenever that keeps every vertex
+   within ``FOLLOW`` b_far of it, so a body that falls or slides as a whole is not detected again for it).
+2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel; or :meth:`SelfContact.substep` inlined
+   in the serialized frames' own kernel, physics/integrators/xpbd.py and frame.py ``advance_contact``, which run
+   every step up to the next detection in one launch):
    a. response: each cached pair closer than d is pushed apart to d, the correction shared among its corners by
       their weights and inverse masses (a position projection, PBD style: it needs no stiffness, so it leaves the
       explicit stable dt alone); its approaching normal relative velocity is removed and Coulomb friction takes up
       to ``friction`` times the normal impulse from its tangential relative velocity;
-   b. bounds: each free vertex's motion in the step is clamped to ``GAMMA`` times its gap (the smallest distance
-      of a cached pair it is a corner of, at the start of the step), and its displacement since X0 to b_far (its
-      velocity then follows the clamped motion);
-   c. the gaps are measured again for the next step.
+   b. bounds: each free vertex's displacement from its anchor (its position when the gaps were last measured) is
+      clamped to ``GAMMA`` times its gap (the smallest distance of a cached pair it is a corner of, then), and its
+      displacement from X0 + T to b_far (its velocity then follows the clamped motion);
+   c. once some vertex has used ``REFRESH`` of its GAMMA x gap, the gaps are measured again and the anchors move to
+      the current positions (each pair's carried lower bound less its corners' displacement, or its exact distance
+      when that bound nears the displacement; every step while things move fast, rarely at rest).
 Why nothing crosses (the conservative bound of Chen et al. 2025, "Offset Geometric Contact"): points of a
 primitive are convex combinations of its corners, so the distance of two primitives changes by at most the sum of
-their corners' displacements. A cached pair at distance delta at the start of a step stays at least
-(1 - 2 GAMMA) delta > 0 apart through it. A pair that was not cached was farther than R at X0 and its corners have
-moved at most b_far since, so it is still farther than R - 2 b_far = d: not touching, and outside the thickness,
-so the response misses nothing. Two triangles can only begin to intersect through a vertex-triangle or edge-edge
-contact, and none reaches distance 0. Pinned particles are kinematic and are not bounded; pairs inside the
-topological filter are not guarded (with ``filter_rings = 0``, the default, those are pairs sharing a vertex).
+their corners' displacements. A cached pair at distance >= delta when the gaps were measured has corners whose
+gaps were <= delta, each kept within GAMMA delta of its anchor (a ball: the straight motion of a step stays in it
+too), so it stays at least (1 - 2 GAMMA) delta > 0 apart until the next measurement. A pair that was not cached
+was farther than R at X0 and its corners' displacements since then are each within b_far of the same T, so the
+separation of any two of its points changed by at most 2 b_far: it is still farther than R - 2 b_far = d: not
+touching, and outside the thickness, so the response misses nothing. Two triangles can only begin to intersect
+through a vertex-triangle or edge-edge contact, and none reaches distance 0. Pinned particles are kinematic and are
+not bounded; pairs inside the topological filter are not guarded (with ``filter_rings = 0``, the default, those are
+pairs sharing a vertex).
 
 On the CPU every loop is serialized (deterministic, Gauss-Seidel response); on GPU backends the loops are parallel
 and the response is Jacobi, each correction averaged over the pairs that touch a vertex.
@@ -42,9 +51,11 @@ from crushfx.physics.model import fill_rows
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
-EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many step motions:
-# then GAMMA x gap still allows 4 steps' motion (larger gaps never limit it)
-GAMMA = 0.4  # per step, a vertex moves at most this fraction of its gap (< 1/2: no cached pair closes)
+EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many of its own step
+# motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
+GAMMA = 0.4  # a vertex moves at most this fraction of its gap from its anchor (< 1/2: no cached pair closes)
+FOLLOW = 0.5  # T follows the mean drift when that leaves every vertex within this fraction of b_far of x0 + T
+REFRESH = 0.5  # the gaps are measured again (and the anchors moved) once a vertex has used this much of GAMMA x gap
 
 
 def auto_thickness(positions: np.ndarray, triangles: np.ndarray) -> float:
@@ -108,8 +119,14 @@ class SelfContact:
         g = self.fields = FieldGroup()
         self.rest_x = g.vector(3, real, n)  # m, positions at rest (the topological filter)
         self.x0 = g.vector(3, real, n)  # m, positions at the last detection
+        self.shift = g.vector(3, real)  # m, the common translation T the b_far bound is measured from
+        self.shift_sum = g.vector(3, real)  # m, scratch: the free vertices' summed drift, then the candidate T
+        self.shift_n = g.scalar(ti.i32)
+        self.shift_dev = g.scalar(real)  # m, scratch: the largest drift from x0 + candidate T
         self.gap = g.scalar(real, n)  # m, smallest distance of a cached pair the vertex is a corner of
         self.edge_ends = g.vector(2, ti.i32, ne)
+        self.edge_lo = g.vector(3, real, ne)  # m, each edge's box at the last detection
+        self.edge_hi = g.vector(3, real, ne)
         self.n_live = g.scalar(ti.i32)  # live particles, triangles, edges (fracture adds them)
         self.n_tris = g.scalar(ti.i32)
         self.n_edges = g.scalar(ti.i32)
@@ -128,11 +145,15 @@ class SelfContact:
         self.ee_reach = g.scalar(real, self.capacity)
         self.vt_lower = g.scalar(real, self.capacity)  # m, a lower bound on the pair's distance (end of last step)
         self.ee_lower = g.scalar(real, self.capacity)
-        self.stepped = g.scalar(real, n)  # m, |x - x_prev|: how far the vertex has moved in this step
-        self.exact_below = g.scalar(real)  # m, pairs whose bound falls under this get their exact distance
+        self.anchor = g.vector(3, real, n)  # m, positions when the gaps were last measured
+        self.stepped = g.scalar(real, n)  # m, |x - anchor|: how far the vertex has moved since then
         self.n_vt = g.scalar(ti.i32)
         self.n_ee = g.scalar(ti.i32)
         self.redetect = g.scalar(ti.i32)
+        self.refresh = g.scalar(ti.i32)  # 1: measure the gaps again at the end of this step
+        self.refreshes = g.scalar(ti.i32)  # gap measurements so far (stats)
+        self.done = g.scalar(ti.i32)  # substeps a fused frame kernel ran (integrators' advance_contact)
+        self.clock = g.scalar(ti.f64) if serial else None  # s, a fused frame's time, summed in f64 like the solver's
         self.dx = g.vector(3, real, n) if not serial else None  # Jacobi accumulators (GPU backends)
         self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
@@ -202,9 +223,7 @@ class SelfContact:
         p = state.particle_x[k]
         lo, hi = p, p
         if ti.static(edges):
-            e = self.edge_ends[k]
-            lo = ti.min(state.particle_x[e[0]], state.particle_x[e[1]])
-            hi = ti.max(state.particle_x[e[0]], state.particle_x[e[1]])
+            lo, hi = self.edge_lo[k], self.edge_hi[k]
         return _cell_range(lo, hi, inv_h)
 
     @ti.func
@@ -270,6 +289,13 @@ class SelfContact:
         return (pe - pf).norm()
 
     @ti.func
+    def _spheres_within(self, a0, a1, b0, b1, r) -> ti.i32:
+        """The balls around the two segments' midpoints that hold them are less than r apart: a cheap necessary
+        condition for the segments to be closer than r."""
+        reach = 0.5 * ((a1 - a0).norm() + (b1 - b0).norm()) + r
+        return (0.5 * (a0 + a1 - b0 - b1)).norm_sqr() < reach * reach
+
+    @ti.func
     def _near(self, u, v, rings) -> ti.i32:
         """u and v are the same vertex or within ``rings`` rings of each other on the rest mesh."""
         found = u == v
@@ -290,44 +316,64 @@ class SelfContact:
         return found
 
     @ti.func
-    def _vt_bound(self, model: ti.template(), p):
-        """A lower bound on pair p's distance now (vertex-triangle): its bound at the end of the last step less its
-        corners' motion in this step (no point of a primitive moves farther than its farthest corner)."""
+    def _vt_motion(self, model: ti.template(), p):
+        """How far the two primitives of pair p (vertex-triangle) have moved in this step: (the vertex's motion, the
+        farthest of its triangle's corners') - no point of a primitive moves farther than its farthest corner."""
         vt = self.vt_pairs[p]
         tri = model.tri_indices[vt[1]]
-        away = ti.max(self.stepped[tri[0]], self.stepped[tri[1]], self.stepped[tri[2]])
-        return self.vt_lower[p] - self.stepped[vt[0]] - away
+        return self.stepped[vt[0]], ti.max(self.stepped[tri[0]], self.stepped[tri[1]], self.stepped[tri[2]])
+
+    @ti.func
+    def _ee_motion(self, p):
+        ef = self.ee_pairs[p]
+        ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
+        return ti.max(self.stepped[ea[0]], self.stepped[ea[1]]), ti.max(self.stepped[fa[0]], self.stepped[fa[1]])
+
+    @ti.func
+    def _vt_bound(self, model: ti.template(), p):
+        """A lower bound on pair p's distance now (vertex-triangle): its bound at the end of the last step less both
+        primitives' motion in this step."""
+        a, b = self._vt_motion(model, p)
+        return self.vt_lower[p] - a - b
 
     @ti.func
     def _ee_bound(self, p):
-        ef = self.ee_pairs[p]
-        ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
-        return self.ee_lower[p] - ti.max(self.stepped[ea[0]], self.stepped[ea[1]]) - ti.max(self.stepped[fa[0]],
-                                                                                            self.stepped[fa[1]])
+        a, b = self._ee_motion(p)
+        return self.ee_lower[p] - a - b
 
     @ti.func
     def _gaps(self, model: ti.template(), state: ti.template(), r):
         """gap[i]: a lower bound on the current distance of every cached pair with corner i (r when it has none).
         Each pair's own bound is carried from step to step (less its corners' motion) and replaced by its exact
-        distance only once it falls under ``exact_below`` (4x the largest motion of a step / GAMMA-safe): far pairs
-        cost a few loads. Minima are exact in any order, so the loops run in parallel."""
-        for i in range(self.n_live[None]):
+        distance only once it falls under EXACT_BELOW times the larger of the two primitives' motions: GAMMA x gap
+        then still allows each of its corners 4 steps of that motion, so a resting or slow pair costs a few loads
+        however fast the press is. The carried value is a lower bound whatever the threshold (it only decides how
+        conservative the bound is). Minima are exact in any order, so the loops run in parallel. Only when
+        ``refresh`` is set (else no loop has work): the positions become the new anchors."""
+        on = self.refresh[None]
+        self.refreshes[None] += on
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n_live[None] * on):
             self.gap[i] = r
-        below = self.exact_below[None]
-        for p in range(ti.min(self.n_vt[None], self.capacity)):
+            self.anchor[i] = state.particle_x[i]
+        ti.loop_config(serialize=self.serial)
+        for p in range(ti.min(self.n_vt[None], self.capacity) * on):
             vt = self.vt_pairs[p]
             tri = model.tri_indices[vt[1]]
-            dist = self._vt_bound(model, p)
-            if dist < below:
+            a, b = self._vt_motion(model, p)
+            dist = self.vt_lower[p] - a - b
+            if dist < EXACT_BELOW * ti.max(a, b):
                 dist = self._vt_distance(state.particle_x, vt[0], vt[1], model)
             self.vt_lower[p] = dist
             ti.atomic_min(self.gap[vt[0]], dist)
             for q in ti.static(range(3)):
                 ti.atomic_min(self.gap[tri[q]], dist)
-        for p in range(ti.min(self.n_ee[None], self.capacity)):
+        ti.loop_config(serialize=self.serial)
+        for p in range(ti.min(self.n_ee[None], self.capacity) * on):
             ef = self.ee_pairs[p]
-            dist = self._ee_bound(p)
-            if dist < below:
+            a, b = self._ee_motion(p)
+            dist = self.ee_lower[p] - a - b
+            if dist < EXACT_BELOW * ti.max(a, b):
                 dist = self._ee_distance(state.particle_x, ef[0], ef[1])
             self.ee_lower[p] = dist
             for q in ti.static(range(2)):
@@ -350,9 +396,10 @@ class SelfContact:
                 s = _slot(c, mask)
                 for k in range(self.slot_start[s], self.slot_start[s + 1]):
                     v = self.slot_items[k]
-                    if (_cell(x[v], inv_h) == c).all() and (x[v] >= lo).all() and (x[v] <= hi).all():
+                    if (_cell(x[v], inv_h) == c).all() and (x[v] >= lo).all() and (x[v] <= hi).all() \
+                            and not self._near_any(ti.Vector([v]), tri, self.filter_rings):
                         dist = self._vt_distance(x, v, t, model)
-                        if dist < r and not self._near_any(ti.Vector([v]), tri, self.filter_rings):
+                        if dist < r:
                             slot = ti.atomic_add(self.n_vt[None], 1)
                             if slot < self.capacity:
                                 self.vt_pairs[slot] = ti.Vector([v, t])
@@ -368,26 +415,30 @@ class SelfContact:
         for f in range(self.n_edges[None]):
             fa = self.edge_ends[f]
             x = ti.static(state.particle_x)
-            lo = ti.min(x[fa[0]], x[fa[1]]) - r
-            hi = ti.max(x[fa[0]], x[fa[1]]) + r
+            lo, hi = self.edge_lo[f] - r, self.edge_hi[f] + r
             clo, chi = _cell_range(lo, hi, inv_h)
             for cx, cy, cz in ti.ndrange((clo[0], chi[0] + 1), (clo[1], chi[1] + 1), (clo[2], chi[2] + 1)):
                 c = ti.Vector([cx, cy, cz])
                 s = _slot(c, mask)
                 for k in range(self.slot_start[s], self.slot_start[s + 1]):
                     e = self.edge_items[k]
-                    ea = self.edge_ends[e]
-                    pa, pb = x[ea[0]], x[ea[1]]
-                    elo, ehi = ti.min(pa, pb), ti.max(pa, pb)
-                    first = (ti.max(_cell(elo, inv_h), clo) == c).all() and (_cell(ehi, inv_h) >= c).all()
-                    if e < f and first and (ehi >= lo).all() and (elo <= hi).all():
-                        dist = self._ee_distance(x, e, f)
-                        if dist < r and not self._near_any(ea, fa, self.filter_rings):
-                            slot = ti.atomic_add(self.n_ee[None], 1)
-                            if slot < self.capacity:
-                                self.ee_pairs[slot] = ti.Vector([e, f])
-                                self.ee_reach[slot] = ti.min(d, self._ee_distance(self.rest_x, e, f))
-                                self.ee_lower[slot] = dist
+                    if ti.static(self.serial):  # a serial fill leaves each slot's items in ascending order
+                        if e >= f:
+                            break
+                    if e < f:
+                        elo, ehi = self.edge_lo[e], self.edge_hi[e]
+                        if (ehi >= lo).all() and (elo <= hi).all() and (ti.max(_cell(elo, inv_h), clo) == c).all() \
+                                and (_cell(ehi, inv_h) >= c).all():
+                            ea = self.edge_ends[e]
+                            if not self._near_any(ea, fa, self.filter_rings) and self._spheres_within(
+                                    x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], r):
+                                dist = self._ee_distance(x, e, f)
+                                if dist < r:
+                                    slot = ti.atomic_add(self.n_ee[None], 1)
+                                    if slot < self.capacity:
+                                        self.ee_pairs[slot] = ti.Vector([e, f])
+                                        self.ee_reach[slot] = ti.min(d, self._ee_distance(self.rest_x, e, f))
+                                        self.ee_lower[slot] = dist
 
     @ti.kernel
     def _detect(self, model: ti.template(), state: ti.template(), d: ti.f64, r: ti.f64, inv_h: ti.f64):
@@ -396,9 +447,15 @@ class SelfContact:
         self.n_ee[None] = 0
         self.redetect[None] = 0
         self.overflow[None] = 0
+        self.refresh[None] = 1
         for i in range(self.n_live[None]):
             self.x0[i] = state.particle_x[i]
             self.stepped[i] = 0
+        self.shift[None] = ti.Vector.zero(model.real, 3)
+        for e in range(self.n_edges[None]):
+            ends = self.edge_ends[e]
+            self.edge_lo[e] = ti.min(state.particle_x[ends[0]], state.particle_x[ends[1]])
+            self.edge_hi[e] = ti.max(state.particle_x[ends[0]], state.particle_x[ends[1]])
         self._build_grid(state, self.n_live[None], ih, False, self.slot_items)
         self._query_vt(model, state, dr, rr, ih)
         self._build_grid(state, self.n_edges[None], ih, True, self.edge_items)
@@ -479,43 +536,77 @@ class SelfContact:
 
     @ti.func
     def _clamp(self, model: ti.template(), state: ti.template(), ih, far, t, walls: ti.template()):
-        """Each free vertex moves at most GAMMA x its gap in this step and b_far from x0 (bounds b. above), after
+        """Each free vertex moves at most GAMMA x its gap from its anchor and b_far from x0 (bounds b. above), after
         the walls (``walls``) had their say. Both bounds pull toward points in front of a static wall, so it stays
         in front; a moving press can be left behind by at most its own motion since x_prev, which the next step's
         walls undo (with xpbd, dt = "auto" keeps a press under 0.4 thicknesses per substep for this)."""
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
             if ti.static(walls and self.has_walls):
                 self.walls.collide(state, i, t)
+            b = GAMMA * self.gap[i]
             if not state.particle_pinned[i]:
-                x_prev = state.particle_x_prev[i]
-                move = state.particle_x[i] - x_prev
-                length, b = move.norm(), GAMMA * self.gap[i]
+                x_prev, anchor = state.particle_x_prev[i], self.anchor[i]
+                move = state.particle_x[i] - anchor
+                length = move.norm()
                 clamped = length > b
-                if clamped:
-                    state.particle_x[i] = x_prev + move * (b / length)
-                drift = state.particle_x[i] - self.x0[i]
+                if clamped:  # onto the ball of radius b around the anchor (x_prev is in it)
+                    state.particle_x[i] = anchor + move * (b / length)
+                centre = self.x0[i] + self.shift[None]
+                drift = state.particle_x[i] - centre
                 length = drift.norm()
-                if length > far:  # the projection onto the ball around x0 keeps the step's bound (x_prev is in it)
-                    state.particle_x[i] = self.x0[i] + drift * (far / length)
+                if length > far:  # the projection onto the ball around x0 + T keeps the first bound (anchor is in it)
+                    state.particle_x[i] = centre + drift * (far / length)
                     clamped = True
                 if clamped:
                     state.particle_v[i] = (state.particle_x[i] - x_prev) * ih
                 if length > REDETECT * far:
                     self.redetect[None] = 1
-            self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()  # pinned ones move too
+            self.stepped[i] = (state.particle_x[i] - self.anchor[i]).norm()  # pinned ones move too
+            if ti.static(walls) and self.stepped[i] > REFRESH * b:
+                self.refresh[None] = 1
+
+    @ti.func
+    def _follow(self, model: ti.template(), state: ti.template(), far):
+        """At the start of a step, move T (the translation the b_far bound is measured from) to the free vertices'
+        mean drift since x0, if every vertex's anchor and start of step are then within FOLLOW x b_far of x0 + T:
+        a body that translates (falls, slides) as a whole then needs no detection. Sound for any common T: two
+        points' separation changes by (their drift - T) - (the other's drift - T), at most 2 b_far."""
+        self.shift_sum[None] = ti.Vector.zero(model.real, 3)
+        self.shift_n[None] = 0
+        self.shift_dev[None] = 0.0
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n_live[None]):
+            if not state.particle_pinned[i]:
+                self.shift_sum[None] += state.particle_x_prev[i] - self.x0[i]
+                self.shift_n[None] += 1
+        self.shift_sum[None] /= ti.max(self.shift_n[None], 1)
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n_live[None]):
+            centre = self.x0[i] + self.shift_sum[None]
+            ti.atomic_max(self.shift_dev[None], ti.max((self.anchor[i] - centre).norm(),
+                                                       (state.particle_x_prev[i] - centre).norm()))
+        if self.shift_dev[None] <= FOLLOW * far:
+            self.shift[None] = self.shift_sum[None]
+
+    @ti.func
+    def substep(self, model: ti.template(), state: ti.template(), d, m, ih, far, t):
+        """The contact phase of one step of 1 / ih s ending at time t (s) (``model.real`` arguments): 2. a.-c. above.
+        Sets ``redetect`` when the cache must be rebuilt before the next step. The serialized frames inline it."""
+        self.refresh[None] = 0
+        self._follow(model, state, far)
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n_live[None]):  # the motion since the anchor, for the pairs' bounds in the response
+            self.stepped[i] = (state.particle_x[i] - self.anchor[i]).norm()
+        # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
+        # the response back (the second bound, after it, then only limits the push itself)
+        self._clamp(model, state, ih, far, t, False)
+        self._respond(model, state, m, ih)
+        self._clamp(model, state, ih, far, t, True)
+        self._gaps(model, state, 2.0 * far + d)
 
     @ti.kernel
     def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
               t: ti.f64):
-        m, ih = ti.cast(mu, model.real), ti.cast(inv_h, model.real)
-        largest = ti.cast(0.0, model.real)
-        for i in range(self.n_live[None]):  # this step's motion so far, for the pairs' bounds in the response
-            self.stepped[i] = (state.particle_x[i] - state.particle_x_prev[i]).norm()
-            ti.atomic_max(largest, self.stepped[i])
-        self.exact_below[None] = EXACT_BELOW * largest
-        # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
-        # the response back (the second bound, after it, then only limits the push itself)
-        self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real), False)
-        self._respond(model, state, m, ih)
-        self._clamp(model, state, ih, ti.cast(far, model.real), ti.cast(t, model.real), True)
-        self._gaps(model, state, ti.cast(2.0 * far + d, model.real))
+        self.substep(model, state, ti.cast(d, model.real), ti.cast(mu, model.real), ti.cast(inv_h, model.real),
+                     ti.cast(far, model.real), ti.cast(t, model.real))
