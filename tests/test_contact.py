@@ -2,6 +2,9 @@
 the thickness; friction is Coulomb's. Intersections are counted by the exact audit (crushfx.geometry.audit)."""
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -154,7 +157,18 @@ def test_press_squeezing_a_folded_sheet_keeps_its_layers_apart(make_sim):
 @pytest.mark.parametrize("integrator", ["xpbd", "symplectic_euler"])
 def test_fused_contact_frame_is_bit_identical_to_the_per_step_path(make_sim, monkeypatch, integrator):
     """The serialized frames run the contact phase inside their kernel (advance_contact, stopping for each
-    detection): the same positions and velocities, bit for bit, as one advance(1) and contact.apply per step."""
+    detection): the same positions and velocities, bit for bit, as one advance(1) and contact.apply per step.
+
+    Bit for bit with Taichi's shipped compiler settings: the suite compiles without advanced IR optimizations
+    (tests/conftest.py), and then LLVM contracts multiply-adds differently in the two kernels (1e-6 m after 300
+    explicit steps). So under that setting the test runs itself again in a process with the shipped one."""
+    if os.environ.get("TI_ADVANCED_OPTIMIZATION") == "0":
+        res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                              f"{__file__}::test_fused_contact_frame_is_bit_identical_to_the_per_step_path[{integrator}]"],
+                             env={**os.environ, "TI_ADVANCED_OPTIMIZATION": "1"}, capture_output=True, text=True,
+                             timeout=300)
+        assert res.returncode == 0 and "1 passed" in res.stdout, res.stdout[-3000:]
+        return
     from crushfx.physics.integrators import frame, xpbd
 
     d = 0.003

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import signal
 import sys
 from collections import deque
 from pathlib import Path
@@ -150,6 +151,9 @@ def write_reports(variants: list[Variant], out: Path, keys: list[str]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Ctrl-C is KeyboardInterrupt even when this process was started with SIGINT ignored (a background job of a
+    # script, a test runner's worker): Python installs its handler only where SIGINT was not ignored at start.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         args = build_parser().parse_args(argv)
         variants, frames, keys = plan(args)
