@@ -11,6 +11,9 @@ import json
 import sys
 
 import crushfx
+from crushfx.physics.integrators import frame
+
+SERIAL_SPRINGS = frame.SERIAL_SPRINGS
 
 CASES = {
     "can_serial": ("configs/can_crush.toml", ["solver.integrator=\"symplectic_euler\""], 3 * 40),
@@ -32,6 +35,9 @@ def main(names, extra):
     crushfx.init("cpu")
     for name in names:
         scene, overrides, steps = CASES[name]
+        # "parallel" cases: the parallel per-substep kernels, which the solver picks for scenes over
+        # frame.SERIAL_SPRINGS springs (4M: too big for a probe), so the threshold is lowered for them
+        frame.SERIAL_SPRINGS = 0 if name == "sphere_parallel" else SERIAL_SPRINGS
         with crushfx.Simulation(crushfx.load_config(scene, overrides + extra)) as sim:
             sim.step(steps)
             x = sim.positions()
