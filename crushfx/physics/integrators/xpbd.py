@@ -194,6 +194,16 @@ class XPBD:
                                                                                                    + alpha)
 
     @ti.func
+    def _yield(self, model: ti.template(), state: ti.template(), y, hard):
+        """Plasticity of every spring, then of every hinge (their rest angles), when the scene has it."""
+        if ti.static(self.has_plastic):
+            for s in range(model.n_springs):
+                self.plasticity.yield_spring(model, state, s, y, hard)
+            if ti.static(self.has_bend):
+                for b in range(self.bending.n):
+                    self.bending.yield_hinge(state, b, y, hard)
+
+    @ti.func
     def _velocity(self, state: ti.template(), i, inv_h, t):
         """v = (x - x_prev) / h (pins keep their velocity), then the wall raycast x_prev -> x."""
         if not state.particle_pinned[i]:
@@ -218,12 +228,7 @@ class XPBD:
                 for q in range(self.bending.n):
                     self.bending.solve(model, state, self.bend_order[q], h, kb, cb)
         self._pick(model, state, ext, h)
-        if ti.static(self.has_plastic):
-            for s in range(model.n_springs):
-                self.plasticity.yield_spring(model, state, s, y, hard)
-            if ti.static(self.has_bend):
-                for b in range(self.bending.n):
-                    self.bending.yield_hinge(state, b, y, hard)
+        self._yield(model, state, y, hard)
         for i in range(model.n_particles):
             self._velocity(state, i, inv_h, t)
 
@@ -305,11 +310,6 @@ class XPBD:
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
         for _ in range(1):  # a serial top-level loop: the single pick attachment
             self._pick(model, state, ext, h)
-        if ti.static(self.has_plastic):
-            for s in range(model.n_springs):
-                self.plasticity.yield_spring(model, state, s, y, hard)
-            if ti.static(self.has_bend):
-                for b in range(self.bending.n):
-                    self.bending.yield_hinge(state, b, y, hard)
+        self._yield(model, state, y, hard)  # top-level loops here: parallel
         for i in range(model.n_particles):
             self._velocity(state, i, inv_h, ti.cast(t, model.real))
