@@ -27,7 +27,7 @@ import taichi as ti
 
 from crushfx.physics.fields import FieldGroup
 from crushfx.physics.integrators.membrane import Membrane
-from crushfx.physics.integrators.xpbd import color_springs
+from crushfx.physics.integrators.xpbd import color_springs, launch_width
 from crushfx.physics.model import fill_rows
 
 
@@ -53,6 +53,7 @@ class XPBDFracture:
         self.steps_done = g.scalar(ti.i32)
         g.finalize()
         self.starts = ([0], [0], [0])
+        self.widths = (1, 1, 1)  # threads per colour launch (launch_width) of springs, triangles, hinges
         self.rebuild()
 
     def rebuild(self) -> None:
@@ -67,6 +68,7 @@ class XPBDFracture:
             fill_rows(field, order, np.int32)
             starts.append([int(s) for s in start])
         self.starts = tuple(starts)
+        self.widths = tuple(launch_width(start) for start in starts)
         self.counts[None] = [len(rows) for rows in lists]
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool, fc, pc) -> int:
@@ -87,14 +89,14 @@ class XPBDFracture:
             self._clear_k()
             for _ in range(self.iterations):
                 for lo, hi in zip(self.starts[0][:-1], self.starts[0][1:], strict=True):
-                    self._springs_k(m, s, lo, hi, dt, damping, ms)
+                    self._springs_k(m, s, lo, hi, self.widths[0], dt, damping, ms)
                 for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
-                    self._tris_k(m, s, lo, hi, dt, *mat)
+                    self._tris_k(m, s, lo, hi, self.widths[1], dt, *mat)
                 for lo, hi in zip(self.starts[2][:-1], self.starts[2][1:], strict=True):
-                    self._hinges_k(m, s, lo, hi, dt, kb, cb)
+                    self._hinges_k(m, s, lo, hi, self.widths[2], dt, kb, cb)
             self._finish_k(m, s, e, dt, y, hard)
             for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
-                self._damp_k(m, s, lo, hi, dt, fc.phi, fc.psi)
+                self._damp_k(m, s, lo, hi, self.widths[1], dt, fc.phi, fc.psi)
             self._walls_k(s, t0 + (step + 1) * dt)
             self.fracture.forces()
             if self.el.event_count[None] > 0:
@@ -181,27 +183,30 @@ class XPBDFracture:
                 self.membrane.clear(t)
 
     @ti.kernel
-    def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64,
-                   damping: ti.f64, max_strain: ti.f64):
+    def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
+                   dt: ti.f64, damping: ti.f64, max_strain: ti.f64):
         h, c, ms = ti.cast(dt, model.real), ti.cast(damping, model.real), ti.cast(max_strain, model.real)
-        for q in range(lo, hi):  # one colour: no two of these springs share a particle
-            self.it._spring(model, state, self.spring_order[q], h, c, ms)
+        for k in range(width):  # one colour, springs lo..hi (<= width, see launch_width): none share a particle
+            if lo + k < hi:
+                self.it._spring(model, state, self.spring_order[lo + k], h, c, ms)
 
     @ti.kernel
-    def _tris_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, lam: ti.f64,
-                mu: ti.f64, phi: ti.f64, psi: ti.f64):
+    def _tris_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
+                dt: ti.f64, lam: ti.f64, mu: ti.f64, phi: ti.f64, psi: ti.f64):
         r = model.real
-        for q in range(lo, hi):  # one colour: no two of these triangles share a particle
-            self.membrane.solve(model, state, self.tri_order[q], ti.cast(dt, r), ti.cast(lam, r), ti.cast(mu, r),
-                                ti.cast(phi, r), ti.cast(psi, r))
+        for k in range(width):  # one colour, triangles lo..hi (<= width): none share a particle
+            if lo + k < hi:
+                self.membrane.solve(model, state, self.tri_order[lo + k], ti.cast(dt, r), ti.cast(lam, r),
+                                    ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r))
 
     @ti.kernel
-    def _hinges_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, kb: ti.f64,
-                  cb: ti.f64):
+    def _hinges_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
+                  dt: ti.f64, kb: ti.f64, cb: ti.f64):
         if ti.static(self.has_bend):
             h, k, c = ti.cast(dt, model.real), ti.cast(kb, model.real), ti.cast(cb, model.real)
-            for q in range(lo, hi):  # one colour: no two of these hinges share a particle
-                self.bending.solve(model, state, self.hinge_order[q], h, k, c)
+            for q in range(width):  # one colour, hinges lo..hi (<= width): none share a particle
+                if lo + q < hi:
+                    self.bending.solve(model, state, self.hinge_order[lo + q], h, k, c)
 
     @ti.kernel
     def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64,
@@ -215,11 +220,13 @@ class XPBDFracture:
             self._velocity(state, i, inv_h)
 
     @ti.kernel
-    def _damp_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, phi: ti.f64,
-                psi: ti.f64):
+    def _damp_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
+                dt: ti.f64, phi: ti.f64, psi: ti.f64):
         r = model.real
-        for q in range(lo, hi):  # one colour: no two of these triangles share a particle
-            self.membrane.damp(model, state, self.tri_order[q], ti.cast(dt, r), ti.cast(phi, r), ti.cast(psi, r))
+        for k in range(width):  # one colour, triangles lo..hi (<= width): none share a particle
+            if lo + k < hi:
+                self.membrane.damp(model, state, self.tri_order[lo + k], ti.cast(dt, r), ti.cast(phi, r),
+                                   ti.cast(psi, r))
 
     @ti.kernel
     def _walls_k(self, state: ti.template(), t: ti.f64):

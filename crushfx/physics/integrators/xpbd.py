@@ -59,6 +59,14 @@ def color_springs(springs: np.ndarray, n_particles: int) -> tuple[np.ndarray, np
     return order.astype(np.int32), np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
 
+def launch_width(starts) -> int:
+    """Threads for one colour's launch: the largest colour's size, rounded up to a power of two (few kernel
+    instances after a recolouring). A compile-time loop bound gives a GPU launch of exactly that many threads; a
+    bound read at run time gets Taichi's grid-stride maximum (131072 threads on Vulkan) for every colour."""
+    largest = max((int(b) - int(a) for a, b in zip(starts[:-1], starts[1:], strict=True)), default=1)
+    return 1 << max(largest - 1, 0).bit_length()
+
+
 @ti.data_oriented
 class XPBD:
     """XPBD small steps on the body's springs, with the strain limit, plasticity, the pick and the walls.
@@ -82,10 +90,12 @@ class XPBD:
         order, starts = color_springs(springs if springs is not None else np.zeros((0, 2), np.int64),
                                       model.n_particles)
         self.color_starts = [int(s) for s in starts]
+        self.color_width = launch_width(self.color_starts)
         g = self.fields = FieldGroup()
         self.order = g.scalar(ti.i32, max(len(order), 1))
         bend_order, bend_starts = color_springs(bending.hinges, model.n_particles) if self.has_bend else ([], [0])
         self.bend_starts = [int(s) for s in bend_starts]
+        self.bend_width = launch_width(self.bend_starts)
         self.bend_order = g.scalar(ti.i32, max(len(bend_order), 1))
         if self.has_lambda:
             self.spring_lambda = g.scalar(model.real, model.n_springs)
@@ -120,9 +130,10 @@ class XPBD:
             self._predict_k(m, s, e, dt)
             for _ in range(self.iterations):
                 for c in range(len(self.color_starts) - 1):
-                    self._springs_k(m, s, self.color_starts[c], self.color_starts[c + 1], dt, damping, ms)
+                    self._springs_k(m, s, self.color_starts[c], self.color_starts[c + 1], self.color_width, dt,
+                                    damping, ms)
                 for c in range(len(self.bend_starts) - 1):
-                    self._bends_k(m, s, self.bend_starts[c], self.bend_starts[c + 1], dt, kb, cb)
+                    self._bends_k(m, s, self.bend_starts[c], self.bend_starts[c + 1], self.bend_width, dt, kb, cb)
                 launches += len(self.color_starts) + len(self.bend_starts) - 2
             self._finish_k(m, s, e, dt, t0 + (step + 1) * dt, y, hard)
             launches += 2
@@ -289,18 +300,20 @@ class XPBD:
                 self.spring_lambda[s] = 0.0
 
     @ti.kernel
-    def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64,
-                   damping: ti.f64, max_strain: ti.f64):
+    def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
+                   dt: ti.f64, damping: ti.f64, max_strain: ti.f64):
         h, c, ms = ti.cast(dt, model.real), ti.cast(damping, model.real), ti.cast(max_strain, model.real)
-        for q in range(lo, hi):  # one colour: no two of these springs share a particle
-            self._spring(model, state, self.order[q], h, c, ms)
+        for k in range(width):  # one colour, springs lo..hi (<= width, see launch_width): none share a particle
+            if lo + k < hi:
+                self._spring(model, state, self.order[lo + k], h, c, ms)
 
     @ti.kernel
-    def _bends_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, dt: ti.f64, kb: ti.f64,
-                 cb: ti.f64):
+    def _bends_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
+                 dt: ti.f64, kb: ti.f64, cb: ti.f64):
         h, k, c = ti.cast(dt, model.real), ti.cast(kb, model.real), ti.cast(cb, model.real)
-        for q in range(lo, hi):  # one colour: no two of these hinges share a particle
-            self.bending.solve(model, state, self.bend_order[q], h, k, c)
+        for q in range(width):  # one colour, hinges lo..hi (<= width): none share a particle
+            if lo + q < hi:
+                self.bending.solve(model, state, self.bend_order[lo + q], h, k, c)
 
     @ti.kernel
     def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, t: ti.f64,
