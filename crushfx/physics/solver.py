@@ -336,15 +336,9 @@ class Solver:
         """n steps through a serialized frame with the contact phase inlined after each: one launch per run of steps
         between detections, the same arithmetic as one advance(1) and contact.apply per step."""
         dt, done = self.dt, 0
-        if self.n_steps == 0 and n:  # the explicit restart kick of a run's first step: through advance(1)
-            self.contact.begin_step()
-            self.launches += runner.advance(1, dt, self.damping, self.time, True)
-            self.time += dt
-            self.launches += self._contact(dt)
-            self.n_steps, done = 1, 1
         while done < n:
             self.contact.begin_step()
-            k = runner.advance_contact(self.contact, n - done, dt, self.damping, self.time)
+            k = runner.advance_contact(self.contact, n - done, dt, self.damping, self.time, self.n_steps == 0)
             for _ in range(k):
                 self.time += dt
             self.n_steps += k

@@ -52,13 +52,14 @@ class SerialFrame:
                     pl.hardening if self.has_plastic else 0.0)
         return 1
 
-    def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float) -> int:
+    def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
         """Up to n steps, each followed by ``contact``'s phase (SelfContact.substep), in one kernel that stops after
         the first step whose contact phase asks for a detection; returns the steps done (physics/integrators/xpbd.py
-        XPBD.advance_contact, the same contract). Never the first step of a run (the solver's restart kick)."""
+        XPBD.advance_contact, the same contract). ``restart``: the first step is a run's first (its restart kick)."""
         sl, pl = self.strain_limit, self.plasticity
+        kick0 = self.integrator.START_KICK if restart else 1.0
         self._frame_contact(self.integrator.model, self.integrator.state, self.integrator.external, contact, dt,
-                            damping, t0, n, sl.max_strain if self.has_strain else 0.0,
+                            damping, t0, n, kick0, sl.max_strain if self.has_strain else 0.0,
                             pl.yield_strain if self.has_plastic else 0.0, pl.hardening if self.has_plastic else 0.0,
                             contact.thickness, contact.friction, contact.far)
         return contact.done[None]
@@ -79,8 +80,8 @@ class SerialFrame:
 
     @ti.kernel
     def _frame_contact(self, model: ti.template(), state: ti.template(), ext: ti.template(), contact: ti.template(),
-                       dt: ti.f64, damping: ti.f64, t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64,
-                       hardening: ti.f64, d_: ti.f64, mu_: ti.f64, far_: ti.f64):
+                       dt: ti.f64, damping: ti.f64, t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64,
+                       yield_strain: ti.f64, hardening: ti.f64, d_: ti.f64, mu_: ti.f64, far_: ti.f64):
         h, c = ti.cast(dt, model.real), ti.cast(damping, model.real)
         inv_h = ti.cast(1.0 / dt, model.real)
         ms = ti.cast(max_strain, model.real)
@@ -94,7 +95,8 @@ class SerialFrame:
                 contact.clock[None] += dt  # the end of this step, summed like the solver's time
                 t = ti.cast(contact.clock[None], model.real)
                 # the contact phase moves particles: every step recomputes the external force (as advance(1) does)
-                self._step(model, state, ext, h, c, inv_h, ms, y, hard, ti.cast(1.0, model.real), True, t)
+                kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
+                self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, True, t)
                 contact.substep(model, state, d, mu, inv_h, far, t)
                 contact.done[None] = step + 1
 

@@ -257,7 +257,7 @@ class XPBD:
             self._serial_substep(model, state, ext, h, c, ms, y, hard, kb, cb, inv_h,
                                  ti.cast(t0 + (step + 1) * dt, model.real))
 
-    def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float) -> int:
+    def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float, restart: bool = False) -> int:
         """Up to n substeps of dt (s) from time t0, each followed by ``contact``'s phase (SelfContact.substep), in one
         serialized kernel: it stops after the first substep whose contact phase asks for a detection. Returns the
         substeps done (the caller detects, then goes on). The same arithmetic in the same order as n times
