@@ -66,3 +66,67 @@ class FieldGroup:
             self._tree.destroy()
             self._tree = None
             FieldGroup.live_bytes -= self.nbytes
+
+
+@ti.data_oriented
+class FieldWriter:
+    """Writes a fixed list of 1-D fields from numpy arrays in one kernel launch.
+
+    Taichi compiles its ``from_numpy`` and ``fill`` kernels anew for every field (the field is a template
+    argument), about 20 ms each, so a body's 30-60 uploads used to cost a second per build. A writer compiles
+    one kernel for its whole list, on its first ``write``; later writes (a remesh, a live parameter change) reuse
+    it. Build- and event-time only: never per step."""
+
+    def __init__(self, fields):
+        self.fields = tuple(fields)
+        layout, reals, ints = [], 0, 0
+        for f in self.fields:
+            shape = (f.n,) if isinstance(f, ti.MatrixField) and f.m == 1 else \
+                (f.n, f.m) if isinstance(f, ti.MatrixField) else ()
+            rows = f.shape[0] if f.shape else 0  # 0: a 0-D field
+            size = max(rows, 1) * int(np.prod(shape, dtype=np.int64))
+            is_real = f.dtype in (ti.f32, ti.f64)
+            layout.append((reals if is_real else ints, rows, shape, is_real))
+            reals, ints = (reals + size, ints) if is_real else (reals, ints + size)
+        self.layout, self.n_reals, self.n_ints = tuple(layout), reals, ints
+        self.rows = max([1] + [rows for _, rows, _, _ in layout])
+
+    def write(self, values) -> None:
+        """``values``: one entry per field, in order: an array of its first rows (the rest get 0), a pair
+        (array, fill) for another fill value, or a number for the whole field."""
+        reals = np.zeros(max(self.n_reals, 1), np.float64)
+        ints = np.zeros(max(self.n_ints, 1), np.int32)
+        for f, (offset, rows, shape, is_real), value in zip(self.fields, self.layout, values, strict=True):
+            array, fill = value if isinstance(value, tuple) else (value, 0)
+            full = np.full((max(rows, 1),) + shape, fill if np.ndim(array) else array, to_numpy_type(f.dtype))
+            if np.ndim(array):
+                array = np.asarray(array)
+                full[: len(array)] = array.reshape((len(array),) + shape)
+            (reals if is_real else ints)[offset:offset + full.size] = full.ravel()  # exact: f32 fits in f64
+        self._copy(reals, ints)
+
+    @ti.kernel
+    def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for i in range(self.rows):  # one loop: a task per field would cost a compile each
+            for j in ti.static(range(len(self.fields))):
+                f = ti.static(self.fields[j])
+                offset, rows, shape, is_real = ti.static(self.layout[j])
+                width = ti.static(int(np.prod(shape, dtype=np.int64)))
+                if ti.static(rows == 0):
+                    if i == 0:
+                        self._put(f, None, reals, ints, offset, shape, is_real)
+                elif i < rows:
+                    self._put(f, i, reals, ints, offset + i * width, shape, is_real)
+
+    @ti.func
+    def _put(self, f: ti.template(), i: ti.template(), reals: ti.template(), ints: ti.template(), at,
+             shape: ti.template(), is_real: ti.template()):
+        src = ti.static(reals if is_real else ints)
+        if ti.static(len(shape) == 0):
+            f[i] = ti.cast(src[at], f.dtype)
+        elif ti.static(len(shape) == 1):
+            for a in ti.static(range(shape[0])):
+                f[i][a] = ti.cast(src[at + a], f.dtype)
+        else:
+            for a, b in ti.static(ti.ndrange(shape[0], shape[1])):
+                f[i][a, b] = ti.cast(src[at + a * shape[1] + b], f.dtype)

@@ -11,7 +11,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.builder import BodyArrays
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, FieldWriter
 
 
 def csr_from_springs(n: int, springs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -80,40 +80,40 @@ class Model:
             self.adj_rest = g.scalar(real, 2 * s)  # m, rest length of the spring of adjacency entry a
             self.adj_stiffness = g.scalar(real, 2 * s)  # N/m
         g.finalize()
+        self._writer = FieldWriter([self.particle_mass, self.particle_inv_mass, self.spring_ends,
+                                    self.spring_rest_length0, self.spring_stiffness, self.adj_start, self.adj_spring,
+                                    self.adj_other, self.tri_indices]
+                                   + ([self.spring_yield_scale] if bending_yield_scale is not None else [])
+                                   + ([self.adj_rest, self.adj_stiffness] if static_rest else []))
+        self._mass_writer = self._stiffness_writer = None  # made at the first live change
         self.upload(arrays)
 
     def upload(self, arrays: BodyArrays) -> None:
         """Write the static data of ``arrays`` into the fields: at build time, and after fracture changed the
         topology (the slots past the live counts get inert values: zero mass, empty adjacency)."""
-        r = self.np_real
-        fill_rows(self.particle_mass, arrays.masses, r)
-        fill_rows(self.particle_inv_mass, 1.0 / arrays.masses, r)
-        fill_rows(self.spring_ends, arrays.springs, np.int32)
-        fill_rows(self.spring_rest_length0, arrays.rest_lengths, r)
-        fill_rows(self.spring_stiffness, arrays.stiffness, r)
         start, spring, other = csr_from_springs(arrays.n_particles, arrays.springs)
-        fill_rows(self.adj_start, start, np.int32, fill=start[-1])
-        fill_rows(self.adj_spring, spring, np.int32)
-        fill_rows(self.adj_other, other, np.int32)
-        fill_rows(self.tri_indices, arrays.triangles, np.int32)
+        values = [arrays.masses, 1.0 / arrays.masses, arrays.springs, arrays.rest_lengths, arrays.stiffness,
+                  (start, start[-1]), spring, other, arrays.triangles]
         if self.bending_yield_scale is not None:
-            scale = np.where(arrays.spring_ring >= 2, self.bending_yield_scale, 1.0)
-            fill_rows(self.spring_yield_scale, scale, r, fill=1)
+            values.append((np.where(arrays.spring_ring >= 2, self.bending_yield_scale, 1.0), 1))
         self._adj_spring = spring.astype(np.int64)
         if self.static_rest:
-            fill_rows(self.adj_rest, arrays.rest_lengths[self._adj_spring], r)
-            fill_rows(self.adj_stiffness, arrays.stiffness[self._adj_spring], r)
+            values += [arrays.rest_lengths[self._adj_spring], arrays.stiffness[self._adj_spring]]
+        self._writer.write(values)
 
     def set_masses(self, masses: np.ndarray) -> None:
         """Replace every particle's mass (N,) kg, > 0 (a live parameter change)."""
-        fill_rows(self.particle_mass, np.asarray(masses), self.np_real)
-        fill_rows(self.particle_inv_mass, 1.0 / np.asarray(masses), self.np_real)
+        if self._mass_writer is None:
+            self._mass_writer = FieldWriter([self.particle_mass, self.particle_inv_mass])
+        self._mass_writer.write([np.asarray(masses), 1.0 / np.asarray(masses)])
 
     def set_stiffness(self, stiffness: np.ndarray) -> None:
         """Replace every spring's stiffness (S,) N/m (a live parameter change, not a per-step copy)."""
-        fill_rows(self.spring_stiffness, np.asarray(stiffness), self.np_real)
-        if self.static_rest:
-            fill_rows(self.adj_stiffness, np.asarray(stiffness)[self._adj_spring], self.np_real)
+        if self._stiffness_writer is None:
+            self._stiffness_writer = FieldWriter([self.spring_stiffness] + ([self.adj_stiffness] if self.static_rest
+                                                                             else []))
+        k = np.asarray(stiffness)
+        self._stiffness_writer.write([k] + ([k[self._adj_spring]] if self.static_rest else []))
 
 
 @ti.data_oriented
@@ -134,15 +134,10 @@ class State:
         self.spring_plastic_strain = g.scalar(real, s)  # accumulated |plastic strain|
         g.finalize()
         self.np_real = np.float64 if real == ti.f64 else np.float32
+        self._writer = FieldWriter([self.particle_x, self.particle_x_prev, self.particle_v, self.particle_v_next,
+                                    self.particle_pinned, self.particle_pin_velocity, self.spring_rest_length,
+                                    self.spring_plastic_strain])
         self.reset(arrays)
 
     def reset(self, arrays: BodyArrays) -> None:
-        r = self.np_real
-        fill_rows(self.particle_x, arrays.positions, r)
-        fill_rows(self.particle_x_prev, arrays.positions, r)
-        self.particle_v.fill(0)
-        self.particle_v_next.fill(0)
-        self.particle_pinned.fill(0)
-        self.particle_pin_velocity.fill(0)
-        fill_rows(self.spring_rest_length, arrays.rest_lengths, r)
-        self.spring_plastic_strain.fill(0)
+        self._writer.write([arrays.positions, arrays.positions, 0, 0, 0, 0, arrays.rest_lengths, 0])

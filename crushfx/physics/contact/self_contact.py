@@ -45,8 +45,7 @@ import taichi as ti
 from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
-from crushfx.physics.fields import FieldGroup
-from crushfx.physics.model import fill_rows
+from crushfx.physics.fields import FieldGroup, FieldWriter
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
@@ -158,6 +157,8 @@ class SelfContact:
         self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
         g.finalize()
+        self._writer = FieldWriter([self.rest_x, self.edge_ends, self.near_start, self.near_other, self.near_ring,
+                                    self.n_live, self.n_tris, self.n_edges])
         self.detections = 0
         self.rebuild(arrays)
 
@@ -173,13 +174,8 @@ class SelfContact:
         start, others, pair = csr_adjacency(n, near)
         if len(others) > self.near_other.shape[0]:
             raise ConfigError("fracture.max_new_triangles: self-contact's neighbour headroom is used up; raise it")
-        r = self.model.np_real
-        fill_rows(self.rest_x, arrays.positions, r)
-        fill_rows(self.edge_ends, edges, np.int32)
-        fill_rows(self.near_start, start, np.int32, fill=start[-1])
-        fill_rows(self.near_other, others, np.int32)
-        fill_rows(self.near_ring, ring[pair] if len(pair) else np.zeros(0), np.int32)
-        self.n_live[None], self.n_tris[None], self.n_edges[None] = n, len(tris), len(edges)
+        self._writer.write([arrays.positions, edges, (start, start[-1]), others,
+                            ring[pair] if len(pair) else np.zeros(0), n, len(tris), len(edges)])
         self.stale = True
 
     def invalidate(self) -> None:

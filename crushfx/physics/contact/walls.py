@@ -21,7 +21,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.config import WallConfig, WallResponse, WallType
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, FieldWriter
 
 
 @dataclass
@@ -117,15 +117,13 @@ class WallSet:
         self.plane_restitution = g.scalar(real, w)
         self.plane_revert = g.scalar(ti.i32, w)
         g.finalize()
-        for k, h in enumerate(self.planes):
-            self.plane_point0[k] = h.point.tolist()
-            self.plane_normal[k] = h.normal.tolist()
-            self.plane_velocity[k] = h.velocity.tolist()
-            self.plane_travel[k] = h.travel
-            self.plane_retract[k] = int(h.retract)
-            self.plane_friction[k] = h.friction
-            self.plane_restitution[k] = h.restitution
-            self.plane_revert[k] = int(h.response is WallResponse.REVERT)
+        p = self.planes
+        FieldWriter([self.plane_point0, self.plane_normal, self.plane_velocity, self.plane_travel,
+                     self.plane_retract, self.plane_friction, self.plane_restitution, self.plane_revert]).write([
+            np.array([h.point for h in p]).reshape(-1, 3), np.array([h.normal for h in p]).reshape(-1, 3),
+            np.array([h.velocity for h in p]).reshape(-1, 3), np.array([h.travel for h in p]),
+            np.array([int(h.retract) for h in p]), np.array([h.friction for h in p]),
+            np.array([h.restitution for h in p]), np.array([int(h.response is WallResponse.REVERT) for h in p])])
 
     def plane_at(self, k: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Host copy of plane k at time t: (point, normal)."""

@@ -19,9 +19,8 @@ ey = yield_strain + hardening * p the rest angle moves so that |theta - theta_r|
 import numpy as np
 import taichi as ti
 
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, FieldWriter
 from crushfx.physics.fracture.remesh import inherit_springs
-from crushfx.physics.model import fill_rows
 
 
 def hinges(triangles: np.ndarray) -> np.ndarray:
@@ -77,6 +76,7 @@ class Bending:
         self.rest = g.scalar(real, self.cap)
         self.plastic = g.scalar(real, self.cap)
         g.finalize()
+        self._writer = FieldWriter([self.idx, self.rest, self.plastic])
         self.reset()
 
     def reset(self) -> None:
@@ -84,10 +84,7 @@ class Bending:
         self._upload(self.rest0, np.zeros(self.n))
 
     def _upload(self, rest: np.ndarray, plastic: np.ndarray) -> None:
-        r = np.float64 if self.real == ti.f64 else np.float32
-        fill_rows(self.idx, self.hinges.astype(np.int32), np.int32)
-        fill_rows(self.rest, rest, r)
-        fill_rows(self.plastic, plastic, r)
+        self._writer.write([self.hinges, rest, plastic])
 
     def rebuild(self, triangles: np.ndarray, rest_positions: np.ndarray, parent: np.ndarray) -> None:
         """The hinges of a remeshed body (fracture): every hinge whose edge joins the same pre-crack particles

@@ -35,7 +35,7 @@ substep's start) and x (its end) in the state.
 import numpy as np
 import taichi as ti
 
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, FieldWriter
 
 SERIAL_SPRINGS = 30_000  # fewer springs than this (on the CPU): the serialized frame
 
@@ -100,10 +100,7 @@ class XPBD:
         if self.has_lambda:
             self.spring_lambda = g.scalar(model.real, model.n_springs)
         g.finalize()
-        if len(order):
-            self.order.from_numpy(order)
-        if len(bend_order):
-            self.bend_order.from_numpy(bend_order)
+        FieldWriter([self.order, self.bend_order]).write([order, np.asarray(bend_order)])
         self.n_order = len(order)
         self.last_launches = 0
 
