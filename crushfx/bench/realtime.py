@@ -3,7 +3,8 @@ scene in configs/ under every integrator, simulation only, and in the interactiv
 
 Simulation only: the scene as its file says, with ``solver.integrator`` set; after 2 warm-up frames, frames are
 timed one by one until ``--seconds`` of wall time (at least 3, at most ``--frames``); the factor is frame_dt /
-the median wall time per frame (fracture scenes too: xpbd runs them with membrane constraints). Window: ``python main.py
+the median wall time per frame (fracture scenes too: xpbd runs them with membrane constraints), and
+``realtime_mean`` frame_dt / the mean (the costly frames of a crush count there). Window: ``python main.py
 SCENE --trace`` on a private Xvfb screen at the scene's render size (960x540 by default) for ``--window-frames``
 frames; the factor is the simulated time over the wall time of the frames after the first 20 (compile, warm-up).
 Writes recordings/bench/realtime.json and realtime.png (a bar per scene and integrator, 1x marked).
@@ -57,10 +58,11 @@ def sim_only(scene: str, integrator: str, seconds: float, max_frames: int) -> di
             t = time.perf_counter()
             sim.step_frame()
             walls.append(time.perf_counter() - t)
-        wall = float(np.median(walls))
+        wall, mean = float(np.median(walls)), float(np.mean(walls))
         return {**row, "particles": sim.n_particles, "springs": sim.arrays.n_springs, "dt": sim.dt,
                 "substeps": sim.cfg.solver.substeps, "frame_dt": sim.frame_dt, "ms_per_frame": 1e3 * wall,
-                "frames": len(walls), "realtime": sim.frame_dt / wall}
+                "ms_mean": 1e3 * mean, "frames": len(walls), "realtime": sim.frame_dt / wall,
+                "realtime_mean": sim.frame_dt / mean}
 
 
 def _xvfb():
@@ -183,8 +185,8 @@ def main(argv=None) -> int:
             print(f"{name}: unknown {', '.join(bad)} (valid: {', '.join(valid)})", file=sys.stderr)
             return 2
     rows = [sim_only(s, i, args.seconds, args.frames) for s in scenes for i in integrators]
-    print(table(rows, ["scene", "integrator", "particles", "springs", "dt", "substeps", "ms_per_frame", "realtime",
-                       "note"]))
+    print(table(rows, ["scene", "integrator", "particles", "springs", "dt", "substeps", "frames", "ms_per_frame",
+                       "realtime", "ms_mean", "realtime_mean", "note"]))
     wrows = [window(s, args.window_frames) for s in args.window.split(",") if s]
     if wrows:
         print(table(wrows, ["scene", "mode", "frames", "sim_ms", "draw_ms", "fps", "realtime", "note"]))
