@@ -4,7 +4,9 @@ scene in configs/ under every integrator, simulation only, and in the interactiv
 Simulation only: the scene as its file says, with ``solver.integrator`` set; after 2 warm-up frames, frames are
 timed one by one until ``--seconds`` of wall time (at least 3, at most ``--frames``); the factor is frame_dt /
 the median wall time per frame (fracture scenes too: xpbd runs them with membrane constraints), and
-``realtime_mean`` frame_dt / the mean (the costly frames of a crush count there). Window: ``python main.py
+``realtime_mean`` frame_dt / the mean (the costly frames of a crush count there); ``cpu_ms`` (median) and
+``cpu_ms_mean``: the process's CPU time per frame, which other work on a shared machine does not inflate as much
+(for a serialized scene, one busy thread, it is the wall time an idle machine would give). Window: ``python main.py
 SCENE --trace`` on a private Xvfb screen at the scene's render size (960x540 by default) for ``--window-frames``
 frames; the factor is the simulated time over the wall time of the frames after the first 20 (compile, warm-up).
 Writes recordings/bench/realtime.json and realtime.png (a bar per scene and integrator, 1x marked).
@@ -52,17 +54,18 @@ def sim_only(scene: str, integrator: str, seconds: float, max_frames: int) -> di
     with crushfx.Simulation(cfg) as sim:
         for _ in range(2):
             sim.step_frame()
-        walls = []
+        walls, cpus = [], []
         start = time.perf_counter()
         while len(walls) < max_frames and (len(walls) < 3 or time.perf_counter() - start < seconds):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             sim.step_frame()
             walls.append(time.perf_counter() - t)
-        wall, mean = float(np.median(walls)), float(np.mean(walls))
+            cpus.append(time.process_time() - c)
+        wall, mean, cpu = float(np.median(walls)), float(np.mean(walls)), float(np.median(cpus))
         return {**row, "particles": sim.n_particles, "springs": sim.arrays.n_springs, "dt": sim.dt,
                 "substeps": sim.cfg.solver.substeps, "frame_dt": sim.frame_dt, "ms_per_frame": 1e3 * wall,
                 "ms_mean": 1e3 * mean, "frames": len(walls), "realtime": sim.frame_dt / wall,
-                "realtime_mean": sim.frame_dt / mean}
+                "realtime_mean": sim.frame_dt / mean, "cpu_ms": 1e3 * cpu, "cpu_ms_mean": 1e3 * float(np.mean(cpus))}
 
 
 def _xvfb():
@@ -186,7 +189,7 @@ def main(argv=None) -> int:
             return 2
     rows = [sim_only(s, i, args.seconds, args.frames) for s in scenes for i in integrators]
     print(table(rows, ["scene", "integrator", "particles", "springs", "dt", "substeps", "frames", "ms_per_frame",
-                       "realtime", "ms_mean", "realtime_mean", "note"]))
+                       "realtime", "ms_mean", "realtime_mean", "cpu_ms", "cpu_ms_mean", "note"]))
     wrows = [window(s, args.window_frames) for s in args.window.split(",") if s]
     if wrows:
         print(table(wrows, ["scene", "mode", "frames", "sim_ms", "draw_ms", "fps", "realtime", "note"]))
