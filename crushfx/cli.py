@@ -22,6 +22,16 @@ class _Parser(argparse.ArgumentParser):
         raise BadInput(f"{self.prog}: {message} (see --help)")
 
 
+def _export_formats(text: str) -> tuple[str, ...]:
+    """--export-format's value: one format or several, comma-separated, each once."""
+    formats = tuple(f.strip() for f in text.split(","))
+    bad = [f for f in formats if f not in EXPORT_FORMATS]
+    if bad or len(set(formats)) != len(formats):
+        what = f"unknown format {bad[0]!r}" if bad else "a format named twice"
+        raise argparse.ArgumentTypeError(f"{what} in {text!r}; use one or more of {', '.join(EXPORT_FORMATS)}")
+    return formats
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="crushfx", description="CrushFX soft-body sandbox: open a scene in a window or render it.")
     p.add_argument("scene", nargs="?", help="scene TOML file (default: configs/can_crush.toml)")
@@ -31,9 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. --set springs.stiffness=2e4 (repeatable)")
     p.add_argument("--export", metavar="DIR", help="write the deformed surface of every frame to DIR")
-    p.add_argument("--export-format", choices=EXPORT_FORMATS, default="ply",
+    p.add_argument("--export-format", type=_export_formats, default=("ply",), metavar="FMT[,FMT...]",
                    help="for --export: a mesh per frame (ply, obj, vtu), one time-sampled USD file (usd, usda, usdc) "
-                   "or a point cache plus rest mesh (pc2, mdd); single files are DIR/<scene>.<ext>")
+                   "or a point cache plus rest mesh (pc2, mdd); single files are DIR/<scene>.<ext>; several "
+                   "formats, comma-separated, are written in the same run (e.g. usdc,pc2)")
     p.add_argument("--trace", metavar="FILE.jsonl", help="write one JSON line of state per frame")
     p.add_argument("--arch", choices=("cpu", "gpu", "vulkan", "cuda", "auto"), default="cpu",
                    help="Taichi backend: cpu, gpu (the best GPU backend there is), vulkan, cuda or auto (default cpu)")

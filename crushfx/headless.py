@@ -39,14 +39,15 @@ class TraceWriter:
         os.replace(self.tmp, self.path)
 
 
-def render_headless(sim, out: Path, frames: int, export_dir=None, export_format: str = "ply", trace=None,
+def render_headless(sim, out: Path, frames: int, export_dir=None, export_format="ply", trace=None,
                     progress: bool = True, start_frame: int = 0, save_state=None,
                     checkpoint_every: int | None = None, timer=None) -> Path | None:
     """Render frames ``start_frame`` .. ``frames - 1`` of ``sim`` to ``out``; returns the written path. On a
     non-finite state the frames rendered so far are kept (a valid, shorter video) and UnstableError propagates.
 
     ``export_dir``: the body (and walls) of every frame in ``export_format`` (crushfx.export: a file per frame,
-    or one USD / PC2 / MDD file named after the scene, finished with the frames so far when the run stops early).
+    or one USD / PC2 / MDD file named after the scene, finished with the frames so far when the run stops early);
+    a sequence of formats writes each of them.
 
     ``save_state`` (.npz): a checkpoint of the last frame's state at the end, and every ``checkpoint_every``
     frames. SIGINT / SIGTERM stop the run at the end of the current frame: video and trace are finished with the
@@ -63,7 +64,7 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     if save_state is not None or checkpoint_every:
         checkpoint.check_resumable(sim)
     cfg = sim.cfg
-    exporter = open_exporter(export_dir, export_format, sim, start_frame) if export_dir else None
+    exporter = _Exporters(export_dir, export_format, sim, start_frame) if export_dir else None
     offscreen = Offscreen(sim, cfg.render, timer)
     writer = VideoWriter(out, cfg.render.fps)
     tracer = TraceWriter(trace) if trace else None
@@ -118,6 +119,31 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format:
     if save_state is not None:
         checkpoint.save_state(sim, save_state, shown)
     return path
+
+
+class _Exporters:
+    """The exporters of one or several formats, driven together."""
+
+    def __init__(self, directory, formats, sim, start_frame: int):
+        self.parts = []
+        try:
+            for fmt in (formats,) if isinstance(formats, str) else formats:
+                self.parts.append(open_exporter(directory, fmt, sim, start_frame))
+        except BaseException:
+            self.abort()
+            raise
+
+    def add_frame(self, frame: int, sim) -> None:
+        for part in self.parts:
+            part.add_frame(frame, sim)
+
+    def finish(self) -> None:
+        for part in self.parts:
+            part.finish()
+
+    def abort(self) -> None:
+        for part in self.parts:
+            part.abort()
 
 
 def _write(offscreen, writer, timer) -> None:

@@ -67,6 +67,8 @@ def test_export_formats(tmp_path, fmt):
     (["configs/can_crush.toml", "--record", "x.avi"], "--record"),
     (["configs/can_crush.toml", "--frames", "0"], "--frames"),
     (["configs/can_crush.toml", "--bogus"], "--bogus"),
+    (["configs/can_crush.toml", "--export", "x", "--export-format", "ply,fbx"], "--export-format"),
+    (["configs/can_crush.toml", "--export", "x", "--export-format", "ply,ply"], "--export-format"),
 ])
 def test_bad_input_is_one_line_and_exit_2(capsys, args, needle):
     assert main([*args, "--headless", "--no-progress"]) == 2

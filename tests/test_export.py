@@ -79,14 +79,18 @@ def read_mdd(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def can_runs(tmp_path_factory):
-    """The default scene (a can, a floor and a moving press), FRAMES frames exported as PLY, USDA, PC2 and MDD."""
+    """The default scene (a can, a floor and a moving press), FRAMES frames exported as PLY, USDA, PC2 and MDD in
+    one run (``--export-format ply,usda,pc2,mdd``): (the export folder, the PLY meshes, the trace's times)."""
     base = tmp_path_factory.mktemp("can")
-    for fmt in ("ply", "usda", "pc2", "mdd"):
-        assert main(["configs/can_crush.toml", *SMALL, "--frames", str(FRAMES), "--out", str(base / f"{fmt}.gif"),
-                     "--export", str(base / fmt), "--export-format", fmt, "--trace", str(base / f"{fmt}.jsonl")]) == 0
-    plys = [meshio.read(base / "ply" / f"frame_{k:05d}.ply") for k in range(FRAMES)]
-    times = [json.loads(r)["time"] for r in (base / "ply.jsonl").read_text().splitlines()]
-    return base, plys, times
+    out = base / "all"
+    assert main(["configs/can_crush.toml", *SMALL, "--frames", str(FRAMES), "--out", str(base / "can.gif"),
+                 "--export", str(out), "--export-format", "ply,usda,pc2,mdd", "--trace", str(base / "t.jsonl")]) == 0
+    # every format's files side by side, nothing partial left
+    assert sorted(p.name for p in out.iterdir()) == sorted([f"frame_{k:05d}.ply" for k in range(FRAMES)] + [
+        f"can_crush.{ext}" for ext in ("usda", "pc2", "mdd", "obj")])
+    plys = [meshio.read(out / f"frame_{k:05d}.ply") for k in range(FRAMES)]
+    times = [json.loads(r)["time"] for r in (base / "t.jsonl").read_text().splitlines()]
+    return out, plys, times
 
 
 def test_the_usd_checkers_catch_a_stage_without_its_metadata(tmp_path):
@@ -103,8 +107,7 @@ def test_cli_and_exporters_agree_on_the_formats():
 
 def test_usd_points_equal_the_ply_export_at_every_frame(can_runs):
     base, plys, times = can_runs
-    path = base / "usda" / "can_crush.usda"
-    assert sorted(p.name for p in (base / "usda").iterdir()) == ["can_crush.usda"]  # one file, nothing partial
+    path = base / "can_crush.usda"
     stage = Usd.Stage.Open(str(path))
     fps = crushfx.load_config("configs/can_crush.toml").render.fps
     assert stage.GetTimeCodesPerSecond() == fps and stage.GetFramesPerSecond() == fps
@@ -145,20 +148,19 @@ def test_usd_points_equal_the_ply_export_at_every_frame(can_runs):
 
 def test_point_caches_round_trip_in_the_rest_mesh_order(can_runs):
     base, plys, times = can_runs
-    header, pc2 = read_pc2(base / "pc2" / "can_crush.pc2")
+    header, pc2 = read_pc2(base / "can_crush.pc2")
     n = len(plys[0].points)
     assert header == {"magic": b"POINTCACHE2\0", "version": 1, "points": n, "start": 0.0, "rate": 1.0,
                       "samples": FRAMES}
-    mdd_times, mdd = read_mdd(base / "mdd" / "can_crush.mdd")
+    mdd_times, mdd = read_mdd(base / "can_crush.mdd")
     assert mdd.shape == (FRAMES, n, 3)
     assert np.allclose(mdd_times, times, rtol=1e-6)
     for k, ply in enumerate(plys):
         assert f32_close(pc2[k], ply.points, 0.2) and f32_close(mdd[k], ply.points, 0.2), k
-    for fmt in ("pc2", "mdd"):  # the rest mesh: the same vertices in the same order, and the same triangles
-        assert sorted(p.name for p in (base / fmt).iterdir()) == sorted([f"can_crush.{fmt}", "can_crush.obj"])
-        rest_v, rest_t = load_mesh(base / fmt / "can_crush.obj")
-        assert len(rest_v) == n and np.array_equal(rest_t, plys[0].cells_dict["triangle"])
-        assert f32_close(rest_v, pc2[0], 0.2)  # frame 0 is the body at rest, vertex for vertex
+    # the rest mesh both caches share: the same vertices in the same order, and the same triangles
+    rest_v, rest_t = load_mesh(base / "can_crush.obj")
+    assert len(rest_v) == n and np.array_equal(rest_t, plys[0].cells_dict["triangle"])
+    assert f32_close(rest_v, pc2[0], 0.2)  # frame 0 is the body at rest, vertex for vertex
 
 
 def test_usd_fracture_topology_is_time_sampled_and_valid(tmp_path):
@@ -190,12 +192,13 @@ def test_usd_fracture_topology_is_time_sampled_and_valid(tmp_path):
 
 
 def test_point_cache_of_a_fracture_scene_is_refused(tmp_path, capsys):
+    """Refused before the first frame; the USD export opened before it (usda,pc2) is removed too."""
     code = main(["configs/glass_pane.toml", *SMALL, "--frames", "2", "--out", str(tmp_path / "g.gif"),
-                 "--export", str(tmp_path / "pc"), "--export-format", "pc2"])
+                 "--export", str(tmp_path / "pc"), "--export-format", "usda,pc2"])
     assert code == 2
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
     assert len(lines) == 1 and "--export-format usd" in lines[0] and "fracture" in lines[0], lines
-    assert not (tmp_path / "g.gif").exists() and not list((tmp_path / "pc").glob("*"))
+    assert not (tmp_path / "g.gif").exists() and not list((tmp_path / "pc").iterdir())  # hidden partials too
 
 
 def test_direct_model_exports_usd_and_point_caches(tmp_path):
