@@ -4,6 +4,7 @@ non-finite state caught within a frame with the step, the worst spring / vertex 
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -166,6 +167,33 @@ def test_spring_model_blow_up_names_step_spring_and_stable_dt(make_sim):
     stable = float(msg.split("stable dt for this scene is about ")[1].split(" s")[0])
     assert math.isclose(stable, sim.solver.dt_stable, rel_tol=1e-2)
     assert sim.solver.n_steps % sim.cfg.solver.substeps == 0  # caught at the end of the frame it happened in
+
+
+def test_serial_frame_checks_the_state_it_leaves_like_the_separate_kernels(make_sim):
+    """The serialized frame returns the finiteness test with its step (no extra launch): the lowest non-finite
+    particle and the top speed equal diagnostics.first_nonfinite / max_speed on the same state, bit for bit, and the
+    error names that particle; a finite but runaway particle is caught as divergent the same way."""
+    from crushfx.physics import diagnostics
+
+    x = np.random.default_rng(3).uniform(-0.1, 0.1, (16, 3))
+    edges = np.stack([np.arange(0, 16, 2), np.arange(1, 16, 2)], axis=1)
+    cfg = {"gravity": [0, 0, 0], "solver": {"dt": 1e-3}, "springs": {"stiffness": 0.0, "damping": 0.0}}
+    for bad, value, needle in ((11, np.nan, "non-finite (particle 6)"), (11, 1e7, "divergent")):
+        sim = make_sim(cfg, vertices=x, edges=edges)
+        assert sim.solver.frame is not None
+        v = np.random.default_rng(4).normal(size=(16, 3))
+        v[bad, 1] = value
+        v[6, 0] = np.inf if np.isnan(value) else v[6, 0]  # the lower of two non-finite pairs is named
+        sim.solver.state.particle_v.from_numpy(v.astype(np.float32))
+        launches = sim.solver.launches
+        sim.solver.step(3)
+        worst, top = sim.solver.frame.health
+        model, state = sim.solver.model, sim.solver.state
+        first = diagnostics.first_nonfinite(model, state)
+        assert worst == (first if first >= 0 else model.n_particles) and top == diagnostics.max_speed(model, state)
+        assert sim.solver.launches == launches + 1
+        with pytest.raises(crushfx.UnstableError, match=re.escape(needle)):
+            sim.solver.check_finite()
 
 
 def test_fracture_blow_up_is_caught(make_sim):

@@ -21,6 +21,32 @@ def first_nonfinite(model: ti.template(), state: ti.template()) -> ti.i32:
     return -1 if worst == model.n_particles else worst
 
 
+@ti.func
+def health(model: ti.template(), state: ti.template(), serial: ti.template()):
+    """(lowest particle index whose position or velocity is not finite, or model.n_particles when none; largest
+    finite particle speed, m/s, as f64): :func:`first_nonfinite` and :func:`max_speed` in one pass. ``serial``: the
+    loop is serialized (inside the serialized frame kernel, which returns these with its step, no extra launch)."""
+    worst = model.n_particles
+    top = ti.cast(0.0, ti.f64)
+    if ti.static(serial):
+        ti.loop_config(serialize=True)
+    for i in range(model.n_particles):
+        v = state.particle_v[i]
+        if not (_finite3(state.particle_x[i]) and _finite3(v)):
+            ti.atomic_min(worst, i)
+        s = ti.cast(v.norm(), ti.f64)
+        if s < LARGE:
+            ti.atomic_max(top, s)
+    return worst, top
+
+
+@ti.kernel
+def health_check(model: ti.template(), state: ti.template()) -> (ti.i32, ti.f64):
+    """:func:`health` as one kernel (one parallel pass), for steps that do not return it themselves."""
+    worst, top = health(model, state, False)
+    return worst, top
+
+
 @ti.kernel
 def spring_strain_stats(model: ti.template(), state: ti.template()) -> ti.types.vector(3, ti.f64):
     """(max |L - Lr| / Lr, max |L - L0| / L0, number of springs that have yielded)."""

@@ -217,6 +217,8 @@ class Solver:
         self.dt = self._choose_dt(cfg.solver.dt)
         self.time = 0.0
         self.n_steps = 0
+        self._health = None  # (first non-finite particle or N, top speed) from the last step's frame kernel, or None
+        self._body_size = None  # m, for check_finite's divergence test
 
     def destroy(self) -> None:
         """Free every field this solver allocated (Taichi keeps at most 512 field trees per process)."""
@@ -288,9 +290,12 @@ class Solver:
     def step(self, n: int = 1) -> None:
         """n solver steps of ``self.dt``; checks for non-finite state once at the end."""
         dt = self.dt
+        self._health = None
         if (self.frame is not None or self.fused) and self.contact is None:
             runner = self.frame if self.frame is not None else self.integrator
             self.launches += runner.advance(n, dt, self.damping, self.time, self.n_steps == 0)
+            if runner is self.frame:  # the frame kernel checked the state it left: check_finite needs no launch
+                self._health = runner.health
             for _ in range(n):
                 self.time += dt
             self.n_steps += n
@@ -404,14 +409,15 @@ class Solver:
     def check_finite(self) -> None:
         """Raise :class:`UnstableError` if any position or velocity is NaN/Inf, or a particle moves more than
         DIVERGED_STEPS_PER_SIZE body sizes in one step (an explicit blow-up that walls keep finite), naming the
-        time, the step, the particle, the most strained spring and a stable dt."""
-        bad = diagnostics.first_nonfinite(self.model, self.state)
+        time, the step, the particle, the most strained spring and a stable dt. Right after a step(n) that ran the
+        serialized frame, from the test that kernel ran on the state it left (no launch); else one kernel."""
+        health, self._health = self._health, None
+        bad, speed = health if health is not None else diagnostics.health_check(self.model, self.state)
         what = f"non-finite (particle {bad})"
-        if bad < 0:
-            if not hasattr(self, "_body_size"):
+        if bad == self.model.n_particles:
+            if self._body_size is None:
                 x = self.arrays.positions
                 self._body_size = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0))) or 1.0
-            speed = diagnostics.max_speed(self.model, self.state)
             if speed * self.dt <= self.DIVERGED_STEPS_PER_SIZE * self._body_size:
                 return
             what = f"divergent (a particle moves {speed * self.dt:.3g} m per step, the body is {self._body_size:.3g} m)"

@@ -16,6 +16,7 @@ substeps take effect (issue #13: 1.08 mm of the 8.96 mm a free ball travels in a
 
 import taichi as ti
 
+from crushfx.physics import diagnostics
 from crushfx.physics.forces import pair_force
 
 # Fewer springs than this: the serialized frame. Its scatter evaluates each spring once where the parallel gather
@@ -40,16 +41,18 @@ class SerialFrame:
         self.sweeps = strain_limit.iterations if self.has_strain else 0
         self.moves_after = self.has_strain or self.has_walls  # a phase after the integrator moves particles
         self.serial = True  # for the solver: advance_contact runs self-contact inside the frame
+        self.start_kick = integrator.START_KICK
+        self.health = None  # (first non-finite particle or N, largest speed m/s) after advance, for the solver
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
-        """n steps of dt (s) from time t0; returns the kernel launches (1)."""
-        kick0 = self.integrator.START_KICK if restart else 1.0
-        it = self.integrator
+        """n steps of dt (s) from time t0; returns the kernel launches (1). The same kernel checks the state it
+        leaves: :attr:`health` is then diagnostics.health's (first non-finite particle or N, largest speed m/s)."""
         # read from the phases on every call: the window tunes max_strain, yield_strain and hardening live
         sl, pl = self.strain_limit, self.plasticity
-        self._frame(it.model, it.state, it.external, dt, damping, t0, n, kick0,
-                    sl.max_strain if self.has_strain else 0.0, pl.yield_strain if self.has_plastic else 0.0,
-                    pl.hardening if self.has_plastic else 0.0)
+        self.health = self._frame(dt, damping, t0, n, self.start_kick if restart else 1.0,
+                                  sl.max_strain if self.has_strain else 0.0,
+                                  pl.yield_strain if self.has_plastic else 0.0,
+                                  pl.hardening if self.has_plastic else 0.0)
         return 1
 
     def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float) -> int:
@@ -64,9 +67,11 @@ class SerialFrame:
         return contact.done[None]
 
     @ti.kernel
-    def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
-               t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
-        # parameters come in as f64 arguments: a Python float baked into a kernel would be an f32 literal
+    def _frame(self, dt: ti.f64, damping: ti.f64, t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64,
+               yield_strain: ti.f64, hardening: ti.f64) -> (ti.i32, ti.f64):
+        # parameters come in as f64 arguments: a Python float baked into a kernel would be an f32 literal. The fields'
+        # owners are reached through self (one template argument: each one costs microseconds of Python per call).
+        model, state, ext = self.integrator.model, self.integrator.state, self.integrator.external
         h, c = ti.cast(dt, model.real), ti.cast(damping, model.real)
         inv_h = ti.cast(1.0 / dt, model.real)
         ms = ti.cast(max_strain, model.real)
@@ -76,6 +81,8 @@ class SerialFrame:
             kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
             self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, step == 0 or ti.static(self.moves_after),
                        ti.cast(t0 + (step + 1) * dt, model.real))
+        worst, top = diagnostics.health(model, state, True)  # Solver.check_finite's test, in this launch
+        return worst, top
 
     @ti.kernel
     def _frame_contact(self, model: ti.template(), state: ti.template(), ext: ti.template(), contact: ti.template(),
