@@ -247,6 +247,31 @@ def test_no_tunnelling_through_plane_and_press(make_sim, response):
         assert np.all(y <= press_y + tol("f32", 0.5)), i
 
 
+@pytest.mark.parametrize("response", ["project", "revert"])
+def test_fixed_walls_baked_into_the_kernel_match_the_general_raycast(make_sim, response):
+    """Walls that never move are constants of the raycast (walls.py WallSet.fixed): particles thrown at a box, a
+    tilted plane (friction, restitution) and a press at rest end where the general path over the wall fields puts
+    them, to round-off (the compiler folds constants in its own order), and no particle tunnels through any."""
+    walls = [{"type": "box", "min": [-0.5] * 3, "max": [0.5] * 3, "friction": 0.3, "restitution": 0.5,
+              "response": response},
+             {"type": "plane", "point": [0.1, -0.3, 0.0], "normal": [0.3, 1.0, -0.2], "friction": 0.1,
+              "restitution": 0.2, "response": response},
+             {"type": "press", "point": [0, 0.4, 0], "normal": [0, -1, 0], "velocity": [0, 0, 0], "travel": 0.0,
+              "response": response}]
+    out = []
+    for baked in (True, False):
+        sim = _particles_toward_wall(make_sim, walls, 30.0, 1e-3)
+        assert sim.solver.walls.static
+        sim.solver.walls.static = baked  # before the first step compiles the raycast
+        sim.step(30)
+        out.append(sim.positions())
+        n = np.array([0.3, 1.0, -0.2]) / np.linalg.norm([0.3, 1.0, -0.2])
+        assert np.all(np.abs(out[-1]) <= 0.5 + tol("f32", 0.5))
+        assert np.all((out[-1] - [0.1, -0.3, 0.0]) @ n >= -tol("f32", 0.5))
+        assert np.all(out[-1][:, 1] <= 0.4 + tol("f32", 0.5))
+    assert np.abs(out[0] - out[1]).max() <= tol("f32", 0.5)
+
+
 def test_wall_restitution_and_friction(make_sim):
     """A particle hitting the floor at (vt, -vn): restitution e gives +e vn, Coulomb friction mu removes
     mu (1 + e) vn of the tangential speed."""

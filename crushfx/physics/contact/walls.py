@@ -107,6 +107,14 @@ class WallSet:
         self.planes = [h for c in self.colliders for h in c.half_spaces()]
         w = max(len(self.planes), 1)
         self.n_planes = len(self.planes)
+        self.real = real
+        # No wall moves (no press, or presses at rest): the raycast bakes every plane's (point, normal, friction,
+        # restitution, revert) into the kernel as constants (no loads per particle, no motion, branches on friction
+        # and response resolved at compile time). A scene with a moving press keeps the general path over the fields.
+        self.fixed = tuple((tuple(map(float, h.point)), tuple(map(float, h.normal)), float(h.friction),
+                            float(h.restitution), h.response is WallResponse.REVERT) for h in self.planes) \
+            if not any(np.any(h.velocity) for h in self.planes) else None
+        self.static = self.fixed is not None
         g = self.fields = FieldGroup()
         self.plane_point0 = g.vector(3, real, w)
         self.plane_normal = g.vector(3, real, w)
@@ -178,25 +186,47 @@ class WallSet:
         for _pass in ti.static(range(self.PASSES if self.n_planes > 1 else 1)):
             if hit:  # a pass that hit nothing changed nothing: another would repeat it
                 hit = False
-                for k in range(self.n_planes):
-                    p, u = self._motion(k, tr)
-                    n = self.plane_normal[k]
-                    d1 = (x - p).dot(n)
-                    if d1 < 0:  # the path ends behind the wall: it hit it
-                        hit = True
-                        if self.plane_revert[k] and (x_prev - p).dot(n) >= 0:
-                            x = x_prev
-                        else:
-                            x -= d1 * n
-                        v_rel = v - u
-                        vn = v_rel.dot(n)
-                        if vn < 0:
-                            vt = v_rel - vn * n
-                            dvn = -(1 + self.plane_restitution[k]) * vn
-                            mu = self.plane_friction[k]
-                            if mu > 0:
-                                vt_len = vt.norm()
-                                if vt_len > 0:
-                                    vt *= ti.max(0.0, 1 - mu * dvn / vt_len)
-                            v = u + vt - self.plane_restitution[k] * vn * n
+                if ti.static(self.static):  # no wall moves: each plane's data are constants of the kernel
+                    for k in ti.static(range(self.n_planes)):
+                        plane = ti.static(self.fixed[k])
+                        x, v, hit_k = self._respond(x, v, x_prev, self._const3(plane[0]), self._const3(plane[1]),
+                                                    ti.Vector.zero(self.real, 3), self.real(plane[2]),
+                                                    self.real(plane[3]), plane[4])
+                        if hit_k:
+                            hit = True
+                else:
+                    for k in range(self.n_planes):
+                        p, u = self._motion(k, tr)
+                        x, v, hit_k = self._respond(x, v, x_prev, p, self.plane_normal[k], u, self.plane_friction[k],
+                                                    self.plane_restitution[k], self.plane_revert[k])
+                        if hit_k:
+                            hit = True
         return x, v
+
+    @ti.func
+    def _const3(self, c: ti.template()):
+        """A (3,) vector of Python floats as a constant of the kernel in the scene's precision (exact in f64)."""
+        return ti.Vector([self.real(c[0]), self.real(c[1]), self.real(c[2])])
+
+    @ti.func
+    def _respond(self, x, v, x_prev, p, n, u, mu, restitution, revert):
+        """One wall (point p, unit normal n, velocity u, friction mu): the step x_prev -> x with velocity v against
+        it; returns (x, v, whether the path ends behind it)."""
+        d1 = (x - p).dot(n)
+        hit = d1 < 0  # the path ends behind the wall: it hit it
+        if hit:
+            if revert and (x_prev - p).dot(n) >= 0:
+                x = x_prev
+            else:
+                x -= d1 * n
+            v_rel = v - u
+            vn = v_rel.dot(n)
+            if vn < 0:
+                vt = v_rel - vn * n
+                dvn = -(1 + restitution) * vn
+                if mu > 0:
+                    vt_len = vt.norm()
+                    if vt_len > 0:
+                        vt *= ti.max(0.0, 1 - mu * dvn / vt_len)
+                v = u + vt - restitution * vn * n
+        return x, v, hit
