@@ -20,6 +20,7 @@ from crushfx.bench import reference
 from crushfx.bench.common import OUT, pyplot, save, sim_from_mesh, table
 
 STEPS_PER_CALL = 20
+ROUNDS = 5  # interleaved timing rounds per size (_throughput_child)
 GRID = {"spacing": 0.01, "k": 1000.0, "mass": 1e-3, "damping": 0.05, "dt": 2e-4, "floor": -1.0}
 
 
@@ -46,35 +47,65 @@ def _time_steps(sim, steps_per_call: int, min_seconds: float) -> tuple[float, in
             return el / (calls * steps_per_call), calls * steps_per_call
 
 
+def _timed(call, steps_per_call: int, min_seconds: float) -> float:
+    """Wall seconds per step of ``call()`` (``steps_per_call`` steps, synchronous), over at least ``min_seconds``."""
+    calls, t0 = 0, time.perf_counter()
+    while True:
+        call()
+        calls += 1
+        el = time.perf_counter() - t0
+        if el > min_seconds:
+            return el / (calls * steps_per_call)
+
+
+def _grid_cases(n: int, integrators: list[str]) -> list[dict]:
+    """Every form timed at grid side n, each compiled by one untimed call: CrushFX per integrator (through
+    ``sim.step``, its finiteness check included) and the hand-written references."""
+    import taichi as ti
+
+    cases = []
+    for integrator in integrators:
+        sim = _grid_body(n, integrator)
+        sim.step(STEPS_PER_CALL)
+        cases.append({"name": integrator, "obj": sim, "call": lambda sim=sim: sim.step(STEPS_PER_CALL),
+                      "vertices": sim.n_particles, "springs": sim.arrays.n_springs, "launches0": sim.solver.launches})
+    for name, form in reference.REFERENCES.items():
+        ref = form(n, **GRID)
+        call = lambda ref=ref: (ref.advance(STEPS_PER_CALL), ti.sync())  # noqa: E731
+        call()
+        cases.append({"name": name, "obj": ref, "call": call, "vertices": ref.n, "springs": ref.n_springs,
+                      "launches": 1.0 / STEPS_PER_CALL if form is reference.SerialScatter else 1.0})
+    return cases
+
+
 def _throughput_child(args) -> list[dict]:
-    """Runs in a subprocess whose Taichi has ``--threads`` CPU threads; prints JSON rows."""
+    """Runs in a subprocess whose Taichi has ``--threads`` CPU threads; prints JSON rows. At each size every form
+    is timed in ROUNDS interleaved rounds of ``--seconds`` / ROUNDS each (the order reversed every other round), so a
+    load change on the shared machine falls on all of them; a row's time is the median of its rounds."""
     import crushfx
 
     crushfx.init("cpu", threads=args.threads)
     rows = []
     for n in [int(s) for s in args.sizes.split(",")]:
-        for integrator in args.integrators.split(","):
-            sim = _grid_body(n, integrator)
-            launches0 = sim.solver.launches
-            per_step, steps = _time_steps(sim, STEPS_PER_CALL, args.seconds)
-            launches = (sim.solver.launches - launches0) / (steps + STEPS_PER_CALL)
-            st = sim.stats()
-            rows.append({"body": f"grid {n}x{n}", "threads": args.threads, "integrator": integrator,
-                         "vertices": sim.n_particles, "springs": st["springs"], "steps_per_s": 1 / per_step,
-                         "ns_per_spring_step": per_step / st["springs"] * 1e9,
+        cases = _grid_cases(n, args.integrators.split(","))
+        times = {c["name"]: [] for c in cases}
+        for r in range(ROUNDS):
+            for c in cases if r % 2 == 0 else cases[::-1]:
+                times[c["name"]].append(_timed(c["call"], STEPS_PER_CALL, args.seconds / ROUNDS))
+        for c in cases:
+            per_step = float(np.median(times[c["name"]]))
+            obj = c["obj"]
+            if "launches0" in c:  # CrushFX: launches counted over every step it took, compile call included
+                launches = (obj.solver.launches - c["launches0"]) / (obj.solver.n_steps - STEPS_PER_CALL)
+                finite = obj.stats()["finite"]
+            else:
+                launches, finite = c["launches"], bool(np.isfinite(obj.positions()).all())
+            rows.append({"body": f"grid {n}x{n}", "threads": args.threads, "integrator": c["name"],
+                         "vertices": c["vertices"], "springs": c["springs"], "steps_per_s": 1 / per_step,
+                         "ns_per_spring_step": per_step / c["springs"] * 1e9,
                          "ms_per_call": STEPS_PER_CALL * per_step * 1e3, "launches_per_step": launches,
-                         "finite": st["finite"]})
-            sim.close()
-        for name, form in reference.REFERENCES.items():
-            ref = form(n, **GRID)
-            per_step = ref.time(STEPS_PER_CALL, args.seconds)
-            launches = 1.0 / STEPS_PER_CALL if form is reference.SerialScatter else 1.0
-            rows.append({"body": f"grid {n}x{n}", "threads": args.threads, "integrator": name,
-                         "vertices": ref.n, "springs": ref.n_springs, "steps_per_s": 1 / per_step,
-                         "ns_per_spring_step": per_step / ref.n_springs * 1e9,
-                         "ms_per_call": STEPS_PER_CALL * per_step * 1e3, "launches_per_step": launches,
-                         "finite": bool(np.isfinite(ref.positions()).all())})
-            ref.close()
+                         "finite": finite})
+            obj.close()
     if args.can:
         for integrator in args.integrators.split(","):
             cfg = crushfx.load_config("configs/can_crush.toml", overrides=[f"solver.integrator=\"{integrator}\""])
