@@ -80,7 +80,7 @@ class SerialFrame:
         for step in range(n):
             kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
             self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, step == 0 or ti.static(self.moves_after),
-                       ti.cast(t0 + (step + 1) * dt, model.real))
+                       ti.cast(t0 + (step + 1) * dt, model.real), step == n - 1)
         worst, top = diagnostics.health(model, state, True)  # Solver.check_finite's test, in this launch
         return worst, top
 
@@ -101,14 +101,15 @@ class SerialFrame:
                 contact.clock[None] += dt  # the end of this step, summed like the solver's time
                 t = ti.cast(contact.clock[None], model.real)
                 # the contact phase moves particles: every step recomputes the external force (as advance(1) does)
-                self._step(model, state, ext, h, c, inv_h, ms, y, hard, ti.cast(1.0, model.real), True, t)
+                self._step(model, state, ext, h, c, inv_h, ms, y, hard, ti.cast(1.0, model.real), True, t, True)
                 contact.substep(model, state, d, mu, inv_h, far, t)
                 contact.done[None] = step + 1
 
     @ti.func
     def _step(self, model: ti.template(), state: ti.template(), ext: ti.template(), h, c, inv_h, ms, y, hard, kick,
-              forces, t):
-        """One step ending at time t, every phase; ``forces``: recompute the external force first."""
+              forces, t, last):
+        """One step ending at time t, every phase; ``forces``: recompute the external force first; ``last``: the last
+        step of the kernel (when no later phase reads particle_x_prev, only that step stores it)."""
         it = self.integrator
         if forces:  # particle_v_next accumulates each particle's force (N)
             for i in range(model.n_particles):
@@ -121,7 +122,9 @@ class SerialFrame:
         for i in range(model.n_particles):
             x0, v0 = state.particle_x[i], state.particle_v[i]
             x, v = it._move(model, state, i, x0, v0, state.particle_v_next[i], h, kick, t)
-            state.particle_x_prev[i], state.particle_x[i], state.particle_v[i] = x0, x, v
+            state.particle_x[i], state.particle_v[i] = x, v
+            if ti.static(self.moves_after) or last:  # the raycast got x0 itself; a later phase reads x_prev
+                state.particle_x_prev[i] = x0
             # the next step's external force, while (x, v) are at hand; a later phase may move them: then the
             # loop above recomputes it
             state.particle_v_next[i] = it._external(model, ext, i, x, v)
