@@ -296,8 +296,10 @@ class Solver:
             self.launches += runner.advance(n, dt, self.damping, self.time, self.n_steps == 0)
             if runner is self.frame:  # the frame kernel checked the state it left: check_finite needs no launch
                 self._health = runner.health
-            for _ in range(n):
-                self.time += dt
+            t = self.time
+            for _ in range(n):  # summed step by step, as every other path does
+                t += dt
+            self.time = t
             self.n_steps += n
             return
         if self.frame is not None or self.fused:  # with self-contact: one whole step per call, then the contact

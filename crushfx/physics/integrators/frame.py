@@ -41,18 +41,18 @@ class SerialFrame:
         self.sweeps = strain_limit.iterations if self.has_strain else 0
         self.moves_after = self.has_strain or self.has_walls  # a phase after the integrator moves particles
         self.serial = True  # for the solver: advance_contact runs self-contact inside the frame
-        self.start_kick = integrator.START_KICK
         self.health = None  # (first non-finite particle or N, largest speed m/s) after advance, for the solver
+        # what advance needs, in one attribute: each attribute read of a data-oriented object costs about 0.5 us
+        self._call = (self._frame, integrator.START_KICK, strain_limit, plasticity)
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
         """n steps of dt (s) from time t0; returns the kernel launches (1). The same kernel checks the state it
         leaves: :attr:`health` is then diagnostics.health's (first non-finite particle or N, largest speed m/s)."""
         # read from the phases on every call: the window tunes max_strain, yield_strain and hardening live
-        sl, pl = self.strain_limit, self.plasticity
-        self.health = self._frame(dt, damping, t0, n, self.start_kick if restart else 1.0,
-                                  sl.max_strain if self.has_strain else 0.0,
-                                  pl.yield_strain if self.has_plastic else 0.0,
-                                  pl.hardening if self.has_plastic else 0.0)
+        frame, start_kick, sl, pl = self._call
+        self.health = frame(dt, damping, t0, n, start_kick if restart else 1.0,
+                            sl.max_strain if sl is not None else 0.0, pl.yield_strain if pl is not None else 0.0,
+                            pl.hardening if pl is not None else 0.0)
         return 1
 
     def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float) -> int:
