@@ -20,7 +20,7 @@ from crushfx.bench import reference
 from crushfx.bench.common import OUT, pyplot, save, sim_from_mesh, table
 
 STEPS_PER_CALL = 20
-ROUNDS = 5  # interleaved timing rounds per size (_throughput_child)
+ROUNDS = 7  # interleaved timing rounds per size (_throughput_child)
 GRID = {"spacing": 0.01, "k": 1000.0, "mass": 1e-3, "damping": 0.05, "dt": 2e-4, "floor": -1.0}
 
 
@@ -104,7 +104,7 @@ def _throughput_child(args) -> list[dict]:
                          "vertices": c["vertices"], "springs": c["springs"], "steps_per_s": 1 / per_step,
                          "ns_per_spring_step": per_step / c["springs"] * 1e9,
                          "ms_per_call": STEPS_PER_CALL * per_step * 1e3, "launches_per_step": launches,
-                         "finite": finite})
+                         "finite": finite, "rounds_ns": [t / c["springs"] * 1e9 for t in times[c["name"]]]})
             obj.close()
     if args.can:
         for integrator in args.integrators.split(","):
@@ -125,8 +125,9 @@ def _throughput_child(args) -> list[dict]:
 
 
 def _median_rows(runs: list[list[dict]]) -> list[dict]:
-    """Per (body, threads, integrator): the median of every timing over the runs, and the median per-run ratio of
-    ns per spring per step to the best (fastest) hand-written reference of the same run, body and thread count."""
+    """Per (body, threads, integrator): the median of every timing over the runs, and x_best_ref: the median, over
+    every round of every run, of its ns per spring per step over the fastest hand-written reference's in the same
+    round (same run, body and thread count)."""
     key = lambda r: (r["body"], r["threads"], r["integrator"])  # noqa: E731
     out = []
     for proto in runs[0]:
@@ -135,11 +136,16 @@ def _median_rows(runs: list[list[dict]]) -> list[dict]:
         for field in ("steps_per_s", "ns_per_spring_step", "ms_per_call", "launches_per_step"):
             row[field] = float(np.median([r[field] for r in same]))
         row["finite"] = all(r["finite"] for r in same)
-        bests = [min((r["ns_per_spring_step"] for r in run if (r["body"], r["threads"]) == key(proto)[:2]
-                      and r["integrator"].startswith("ref_")), default=None) for run in runs]
-        if all(bests):
-            row["x_best_ref"] = float(np.median([r["ns_per_spring_step"] / best
-                                                 for r, best in zip(same, bests, strict=True)]))
+        ratios = []  # per round: this form / the fastest reference of that round (the same seconds, interleaved)
+        for r, run in zip(same, runs, strict=True):
+            refs = [q["rounds_ns"] for q in run if (q["body"], q["threads"]) == key(proto)[:2]
+                    and q["integrator"].startswith("ref_")]
+            if refs and "rounds_ns" in r:
+                per_round = zip(*refs, strict=True)  # each round's reference times
+                ratios += [mine / min(best) for mine, best in zip(r["rounds_ns"], per_round, strict=True)]
+        if ratios:
+            row["x_best_ref"] = float(np.median(ratios))
+        row.pop("rounds_ns", None)
         out.append(row)
     return out
 
@@ -160,8 +166,8 @@ def bench_throughput(args) -> list[dict]:
     rows = _median_rows(runs)
     print(table(rows, ["body", "threads", "integrator", "vertices", "springs", "steps_per_s",
                         "ns_per_spring_step", "x_best_ref", "ms_per_call", "launches_per_step", "finite"]))
-    print(f"medians of {args.repeats} run(s); x_best_ref = median over runs of (this / the faster of "
-          "ref_one_loop_gather and ref_serial_scatter) in the same run and thread count")
+    print(f"medians of {args.repeats} run(s) of {ROUNDS} interleaved rounds; x_best_ref = median over every round of "
+          "(this / the faster of ref_one_loop_gather and ref_serial_scatter in that round)")
     print(f"grid: stretch+shear+bend springs, k = 1000 N/m, damping 0.05 N s/m, 1 g per vertex, spacing 1 cm, "
           f"dt = 2e-4 s, floor; {STEPS_PER_CALL} substeps per call")
     name = f"throughput_grid{args.grid}" if args.grid else "throughput"
