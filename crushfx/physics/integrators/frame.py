@@ -16,6 +16,7 @@ substeps take effect (issue #13: 1.08 mm of the 8.96 mm a free ball travels in a
 
 import taichi as ti
 
+from crushfx.physics import diagnostics
 from crushfx.physics.forces import pair_force
 
 # Fewer springs than this: the serialized frame. Its scatter evaluates each spring once where the parallel gather
@@ -40,16 +41,18 @@ class SerialFrame:
         self.sweeps = strain_limit.iterations if self.has_strain else 0
         self.moves_after = self.has_strain or self.has_walls  # a phase after the integrator moves particles
         self.serial = True  # for the solver: advance_contact runs self-contact inside the frame
+        self.health = None  # (first non-finite particle or N, largest speed m/s) after advance, for the solver
+        # what advance needs, in one attribute: each attribute read of a data-oriented object costs about 0.5 us
+        self._call = (self._frame, integrator.START_KICK, strain_limit, plasticity)
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
-        """n steps of dt (s) from time t0; returns the kernel launches (1)."""
-        kick0 = self.integrator.START_KICK if restart else 1.0
-        it = self.integrator
+        """n steps of dt (s) from time t0; returns the kernel launches (1). The same kernel checks the state it
+        leaves: :attr:`health` is then diagnostics.health's (first non-finite particle or N, largest speed m/s)."""
         # read from the phases on every call: the window tunes max_strain, yield_strain and hardening live
-        sl, pl = self.strain_limit, self.plasticity
-        self._frame(it.model, it.state, it.external, dt, damping, t0, n, kick0,
-                    sl.max_strain if self.has_strain else 0.0, pl.yield_strain if self.has_plastic else 0.0,
-                    pl.hardening if self.has_plastic else 0.0)
+        frame, start_kick, sl, pl = self._call
+        self.health = frame(dt, damping, t0, n, start_kick if restart else 1.0,
+                            sl.max_strain if sl is not None else 0.0, pl.yield_strain if pl is not None else 0.0,
+                            pl.hardening if pl is not None else 0.0)
         return 1
 
     def advance_contact(self, contact, n: int, dt: float, damping: float, t0: float, restart: bool) -> int:
@@ -65,9 +68,11 @@ class SerialFrame:
         return contact.done[None]
 
     @ti.kernel
-    def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
-               t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
-        # parameters come in as f64 arguments: a Python float baked into a kernel would be an f32 literal
+    def _frame(self, dt: ti.f64, damping: ti.f64, t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64,
+               yield_strain: ti.f64, hardening: ti.f64) -> (ti.i32, ti.f64):
+        # parameters come in as f64 arguments: a Python float baked into a kernel would be an f32 literal. The fields'
+        # owners are reached through self (one template argument: each one costs microseconds of Python per call).
+        model, state, ext = self.integrator.model, self.integrator.state, self.integrator.external
         h, c = ti.cast(dt, model.real), ti.cast(damping, model.real)
         inv_h = ti.cast(1.0 / dt, model.real)
         ms = ti.cast(max_strain, model.real)
@@ -76,7 +81,9 @@ class SerialFrame:
         for step in range(n):
             kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
             self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, step == 0 or ti.static(self.moves_after),
-                       ti.cast(t0 + (step + 1) * dt, model.real))
+                       ti.cast(t0 + (step + 1) * dt, model.real), step == n - 1)
+        worst, top = diagnostics.health(model, state, True)  # Solver.check_finite's test, in this launch
+        return worst, top
 
     @ti.kernel
     def _frame_contact(self, model: ti.template(), state: ti.template(), ext: ti.template(), contact: ti.template(),
@@ -96,14 +103,15 @@ class SerialFrame:
                 t = ti.cast(contact.clock[None], model.real)
                 # the contact phase moves particles: every step recomputes the external force (as advance(1) does)
                 kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
-                self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, True, t)
+                self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, True, t, True)
                 contact.substep(model, state, d, mu, inv_h, far, t)
                 contact.done[None] = step + 1
 
     @ti.func
     def _step(self, model: ti.template(), state: ti.template(), ext: ti.template(), h, c, inv_h, ms, y, hard, kick,
-              forces, t):
-        """One step ending at time t, every phase; ``forces``: recompute the external force first."""
+              forces, t, last):
+        """One step ending at time t, every phase; ``forces``: recompute the external force first; ``last``: the last
+        step of the kernel (when no later phase reads particle_x_prev, only that step stores it)."""
         it = self.integrator
         if forces:  # particle_v_next accumulates each particle's force (N)
             for i in range(model.n_particles):
@@ -116,7 +124,9 @@ class SerialFrame:
         for i in range(model.n_particles):
             x0, v0 = state.particle_x[i], state.particle_v[i]
             x, v = it._move(model, state, i, x0, v0, state.particle_v_next[i], h, kick, t)
-            state.particle_x_prev[i], state.particle_x[i], state.particle_v[i] = x0, x, v
+            state.particle_x[i], state.particle_v[i] = x, v
+            if ti.static(self.moves_after) or last:  # the raycast got x0 itself; a later phase reads x_prev
+                state.particle_x_prev[i] = x0
             # the next step's external force, while (x, v) are at hand; a later phase may move them: then the
             # loop above recomputes it
             state.particle_v_next[i] = it._external(model, ext, i, x, v)
