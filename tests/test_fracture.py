@@ -483,3 +483,26 @@ def test_fused_frame_matches_the_per_substep_kernels(make_sim):
     assert f1 == f2 and f1 > 0
     assert np.array_equal(x1, x2) and np.array_equal(v1, v2)
     assert l1 < l2 / 2
+
+
+def test_fused_frame_with_self_contact_matches_the_per_substep_kernels(make_sim):
+    """With self-contact, the fused fracture frame runs the contact phase inside (stopping for a detection as well
+    as for a crack candidate): the same state, bit for bit, as the per-substep kernels through cracks and
+    re-detections, in fewer launches (a 13 x 13 glass pane punched)."""
+    import crushfx
+
+    runs = []
+    for fused in (True, False):
+        sim = make_sim(crushfx.load_config("configs/glass_pane.toml",
+                                           ["body.params={width = 0.2, depth = 0.2, nx = 13, nz = 13}"]))
+        assert sim.solver.fracture_frame is not None and sim.solver.contact is not None
+        if not fused:
+            sim.solver.fracture_frame = None  # the GPU / large-mesh path
+        for _ in range(14):
+            sim.step_frame()
+        runs.append((sim.positions(), sim.velocities(), sim.stats()["fractures"], sim.solver.launches,
+                     sim.solver.contact.detections))
+    (x1, v1, f1, l1, d1), (x2, v2, f2, l2, d2) = runs
+    assert f1 == f2 and f1 > 0 and d1 == d2 and d1 > 1
+    assert np.array_equal(x1, x2) and np.array_equal(v1, v2)
+    assert l1 < l2 / 10

@@ -85,24 +85,27 @@ class Model:
     def upload(self, arrays: BodyArrays) -> None:
         """Write the static data of ``arrays`` into the fields: at build time, and after fracture changed the
         topology (the slots past the live counts get inert values: zero mass, empty adjacency)."""
+        for field, array, dtype, fill in self.upload_rows(arrays):
+            fill_rows(field, array, dtype, fill)
+
+    def upload_rows(self, arrays: BodyArrays) -> list:
+        """What ``upload`` writes: (field, array, numpy dtype, fill past the array) per field (fracture sends the
+        same rows in a few batched launches, physics/fracture/transfer.py)."""
         r = self.np_real
-        fill_rows(self.particle_mass, arrays.masses, r)
-        fill_rows(self.particle_inv_mass, 1.0 / arrays.masses, r)
-        fill_rows(self.spring_ends, arrays.springs, np.int32)
-        fill_rows(self.spring_rest_length0, arrays.rest_lengths, r)
-        fill_rows(self.spring_stiffness, arrays.stiffness, r)
         start, spring, other = csr_from_springs(arrays.n_particles, arrays.springs)
-        fill_rows(self.adj_start, start, np.int32, fill=start[-1])
-        fill_rows(self.adj_spring, spring, np.int32)
-        fill_rows(self.adj_other, other, np.int32)
-        fill_rows(self.tri_indices, arrays.triangles, np.int32)
+        rows = [(self.particle_mass, arrays.masses, r, 0), (self.particle_inv_mass, 1.0 / arrays.masses, r, 0),
+                (self.spring_ends, arrays.springs, np.int32, 0), (self.spring_rest_length0, arrays.rest_lengths, r, 0),
+                (self.spring_stiffness, arrays.stiffness, r, 0), (self.adj_start, start, np.int32, start[-1]),
+                (self.adj_spring, spring, np.int32, 0), (self.adj_other, other, np.int32, 0),
+                (self.tri_indices, arrays.triangles, np.int32, 0)]
         if self.bending_yield_scale is not None:
             scale = np.where(arrays.spring_ring >= 2, self.bending_yield_scale, 1.0)
-            fill_rows(self.spring_yield_scale, scale, r, fill=1)
+            rows.append((self.spring_yield_scale, scale, r, 1))
         self._adj_spring = spring.astype(np.int64)
         if self.static_rest:
-            fill_rows(self.adj_rest, arrays.rest_lengths[self._adj_spring], r)
-            fill_rows(self.adj_stiffness, arrays.stiffness[self._adj_spring], r)
+            rows += [(self.adj_rest, arrays.rest_lengths[self._adj_spring], r, 0),
+                     (self.adj_stiffness, arrays.stiffness[self._adj_spring], r, 0)]
+        return rows
 
     def set_masses(self, masses: np.ndarray) -> None:
         """Replace every particle's mass (N,) kg, > 0 (a live parameter change)."""

@@ -174,10 +174,10 @@ class Solver:
             and runtime.serial_ok() else None  # a GPU backend runs each substep's phases as parallel kernels
         # The same for small fracturing scenes on a CPU: substeps run on the device until a crack candidate appears
         # (physics/fracture/frame.py); elsewhere (GPU, large meshes) the per-substep kernels below.
+        # With self-contact its phase runs inside the frame too (the frame stops for a detection as well).
         self.fracture_frame = FractureFrame(self.integrator, self.fracture.elements, self.strain_limit,
-                                            self.plasticity, self.walls) \
+                                            self.plasticity, self.walls, self.contact) \
             if self.fracture is not None and kind.explicit and runtime.serial_ok() and self.fracture.elements.serial \
-            and self.contact is None \
             and arrays.n_springs < frame.GATHER_SERIAL_SPRINGS else None
         self._init_common(cfg, arrays)
 
@@ -360,17 +360,23 @@ class Solver:
     def _step_fracture_frame(self, n: int) -> None:
         """n steps through the fused fracture frame: one launch per run of steps without a crack candidate."""
         done = 0
+        inline = getattr(self.fracture_frame, "has_contact", False)  # the explicit frame runs the contact phase
         while done < n:
             dt = self.dt
-            if self.contact is not None:  # (xpbd only: the explicit frame is not built with self-contact)
+            if self.contact is not None:
                 self.contact.begin_step()
-            k = self.fracture_frame.advance(1 if self.contact is not None else n - done, dt, self.damping, self.time,
-                                            self.n_steps == 0, self.cfg.fracture, self.cfg.plasticity)
+            k = self.fracture_frame.advance(1 if self.contact is not None and not inline else n - done, dt,
+                                            self.damping, self.time, self.n_steps == 0, self.cfg.fracture,
+                                            self.cfg.plasticity)
             self.launches += 1
             for _ in range(k):
                 self.time += dt
             if self.contact is not None:
-                self.launches += self._contact(dt)
+                if not inline:
+                    self.launches += self._contact(dt)
+                elif self.contact.redetect[None]:  # the frame stopped for a detection
+                    self.contact.detect()
+                    self.launches += 1
             self.n_steps += k
             done += k
             self._remesh(k)

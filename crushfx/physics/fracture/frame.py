@@ -7,6 +7,8 @@ in the solver's order (element forces and separation tensors, kick, drift, strai
 one serial loop over the substeps; the loop ends early after a substep whose separation tensors produced a
 candidate, and the host remeshes then (physics/fracture/phase.py ``remesh``) and calls again for the rest. Steps
 without a candidate never leave the device; the result is the same as the per-substep path's, step for step.
+With self-contact, its phase (SelfContact.substep) runs last in each substep, as in physics/integrators/frame.py
+``advance_contact``, and the loop also ends after a substep that asks for a new detection (the host detects then).
 
 Serial loops are a CPU form (one thread, no atomics): the solver picks this only on a CPU arch and for small
 meshes (fem.SERIAL_TRIANGLES, frame.SERIAL_SPRINGS); elsewhere the per-substep kernels stay in use.
@@ -21,9 +23,10 @@ from crushfx.physics.fields import FieldGroup
 class FractureFrame:
     """Runs ``integrator`` (explicit, walls not fused) with ``elements``' forces and the optional phases."""
 
-    def __init__(self, integrator, elements, strain_limit=None, plasticity=None, walls=None):
+    def __init__(self, integrator, elements, strain_limit=None, plasticity=None, walls=None, contact=None):
         self.integrator, self.elements = integrator, elements
-        self.strain_limit, self.plasticity, self.walls = strain_limit, plasticity, walls
+        self.strain_limit, self.plasticity, self.walls, self.contact = strain_limit, plasticity, walls, contact
+        self.has_contact = contact is not None  # compile-time; the solver then runs no separate contact phase
         self.has_strain = strain_limit is not None  # compile-time switches
         self.has_plastic = plasticity is not None
         self.has_walls = walls is not None and not integrator.has_walls
@@ -37,17 +40,20 @@ class FractureFrame:
         with a crack candidate (``elements.event_count`` > 0). ``fc``, ``pc``: the fracture and plasticity configs.
         Returns the steps run (>= 1 when n >= 1)."""
         kick0 = self.integrator.START_KICK if restart else 1.0
-        it, sl, pl = self.integrator, self.strain_limit, self.plasticity
+        it, sl, pl, ct = self.integrator, self.strain_limit, self.plasticity, self.contact
         self._frame(it.model, it.state, it.external, dt, damping, t0, n, kick0,
                     sl.max_strain if self.has_strain else 0.0, pl.yield_strain if self.has_plastic else 0.0,
                     pl.hardening if self.has_plastic else 0.0,
-                    fc.lam, fc.mu, fc.phi, fc.psi, fc.toughness, pc.yield_strain, pc.hardening)
+                    fc.lam, fc.mu, fc.phi, fc.psi, fc.toughness, pc.yield_strain, pc.hardening,
+                    ct.thickness if self.has_contact else 0.0, ct.friction if self.has_contact else 0.0,
+                    ct.far if self.has_contact else 0.0)
         return int(self.steps_done[None])
 
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
                t0: ti.f64, n: ti.i32, kick0: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64,
-               lam: ti.f64, mu: ti.f64, phi: ti.f64, psi: ti.f64, toughness: ti.f64, e_yield: ti.f64, e_hard: ti.f64):
+               lam: ti.f64, mu: ti.f64, phi: ti.f64, psi: ti.f64, toughness: ti.f64, e_yield: ti.f64, e_hard: ti.f64,
+               c_d: ti.f64, c_mu: ti.f64, c_far: ti.f64):
         r = model.real
         h, c, inv_h = ti.cast(dt, r), ti.cast(damping, r), ti.cast(1.0 / dt, r)
         ms, y, hard = ti.cast(max_strain, r), ti.cast(yield_strain, r), ti.cast(hardening, r)
@@ -55,15 +61,16 @@ class FractureFrame:
         la, mu_, ph, ps = ti.cast(lam, r), ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r)
         tough, ey, eh = ti.cast(toughness, r), ti.cast(e_yield, r), ti.cast(e_hard, r)
         step = 0
+        clock = t0  # f64, summed per step like the solver's time (the contact phase's clock)
         el.event_count[None] = 0
-        while step < n and el.event_count[None] == 0:  # top-level while: serial
+        go = n > 0
+        while go:  # top-level while: serial
             for e in range(el.live_triangles[None]):  # physics/fracture/fem.py: eqs. 1-16, then eq. 17 per node
                 if el.tri_area[e] > 0:
                     el._element(model, state, e, la, mu_, ph, ps, ey, eh)
-            for i in range(el.live_particles[None]):
-                el._node(state, i, tough)
             kick = ti.cast(kick0 if step == 0 else 1.0, r)
             for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
+                el._node(state, i, tough)  # particle i's element force, then its kick (reads only that one)
                 self.integrator._kick(model, state, ext, i, h, c, kick)
             tr = ti.cast(t0 + (step + 1) * dt, r)
             for i in range(el.live_particles[None]):
@@ -79,4 +86,10 @@ class FractureFrame:
                 for i in range(el.live_particles[None]):
                     self.walls.collide(state, i, tr)
             step += 1
+            go = step < n and el.event_count[None] == 0
+            if ti.static(self.has_contact):
+                clock += dt
+                self.contact.substep(model, state, ti.cast(c_d, r), ti.cast(c_mu, r), inv_h, ti.cast(c_far, r),
+                                     ti.cast(clock, r))
+                go = go and not self.contact.redetect[None]
         self.steps_done[None] = step

@@ -30,9 +30,8 @@ from crushfx.builder import BodyArrays, spring_stiffness
 from crushfx.config import Config, Remesh
 from crushfx.errors import ConfigError, MeshError
 from crushfx.geometry import ring_springs
-from crushfx.physics.fracture import remesh
+from crushfx.physics.fracture import remesh, transfer
 from crushfx.physics.fracture.fem import ElementForces
-from crushfx.physics.model import fill_rows
 
 # A split crack whose nodes' element stiffness per mass (remesh.element_w2) would exceed the uncracked mesh's worst
 # node's by 1 / MIN_DT_SHARE is made as a snap crack instead, and a snap crack that would is not made (its node is
@@ -101,7 +100,11 @@ class Fracture:
         # no crack takes a node past this: the uncracked nodes' largest element term, / MIN_DT_SHARE
         self.max_w2 = float(remesh.element_w2(self.topo, range(self.topo.n)).max()) / MIN_DT_SHARE
         self._notch()
-        self.elements.events()  # compiles the event buffer's host copies now rather than in the first cracking step
+        # compile the host copies of a cracking step now rather than in the first one: the event rows, and the
+        # download and upload of a remesh (the same values back: nothing changes on the device)
+        self.elements.events()
+        self._download()
+        self._upload_all(self._old_rest, self._old_plastic)
 
     def destroy(self) -> None:
         self.elements.fields.destroy()
@@ -231,23 +234,21 @@ class Fracture:
 
     # -- host <-> device (only in a step that cracked) ------------------------------------------------
     def _download(self) -> None:
-        n, st = self.topo.n, self.state
-        self.topo.state = {
-            "x": st.particle_x.to_numpy()[:n].astype(np.float64),
-            "x_prev": st.particle_x_prev.to_numpy()[:n].astype(np.float64),
-            "v": st.particle_v.to_numpy()[:n].astype(np.float64),
-            "pin_v": st.particle_pin_velocity.to_numpy()[:n].astype(np.float64),
-            "pinned": st.particle_pinned.to_numpy()[:n].astype(np.int64),
-        }
-        self.topo.parent = np.arange(n)
-        s = self.arrays.n_springs
-        self._old_springs = self.arrays.springs.copy()
-        self._old_rest = st.spring_rest_length.to_numpy()[:s].astype(np.float64)
-        self._old_plastic = st.spring_plastic_strain.to_numpy()[:s].astype(np.float64)
+        """The live state, rest lengths and plastic strains to the host (physics/fracture/transfer.py: a few
+        launches, live rows only)."""
+        n, st, s = self.topo.n, self.state, self.arrays.n_springs
+        rows = [(st.particle_x, n), (st.particle_x_prev, n), (st.particle_v, n), (st.particle_pin_velocity, n),
+                (st.particle_pinned, n), (st.spring_rest_length, s), (st.spring_plastic_strain, s)]
         if self.topo.tri_plastic is not None:
             t = len(self.topo.triangles)
-            self.topo.tri_plastic = self.elements.tri_plastic.to_numpy()[:t].astype(np.float64)
-            self.topo.tri_plastic_acc = self.elements.tri_plastic_acc.to_numpy()[:t].astype(np.float64)
+            rows += [(self.elements.tri_plastic, t), (self.elements.tri_plastic_acc, t)]
+        got = transfer.download(rows)
+        x, x_prev, v, pin_v, pinned, self._old_rest, self._old_plastic = got[:7]
+        self.topo.state = {"x": x, "x_prev": x_prev, "v": v, "pin_v": pin_v, "pinned": pinned.astype(np.int64)}
+        self.topo.parent = np.arange(n)
+        self._old_springs = self.arrays.springs.copy()
+        if self.topo.tri_plastic is not None:
+            self.topo.tri_plastic, self.topo.tri_plastic_acc = got[7:]
 
     def _commit(self) -> None:
         """New topology -> BodyArrays (in place) -> every field it feeds."""
@@ -261,20 +262,21 @@ class Fracture:
         a.stiffness = spring_stiffness(self.cfg, ring) if self.ring_springs else self._old_stiffness(springs)
         a.display_to_particle, a.display_triangles = topo.display_to_particle.copy(), topo.display_triangles.copy()
         self.spring_l0 = l0
-        self._upload_model()
-        st, r = self.state, self.model.np_real
-        fill_rows(st.particle_x, topo.state["x"], r)
-        fill_rows(st.particle_x_prev, topo.state["x_prev"], r)
-        fill_rows(st.particle_v, topo.state["v"], r)
-        fill_rows(st.particle_pin_velocity, topo.state["pin_v"], r)
-        pinned = np.ones(self.n_cap, np.int32)
-        pinned[: topo.n] = topo.state["pinned"]
-        st.particle_pinned.from_numpy(pinned)
-        fill_rows(st.spring_rest_length, rest, r)
-        fill_rows(st.spring_plastic_strain, plastic, r)
         self.crack = remesh.crack_particles(topo, self.original_boundary)
-        self._upload_elements()
+        self._upload_all(rest, plastic)
         self.version += 1
+
+    def _upload_all(self, rest: np.ndarray, plastic: np.ndarray) -> None:
+        """Every field a crack changes, from ``arrays``, ``topo`` and the springs' rest lengths and plastic strains
+        (S,): model, state and element rows in a few launches (transfer.py), the padding past them inert."""
+        topo, st = self.topo, self.state
+        transfer.upload([(f, arr, fill) for f, arr, _dtype, fill in self.model.upload_rows(self.arrays)]
+                        + [(st.particle_x, topo.state["x"], 0), (st.particle_x_prev, topo.state["x_prev"], 0),
+                           (st.particle_v, topo.state["v"], 0), (st.particle_pin_velocity, topo.state["pin_v"], 0),
+                           (st.particle_pinned, topo.state["pinned"], 1), (st.spring_rest_length, rest, 0),
+                           (st.spring_plastic_strain, plastic, 0)]
+                        + self._element_rows())
+        self._set_live_counts()
 
     def _old_stiffness(self, springs: np.ndarray) -> np.ndarray:
         idx = remesh.inherit_springs(springs, self.topo.parent, self._old_springs)
@@ -315,18 +317,23 @@ class Fracture:
         self.model.upload(self.arrays)
 
     def _upload_elements(self) -> None:
-        topo, e, r = self.topo, self.elements, self.model.np_real
+        transfer.upload(self._element_rows())
+        self._set_live_counts()
+
+    def _element_rows(self) -> list:
+        """(field, array, fill) of the element data: rest shapes, areas, the incidence CSR, crack flags."""
+        topo, e = self.topo, self.elements
         beta, area = remesh.beta_area(topo.tri_uv)
-        fill_rows(e.tri_beta, beta, r)
-        fill_rows(e.tri_area, area, r)
         start, entry = remesh.incidence_csr(topo.n, topo.triangles)
-        fill_rows(e.inc_start, start, np.int32, fill=start[-1])
-        fill_rows(e.inc_entry, entry, np.int32)
-        fill_rows(e.particle_crack, self.crack, np.int32)
-        e.live_triangles[None], e.live_particles[None] = len(topo.triangles), topo.n
+        rows = [(e.tri_beta, beta, 0), (e.tri_area, area, 0), (e.inc_start, start, start[-1]),
+                (e.inc_entry, entry, 0), (e.particle_crack, self.crack, 0)]
         if topo.tri_plastic is not None:
-            fill_rows(e.tri_plastic, topo.tri_plastic, r)
-            fill_rows(e.tri_plastic_acc, topo.tri_plastic_acc, r)
+            rows += [(e.tri_plastic, topo.tri_plastic, 0), (e.tri_plastic_acc, topo.tri_plastic_acc, 0)]
+        return rows
+
+    def _set_live_counts(self) -> None:
+        e = self.elements
+        e.live_triangles[None], e.live_particles[None] = len(self.topo.triangles), self.topo.n
 
     # -- queries ------------------------------------------------------------------------------------
     def crack_particles(self) -> np.ndarray:
