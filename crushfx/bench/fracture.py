@@ -4,8 +4,9 @@
    the element-force kernel and the counter read), against the same scene with fracture.enabled = false, same dt.
 2. split against snap: the same scene pulled through its tear (events included), same dt, same number of steps.
 3. ``--scenes``: configs/sheet_tear.toml and configs/glass_pane.toml as they are (dt = "auto"), ``--frames`` frames
-   with fracture on against the same scene with fracture.enabled = false, ms per frame, and the stable dt of the
-   uncracked mesh, its lowest over the run and at the end (issue #12 part 3: <= 3x; >= 0.5x).
+   with fracture on against the same scene with fracture.enabled = false (with its own dt = "auto", and with the dt
+   the scene has with fracture on), ms per frame, and the stable dt of the uncracked mesh, its lowest over the run
+   and at the end (issue #12 part 3: <= 3x; >= 0.5x).
 Each figure is the median of ``repeats`` runs after a warm-up (compilation) run; the ratios come from one run."""
 
 import argparse
@@ -30,7 +31,7 @@ def _time_frames(scene: str, overrides: list[str], frames: int) -> tuple[float, 
     """(s per frame over ``frames`` frames after a one-frame warm-up, stats with dt_stable0 and dt_stable_min)."""
     sim = crushfx.Simulation(crushfx.load_config(scene, overrides))
     try:
-        dt0 = sim.solver.dt_stable
+        dt0, dt_first, steps = sim.solver.dt_stable, sim.dt, sim.cfg.solver.substeps
         sim.step_frame()  # compile
         lowest = sim.solver.dt_stable
         t0 = time.perf_counter()
@@ -38,24 +39,33 @@ def _time_frames(scene: str, overrides: list[str], frames: int) -> tuple[float, 
             sim.step_frame()
             lowest = min(lowest, sim.solver.dt_stable)
         per_frame = (time.perf_counter() - t0) / frames
-        return per_frame, {**sim.stats(), "dt_stable0": dt0, "dt_stable_min": lowest}
+        return per_frame, {**sim.stats(), "dt_stable0": dt0, "dt_stable_min": lowest, "dt0": dt_first,
+                           "steps_per_frame": steps}
     finally:
         sim.close()
 
 
 def scenes(repeats: int, frames: int) -> None:
+    """Per scene: fracture on, off (its own dt = "auto": without the elements' terms the stable dt is much larger,
+    so each step moves the body further), and off at the dt the scene takes with fracture on (the same substeps
+    of the same length, hence the same motion per step: self-contact re-detects about as often)."""
     for scene in ("configs/sheet_tear.toml", "configs/glass_pane.toml"):
-        on, off, info = [], [], {}
+        on, off, same, info, off_info = [], [], [], {}, {}
         for _ in range(repeats):
-            off.append(_time_frames(scene, ["fracture.enabled=false"], frames)[0])
+            per_frame, off_info = _time_frames(scene, ["fracture.enabled=false"], frames)
+            off.append(per_frame)
             per_frame, info = _time_frames(scene, [], frames)
             on.append(per_frame)
+            same.append(_time_frames(scene, ["fracture.enabled=false", f"solver.dt={info['dt0']!r}"], frames)[0])
         ratio = statistics.median(a / b for a, b in zip(on, off, strict=True))
-        print(f"{scene}: {frames} frames, fracture on {statistics.median(on) * 1e3:.2f} ms/frame, off "
-              f"{statistics.median(off) * 1e3:.2f} ms/frame, on/off x{ratio:.2f} (per-run ratio, median); "
-              f"fractures={info['fractures']} triangles={info['triangles']}; stable dt {info['dt_stable0']:.3g} s "
-              f"uncracked, lowest {info['dt_stable_min']:.3g} s (x{info['dt_stable_min'] / info['dt_stable0']:.2f}), "
-              f"end {info['dt_stable']:.3g} s")
+        ratio_same = statistics.median(a / b for a, b in zip(on, same, strict=True))
+        print(f"{scene}: {frames} frames of {info['steps_per_frame']} steps (on and off alike), fracture on "
+              f"{statistics.median(on) * 1e3:.2f} ms/frame (dt {info['dt0']:.3g} s at the start); off "
+              f"{statistics.median(off) * 1e3:.2f} ms/frame (dt {off_info['dt0']:.3g} s), on/off x{ratio:.2f}; off at "
+              f"the on dt {statistics.median(same) * 1e3:.2f} ms/frame, on/off x{ratio_same:.2f} (per-run ratios, "
+              f"medians); fractures={info['fractures']} triangles={info['triangles']}; stable dt "
+              f"{info['dt_stable0']:.3g} s uncracked, lowest {info['dt_stable_min']:.3g} s "
+              f"(x{info['dt_stable_min'] / info['dt_stable0']:.2f}), end {info['dt_stable']:.3g} s")
 
 
 def main(argv=None) -> None:

@@ -72,37 +72,41 @@ def tensile_part(s, l1, l2):
 
 
 @ti.func
-def split_stress(s):
-    """eqs. 12-13 for a symmetric 2x2 stress s: (sigma+, sigma-), each sum_i max/min(0, v_i) n_i n_i^T.
-
-    With eigenvalues l1 >= l2, sigma+ = sigma when l2 >= 0, 0 when l1 <= 0, and otherwise tensile_part;
-    sigma- = sigma - sigma+."""
+def _split(s):
+    """(sigma+, sigma-, l1, l2): split_stress with the eigenvalues l1 >= l2 of s."""
     l1, l2 = principal(s)
     plus = 0.0 * s
     if l2 >= 0.0:
         plus = s
     elif l1 > 0.0:
         plus = tensile_part(s, l1, l2)
-    return plus, s - plus
+    return plus, s - plus, l1, l2
+
+
+@ti.func
+def split_stress(s):
+    """eqs. 12-13 for a symmetric 2x2 stress s: (sigma+, sigma-), each sum_i max/min(0, v_i) n_i n_i^T.
+
+    With eigenvalues l1 >= l2, sigma+ = sigma when l2 >= 0, 0 when l1 <= 0, and otherwise tensile_part;
+    sigma- = sigma - sigma+."""
+    plus, minus, _l1, _l2 = _split(s)
+    return plus, minus
 
 
 @ti.func
 def split_forces(g, s, bt, real: ti.template()):
     """eqs. 15-16: (g sigma+ bt, g sigma- bt) for the 3x2 g = -(area / 2) F, the 2x2 stress s and bt = beta2^T
-    (2x3), sigma+- as in split_stress, in ``real`` precision. Where s is all tensile or all compressive (most
-    triangles) one side is zero and only the other product is formed (1.8x less time for the element loop of
-    sheet_tear): the same values as the two products of split_stress's halves."""
-    l1, l2 = principal(s)
+    (2x3), sigma+- as in split_stress, in ``real`` precision. A half that is zero (sigma+ where l1 <= 0, sigma- where
+    l2 >= 0: one of them in most triangles) is not multiplied out: 1.8x less time for the element loop of
+    sheet_tear. The products formed are the same expressions as before, so the fused frame and the per-substep
+    kernels still agree bit for bit (tests/test_fracture.py)."""
+    plus, minus, l1, l2 = _split(s)
     fp = ti.Matrix.zero(real, 3, 3)
     fm = ti.Matrix.zero(real, 3, 3)
-    if l2 >= 0.0:
-        fp = g @ s @ bt
-    elif l1 <= 0.0:
-        fm = g @ s @ bt
-    else:
-        plus = tensile_part(s, l1, l2)
+    if l1 > 0.0:
         fp = g @ plus @ bt
-        fm = g @ (s - plus) @ bt
+    if l2 < 0.0:
+        fm = g @ minus @ bt
     return fp, fm
 
 

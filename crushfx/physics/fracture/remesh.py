@@ -64,12 +64,17 @@ def rest_frames(rest_x: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 def beta_area(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """eq. 3: beta = [[u1 u2 u3], [v1 v2 v3], [1 1 1]]^-1 per triangle, returned as its first two columns
-    (T, 3, 2) 1/m, and the rest areas (T,) m^2."""
-    m = np.ones((len(uv), 3, 3))
-    m[:, 0, :] = uv[:, :, 0]
-    m[:, 1, :] = uv[:, :, 1]
-    det = np.linalg.det(m)
-    return np.linalg.inv(m)[:, :, :2], 0.5 * np.abs(det)
+    (T, 3, 2) 1/m, and the rest areas (T,) m^2. Closed form (the cofactors over the determinant): column 0 is
+    (v2 - v3, v3 - v1, v1 - v2) / det, column 1 (u3 - u2, u1 - u3, u2 - u1) / det, det = 2 x the signed area (a
+    batched np.linalg.inv took about 1 ms per call on a 1,200-triangle sheet, four calls per fracture event)."""
+    u, v = uv[:, :, 0], uv[:, :, 1]
+    det = u[:, 0] * (v[:, 1] - v[:, 2]) - u[:, 1] * (v[:, 0] - v[:, 2]) + u[:, 2] * (v[:, 0] - v[:, 1])
+    beta = np.empty((len(uv), 3, 2))
+    beta[:, :, 0] = v[:, [1, 2, 0]] - v[:, [2, 0, 1]]
+    beta[:, :, 1] = u[:, [2, 0, 1]] - u[:, [1, 2, 0]]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        beta /= det[:, None, None]
+    return beta, 0.5 * np.abs(det)
 
 
 def incidence_csr(n: int, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
