@@ -72,41 +72,41 @@ def tensile_part(s, l1, l2):
 
 
 @ti.func
-def _split(s):
-    """(sigma+, sigma-, l1, l2): split_stress with the eigenvalues l1 >= l2 of s."""
+def split_stress(s):
+    """eqs. 12-13 for a symmetric 2x2 stress s: (sigma+, sigma-), each sum_i max/min(0, v_i) n_i n_i^T.
+
+    With eigenvalues l1 >= l2, sigma+ = sigma when l2 >= 0, 0 when l1 <= 0, and otherwise tensile_part;
+    sigma- = sigma - sigma+."""
     l1, l2 = principal(s)
     plus = 0.0 * s
     if l2 >= 0.0:
         plus = s
     elif l1 > 0.0:
         plus = tensile_part(s, l1, l2)
-    return plus, s - plus, l1, l2
-
-
-@ti.func
-def split_stress(s):
-    """eqs. 12-13 for a symmetric 2x2 stress s: (sigma+, sigma-), each sum_i max/min(0, v_i) n_i n_i^T.
-
-    With eigenvalues l1 >= l2, sigma+ = sigma when l2 >= 0, 0 when l1 <= 0, and otherwise tensile_part;
-    sigma- = sigma - sigma+."""
-    plus, minus, _l1, _l2 = _split(s)
-    return plus, minus
+    return plus, s - plus
 
 
 @ti.func
 def split_forces(g, s, bt, real: ti.template()):
     """eqs. 15-16: (g sigma+ bt, g sigma- bt) for the 3x2 g = -(area / 2) F, the 2x2 stress s and bt = beta2^T
-    (2x3), sigma+- as in split_stress, in ``real`` precision. A half that is zero (sigma+ where l1 <= 0, sigma- where
-    l2 >= 0: one of them in most triangles) is not multiplied out: 1.8x less time for the element loop of
-    sheet_tear. The products formed are the same expressions as before, so the fused frame and the per-substep
-    kernels still agree bit for bit (tests/test_fracture.py)."""
-    plus, minus, l1, l2 = _split(s)
+    (2x3), sigma+- as in split_stress, in ``real`` precision. Where s is one-signed (most triangles: 1,000 of
+    sheet_tear's 1,200 mid-tear) one half is zero and only the other is multiplied out, once: the element loop
+    takes about 1.35x less time. The same values as the two products of split_stress's halves; the fused frame and
+    the per-substep kernels agree bit for bit with it (tests/test_fracture.py; a form with the product written in
+    both branches did not: the compiler fused it differently in the two kernels)."""
+    l1, l2 = principal(s)
     fp = ti.Matrix.zero(real, 3, 3)
     fm = ti.Matrix.zero(real, 3, 3)
-    if l1 > 0.0:
+    if l1 > 0.0 and l2 < 0.0:
+        plus = tensile_part(s, l1, l2)
         fp = g @ plus @ bt
-    if l2 < 0.0:
-        fm = g @ minus @ bt
+        fm = g @ (s - plus) @ bt
+    else:  # one-signed: sigma+ = s (l2 >= 0) or sigma- = s (l1 <= 0), one product
+        one = g @ s @ bt
+        if l2 >= 0.0:
+            fp = one
+        else:
+            fm = one
     return fp, fm
 
 

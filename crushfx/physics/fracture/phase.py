@@ -12,7 +12,8 @@ Built only when ``fracture.enabled``; a scene without it allocates none of this 
    skipping nodes next to one already cracked this step; they are seen again next step), rebuilds springs (cut
    across the crack: ring springs are re-derived from the cracked triangles, keeping the rest length and
    plastic state of every spring that survives), both CSR adjacencies, masses and the display mesh, and uploads
-   them into the preallocated capacity. Running out of capacity raises ConfigError naming the key to raise.
+   them into the preallocated capacity (physics/fracture/transfer.py: every field in a few batched launches).
+   Running out of capacity raises ConfigError naming the key to raise.
 
 Capacity: the Model and State are allocated with ``fracture.max_new_particles`` / ``max_new_triangles`` headroom
 (springs: the mesh's springs per particle, doubled, times the particle headroom). Slots past the live counts are
