@@ -14,6 +14,8 @@ the fracture phase makes every call once when it is built (phase.py), not in the
 import numpy as np
 import taichi as ti
 
+from crushfx import runtime
+
 BATCH = 4  # fields per launch
 
 
@@ -29,7 +31,7 @@ def _kind(field) -> int:
 @ti.func
 def _put(dst: ti.template(), src: ti.template(), count, fill):
     """dst rows [0, count) from src (rows, components) float64, the rest of dst = fill."""
-    ti.loop_config(serialize=True)
+    ti.loop_config(serialize=ti.static(runtime.serial_ok()))  # a CPU: no thread wake-ups; a GPU: parallel rows
     for i in range(dst.shape[0]):
         j = ti.min(i, count - 1)  # a row src has (count >= 1 or src is a one-row dummy): read, then kept or not
         j = ti.max(j, 0)
@@ -48,7 +50,7 @@ def _put(dst: ti.template(), src: ti.template(), count, fill):
 @ti.func
 def _get(src: ti.template(), dst: ti.template(), count):
     """dst (rows, components) float64 rows [0, count) from src's first rows."""
-    ti.loop_config(serialize=True)
+    ti.loop_config(serialize=ti.static(runtime.serial_ok()))  # a CPU: no thread wake-ups; a GPU: parallel rows
     for i in range(count):
         if ti.static(_kind(src) == 1):
             for k in ti.static(range(src.n)):
