@@ -80,26 +80,36 @@ class Model:
             self.adj_rest = g.scalar(real, 2 * s)  # m, rest length of the spring of adjacency entry a
             self.adj_stiffness = g.scalar(real, 2 * s)  # N/m
         g.finalize()
-        self._writer = FieldWriter([self.particle_mass, self.particle_inv_mass, self.spring_ends,
-                                    self.spring_rest_length0, self.spring_stiffness, self.adj_start, self.adj_spring,
-                                    self.adj_other, self.tri_indices]
-                                   + ([self.spring_yield_scale] if bending_yield_scale is not None else [])
-                                   + ([self.adj_rest, self.adj_stiffness] if static_rest else []))
+        self._writer = None  # made at the first upload
         self._mass_writer = self._stiffness_writer = None  # made at the first live change
         self.upload(arrays)
 
     def upload(self, arrays: BodyArrays) -> None:
         """Write the static data of ``arrays`` into the fields: at build time, and after fracture changed the
         topology (the slots past the live counts get inert values: zero mass, empty adjacency)."""
+        rows = self.upload_rows(arrays)
+        if self._writer is None:  # one kernel for all of them (fields.FieldWriter)
+            self._writer = FieldWriter([field for field, *_ in rows])
+        self._writer.write([(array, fill) for _, array, _, fill in rows])
+
+    def upload_rows(self, arrays: BodyArrays) -> list:
+        """What ``upload`` writes: (field, array, numpy dtype, fill past the array) per field (fracture sends the
+        same rows in a few batched launches, physics/fracture/transfer.py)."""
+        r = self.np_real
         start, spring, other = csr_from_springs(arrays.n_particles, arrays.springs)
-        values = [arrays.masses, 1.0 / arrays.masses, arrays.springs, arrays.rest_lengths, arrays.stiffness,
-                  (start, start[-1]), spring, other, arrays.triangles]
+        rows = [(self.particle_mass, arrays.masses, r, 0), (self.particle_inv_mass, 1.0 / arrays.masses, r, 0),
+                (self.spring_ends, arrays.springs, np.int32, 0), (self.spring_rest_length0, arrays.rest_lengths, r, 0),
+                (self.spring_stiffness, arrays.stiffness, r, 0), (self.adj_start, start, np.int32, start[-1]),
+                (self.adj_spring, spring, np.int32, 0), (self.adj_other, other, np.int32, 0),
+                (self.tri_indices, arrays.triangles, np.int32, 0)]
         if self.bending_yield_scale is not None:
-            values.append((np.where(arrays.spring_ring >= 2, self.bending_yield_scale, 1.0), 1))
+            scale = np.where(arrays.spring_ring >= 2, self.bending_yield_scale, 1.0)
+            rows.append((self.spring_yield_scale, scale, r, 1))
         self._adj_spring = spring.astype(np.int64)
         if self.static_rest:
-            values += [arrays.rest_lengths[self._adj_spring], arrays.stiffness[self._adj_spring]]
-        self._writer.write(values)
+            rows += [(self.adj_rest, arrays.rest_lengths[self._adj_spring], r, 0),
+                     (self.adj_stiffness, arrays.stiffness[self._adj_spring], r, 0)]
+        return rows
 
     def set_masses(self, masses: np.ndarray) -> None:
         """Replace every particle's mass (N,) kg, > 0 (a live parameter change)."""
