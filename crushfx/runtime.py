@@ -4,11 +4,19 @@ Backends (``--arch``): ``cpu`` (Taichi's x64/arm64 LLVM backend), ``vulkan``, ``
 backend there is: CUDA, then Vulkan, then Metal, failing clearly when none) and ``auto`` (a GPU when there is one,
 else the CPU). Some fast paths are correct only on the CPU (a serialized kernel whose inner loops must run in
 order, Gauss-Seidel sweeps, plain adds in a serial loop): code chooses them with :func:`serial_ok`.
+
+A GPU backend is checked once at init for a driver fault seen on lavapipe (Mesa 22.3, software Vulkan): with
+Taichi's 128 threads per block, atomic adds made inside a loop whose trip count differs between the threads of a
+block are lost (4096 threads adding 0-12 times each counted 23625 of 24570; self-contact's detection, whose inner
+loops over hash cells take pair slots by atomic counter, found 2003 of the can's 2304 vertex-triangle pairs and let
+a press run 18 mm into it). Blocks no wider than its SIMD width (8) count right, so where the check fails Taichi is
+initialised again with ``SAFE_BLOCK_DIMS`` threads per block, the first that passes.
 """
 
 import math
 import os
 
+import numpy as np
 import taichi as ti
 
 from crushfx.errors import ConfigError
@@ -19,6 +27,8 @@ F64_BACKENDS = ("x64", "arm64", "cuda")  # 64-bit floats with transcendentals; e
 # by _device_f64() (Taichi 1.7's SPIR-V code has no f64 exp even where the device has f64, as lavapipe does)
 _ARCH = None  # the backend Taichi was initialised with in this process ("x64", "vulkan", "cuda", ...), or None
 _F64 = None  # cached answer of _device_f64()
+_BLOCK_DIM = None  # threads per GPU block forced at init (a backend that failed _atomics_in_loops_ok), or None
+SAFE_BLOCK_DIMS = (8, 1)  # tried in order; 8: lavapipe's SIMD width on 256-bit AVX
 
 
 def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> str:
@@ -42,8 +52,46 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         ti.reset()
         what = "no GPU backend (CUDA, Vulkan, Metal)" if arch == "gpu" else f"the {arch} backend"
         raise ConfigError(f"--arch {arch}: {what} is not available here; use --arch cpu")
+    if used not in CPU_BACKENDS and not _atomics_in_loops_ok():
+        _reinit_narrow(targets[arch], used, kwargs)
     _ARCH = used
     return _ARCH
+
+
+def _reinit_narrow(target, used: str, kwargs: dict) -> None:
+    """Initialise Taichi again with the first of :data:`SAFE_BLOCK_DIMS` threads per block whose atomics count
+    right; ConfigError naming --arch when none does."""
+    global _BLOCK_DIM
+    for block_dim in SAFE_BLOCK_DIMS:
+        ti.reset()
+        ti.init(arch=target, default_gpu_block_dim=block_dim, **kwargs)
+        if _atomics_in_loops_ok():
+            _BLOCK_DIM = block_dim
+            return
+    ti.reset()
+    raise ConfigError(f"--arch: the {used} backend here loses atomic adds made inside loops; use --arch cpu")
+
+
+def _atomics_in_loops_ok(n: int = 4096) -> bool:
+    """Do atomic adds inside an inner loop whose trip count differs between threads (0-12 for thread t % 13) all
+    count? (On lavapipe with 128-thread blocks about 4 % are lost.)"""
+    @ti.kernel
+    def count(trips: ti.types.ndarray(dtype=ti.i32, ndim=1), total: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for t in range(trips.shape[0]):
+            for _ in range(trips[t]):
+                ti.atomic_add(total[0], 1)
+
+    trips_np = (np.arange(n) % 13).astype(np.int32)
+    trips, total = ti.ndarray(ti.i32, n), ti.ndarray(ti.i32, 1)
+    trips.from_numpy(trips_np)
+    total.fill(0)
+    count(trips, total)
+    return int(total.to_numpy()[0]) == int(trips_np.sum())
+
+
+def gpu_block_dim() -> int | None:
+    """Threads per GPU block forced at init because the backend failed the atomics check, or None (Taichi's)."""
+    return _BLOCK_DIM
 
 
 def _current() -> str:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 import crushfx
+from crushfx import runtime
 
 ROOT = Path(__file__).resolve().parent.parent
 TWO = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
@@ -136,7 +137,12 @@ def fracture() -> dict:
 
 def oracles() -> dict:
     return {"oscillator": oscillator(), "plasticity": plasticity(), "walls": walls(),
-            "strain_limit": strain_limit(), "fracture": fracture()}
+            "strain_limit": strain_limit(), "fracture": fracture(),
+            "atomics_in_loops": runtime._atomics_in_loops_ok(), "block_dim": runtime.gpu_block_dim()}
+
+
+def _sorted_rows(pairs: np.ndarray) -> np.ndarray:
+    return pairs[np.lexsort(pairs.T[::-1])] if len(pairs) else pairs.reshape(0, 2)
 
 
 def scenes() -> dict:
@@ -152,6 +158,11 @@ def scenes() -> dict:
             out[f"{path.stem}/rest"] = sim.positions()
             out[f"{path.stem}/rest/com"] = sim.center_of_mass()
             out[f"{path.stem}/rest/fractures"] = np.array(0)
+            contact = getattr(getattr(sim, "solver", None), "contact", None)
+            if contact is not None:  # the first detection (what the first step would do), its pairs sorted
+                contact.detect()
+                out[f"{path.stem}/rest/vt_pairs"] = _sorted_rows(contact.vt_pairs.to_numpy()[:contact.n_vt[None]])
+                out[f"{path.stem}/rest/ee_pairs"] = _sorted_rows(contact.ee_pairs.to_numpy()[:contact.n_ee[None]])
             done = 0
             for name, steps in (("early", EARLY_STEPS), *((f"{f}", f * cfg.solver.substeps) for f in FRAMES)):
                 sim.step(steps - done)

@@ -98,6 +98,26 @@ def test_oracles_on_vulkan(vulkan):
     assert abs(fr["direction"][0]) < np.cos(np.radians(60.0))
 
 
+def test_atomics_in_divergent_loops_count_on_vulkan(vulkan):
+    """Atomic adds inside loops whose trip counts differ between threads all count on the Vulkan backend as
+    initialised (lavapipe loses about 4 % with 128-thread blocks; runtime.init narrows them when it does)."""
+    assert vulkan[0]["atomics_in_loops"] is True
+    assert vulkan[0]["block_dim"] in (None, *runtime.SAFE_BLOCK_DIMS)
+
+
+def test_contact_detection_finds_the_same_pairs_on_vulkan(vulkan, cpu_scenes):
+    """Self-contact's first detection at the rest pose finds exactly the CPU's candidate pairs (serial and parallel
+    forms). Before runtime.init checked the backend, lavapipe found 2003 of can_crush_left's 2304 vertex-triangle
+    pairs (the atomic slot counter inside the hash-cell loops lost adds) and the press ran into the can."""
+    vk = vulkan[1]
+    keys = [k for k in vk if k.endswith("/rest/vt_pairs") or k.endswith("/rest/ee_pairs")]
+    assert len(keys) >= 4  # the contact scenes (both cans at least)
+    for label, ref in zip(("serial forms", "parallel forms"), cpu_scenes, strict=True):
+        assert all(len(ref[f"{s}/rest/vt_pairs"]) > 1000 for s in ("can_crush", "can_crush_left")), label
+        for key in keys:
+            np.testing.assert_array_equal(vk[key], ref[key], err_msg=f"{label}: {key}")
+
+
 def test_jacobi_strain_limit_is_the_same_on_cpu_and_vulkan(vulkan):
     """The GPU's Jacobi form computes the same numbers on the CPU (to float32 rounding)."""
     with pytest.MonkeyPatch.context() as mp:
