@@ -31,6 +31,10 @@ POS_TOL = 1e-7  # m
 # after one xpbd frame under the press). So the scenes with contact compare their shape at every horizon: the
 # extent along each axis and the centre of mass within CONTACT_TOL.
 CONTACT_TOL = 3e-3  # m: 5 % of the can's 66 mm diameter (1.6 mm seen in x after 3 frames)
+# The GPU's own forms run on the CPU do the same Jacobi arithmetic, so there the shapes agree to rounding amplified by
+# the contact (float atomics' order differs between runs): 7 um in the extents of can_crush after 3 frames, 1.3e-4 m
+# at a vertex. Before runtime.init checked lavapipe's atomics it was 1.3 mm (11 mm at a vertex).
+PARALLEL_CONTACT_TOL = 1e-4  # m
 # xpbd's frames are 1/30 s (30-60 big substeps): 1 and 3 frames reach the walls, where float32 rounding differences
 # (Vulkan contracts multiply-adds) grow through the impacts: 1.6e-7 m after one frame of bouncy, 5.5e-6 m after three.
 # A ten-thousandth of the 0.2 m bodies.
@@ -155,8 +159,9 @@ def test_every_scene_agrees_with_the_cpu(vulkan, cpu_scenes):
             a, b = vk[key], ref[key]
             scene = crushfx.load_config(ROOT / "configs" / f"{stem}.toml")
             if scene.contact.enabled:  # Gauss-Seidel against Jacobi contact: compare the shape (see CONTACT_TOL)
-                np.testing.assert_allclose(np.ptp(a, axis=0), np.ptp(b, axis=0), atol=CONTACT_TOL, err_msg=key)
-                np.testing.assert_allclose(a.mean(axis=0), b.mean(axis=0), atol=CONTACT_TOL, err_msg=key)
+                shape_tol = CONTACT_TOL if label == "serial forms" else PARALLEL_CONTACT_TOL
+                np.testing.assert_allclose(np.ptp(a, axis=0), np.ptp(b, axis=0), atol=shape_tol, err_msg=key)
+                np.testing.assert_allclose(a.mean(axis=0), b.mean(axis=0), atol=shape_tol, err_msg=key)
                 continue
             assert a.shape == b.shape, (label, key)
             if stem.startswith("direct"):
