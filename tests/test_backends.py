@@ -31,6 +31,10 @@ POS_TOL = 1e-7  # m
 # after one xpbd frame under the press). So the scenes with contact compare their shape at every horizon: the
 # extent along each axis and the centre of mass within CONTACT_TOL.
 CONTACT_TOL = 3e-3  # m: 5 % of the can's 66 mm diameter (1.6 mm seen in x after 3 frames)
+# The GPU's own forms run on the CPU do the same Jacobi arithmetic, so there the shapes agree to rounding amplified by
+# the contact (float atomics' order differs between runs): 7 um in the extents of can_crush after 3 frames, 1.3e-4 m
+# at a vertex. Before runtime.init checked lavapipe's atomics it was 1.3 mm (11 mm at a vertex).
+PARALLEL_CONTACT_TOL = 1e-4  # m
 # xpbd's frames are 1/30 s (30-60 big substeps): 1 and 3 frames reach the walls, where float32 rounding differences
 # (Vulkan contracts multiply-adds) grow through the impacts: 1.6e-7 m after one frame of bouncy, 5.5e-6 m after three.
 # A ten-thousandth of the 0.2 m bodies.
@@ -98,6 +102,26 @@ def test_oracles_on_vulkan(vulkan):
     assert abs(fr["direction"][0]) < np.cos(np.radians(60.0))
 
 
+def test_atomics_in_divergent_loops_count_on_vulkan(vulkan):
+    """Atomic adds inside loops whose trip counts differ between threads all count on the Vulkan backend as
+    initialised (lavapipe loses about 4 % with 128-thread blocks; runtime.init narrows them when it does)."""
+    assert vulkan[0]["atomics_in_loops"] is True
+    assert vulkan[0]["block_dim"] in (None, *runtime.SAFE_BLOCK_DIMS)
+
+
+def test_contact_detection_finds_the_same_pairs_on_vulkan(vulkan, cpu_scenes):
+    """Self-contact's first detection at the rest pose finds exactly the CPU's candidate pairs (serial and parallel
+    forms). Before runtime.init checked the backend, lavapipe found 2003 of can_crush_left's 2304 vertex-triangle
+    pairs (the atomic slot counter inside the hash-cell loops lost adds) and the press ran into the can."""
+    vk = vulkan[1]
+    keys = [k for k in vk if k.endswith("/rest/vt_pairs") or k.endswith("/rest/ee_pairs")]
+    assert len(keys) >= 4  # the contact scenes (both cans at least)
+    for label, ref in zip(("serial forms", "parallel forms"), cpu_scenes, strict=True):
+        assert all(len(ref[f"{s}/rest/vt_pairs"]) > 1000 for s in ("can_crush", "can_crush_left")), label
+        for key in keys:
+            np.testing.assert_array_equal(vk[key], ref[key], err_msg=f"{label}: {key}")
+
+
 def test_jacobi_strain_limit_is_the_same_on_cpu_and_vulkan(vulkan):
     """The GPU's Jacobi form computes the same numbers on the CPU (to float32 rounding)."""
     with pytest.MonkeyPatch.context() as mp:
@@ -135,8 +159,9 @@ def test_every_scene_agrees_with_the_cpu(vulkan, cpu_scenes):
             a, b = vk[key], ref[key]
             scene = crushfx.load_config(ROOT / "configs" / f"{stem}.toml")
             if scene.contact.enabled:  # Gauss-Seidel against Jacobi contact: compare the shape (see CONTACT_TOL)
-                np.testing.assert_allclose(np.ptp(a, axis=0), np.ptp(b, axis=0), atol=CONTACT_TOL, err_msg=key)
-                np.testing.assert_allclose(a.mean(axis=0), b.mean(axis=0), atol=CONTACT_TOL, err_msg=key)
+                shape_tol = CONTACT_TOL if label == "serial forms" else PARALLEL_CONTACT_TOL
+                np.testing.assert_allclose(np.ptp(a, axis=0), np.ptp(b, axis=0), atol=shape_tol, err_msg=key)
+                np.testing.assert_allclose(a.mean(axis=0), b.mean(axis=0), atol=shape_tol, err_msg=key)
                 continue
             assert a.shape == b.shape, (label, key)
             if stem.startswith("direct"):
