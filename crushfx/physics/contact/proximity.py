@@ -45,7 +45,7 @@ def segment_segment(p1, q1, p2, q2, real: ti.template()):
     """Parameters (s, t) in [0, 1] of the closest points p1 + s (q1 - p1) and p2 + t (q2 - p2)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, f = d1.dot(d1), d2.dot(d2), d2.dot(r)
-    s, t = 0.0, 0.0
+    s, t = ti.cast(0.0, real), ti.cast(0.0, real)  # in the scene's precision (a bare 0.0 would make them f32)
     tiny = 1e-30
     if a <= tiny and e <= tiny:
         s, t = 0.0, 0.0
