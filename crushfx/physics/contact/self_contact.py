@@ -601,6 +601,24 @@ class SelfContact:
         self._clamp(model, state, ih, far, t, True)
         self._gaps(model, state, 2.0 * far + d)
 
+    @ti.func
+    def fused_steps(self, model: ti.template(), state: ti.template(), body: ti.template(), p: ti.template(), n, dt, t0,
+                    d, mu, inv_h, far):
+        """Inside a serialized frame kernel: up to n steps of dt (s, f64) from t0 (s, f64), each
+        ``body._fused_step(model, state, step, t, p)`` (the integrator's step ending at time t; ``p``: its parameters)
+        then this contact phase, stopping after the first step that asks for a detection (``done`` counts the
+        steps; the clock is summed in f64 like the solver's time)."""
+        self.done[None] = 0
+        self.clock[None] = t0
+        ti.loop_config(serialize=True)
+        for step in range(n):
+            if self.done[None] == step and not self.redetect[None]:  # else: stopped for a detection
+                self.clock[None] += dt  # the end of this step
+                t = ti.cast(self.clock[None], model.real)
+                body._fused_step(model, state, step, t, p)
+                self.substep(model, state, d, mu, inv_h, far, t)
+                self.done[None] = step + 1
+
     @ti.kernel
     def _step(self, model: ti.template(), state: ti.template(), d: ti.f64, mu: ti.f64, inv_h: ti.f64, far: ti.f64,
               t: ti.f64):

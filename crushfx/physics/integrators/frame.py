@@ -94,18 +94,15 @@ class SerialFrame:
         ms = ti.cast(max_strain, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
         d, mu, far = ti.cast(d_, model.real), ti.cast(mu_, model.real), ti.cast(far_, model.real)
-        contact.done[None] = 0
-        contact.clock[None] = t0
-        ti.loop_config(serialize=True)
-        for step in range(n):
-            if contact.done[None] == step and not contact.redetect[None]:  # else: stopped for a detection
-                contact.clock[None] += dt  # the end of this step, summed like the solver's time
-                t = ti.cast(contact.clock[None], model.real)
-                # the contact phase moves particles: every step recomputes the external force (as advance(1) does)
-                kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
-                self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, True, t, True)
-                contact.substep(model, state, d, mu, inv_h, far, t)
-                contact.done[None] = step + 1
+        contact.fused_steps(model, state, self, (ext, h, c, inv_h, ms, y, hard, kick0), n, dt, t0, d, mu, inv_h, far)
+
+    @ti.func
+    def _fused_step(self, model: ti.template(), state: ti.template(), step, t, p: ti.template()):
+        """One step of advance_contact (SelfContact.fused_steps). The contact phase moves particles: every step
+        recomputes the external force (as advance(1) does)."""
+        ext, h, c, inv_h, ms, y, hard, kick0 = p
+        kick = ti.cast(kick0 if step == 0 else 1.0, model.real)
+        self._step(model, state, ext, h, c, inv_h, ms, y, hard, kick, True, t, True)
 
     @ti.func
     def _step(self, model: ti.template(), state: ti.template(), ext: ti.template(), h, c, inv_h, ms, y, hard, kick,

@@ -275,16 +275,13 @@ class XPBD:
         ms = ti.cast(max_strain, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
         d, mu, far = ti.cast(d_, model.real), ti.cast(mu_, model.real), ti.cast(far_, model.real)
-        contact.done[None] = 0
-        contact.clock[None] = t0
-        ti.loop_config(serialize=True)
-        for step in range(n):
-            if contact.done[None] == step and not contact.redetect[None]:  # else: stopped for a detection
-                contact.clock[None] += dt  # the end of this substep, summed like the solver's time
-                t = ti.cast(contact.clock[None], model.real)
-                self._serial_substep(model, state, ext, h, c, ms, y, hard, kb, cb, inv_h, t)
-                contact.substep(model, state, d, mu, inv_h, far, t)
-                contact.done[None] = step + 1
+        contact.fused_steps(model, state, self, (ext, h, c, ms, y, hard, kb, cb, inv_h), n, dt, t0, d, mu, inv_h, far)
+
+    @ti.func
+    def _fused_step(self, model: ti.template(), state: ti.template(), step, t, p: ti.template()):
+        """One substep of advance_contact (SelfContact.fused_steps)."""
+        ext, h, c, ms, y, hard, kb, cb, inv_h = p
+        self._serial_substep(model, state, ext, h, c, ms, y, hard, kb, cb, inv_h, t)
 
     # -- parallel: per substep, predict, one kernel per colour, finish ------------------------------------------
     @ti.kernel
