@@ -469,40 +469,57 @@ def test_fixed_dt_made_unstable_by_remeshing_is_reported_at_the_event(make_sim, 
 
 def test_fused_frame_matches_the_per_substep_kernels(make_sim):
     """The CPU's fused fracture frame (element forces, integration and phases on the device until a crack
-    candidate) gives the same state, bit for bit, as the per-substep kernels, through tearing, in fewer launches."""
+    candidate) follows the per-substep kernels through tearing, in fewer launches. It scatters each triangle's and
+    each spring's force once where the per-substep kernels gather them per particle, and splits a triangle's
+    stress (eqs. 12-14) only for nodes whose bound reaches the toughness: the same arithmetic summed in another
+    order, so in float64 the two agree to round-off (1e-12 m) with the same cracks; in float32 they agree to 1e-6 m
+    before the first crack (after it, a rounding-close tie between two candidates may pick another crack order)."""
     runs = []
     for fused in (True, False):
-        sim = make_sim(strip_cfg())
+        sim = make_sim(strip_cfg(precision="f64"))
         assert sim.solver.fracture_frame is not None
         if not fused:
             sim.solver.fracture_frame = None  # the GPU / large-mesh path
         for _ in range(12):
             sim.step_frame()
-        runs.append((sim.positions(), sim.velocities(), sim.stats()["fractures"], sim.solver.launches))
-    (x1, v1, f1, l1), (x2, v2, f2, l2) = runs
-    assert f1 == f2 and f1 > 0
-    assert np.array_equal(x1, x2) and np.array_equal(v1, v2)
+        runs.append((sim.positions(), sim.velocities(), sim.stats()["fractures"], sim.solver.launches,
+                     sim.mesh()[1]))
+    (x1, v1, f1, l1, t1), (x2, v2, f2, l2, t2) = runs
+    assert f1 == f2 and f1 > 0 and np.array_equal(t1, t2)  # the same cracks: the same triangles, node for node
+    np.testing.assert_allclose(x1, x2, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v1, v2, rtol=0, atol=1e-9)
     assert l1 < l2 / 2
+    before = []
+    for fused in (True, False):
+        sim = make_sim(strip_cfg(toughness=1e6))  # float32, no crack
+        if not fused:
+            sim.solver.fracture_frame = None
+        for _ in range(6):
+            sim.step_frame()
+        before.append(sim.positions())
+    np.testing.assert_allclose(before[0], before[1], rtol=0, atol=1e-6)
 
 
 def test_fused_frame_with_self_contact_matches_the_per_substep_kernels(make_sim):
     """With self-contact, the fused fracture frame runs the contact phase inside (stopping for a detection as well
-    as for a crack candidate): the same state, bit for bit, as the per-substep kernels through cracks and
-    re-detections, in fewer launches (a 13 x 13 glass pane punched)."""
+    as for a crack candidate): it follows the per-substep kernels through cracks and re-detections, in fewer
+    launches (a 13 x 13 glass pane punched, in float64: to round-off, see the test above)."""
     import crushfx
 
     runs = []
     for fused in (True, False):
         sim = make_sim(crushfx.load_config("configs/glass_pane.toml",
-                                           ["body.params={width = 0.2, depth = 0.2, nx = 13, nz = 13}"]))
+                                           ["body.params={width = 0.2, depth = 0.2, nx = 13, nz = 13}",
+                                            'solver.precision="f64"']))
         assert sim.solver.fracture_frame is not None and sim.solver.contact is not None
         if not fused:
             sim.solver.fracture_frame = None  # the GPU / large-mesh path
         for _ in range(14):
             sim.step_frame()
         runs.append((sim.positions(), sim.velocities(), sim.stats()["fractures"], sim.solver.launches,
-                     sim.solver.contact.detections))
-    (x1, v1, f1, l1, d1), (x2, v2, f2, l2, d2) = runs
-    assert f1 == f2 and f1 > 0 and d1 == d2 and d1 > 1
-    assert np.array_equal(x1, x2) and np.array_equal(v1, v2)
+                     sim.solver.contact.detections, sim.mesh()[1]))
+    (x1, v1, f1, l1, d1, t1), (x2, v2, f2, l2, d2, t2) = runs
+    assert f1 == f2 and f1 > 0 and d1 == d2 and d1 > 1 and np.array_equal(t1, t2)
+    np.testing.assert_allclose(x1, x2, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(v1, v2, rtol=0, atol=1e-9)
     assert l1 < l2 / 10

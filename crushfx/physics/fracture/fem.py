@@ -111,6 +111,16 @@ def split_forces(g, s, bt, real: ti.template()):
 
 
 @ti.func
+def canonical(n):
+    """The unit normal n or -n, whichever has its largest-magnitude component positive. An eigenvector's sign is
+    arbitrary (a Jacobi rotation by +-90 degrees turns on the sign of a zero off-diagonal), and the remesher gives
+    the new node to the plane's negative side: without this, float rounding would decide which side that is."""
+    a = ti.abs(n)
+    big = n[0] if a[0] >= a[1] and a[0] >= a[2] else (n[1] if a[1] >= a[2] else n[2])
+    return n if big >= 0.0 else -n
+
+
+@ti.func
 def sym_eig3(a):
     """Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations: (eigenvalues (3,), eigenvectors
     as the columns of a 3x3 orthonormal matrix), unsorted."""
@@ -149,6 +159,7 @@ class ElementForces:
         g = self.fields = FieldGroup()
         self.tri_beta = g.matrix(3, 2, real, t_cap)
         self.tri_area = g.scalar(real, t_cap)
+        self.tri_corner_scale = g.vector(3, real, t_cap)  # (area / 2) |beta_k| per corner k (_element_total's bound)
         self.tri_fplus = g.vector(3, real, 3 * t_cap)
         self.tri_fminus = g.vector(3, real, 3 * t_cap)
         self.inc_start = g.scalar(ti.i32, n_cap + 1)
@@ -158,6 +169,7 @@ class ElementForces:
         self.event_count = g.scalar(ti.i32)
         self.live_triangles = g.scalar(ti.i32)  # loop bounds: the live counts, <= the capacities
         self.live_particles = g.scalar(ti.i32)
+        self.live_springs = g.scalar(ti.i32)  # the body's springs (the fused frame's scatter loops over them)
         self.event_node = g.scalar(ti.i32, max_events)
         self.event_value = g.scalar(real, max_events)
         self.event_normal = g.vector(3, real, max_events)
@@ -185,6 +197,36 @@ class ElementForces:
     @ti.func
     def _element(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
         """eqs. 1-16 for triangle t: writes its tensile and compressive forces on its three corners."""
+        fp, fm = self._element_forces(model, state, t, lam, mu, phi, psi, ys, hard, True)
+        for k in ti.static(range(3)):
+            self.tri_fplus[3 * t + k] = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
+            self.tri_fminus[3 * t + k] = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
+
+    @ti.func
+    def _element_forces(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard,
+                        flow: ti.template()):
+        """eqs. 1-16 for triangle t: (f+, f-), 3x3, column k the force on corner k (N); ``flow`` as in _stress."""
+        f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, flow)
+        # eqs. 12-16: column i of fp (fm) is f+ (f-) on corner i
+        return split_forces(-0.5 * self.tri_area[t] * f, sigma, self.tri_beta[t].transpose(), self.real)
+
+    @ti.func
+    def _element_total(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
+        """Triangle t's force f+ + f- (eqs. 15-16 summed: 3x3, column k on corner k, N) in one product, without the
+        split, and the crack bound b of its corners: |f+_k| + |f-_k| <= b * tri_corner_scale[t][k].
+
+        f+_k = g sigma+ beta_k with g = -(area / 2) F and beta_k row k of beta, so |f+_k| <= ||F||_2 l1+ (area / 2)
+        |beta_k| (l1+ = max(l1, 0) the norm of sigma+), and |f-_k| the same with l2- = max(-l2, 0)."""
+        f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, True)
+        l1, l2 = principal(sigma)
+        total = (-0.5 * self.tri_area[t] * f) @ sigma @ self.tri_beta[t].transpose()
+        c1, _c2 = principal(f.transpose() @ f)  # ||F||_2^2: the largest eigenvalue of F^T F
+        return total, ti.sqrt(ti.max(c1, 0.0)) * (ti.max(l1, 0.0) + ti.max(-l2, 0.0))
+
+    @ti.func
+    def _stress(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard, flow: ti.template()):
+        """eqs. 1-11 for triangle t: (F = [dx/du_1 dx/du_2] (3x2), sigma (2x2, N/m)). ``flow``: apply the plastic
+        flow rule (once per step; evaluating the triangle again in the same step only subtracts eps_p)."""
         idx = model.tri_indices[t]
         p = ti.Matrix.cols([state.particle_x[idx[0]], state.particle_x[idx[1]], state.particle_x[idx[2]]])  # eq. 1
         vel = ti.Matrix.cols([state.particle_v[idx[0]], state.particle_v[idx[1]], state.particle_v[idx[2]]])  # eq. 2
@@ -195,21 +237,18 @@ class ElementForces:
         eps = f.transpose() @ f - eye  # eq. 4
         nu = f.transpose() @ fd + fd.transpose() @ f  # eq. 5
         if ti.static(self.plastic):
-            ee = eps - self.tri_plastic[t]
-            dev = ee - 0.5 * ee.trace() * eye
-            limit = 2.0 * (ys + hard * self.tri_plastic_acc[t])  # eps = 2 E
-            norm = dev.norm()
-            if norm > limit:
-                step = (norm - limit) / norm * dev
-                self.tri_plastic[t] += step
-                self.tri_plastic_acc[t] += 0.5 * step.norm()
+            if ti.static(flow):
+                ee = eps - self.tri_plastic[t]
+                dev = ee - 0.5 * ee.trace() * eye
+                limit = 2.0 * (ys + hard * self.tri_plastic_acc[t])  # eps = 2 E
+                norm = dev.norm()
+                if norm > limit:
+                    step = (norm - limit) / norm * dev
+                    self.tri_plastic[t] += step
+                    self.tri_plastic_acc[t] += 0.5 * step.norm()
             eps = eps - self.tri_plastic[t]
         sigma = lam * eps.trace() * eye + 2.0 * mu * eps + phi * nu.trace() * eye + 2.0 * psi * nu  # eqs. 10-11
-        # eqs. 12-16: column i of fp (fm) is f+ (f-) on corner i
-        fp, fm = split_forces(-0.5 * self.tri_area[t] * f, sigma, beta.transpose(), self.real)
-        for k in ti.static(range(3)):
-            self.tri_fplus[3 * t + k] = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
-            self.tri_fminus[3 * t + k] = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
+        return f, sigma
 
     @ti.func
     def _node(self, state: ti.template(), i, toughness):
@@ -229,6 +268,31 @@ class ElementForces:
             self._separation(i, sp, sm, toughness)
 
     @ti.func
+    def _node_exact(self, model: ti.template(), state: ti.template(), i, lam, mu, phi, psi, ys, hard, toughness):
+        """_node's crack test for node i with its triangles' f+ and f- evaluated again (the fused frame keeps only
+        their sums and bounds): the same values the per-substep kernel gathers, taken only where the bound passed."""
+        sp = ti.Vector.zero(self.real, 3)
+        sm = ti.Vector.zero(self.real, 3)
+        plus_norms = ti.cast(0.0, self.real)
+        mp = ti.Matrix.zero(self.real, 3, 3)
+        mm = ti.Matrix.zero(self.real, 3, 3)
+        for a in range(self.inc_start[i], self.inc_start[i + 1]):
+            e = self.inc_entry[a]
+            t = e // 3
+            fp, fm = self._element_forces(model, state, t, lam, mu, phi, psi, ys, hard, False)
+            for k in ti.static(range(3)):
+                if e - 3 * t == k:
+                    up = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
+                    um = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
+                    sp += up
+                    sm += um
+                    plus_norms += up.norm()
+                    mp += m_of(up)
+                    mm += m_of(um)
+        if 0.5 * (plus_norms + sm.norm()) > toughness and not state.particle_pinned[i]:  # _candidate's Weyl bound
+            self._record(i, 0.5 * (-m_of(sp) + mp + m_of(sm) - mm), toughness)  # eq. 17
+
+    @ti.func
     def _separation(self, i, sp, sm, toughness):
         """eq. 17 for node i (sp, sm: the sums of its f+ and f-), and its crack candidate if over ``toughness``."""
         mp = ti.Matrix.zero(self.real, 3, 3)
@@ -237,7 +301,11 @@ class ElementForces:
             e = self.inc_entry[a]
             mp += m_of(self.tri_fplus[e])
             mm += m_of(self.tri_fminus[e])
-        zeta = 0.5 * (-m_of(sp) + mp + m_of(sm) - mm)  # eq. 17
+        self._record(i, 0.5 * (-m_of(sp) + mp + m_of(sm) - mm), toughness)  # eq. 17
+
+    @ti.func
+    def _record(self, i, zeta, toughness):
+        """Node i's separation tensor zeta (3x3): a crack candidate when its largest eigenvalue exceeds toughness."""
         bound = ti.max(zeta[0, 0] + ti.abs(zeta[0, 1]) + ti.abs(zeta[0, 2]),
                        zeta[1, 1] + ti.abs(zeta[0, 1]) + ti.abs(zeta[1, 2]),
                        zeta[2, 2] + ti.abs(zeta[0, 2]) + ti.abs(zeta[1, 2]))  # Gershgorin: >= every eigenvalue
@@ -250,9 +318,9 @@ class ElementForces:
                 if slot < self.max_events:
                     self.event_node[slot] = i
                     self.event_value[slot] = w[k1]
-                    self.event_normal[slot] = ti.Vector([vec[0, k1], vec[1, k1], vec[2, k1]])
+                    self.event_normal[slot] = canonical(ti.Vector([vec[0, k1], vec[1, k1], vec[2, k1]]))
                     self.event_value2[slot] = w[k2]
-                    self.event_normal2[slot] = ti.Vector([vec[0, k2], vec[1, k2], vec[2, k2]])
+                    self.event_normal2[slot] = canonical(ti.Vector([vec[0, k2], vec[1, k2], vec[2, k2]]))
 
     @ti.kernel
     def _compute(self, model: ti.template(), state: ti.template(), lam: ti.f64, mu: ti.f64, phi: ti.f64,

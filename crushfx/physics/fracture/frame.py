@@ -17,6 +17,11 @@ meshes (fem.SERIAL_TRIANGLES, frame.SERIAL_SPRINGS); elsewhere the per-substep k
 import taichi as ti
 
 from crushfx.physics.fields import FieldGroup
+from crushfx.physics.forces import pair_force
+
+# node_bound >= the exact bound in exact arithmetic; a node is tested exactly from 0.1 % below the toughness, so the
+# float rounding of either side never skips a node the per-substep kernels would test
+BOUND_MARGIN = 0.999
 
 
 @ti.data_oriented
@@ -33,6 +38,8 @@ class FractureFrame:
         self.sweeps = strain_limit.iterations if self.has_strain else 0
         g = self.fields = FieldGroup()
         self.steps_done = g.scalar(ti.i32)  # substeps the last call ran
+        # per node, this substep: sum over its triangles of their crack bounds (fem.py _element_total), N
+        self.node_bound = g.scalar(integrator.model.real, integrator.model.n_particles)
         g.finalize()
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool, fc, pc) -> int:
@@ -65,26 +72,9 @@ class FractureFrame:
         el.event_count[None] = 0
         go = n > 0
         while go:  # top-level while: serial
-            for e in range(el.live_triangles[None]):  # physics/fracture/fem.py: eqs. 1-16, then eq. 17 per node
-                if el.tri_area[e] > 0:
-                    el._element(model, state, e, la, mu_, ph, ps, ey, eh)
             kick = ti.cast(kick0 if step == 0 else 1.0, r)
-            for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
-                el._node(state, i, tough)  # particle i's element force, then its kick (reads only that one)
-                self.integrator._kick(model, state, ext, i, h, c, kick)
-            tr = ti.cast(t0 + (step + 1) * dt, r)
-            for i in range(el.live_particles[None]):
-                self.integrator._drift(state, i, h, tr)
-            if ti.static(self.has_strain):
-                for _sweep in range(self.sweeps):
-                    for s in range(model.n_springs):
-                        self.strain_limit.project(model, state, s, inv_h, ms)
-            if ti.static(self.has_plastic):
-                for s in range(model.n_springs):
-                    self.plasticity.yield_spring(model, state, s, y, hard)
-            if ti.static(self.has_walls):
-                for i in range(el.live_particles[None]):
-                    self.walls.collide(state, i, tr)
+            self._step(model, state, ext, h, c, kick, ti.cast(t0 + (step + 1) * dt, r),
+                       (la, mu_, ph, ps, ey, eh, tough), inv_h, ms, y, hard)
             step += 1
             go = step < n and el.event_count[None] == 0
             if ti.static(self.has_contact):
@@ -93,3 +83,48 @@ class FractureFrame:
                                      ti.cast(clock, r))
                 go = go and not self.contact.redetect[None]
         self.steps_done[None] = step
+
+    @ti.func
+    def _step(self, model: ti.template(), state: ti.template(), ext: ti.template(), h, c, kick, t, mat: ti.template(),
+              inv_h, ms, y, hard):
+        """One substep ending at time t (``mat``: lambda, mu, phi, psi, the elements' plastic yield and hardening,
+        toughness). Forces are scattered into particle_v_next (serial loop, plain adds): each triangle's f+ + f-
+        once, without the split (fem.py _element_total), and its corners' crack bounds into node_bound; each spring
+        once, to both ends. Then the crack test (eq. 17) of each node whose bound reaches the toughness, from its
+        triangles' split forces (fem.py _node_exact: most nodes, far below it, never split a triangle), the kick and
+        drift, and the position phases."""
+        el, it = self.elements, self.integrator
+        la, mu_, ph, ps, ey, eh, tough = mat
+        for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
+            state.particle_v_next[i] = ext.force(i, state.particle_x[i], state.particle_v[i], model.particle_mass[i])
+            self.node_bound[i] = 0.0
+        for e in range(el.live_triangles[None]):  # physics/fracture/fem.py: eqs. 1-16
+            if el.tri_area[e] > 0:
+                total, bound = el._element_total(model, state, e, la, mu_, ph, ps, ey, eh)
+                idx, scale = model.tri_indices[e], el.tri_corner_scale[e]
+                for k in ti.static(range(3)):
+                    state.particle_v_next[idx[k]] += ti.Vector([total[0, k], total[1, k], total[2, k]])
+                    self.node_bound[idx[k]] += bound * scale[k]
+        for s in range(el.live_springs[None]):
+            ij = model.spring_ends[s]
+            magnitude, u = pair_force(model, state, c, s)
+            state.particle_v_next[ij[0]] += magnitude * u
+            state.particle_v_next[ij[1]] += magnitude * -u
+        for i in range(el.live_particles[None]):
+            # eq. 17's largest eigenvalue <= 1/2 (sum |f+| + |sum f-|) (fem.py _candidate) <= 1/2 node_bound
+            if 0.5 * self.node_bound[i] > BOUND_MARGIN * tough:
+                el._node_exact(model, state, i, la, mu_, ph, ps, ey, eh, tough)
+        for i in range(el.live_particles[None]):
+            x0 = state.particle_x[i]
+            x, v = it._move(model, state, i, x0, state.particle_v[i], state.particle_v_next[i], h, kick, t)
+            state.particle_x[i], state.particle_v[i], state.particle_x_prev[i] = x, v, x0
+        if ti.static(self.has_strain):
+            for _sweep in range(self.sweeps):
+                for s in range(el.live_springs[None]):
+                    self.strain_limit.project(model, state, s, inv_h, ms)
+        if ti.static(self.has_plastic):
+            for s in range(el.live_springs[None]):
+                self.plasticity.yield_spring(model, state, s, y, hard)
+        if ti.static(self.has_walls):
+            for i in range(el.live_particles[None]):
+                self.walls.collide(state, i, t)

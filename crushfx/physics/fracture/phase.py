@@ -12,7 +12,7 @@ Built only when ``fracture.enabled``; a scene without it allocates none of this 
    skipping nodes next to one already cracked this step; they are seen again next step), rebuilds springs (cut
    across the crack: ring springs are re-derived from the cracked triangles, keeping the rest length and
    plastic state of every spring that survives), both CSR adjacencies, masses and the display mesh, and uploads
-   them into the preallocated capacity (physics/fracture/transfer.py: every field in a few batched launches).
+   them into the preallocated capacity (every field in one launch, a physics/fields.py FieldWriter).
    Running out of capacity raises ConfigError naming the key to raise.
 
 Capacity: the Model and State are allocated with ``fracture.max_new_particles`` / ``max_new_triangles`` headroom
@@ -31,6 +31,7 @@ from crushfx.builder import BodyArrays, spring_stiffness
 from crushfx.config import Config, Remesh
 from crushfx.errors import ConfigError, MeshError
 from crushfx.geometry import ring_springs
+from crushfx.physics.fields import FieldWriter
 from crushfx.physics.fracture import remesh, transfer
 from crushfx.physics.fracture.fem import ElementForces
 
@@ -97,6 +98,7 @@ class Fracture:
         self.version = 0  # bumps at every topology change (the view rebuilds its buffers)
         self.n_steps = 0
         self._cooldown: dict[int, int] = {}
+        self._writers: dict[tuple, FieldWriter] = {}  # by the ids of their fields (_write)
         self._reset_topology()
         # no crack takes a node past this: the uncracked nodes' largest element term, / MIN_DT_SHARE
         self.max_w2 = float(remesh.element_w2(self.topo, range(self.topo.n)).max()) / MIN_DT_SHARE
@@ -269,15 +271,24 @@ class Fracture:
 
     def _upload_all(self, rest: np.ndarray, plastic: np.ndarray) -> None:
         """Every field a crack changes, from ``arrays``, ``topo`` and the springs' rest lengths and plastic strains
-        (S,): model, state and element rows in a few launches (transfer.py), the padding past them inert."""
+        (S,): model, state and element rows in one launch, the padding past them inert."""
         topo, st = self.topo, self.state
-        transfer.upload([(f, arr, fill) for f, arr, _dtype, fill in self.model.upload_rows(self.arrays)]
-                        + [(st.particle_x, topo.state["x"], 0), (st.particle_x_prev, topo.state["x_prev"], 0),
-                           (st.particle_v, topo.state["v"], 0), (st.particle_pin_velocity, topo.state["pin_v"], 0),
-                           (st.particle_pinned, topo.state["pinned"], 1), (st.spring_rest_length, rest, 0),
-                           (st.spring_plastic_strain, plastic, 0)]
-                        + self._element_rows())
+        self._write([(f, arr, fill) for f, arr, _dtype, fill in self.model.upload_rows(self.arrays)]
+                    + [(st.particle_x, topo.state["x"], 0), (st.particle_x_prev, topo.state["x_prev"], 0),
+                       (st.particle_v, topo.state["v"], 0), (st.particle_pin_velocity, topo.state["pin_v"], 0),
+                       (st.particle_pinned, topo.state["pinned"], 1), (st.spring_rest_length, rest, 0),
+                       (st.spring_plastic_strain, plastic, 0)]
+                    + self._element_rows())
         self._set_live_counts()
+
+    def _write(self, rows: list) -> None:
+        """rows: (field, array, fill): each field's first len(array) rows, ``fill`` past them, in one launch. One
+        FieldWriter per list of fields (a remesh always sends the same list), compiled at its first write: the
+        phase's build writes each list once, so no cracking step compiles."""
+        key = tuple(id(f) for f, _, _ in rows)
+        if key not in self._writers:
+            self._writers[key] = FieldWriter([f for f, _, _ in rows])
+        self._writers[key].write([(np.asarray(a), fill) for _, a, fill in rows])
 
     def _old_stiffness(self, springs: np.ndarray) -> np.ndarray:
         idx = remesh.inherit_springs(springs, self.topo.parent, self._old_springs)
@@ -318,7 +329,7 @@ class Fracture:
         self.model.upload(self.arrays)
 
     def _upload_elements(self) -> None:
-        transfer.upload(self._element_rows())
+        self._write(self._element_rows())
         self._set_live_counts()
 
     def _element_rows(self) -> list:
@@ -326,7 +337,9 @@ class Fracture:
         topo, e = self.topo, self.elements
         beta, area = remesh.beta_area(topo.tri_uv)
         start, entry = remesh.incidence_csr(topo.n, topo.triangles)
-        rows = [(e.tri_beta, beta, 0), (e.tri_area, area, 0), (e.inc_start, start, start[-1]),
+        scale = 0.5 * area[:, None] * np.linalg.norm(beta, axis=2)  # (T, 3): (area / 2) |beta_k|
+        rows = [(e.tri_beta, beta, 0), (e.tri_area, area, 0), (e.tri_corner_scale, scale, 0),
+                (e.inc_start, start, start[-1]),
                 (e.inc_entry, entry, 0), (e.particle_crack, self.crack, 0)]
         if topo.tri_plastic is not None:
             rows += [(e.tri_plastic, topo.tri_plastic, 0), (e.tri_plastic_acc, topo.tri_plastic_acc, 0)]
@@ -335,6 +348,8 @@ class Fracture:
     def _set_live_counts(self) -> None:
         e = self.elements
         e.live_triangles[None], e.live_particles[None] = len(self.topo.triangles), self.topo.n
+        e.live_springs[None] = self.arrays.n_springs
+        e.live_springs[None] = self.arrays.n_springs
 
     # -- queries ------------------------------------------------------------------------------------
     def crack_particles(self) -> np.ndarray:
