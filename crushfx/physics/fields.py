@@ -90,20 +90,27 @@ class FieldWriter:
             reals, ints = (reals + size, ints) if is_real else (reals, ints + size)
         self.layout, self.n_reals, self.n_ints = tuple(layout), reals, ints
         self.rows = max([1] + [rows for _, rows, _, _ in layout])
+        # the host buffers, reused by every write (the launch has read them when it returns), and each field's
+        # slice of them as (rows, ...) views; taken once here: a field's shape or dtype is a query into Taichi
+        self._reals = np.zeros(max(self.n_reals, 1), np.float64)
+        self._ints = np.zeros(max(self.n_ints, 1), np.int32)
+        self._views = [(self._reals if is_real else self._ints)[offset:offset + max(rows, 1) * int(np.prod(
+            shape, dtype=np.int64))].reshape((max(rows, 1),) + shape) for offset, rows, shape, is_real in layout]
 
     def write(self, values) -> None:
         """``values``: one entry per field, in order: an array of its first rows (the rest get 0), a pair
-        (array, fill) for another fill value, or a number for the whole field."""
-        reals = np.zeros(max(self.n_reals, 1), np.float64)
-        ints = np.zeros(max(self.n_ints, 1), np.int32)
-        for f, (offset, rows, shape, is_real), value in zip(self.fields, self.layout, values, strict=True):
+        (array, fill) for another fill value, or a number for the whole field. Values are rounded to a field's
+        type in the kernel (float64 -> float32 as numpy's astype: to nearest)."""
+        for view, value in zip(self._views, values, strict=True):
             array, fill = value if isinstance(value, tuple) else (value, 0)
-            full = np.full((max(rows, 1),) + shape, fill if np.ndim(array) else array, to_numpy_type(f.dtype))
             if np.ndim(array):
                 array = np.asarray(array)
-                full[: len(array)] = array.reshape((len(array),) + shape)
-            (reals if is_real else ints)[offset:offset + full.size] = full.ravel()  # exact: f32 fits in f64
-        self._copy(reals, ints)
+                n = len(array)
+                view[:n] = array.reshape((n,) + view.shape[1:])
+                view[n:] = fill
+            else:
+                view[...] = array
+        self._copy(self._reals, self._ints)
 
     @ti.kernel
     def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1)):
