@@ -91,9 +91,7 @@ def split_forces(g, s, bt, real: ti.template()):
     """eqs. 15-16: (g sigma+ bt, g sigma- bt) for the 3x2 g = -(area / 2) F, the 2x2 stress s and bt = beta2^T
     (2x3), sigma+- as in split_stress, in ``real`` precision. Where s is one-signed (most triangles: 1,000 of
     sheet_tear's 1,200 mid-tear) one half is zero and only the other is multiplied out, once: the element loop
-    takes about 1.35x less time. The same values as the two products of split_stress's halves; the fused frame and
-    the per-substep kernels agree bit for bit with it (tests/test_fracture.py; a form with the product written in
-    both branches did not: the compiler fused it differently in the two kernels)."""
+    takes about 1.35x less time. The same values as the two products of split_stress's halves."""
     l1, l2 = principal(s)
     fp = ti.Matrix.zero(real, 3, 3)
     fm = ti.Matrix.zero(real, 3, 3)

@@ -2,16 +2,25 @@
 
 The per-substep path (physics/solver.py) launches the element kernel, the integrator's kernel (two parallel loops)
 and the phases after it, then reads the 0-D event counter on the host: about 4 launches, 2-4 thread wake-ups and a
-device-to-host read per substep, which cost 10-25x the physics of a small sheet. Here the same ti.func bodies run
-in the solver's order (element forces and separation tensors, kick, drift, strain limit, plasticity, walls) inside
-one serial loop over the substeps; the loop ends early after a substep whose separation tensors produced a
-candidate, and the host remeshes then (physics/fracture/phase.py ``remesh``) and calls again for the rest. Steps
-without a candidate never leave the device; the result is the same as the per-substep path's, step for step.
-With self-contact, its phase (SelfContact.substep) runs last in each substep, as in physics/integrators/frame.py
-``advance_contact``, and the loop also ends after a substep that asks for a new detection (the host detects then).
+device-to-host read per substep, which cost 10-25x the physics of a small sheet. Here the phases run in the
+solver's order (element forces, crack test, kick, drift, strain limit, plasticity, walls) inside one serial loop
+over the substeps; the loop ends early after a substep that produced a crack candidate, and the host remeshes then
+(physics/fracture/phase.py ``remesh``) and calls again for the rest. Steps without a candidate never leave the
+device. With self-contact, its phase (SelfContact.substep) runs last in each substep, as in
+physics/integrators/frame.py ``advance_contact``, and the loop also ends after a substep that asks for a new
+detection (the host detects then).
+
+A serial loop needs no atomics, so forces are scattered, as the spring frame does: each triangle's f+ + f- once
+(one product, no tensile/compressive split) and each spring once, added to their corners. The split (eqs. 12-14)
+only matters for the crack test, and most nodes are far from cracking: each triangle also adds a bound on
+|f+| + |f-| per corner (fem.py ``_element_total``) to its nodes, and only a node whose bound reaches the toughness
+has its triangles split and is tested exactly (fem.py ``_node_exact``: the per-substep kernel's values). sheet_tear:
+1-2 of 654 nodes per substep outside the tear, about 120 in it. The sums run in another order than the
+per-substep kernels' gathers: the two forms agree to round-off (1e-12 m in float64 through a tear, the same
+cracks; tests/test_fracture.py).
 
 Serial loops are a CPU form (one thread, no atomics): the solver picks this only on a CPU arch and for small
-meshes (fem.SERIAL_TRIANGLES, frame.SERIAL_SPRINGS); elsewhere the per-substep kernels stay in use.
+meshes (fem.SERIAL_TRIANGLES, frame.GATHER_SERIAL_SPRINGS); elsewhere the per-substep kernels stay in use.
 """
 
 import taichi as ti

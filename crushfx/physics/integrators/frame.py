@@ -25,7 +25,7 @@ from crushfx.physics.forces import pair_force
 # 2.4M springs (400k vertices), hence a bound above that; more cores were not measured. By scene size only: a
 # choice by thread count would change the round-off with it (tests/test_reliability.py).
 SERIAL_SPRINGS = 4_000_000
-GATHER_SERIAL_SPRINGS = 30_000  # the same for fracture's serialized frame, which still gathers (measured before)
+GATHER_SERIAL_SPRINGS = 30_000  # the same for fracture's serialized frame (measured when it still gathered)
 
 
 @ti.data_oriented
