@@ -30,8 +30,9 @@ tetrahedral paper. Choices made for triangles in 3D:
   a plastic strain eps_p (2x2 per triangle) is subtracted from eps; when the deviatoric part of E_e = (eps - eps_p)/2
   exceeds ``yield_strain + hardening * p`` in Frobenius norm, eps_p takes the excess (p accumulates it).
 
-The forces are computed per triangle into a per-corner buffer, then gathered per particle over a particle ->
-(triangle, corner) CSR: no atomics, deterministic. Candidate cracks go to a bounded buffer through an atomic
+In the per-substep kernels (GPU backends, large meshes) the forces are computed per triangle into a per-corner
+buffer, then gathered per particle over a particle -> (triangle, corner) CSR: no atomics, deterministic. The CPU's
+serialized frame (frame.py) scatters them instead and splits only where a node's bound nears the toughness. Candidate cracks go to a bounded buffer through an atomic
 counter; the host reads the 0-D counter once per step and remeshes only when it is non-zero (physics/fracture/phase.py).
 """
 
