@@ -32,8 +32,9 @@ tetrahedral paper. Choices made for triangles in 3D:
 
 In the per-substep kernels (GPU backends, large meshes) the forces are computed per triangle into a per-corner
 buffer, then gathered per particle over a particle -> (triangle, corner) CSR: no atomics, deterministic. The CPU's
-serialized frame (frame.py) scatters them instead and splits only where a node's bound nears the toughness. Candidate cracks go to a bounded buffer through an atomic
-counter; the host reads the 0-D counter once per step and remeshes only when it is non-zero (physics/fracture/phase.py).
+serialized frame (frame.py) scatters them instead and splits only where a node's bound nears the toughness.
+Candidate cracks go to a bounded buffer through an atomic counter; the host reads the 0-D counter once per step and
+remeshes only when it is non-zero (physics/fracture/phase.py).
 """
 
 import numpy as np
@@ -261,35 +262,15 @@ class ElementForces:
             sm += self.tri_fminus[e]
             plus_norms += self.tri_fplus[e].norm()
         self.particle_force[i] = sp + sm
+        self._candidate(state, i, sp, sm, plus_norms, toughness)
+
+    @ti.func
+    def _candidate(self, state: ti.template(), i, sp, sm, plus_norms, toughness):
+        """Node i's crack test from the sums of its f+ (sp), f- (sm) and |f+| (plus_norms)."""
         # Weyl: eq. 17's largest eigenvalue <= 1/2 (sum |f+| + |sum f-|) (m(a) has the one eigenvalue |a|, and the
         # other two terms are negative semi-definite); most nodes stop here, before the 3x3 tensor is built
         if 0.5 * (plus_norms + sm.norm()) > toughness and not state.particle_pinned[i]:
             self._separation(i, sp, sm, toughness)
-
-    @ti.func
-    def _node_exact(self, model: ti.template(), state: ti.template(), i, lam, mu, phi, psi, ys, hard, toughness):
-        """_node's crack test for node i with its triangles' f+ and f- evaluated again (the fused frame keeps only
-        their sums and bounds): the same values the per-substep kernel gathers, taken only where the bound passed."""
-        sp = ti.Vector.zero(self.real, 3)
-        sm = ti.Vector.zero(self.real, 3)
-        plus_norms = ti.cast(0.0, self.real)
-        mp = ti.Matrix.zero(self.real, 3, 3)
-        mm = ti.Matrix.zero(self.real, 3, 3)
-        for a in range(self.inc_start[i], self.inc_start[i + 1]):
-            e = self.inc_entry[a]
-            t = e // 3
-            fp, fm = self._element_forces(model, state, t, lam, mu, phi, psi, ys, hard, False)
-            for k in ti.static(range(3)):
-                if e - 3 * t == k:
-                    up = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
-                    um = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
-                    sp += up
-                    sm += um
-                    plus_norms += up.norm()
-                    mp += m_of(up)
-                    mm += m_of(um)
-        if 0.5 * (plus_norms + sm.norm()) > toughness and not state.particle_pinned[i]:  # _candidate's Weyl bound
-            self._record(i, 0.5 * (-m_of(sp) + mp + m_of(sm) - mm), toughness)  # eq. 17
 
     @ti.func
     def _separation(self, i, sp, sm, toughness):
