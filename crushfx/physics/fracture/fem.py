@@ -49,6 +49,9 @@ TINY = 1e-30
 # Below this many triangle slots both loops run serialized: a parallel loop's thread wake-up (~15-20 us, more on
 # a busy machine) costs more than the work (DESIGN.md performance facts); the event counter stays an atomic.
 SERIAL_TRIANGLES = 20_000
+# node_bound >= the exact bound in exact arithmetic; a node is tested exactly from 0.1 % below the toughness, so the
+# float rounding of either side never skips a node the per-substep kernels would test
+BOUND_MARGIN = 0.999
 
 
 @ti.func
@@ -111,6 +114,17 @@ def split_forces(g, s, bt, real: ti.template()):
 
 
 @ti.func
+def crack_bound(f, sigma):
+    """b with |f+_k| + |f-_k| <= b (area / 2) |beta_k| for each corner k of a triangle with deformation gradient f
+    (3x2) and stress sigma (2x2): f+_k = g sigma+ beta_k with g = -(area / 2) f and beta_k row k of beta, so
+    |f+_k| <= ||f||_2 l1+ (area / 2) |beta_k| (l1+ = max(l1, 0), the norm of sigma+), and |f-_k| the same with
+    l2- = max(-l2, 0). ||f||_2^2 is the largest eigenvalue of f^T f."""
+    l1, l2 = principal(sigma)
+    c1, _c2 = principal(f.transpose() @ f)
+    return ti.sqrt(ti.max(c1, 0.0)) * (ti.max(l1, 0.0) + ti.max(-l2, 0.0))
+
+
+@ti.func
 def canonical(n):
     """The unit normal n or -n, whichever has its largest-magnitude component positive. An eigenvector's sign is
     arbitrary (a Jacobi rotation by +-90 degrees turns on the sign of a zero off-diagonal), and the remesher gives
@@ -159,7 +173,14 @@ class ElementForces:
         g = self.fields = FieldGroup()
         self.tri_beta = g.matrix(3, 2, real, t_cap)
         self.tri_area = g.scalar(real, t_cap)
-        self.tri_corner_scale = g.vector(3, real, t_cap)  # (area / 2) |beta_k| per corner k (_element_total's bound)
+        self.tri_corner_scale = g.vector(3, real, t_cap)  # (area / 2) |beta_k| per corner k (crack_bound)
+        # the serialized frames' crack test (_bounded_test), per node: the sum of its triangles' bounds (N), whether
+        # it reaches the toughness, and then the sums of its f+, f- and |f+|
+        self.node_bound = g.scalar(real, n_cap)
+        self.node_hot = g.scalar(ti.i32, n_cap)
+        self.node_plus = g.vector(3, real, n_cap)
+        self.node_minus = g.vector(3, real, n_cap)
+        self.node_plus_norm = g.scalar(real, n_cap)
         self.tri_fplus = g.vector(3, real, 3 * t_cap)
         self.tri_fminus = g.vector(3, real, 3 * t_cap)
         self.inc_start = g.scalar(ti.i32, n_cap + 1)
@@ -213,15 +234,60 @@ class ElementForces:
     @ti.func
     def _element_total(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
         """Triangle t's force f+ + f- (eqs. 15-16 summed: 3x3, column k on corner k, N) in one product, without the
-        split, and the crack bound b of its corners: |f+_k| + |f-_k| <= b * tri_corner_scale[t][k].
-
-        f+_k = g sigma+ beta_k with g = -(area / 2) F and beta_k row k of beta, so |f+_k| <= ||F||_2 l1+ (area / 2)
-        |beta_k| (l1+ = max(l1, 0) the norm of sigma+), and |f-_k| the same with l2- = max(-l2, 0)."""
+        split, and the crack bound b of its corners (crack_bound): |f+_k| + |f-_k| <= b * tri_corner_scale[t][k]."""
         f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, True)
-        l1, l2 = principal(sigma)
         total = (-0.5 * self.tri_area[t] * f) @ sigma @ self.tri_beta[t].transpose()
-        c1, _c2 = principal(f.transpose() @ f)  # ||F||_2^2: the largest eigenvalue of F^T F
-        return total, ti.sqrt(ti.max(c1, 0.0)) * (ti.max(l1, 0.0) + ti.max(-l2, 0.0))
+        return total, crack_bound(f, sigma)
+
+    @ti.func
+    def _element_bound(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
+        """Triangle t's crack bound (crack_bound) alone, the plastic flow applied (xpbd's crack test: the membrane
+        constraints carry the forces)."""
+        f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, True)
+        return crack_bound(f, sigma)
+
+    @ti.func
+    def _add_bound(self, model: ti.template(), t, bound):
+        """Triangle t's crack bound (crack_bound) onto its corners' node_bound (area / 2 |beta_k| each)."""
+        idx, scale = model.tri_indices[t], self.tri_corner_scale[t]
+        for k in ti.static(range(3)):
+            self.node_bound[idx[k]] += bound * scale[k]
+
+    @ti.func
+    def _bounded_test(self, model: ti.template(), state: ti.template(), mat: ti.template()):
+        """The crack test (eq. 17) of the serialized frames, on the state the bounds were taken from: node_bound
+        (zeroed, then every live triangle's _add_bound) flags the nodes that may crack; the triangles around them
+        are split (eqs. 12-16, each once however many of its corners are flagged) into the per-corner f+, f- and
+        the node sums that the per-substep kernel's _node gathers, and each flagged node is tested as there (Weyl
+        bound, separation tensor, candidate). ``mat``: (lambda, mu, phi, psi, plastic yield, hardening, toughness).
+        Most substeps flag no node (sheet_tear: 1-2 of 654 outside the tear, about 120 in it)."""
+        la, mu_, ph, ps, ey, eh, tough = mat
+        hot = 0
+        for i in range(self.live_particles[None]):
+            flag = 0
+            # eq. 17's largest eigenvalue <= 1/2 (sum |f+| + |sum f-|) (_candidate) <= 1/2 node_bound
+            if 0.5 * self.node_bound[i] > BOUND_MARGIN * tough and not state.particle_pinned[i]:
+                flag = 1
+                hot += 1
+                self.node_plus[i] = ti.Vector.zero(self.real, 3)
+                self.node_minus[i] = ti.Vector.zero(self.real, 3)
+                self.node_plus_norm[i] = 0.0
+            self.node_hot[i] = flag
+        if hot > 0:
+            for e in range(self.live_triangles[None]):
+                idx = model.tri_indices[e]
+                if self.tri_area[e] > 0 and self.node_hot[idx[0]] + self.node_hot[idx[1]] + self.node_hot[idx[2]] > 0:
+                    fp, fm = self._element_forces(model, state, e, la, mu_, ph, ps, ey, eh, False)
+                    for k in ti.static(range(3)):
+                        a = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
+                        b = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
+                        self.tri_fplus[3 * e + k], self.tri_fminus[3 * e + k] = a, b  # read by _separation
+                        self.node_plus[idx[k]] += a
+                        self.node_minus[idx[k]] += b
+                        self.node_plus_norm[idx[k]] += a.norm()
+            for i in range(self.live_particles[None]):
+                if self.node_hot[i]:
+                    self._candidate(state, i, self.node_plus[i], self.node_minus[i], self.node_plus_norm[i], tough)
 
     @ti.func
     def _stress(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard, flow: ti.template()):

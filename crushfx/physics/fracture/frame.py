@@ -13,11 +13,11 @@ detection (the host detects then).
 A serial loop needs no atomics, so forces are scattered, as the spring frame does: each triangle's f+ + f- once
 (one product, no tensile/compressive split) and each spring once, added to their corners. The split (eqs. 12-14)
 only matters for the crack test, and most nodes are far from cracking: each triangle also adds a bound on
-|f+| + |f-| per corner (fem.py ``_element_total``) to its nodes, and only the triangles around a node whose bound
-reaches the toughness are split and the node tested (``_crack_test``: the per-substep kernel's values). sheet_tear:
-1-2 of 654 nodes per substep outside the tear, about 120 in it. The sums run in another order than the
-per-substep kernels' gathers: the two forms agree to round-off (1e-12 m in float64 through a tear, the same
-cracks; tests/test_fracture.py).
+|f+| + |f-| per corner (fem.py ``_element_total``) to its nodes, and only the triangles around a node whose
+bound reaches the toughness are split and the node tested (fem.py ``_bounded_test``: the per-substep kernel's
+values). sheet_tear: 1-2 of 654 nodes per substep outside the tear, about 120 in it. The sums run in another
+order than the per-substep kernels' gathers: the two forms agree to round-off (1e-12 m in float64 through a tear,
+the same cracks; tests/test_fracture.py).
 
 Serial loops are a CPU form (one thread, no atomics): the solver picks this only on a CPU arch and for small
 meshes (fem.SERIAL_TRIANGLES, frame.GATHER_SERIAL_SPRINGS); elsewhere the per-substep kernels stay in use.
@@ -27,10 +27,6 @@ import taichi as ti
 
 from crushfx.physics.fields import FieldGroup
 from crushfx.physics.forces import pair_force
-
-# node_bound >= the exact bound in exact arithmetic; a node is tested exactly from 0.1 % below the toughness, so the
-# float rounding of either side never skips a node the per-substep kernels would test
-BOUND_MARGIN = 0.999
 
 
 @ti.data_oriented
@@ -47,14 +43,6 @@ class FractureFrame:
         self.sweeps = strain_limit.iterations if self.has_strain else 0
         g = self.fields = FieldGroup()
         self.steps_done = g.scalar(ti.i32)  # substeps the last call ran
-        # per node, this substep: sum over its triangles of their crack bounds (fem.py _element_total), N; for the
-        # nodes it flags (node_hot), the sums of their f+, f- and |f+| (_crack_test)
-        real, n_cap = integrator.model.real, integrator.model.n_particles
-        self.node_bound = g.scalar(real, n_cap)
-        self.node_hot = g.scalar(ti.i32, n_cap)
-        self.node_plus = g.vector(3, real, n_cap)
-        self.node_minus = g.vector(3, real, n_cap)
-        self.node_plus_norm = g.scalar(real, n_cap)
         g.finalize()
 
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool, fc, pc) -> int:
@@ -105,25 +93,25 @@ class FractureFrame:
         """One substep ending at time t (``mat``: lambda, mu, phi, psi, the elements' plastic yield and hardening,
         toughness). Forces are scattered into particle_v_next (serial loop, plain adds): each triangle's f+ + f-
         once, without the split (fem.py _element_total), and its corners' crack bounds into node_bound; each spring
-        once, to both ends. Then the crack test (_crack_test), the kick and drift, and the position phases."""
+        once, to both ends. Then the crack test (fem.py _bounded_test), the kick and drift, and the position phases."""
         el, it = self.elements, self.integrator
         la, mu_, ph, ps, ey, eh, tough = mat
         for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
             state.particle_v_next[i] = ext.force(i, state.particle_x[i], state.particle_v[i], model.particle_mass[i])
-            self.node_bound[i] = 0.0
+            el.node_bound[i] = 0.0
         for e in range(el.live_triangles[None]):  # physics/fracture/fem.py: eqs. 1-16
             if el.tri_area[e] > 0:
                 total, bound = el._element_total(model, state, e, la, mu_, ph, ps, ey, eh)
-                idx, scale = model.tri_indices[e], el.tri_corner_scale[e]
+                idx = model.tri_indices[e]
                 for k in ti.static(range(3)):
                     state.particle_v_next[idx[k]] += ti.Vector([total[0, k], total[1, k], total[2, k]])
-                    self.node_bound[idx[k]] += bound * scale[k]
+                el._add_bound(model, e, bound)
         for s in range(el.live_springs[None]):
             ij = model.spring_ends[s]
             magnitude, u = pair_force(model, state, c, s)
             state.particle_v_next[ij[0]] += magnitude * u
             state.particle_v_next[ij[1]] += magnitude * -u
-        self._crack_test(model, state, mat)
+        el._bounded_test(model, state, mat)
         for i in range(el.live_particles[None]):
             x0 = state.particle_x[i]
             x, v = it._move(model, state, i, x0, state.particle_v[i], state.particle_v_next[i], h, kick, t)
@@ -138,38 +126,3 @@ class FractureFrame:
         if ti.static(self.has_walls):
             for i in range(el.live_particles[None]):
                 self.walls.collide(state, i, t)
-
-    @ti.func
-    def _crack_test(self, model: ti.template(), state: ti.template(), mat: ti.template()):
-        """eq. 17 for the nodes whose bound reaches the toughness (``mat`` as in _step), on the substep's start state.
-        Their triangles are split (eqs. 12-16, fem.py _element_forces, each once however many of its corners are
-        hot) into the per-corner f+ and f- and the node sums that the per-substep kernel's _node gathers, then each
-        such node is tested as there (Weyl bound, separation tensor, candidate). Most substeps have no hot node."""
-        el = self.elements
-        la, mu_, ph, ps, ey, eh, tough = mat
-        hot = 0
-        for i in range(el.live_particles[None]):
-            flag = 0
-            # eq. 17's largest eigenvalue <= 1/2 (sum |f+| + |sum f-|) (fem.py _candidate) <= 1/2 node_bound
-            if 0.5 * self.node_bound[i] > BOUND_MARGIN * tough and not state.particle_pinned[i]:
-                flag = 1
-                hot += 1
-                self.node_plus[i] = ti.Vector.zero(model.real, 3)
-                self.node_minus[i] = ti.Vector.zero(model.real, 3)
-                self.node_plus_norm[i] = 0.0
-            self.node_hot[i] = flag
-        if hot > 0:
-            for e in range(el.live_triangles[None]):
-                idx = model.tri_indices[e]
-                if el.tri_area[e] > 0 and self.node_hot[idx[0]] + self.node_hot[idx[1]] + self.node_hot[idx[2]] > 0:
-                    fp, fm = el._element_forces(model, state, e, la, mu_, ph, ps, ey, eh, False)
-                    for k in ti.static(range(3)):
-                        a = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
-                        b = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
-                        el.tri_fplus[3 * e + k], el.tri_fminus[3 * e + k] = a, b  # read by fem.py _separation
-                        self.node_plus[idx[k]] += a
-                        self.node_minus[idx[k]] += b
-                        self.node_plus_norm[idx[k]] += a.norm()
-            for i in range(el.live_particles[None]):
-                if self.node_hot[i]:
-                    el._candidate(state, i, self.node_plus[i], self.node_minus[i], self.node_plus_norm[i], tough)

@@ -6,7 +6,9 @@ Per substep, in this order (physics/integrators/xpbd.py for the shared phases, w
     -> pick -> plasticity (springs, hinges) -> v = (x - x_prev) / h -> the membrane's viscous stress on v
     (membrane.py ``damp``) -> the wall raycasts
     -> the crack test: fem.py's element stress (eqs. 1-16, from the substep's end positions and velocities) and
-       each node's separation tensor (eq. 17) against ``fracture.toughness``.
+       each node's separation tensor (eq. 17) against ``fracture.toughness``; the serial form splits the stress
+       and builds the tensor only around nodes whose bound reaches it (fem.py ``_bounded_test``), the parallel
+       form everywhere (the element kernel), with the same candidates and values.
 
 The elements' forces are not applied (the membrane constraints carry the elasticity); the test reads the same
 stress the explicit path would at that state. A substep whose test found a candidate ends the call: the host
@@ -163,11 +165,12 @@ class XPBDFracture:
             if ti.static(self.it.has_walls):
                 for i in range(el.live_particles[None]):
                     self.it.walls.collide(state, i, tr)
-            for e in range(el.live_triangles[None]):  # the crack test on the substep's end state (fem.py)
+            for i in range(el.live_particles[None]):  # the crack test on the substep's end state (fem.py)
+                el.node_bound[i] = 0.0
+            for e in range(el.live_triangles[None]):  # stress and crack bound only (its forces are not applied)
                 if el.tri_area[e] > 0:
-                    el._element(model, state, e, la, mu_, ph, ps, ey, eh)
-            for i in range(el.live_particles[None]):
-                el._node(state, i, tough)
+                    el._add_bound(model, e, el._element_bound(model, state, e, la, mu_, ph, ps, ey, eh))
+            el._bounded_test(model, state, (la, mu_, ph, ps, ey, eh, tough))
             step += 1
             if el.event_count[None] > 0:
                 stop = step
