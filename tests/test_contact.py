@@ -304,6 +304,28 @@ def test_the_metal_ball_keeps_its_dent_in_free_flight(make_sim):
     assert later == pytest.approx(dent, rel=0.10)
 
 
+def test_a_fresh_crack_opens_as_without_contact(make_sim):
+    """A crack's two faces start at distance 0 (the node is duplicated at its rest position). Guarded as a contact
+    pair, such a face could not move at all (its gap allows no motion) and the pulled strip shattered: 91 fractures
+    against 19. Vertices at one rest position are one vertex to the filter, so a strip pulled apart, which touches
+    nothing else, cracks with self-contact on exactly as with it off (float64: the same triangles and positions)."""
+    sys.path.insert(0, os.path.dirname(__file__))
+    from test_fracture import strip_cfg
+
+    runs = []
+    for contact in (False, True):
+        cfg = strip_cfg(precision="f64")
+        cfg["contact"] = {"self": contact}
+        sim = make_sim(cfg)
+        for _ in range(12):
+            sim.step_frame()
+        runs.append((sim.stats()["fractures"], sim.arrays.triangles.copy(), sim.positions()))
+    (f0, t0, x0), (f1, t1, x1) = runs
+    assert f0 == f1 and f0 > 10
+    assert np.array_equal(t0, t1)
+    np.testing.assert_allclose(x1, x0, rtol=0, atol=1e-12)
+
+
 def test_cracked_pieces_never_pass_through_each_other(make_sim):
     """The glass pane shatters under the punch; its shards (split nodes, new edges: the contact lists are rebuilt at
     every crack) keep clear of each other and of the rest. Coincident nodes on the two faces of a fresh crack are

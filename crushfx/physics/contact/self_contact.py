@@ -4,7 +4,8 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
 
 1. Detection, at positions X0: a hash grid (counting sort) of the vertices finds every vertex-triangle pair and a
    grid of the edges' boxes every edge-edge pair closer than R, skipping neighbours on the rest mesh (pairs that
-   share a vertex, or with corners within ``contact.filter_rings`` rings). A pair closer than d at rest (a fine
+   share a vertex, vertices at one rest position, such as a crack's two faces, counting as one; or with corners
+   within ``contact.filter_rings`` rings). A pair closer than d at rest (a fine
    patch of the mesh) keeps its rest distance as its own contact distance, so nothing is pushed apart at the start
    while it is still guarded. The pairs
    are cached until a vertex has moved ``REDETECT`` of b_far = (R - d) / 2 from X0 + T, T a translation common to
@@ -117,6 +118,7 @@ class SelfContact:
         real = model.real
         g = self.fields = FieldGroup()
         self.rest_x = g.vector(3, real, n)  # m, positions at rest (the topological filter)
+        self.rest_id = g.scalar(ti.i32, n)  # one id per distinct rest position: the filter's "same vertex"
         self.x0 = g.vector(3, real, n)  # m, positions at the last detection
         self.shift = g.vector(3, real)  # m, the common translation T the b_far bound is measured from
         self.shift_sum = g.vector(3, real)  # m, scratch: the free vertices' summed drift, then the candidate T
@@ -157,8 +159,8 @@ class SelfContact:
         self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
         g.finalize()
-        self._writer = FieldWriter([self.rest_x, self.edge_ends, self.near_start, self.near_other, self.near_ring,
-                                    self.n_live, self.n_tris, self.n_edges])
+        self._writer = FieldWriter([self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other,
+                                    self.near_ring, self.n_live, self.n_tris, self.n_edges])
         self.detections = 0
         self.rebuild(arrays)
 
@@ -174,7 +176,11 @@ class SelfContact:
         start, others, pair = csr_adjacency(n, near)
         if len(others) > self.near_other.shape[0]:
             raise ConfigError("fracture.max_new_triangles: self-contact's neighbour headroom is used up; raise it")
-        self._writer.write([arrays.positions, edges, (start, start[-1]), others,
+        # vertices at the same rest position are one vertex to the filter: the two faces of a crack (fracture
+        # duplicates a node at its rest position) start in contact at distance 0, and guarding such a pair would
+        # hold its corners still (a gap of 0 allows no motion), so the crack could not open
+        rest_id = np.unique(arrays.positions, axis=0, return_inverse=True)[1].reshape(-1)
+        self._writer.write([arrays.positions, rest_id, edges, (start, start[-1]), others,
                             ring[pair] if len(pair) else np.zeros(0), n, len(tris), len(edges)])
         self.stale = True
 
@@ -293,8 +299,9 @@ class SelfContact:
 
     @ti.func
     def _near(self, u, v, rings) -> ti.i32:
-        """u and v are the same vertex or within ``rings`` rings of each other on the rest mesh."""
-        found = u == v
+        """u and v are the same vertex (or at the same rest position: rebuild) or within ``rings`` rings of each other
+        on the rest mesh."""
+        found = self.rest_id[u] == self.rest_id[v]
         if rings > 0:
             for k in range(self.near_start[u], self.near_start[u + 1]):
                 if self.near_other[k] == v and self.near_ring[k] <= rings:
