@@ -137,6 +137,10 @@ class SelfContact:
         self.slot_start = g.scalar(ti.i32, self.table + 1)
         self.slot_items = g.scalar(ti.i32, n)  # vertex ids by slot
         self.edge_items = g.scalar(ti.i32, 8 * ne)  # edge ids by slot, once per cell their box overlaps
+        # m, the box of each grid entry (a vertex: its position twice), stored in slot order: the queries read them
+        # in sequence, not gathered by item
+        self.item_lo = g.vector(3, real, 8 * ne)
+        self.item_hi = g.vector(3, real, 8 * ne)
         self.overflow = g.scalar(ti.i32)
         self.vt_pairs = g.vector(2, ti.i32, self.capacity)  # (vertex, triangle)
         self.ee_pairs = g.vector(2, ti.i32, self.capacity)  # (edge, edge)
@@ -214,12 +218,18 @@ class SelfContact:
 
     # -- detection ------------------------------------------------------------------------------------
     @ti.func
-    def _item_cells(self, state: ti.template(), k, inv_h, edges: ti.template()):
-        """The cell range (lo, hi) of grid item k: the cell of vertex k, or the cells edge k's box overlaps."""
+    def _item_box(self, state: ti.template(), k, edges: ti.template()):
+        """The box (lo, hi) of grid item k: vertex k's position, or edge k's box."""
         p = state.particle_x[k]
         lo, hi = p, p
         if ti.static(edges):
             lo, hi = self.edge_lo[k], self.edge_hi[k]
+        return lo, hi
+
+    @ti.func
+    def _item_cells(self, state: ti.template(), k, inv_h, edges: ti.template()):
+        """The cell range (lo, hi) of grid item k: the cell of vertex k, or the cells edge k's box overlaps."""
+        lo, hi = self._item_box(state, k, edges)
         return _cell_range(lo, hi, inv_h)
 
     @ti.func
@@ -268,6 +278,9 @@ class SelfContact:
                     at = self.slot_start[s] + ti.atomic_add(self.slot_count[s], 1)
                     if at < items.shape[0]:
                         items[at] = k
+                        box_lo, box_hi = self._item_box(state, k, edges)
+                        self.item_lo[at] = box_lo
+                        self.item_hi[at] = box_hi
 
     @ti.func
     def _vt_distance(self, xs: ti.template(), v, t, model: ti.template()):
@@ -290,6 +303,14 @@ class SelfContact:
         condition for the segments to be closer than r."""
         reach = 0.5 * ((a1 - a0).norm() + (b1 - b0).norm()) + r
         return (0.5 * (a0 + a1 - b0 - b1)).norm_sqr() < reach * reach
+
+    @ti.func
+    def _sphere_triangle_within(self, p, a, b, c, r) -> ti.i32:
+        """p is less than r from the ball around triangle abc's centroid that holds it: a necessary condition for p
+        to be closer than r to the triangle."""
+        m = (a + b + c) / 3.0
+        reach = ti.max((a - m).norm(), (b - m).norm(), (c - m).norm()) + r
+        return (p - m).norm_sqr() < reach * reach
 
     @ti.func
     def _near(self, u, v, rings) -> ti.i32:
@@ -341,9 +362,12 @@ class SelfContact:
     def _gaps(self, model: ti.template(), state: ti.template(), r):
         """gap[i]: a lower bound on the current distance of every cached pair with corner i (r when it has none).
         Each pair's own bound is carried from step to step (less its corners' motion) and replaced by its exact
-        distance only once it falls under EXACT_BELOW times the larger of the two primitives' motions: GAMMA x gap
-        then still allows each of its corners 4 steps of that motion, so a resting or slow pair costs a few loads
-        however fast the press is. The carried value is a lower bound whatever the threshold (it only decides how
+        distance only once it falls under its reach plus EXACT_BELOW times the larger of the two primitives' motions:
+        GAMMA x gap then still allows each of its corners 4 steps of that motion, and the response (which pushes a
+        pair only once its bound less the motion since is under its reach) skips a pair that is not near touching,
+        so a resting or slow pair costs a few loads however fast the press is (a bound carried down to the reach,
+        never renewed, had the response work through 5,000 pairs of the crushed can per step, 400 of them touching).
+        The carried value is a lower bound whatever the threshold (it only decides how
         conservative the bound is). Minima are exact in any order, so the loops run in parallel. Only when
         ``refresh`` is set (else no loop has work): the positions become the new anchors."""
         on = self.refresh[None]
@@ -358,7 +382,7 @@ class SelfContact:
             tri = model.tri_indices[vt[1]]
             a, b = self._vt_motion(model, p)
             dist = self.vt_lower[p] - a - b
-            if dist < EXACT_BELOW * ti.max(a, b):
+            if dist < self.vt_reach[p] + EXACT_BELOW * ti.max(a, b):
                 dist = self._vt_distance(state.particle_x, vt[0], vt[1], model)
             self.vt_lower[p] = dist
             ti.atomic_min(self.gap[vt[0]], dist)
@@ -369,12 +393,41 @@ class SelfContact:
             ef = self.ee_pairs[p]
             a, b = self._ee_motion(p)
             dist = self.ee_lower[p] - a - b
-            if dist < EXACT_BELOW * ti.max(a, b):
+            if dist < self.ee_reach[p] + EXACT_BELOW * ti.max(a, b):
                 dist = self._ee_distance(state.particle_x, ef[0], ef[1])
             self.ee_lower[p] = dist
             for q in ti.static(range(2)):
                 ti.atomic_min(self.gap[self.edge_ends[ef[0]][q]], dist)
                 ti.atomic_min(self.gap[self.edge_ends[ef[1]][q]], dist)
+
+    @ti.func
+    def _add_vt(self, model: ti.template(), v, t, d, dist):
+        """Cache pair (v, t) at distance dist; its reach is min(d, its rest distance), which is d when the rest
+        bounding spheres are 2 d apart (then the exact rest distance is not needed)."""
+        slot = ti.atomic_add(self.n_vt[None], 1)
+        if slot < self.capacity:
+            self.vt_pairs[slot] = ti.Vector([v, t])
+            reach = d
+            tri = model.tri_indices[t]
+            if self._sphere_triangle_within(self.rest_x[v], self.rest_x[tri[0]], self.rest_x[tri[1]],
+                                            self.rest_x[tri[2]], 2 * d):
+                reach = ti.min(d, self._vt_distance(self.rest_x, v, t, model))
+            self.vt_reach[slot] = reach
+            self.vt_lower[slot] = dist
+
+    @ti.func
+    def _add_ee(self, e, f, d, dist):
+        """Cache pair (e, f) at distance dist (its reach as in _add_vt)."""
+        slot = ti.atomic_add(self.n_ee[None], 1)
+        if slot < self.capacity:
+            self.ee_pairs[slot] = ti.Vector([e, f])
+            reach = d
+            ea, fa = self.edge_ends[e], self.edge_ends[f]
+            if self._spheres_within(self.rest_x[ea[0]], self.rest_x[ea[1]], self.rest_x[fa[0]], self.rest_x[fa[1]],
+                                    2 * d):
+                reach = ti.min(d, self._ee_distance(self.rest_x, e, f))
+            self.ee_reach[slot] = reach
+            self.ee_lower[slot] = dist
 
     @ti.func
     def _query_vt(self, model: ti.template(), state: ti.template(), d, r, inv_h):
@@ -392,15 +445,14 @@ class SelfContact:
                 s = _slot(c, mask)
                 for k in range(self.slot_start[s], self.slot_start[s + 1]):
                     v = self.slot_items[k]
-                    if (_cell(x[v], inv_h) == c).all() and (x[v] >= lo).all() and (x[v] <= hi).all() \
-                            and not self._near_any(ti.Vector([v]), tri, self.filter_rings):
-                        dist = self._vt_distance(x, v, t, model)
-                        if dist < r:
-                            slot = ti.atomic_add(self.n_vt[None], 1)
-                            if slot < self.capacity:
-                                self.vt_pairs[slot] = ti.Vector([v, t])
-                                self.vt_reach[slot] = ti.min(d, self._vt_distance(self.rest_x, v, t, model))
-                                self.vt_lower[slot] = dist
+                    p = self.item_lo[k]  # x[v], in slot order
+                    # nested tests, cheapest first: Taichi's `and` evaluates both sides
+                    if (p >= lo).all() and (p <= hi).all():
+                        if (_cell(p, inv_h) == c).all():  # its own cell (not another one of this slot)
+                            if not self._near_any(ti.Vector([v]), tri, self.filter_rings):
+                                dist = self._vt_distance(x, v, t, model)
+                                if dist < r:
+                                    self._add_vt(model, v, t, d, dist)
 
     @ti.func
     def _query_ee(self, state: ti.template(), d, r, inv_h):
@@ -422,19 +474,16 @@ class SelfContact:
                         if e >= f:
                             break
                     if e < f:
-                        elo, ehi = self.edge_lo[e], self.edge_hi[e]
-                        if (ehi >= lo).all() and (elo <= hi).all() and (ti.max(_cell(elo, inv_h), clo) == c).all() \
-                                and (_cell(ehi, inv_h) >= c).all():
-                            ea = self.edge_ends[e]
-                            if not self._near_any(ea, fa, self.filter_rings) and self._spheres_within(
-                                    x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], r):
-                                dist = self._ee_distance(x, e, f)
-                                if dist < r:
-                                    slot = ti.atomic_add(self.n_ee[None], 1)
-                                    if slot < self.capacity:
-                                        self.ee_pairs[slot] = ti.Vector([e, f])
-                                        self.ee_reach[slot] = ti.min(d, self._ee_distance(self.rest_x, e, f))
-                                        self.ee_lower[slot] = dist
+                        elo, ehi = self.item_lo[k], self.item_hi[k]  # edge e's box, in slot order
+                        # nested tests, cheapest first: Taichi's `and` evaluates both sides
+                        if (ehi >= lo).all() and (elo <= hi).all():
+                            if (ti.max(_cell(elo, inv_h), clo) == c).all() and (_cell(ehi, inv_h) >= c).all():
+                                ea = self.edge_ends[e]
+                                if self._spheres_within(x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], r):
+                                    if not self._near_any(ea, fa, self.filter_rings):
+                                        dist = self._ee_distance(x, e, f)
+                                        if dist < r:
+                                            self._add_ee(e, f, d, dist)
 
     @ti.kernel
     def _detect(self, model: ti.template(), state: ti.template(), d: ti.f64, r: ti.f64, inv_h: ti.f64):
@@ -591,9 +640,6 @@ class SelfContact:
         Sets ``redetect`` when the cache must be rebuilt before the next step. The serialized frames inline it."""
         self.refresh[None] = 0
         self._follow(model, state, far)
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n_live[None]):  # the motion since the anchor, for the pairs' bounds in the response
-            self.stepped[i] = (state.particle_x[i] - self.anchor[i]).norm()
         # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
         # the response back (the second bound, after it, then only limits the push itself)
         self._clamp(model, state, ih, far, t, False)
