@@ -1,7 +1,9 @@
 """``python -m crushfx.bench contact [--frames 100] [--sheet 316] [--repeats 3]``: the cost of self-contact.
 
 1. The default can over its crush (``--frames`` frames from the start, press down and back): ms per frame with
-   ``contact.self`` on and off, same process, runs alternated; the ratio is the median of per-pair ratios.
+   ``contact.self`` on and off, same process, runs alternated; the ratio is the median of per-pair ratios. The same
+   runs per solver step (``dt = "auto"`` takes more steps per frame with contact: both counts are printed), with
+   the detections per timed frame and the cached pairs at the end.
 2. A sheet of ``--sheet`` x ``--sheet`` vertices folded in two (a lower and an upper layer 1.5 thicknesses apart,
    joined by a half circle), falling onto the floor under gravity so its layers press together: ms per step on
    and off. Detections and cached pairs are reported with the "on" figures.
@@ -41,15 +43,24 @@ def folded_sheet(n: int, width: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     return verts, np.array(tris)
 
 
-def _time_can(contact: bool, frames: int) -> float:
+def _time_can(contact: bool, frames: int) -> tuple[float, dict]:
+    """ms per frame over frames 2..``frames`` of the default can (the first compiles), and what the frames took:
+    solver steps per frame (``dt = "auto"`` takes more with contact), detections in the timed frames, cached pairs."""
     cfg = crushfx.load_config("configs/can_crush.toml", overrides=[f"contact.self={str(contact).lower()}"])
     sim = crushfx.Simulation(cfg)
     try:
         sim.step_frame()  # compile
+        before = sim.stats().get("contact_detections", 0)
         t0 = time.perf_counter()
         for _ in range(frames - 1):
             sim.step_frame()
-        return (time.perf_counter() - t0) / (frames - 1) * 1e3
+        ms = (time.perf_counter() - t0) / (frames - 1) * 1e3
+        st = sim.stats()
+        info = {"steps_per_frame": sim.cfg.solver.substeps}
+        if contact:
+            info.update(contact_pairs=st["contact_pairs"],
+                        detections_per_frame=(st["contact_detections"] - before) / (frames - 1))
+        return ms, info
     finally:
         sim.close()
 
@@ -83,21 +94,31 @@ def main(argv=None) -> int:
     rows = []
     can = {True: [], False: []}
     sheet = {True: [], False: []}
-    info = {}
+    info, can_info = {}, {True: {}, False: {}}
     for _ in range(args.repeats):
         for on in (False, True):
-            can[on].append(_time_can(on, args.frames))
+            ms, extra = _time_can(on, args.frames)
+            can[on].append(ms)
+            can_info[on].update(extra)
             ms, extra = _time_sheet(on, args.sheet, args.steps)
             sheet[on].append(ms)
             info.update(extra)
-    cases = (("can_crush (frame)", can, "ms_per_frame"),
+    # the can per solver step too: with contact, dt = "auto" cuts a frame into more steps
+    steps = {on: can_info[on]["steps_per_frame"] for on in (False, True)}
+    can_step = {on: [ms / steps[on] for ms in can[on]] for on in (False, True)}
+    cases = ((f"can_crush, {args.frames - 1} frames (frame)", can, "ms_per_frame"),
+             ("can_crush, the same runs (step)", can_step, "ms_per_step"),
              (f"folded sheet {args.sheet}x{args.sheet} (step)", sheet, "ms_per_step"))
     for name, runs, unit in cases:
         ratio = statistics.median(a / b for a, b in zip(runs[True], runs[False], strict=True))
         rows.append({"case": name, "unit": unit, "off": statistics.median(runs[False]),
                      "on": statistics.median(runs[True]), "x_off": ratio})
+    for row in rows[:2]:
+        row.update(steps_off=steps[False], steps_on=steps[True], contact_pairs=can_info[True]["contact_pairs"],
+                   detections_per_frame=can_info[True]["detections_per_frame"])
     rows[-1].update(info)
-    print(table(rows, ["case", "unit", "off", "on", "x_off", "contact_pairs", "contact_detections"]))
+    print(table(rows, ["case", "unit", "off", "on", "x_off", "steps_off", "steps_on", "detections_per_frame",
+                       "contact_pairs", "contact_detections"]))
     print(f"medians of {args.repeats} run(s), {args.threads} thread(s); x_off = median of per-run on/off ratios")
     save("contact", rows)
     return 0
