@@ -28,6 +28,7 @@ F64_BACKENDS = ("x64", "arm64", "cuda")  # 64-bit floats with transcendentals; e
 _ARCH = None  # the backend Taichi was initialised with in this process ("x64", "vulkan", "cuda", ...), or None
 _F64 = None  # cached answer of _device_f64()
 _BLOCK_DIM = None  # threads per GPU block forced at init (a backend that failed _atomics_in_loops_ok), or None
+_THREADS = None  # the CPU thread count asked of init (None: Taichi's default), for a worker process to match
 SAFE_BLOCK_DIMS = (8, 1)  # tried in order; 8: lavapipe's SIMD width on 256-bit AVX
 
 
@@ -35,7 +36,7 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
     """Initialise Taichi once on ``arch`` (one of :data:`ARCHS`). Returns the backend in use ("x64", "vulkan",
     "cuda", "metal", ...). A second call is a no-op. A named GPU backend that is not available is refused
     (ConfigError naming --arch) rather than silently run on the CPU."""
-    global _ARCH
+    global _ARCH, _THREADS
     if _ARCH is not None:
         return _ARCH
     if arch not in ARCHS:
@@ -54,8 +55,13 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         raise ConfigError(f"--arch {arch}: {what} is not available here; use --arch cpu")
     if used not in CPU_BACKENDS and not _atomics_in_loops_ok():
         _reinit_narrow(targets[arch], used, kwargs)
-    _ARCH = used
+    _ARCH, _THREADS = used, threads
     return _ARCH
+
+
+def init_threads() -> int | None:
+    """The ``threads`` this process was initialised with (a worker process initialises with the same)."""
+    return _THREADS
 
 
 def _reinit_narrow(target, used: str, kwargs: dict) -> None:

@@ -8,6 +8,10 @@ Keys: W A S D push along the camera's ground axes, Q / E down / up; right-drag o
 (GGUI 1.7 reports no mouse-wheel events to Python), arrow keys move the camera; left-click picks the particle
 under the mouse and dragging pulls it with a spring; Space pauses, N steps one frame while paused, R resets,
 P saves a PNG to recordings/, Esc quits.
+
+Spring scenes on the CPU step on a worker process one frame ahead of the drawing (crushfx.render.pipeline), so a
+frame costs max(simulate, draw) rather than their sum; ``self.sim`` is then the mirror the worker's state is
+written into each frame, which the view, panel, picking and trace read.
 """
 
 import ctypes
@@ -28,6 +32,7 @@ from crushfx.config import Model
 from crushfx.errors import ConfigError, MeshError, UnstableError
 from crushfx.physics.fields import FieldGroup
 from crushfx.render import input as inp
+from crushfx.render import pipeline
 from crushfx.render.camera import light_scene, make_camera
 from crushfx.render.panel import LIVE, REBUILD_NOW, REBUILD_ON_RESET, Panel, Readout, Tuning, pick_spring
 from crushfx.render.recorder import VideoWriter, frame_from_window, steady_heap
@@ -144,6 +149,9 @@ class Sandbox:
         self.draw_ms: list[float] = []
         self.frame_end: list[float] = []  # perf_counter at the end of each drawn frame
         self.owns_sim = False
+        self.pick_args = (-1, (0.0, 0.0, 0.0), 0.0, 0.0)  # what set_pick was last given (sent to the worker)
+        self.shown = None  # the worker's frame now in the mirror: what it was submitted with (push, pick, paused)
+        self.worker = pipeline.SimWorker(sim) if pipeline.problem(sim) is None else None
         self.start = time.perf_counter()
         self._measure_body()
 
@@ -183,7 +191,8 @@ class Sandbox:
                 {k for k in PUSH_KEYS if self.window.is_pressed(k)}, self.camera.position, self.camera.lookat,
                 self.tuning.acceleration, self.camera.up))
             self._pick_input()
-            sim_ms = self._simulate()
+            # worker: frame k + 1 simulates there while frame k is drawn; else simulate frame k here
+            sim_ms = self._exchange() if self.worker is not None else self._simulate()
             draw_ms = self._draw()
             if sim_ms is not None and self.tracer is not None:
                 self._trace(sim_ms, draw_ms)
@@ -249,14 +258,18 @@ class Sandbox:
         solver = self.sim.solver
         if self.pick >= 0 and not self.window.is_pressed(ti.ui.LMB):
             self.pick, self.pick_ray = -1, None
-            solver.set_pick(-1, (0.0, 0.0, 0.0))
+            self._set_pick(solver, -1, (0.0, 0.0, 0.0))
         if self.pick < 0:
             return
         origin, d = self.camera.ray(self.window.get_cursor_pos(), self.window.get_window_shape())
         self.pick_ray = (origin, d)
         k, c = pick_spring(float(self.sim.arrays.masses.sum()), float(self.sim.arrays.masses[self.pick]),
                            self.sim.dt, self.tuning.drag_hz)
-        solver.set_pick(self.pick, inp.point_on_ray(origin, d, self.pick_depth), k, c)
+        self._set_pick(solver, self.pick, inp.point_on_ray(origin, d, self.pick_depth), k, c)
+
+    def _set_pick(self, solver, index: int, target, stiffness: float = 0.0, damping: float = 0.0) -> None:
+        self.pick_args = (int(index), tuple(map(float, target)), float(stiffness), float(damping))
+        solver.set_pick(*self.pick_args)
 
     # -- simulate, draw, record ------------------------------------------------------------------------------
     def _simulate(self) -> float | None:
@@ -275,6 +288,40 @@ class Sandbox:
         ti.sync()
         self.sim_frames += 1
         return 1e3 * (time.perf_counter() - t0)
+
+    def _submit(self) -> None:
+        """Start the next frame on the worker unless paused, with the push and pick just set on the mirror."""
+        if self.paused and not self.step_once:
+            return
+        self.step_once = False
+        meta = {"push": self.sim.solver.push.copy(), "pick": self.pick, "pick_ray": self.pick_ray,
+                "paused": self.paused}
+        self.worker.submit(self.tuning.substeps, meta["push"], self.pick_args, meta)
+
+    def _exchange(self) -> float | None:
+        """Take the worker's frame k, start frame k + 1 (so the worker does not wait for the mirror), then write
+        frame k into the mirror; frame k's simulation ms, None when none was in flight."""
+        try:
+            got = self.worker.receive()
+        except UnstableError as exc:
+            self.paused = True
+            self.message = "non-finite state: R resets (lower stiffness or dt)"
+            print(f"unstable: {exc}", file=sys.stderr)
+            return None
+        self._submit()
+        if got is None:
+            return None
+        reply, self.shown = got
+        pipeline.load(self.sim, reply["state"])
+        self.sim_frames += 1
+        return reply["ms"]
+
+    def _collect(self) -> None:
+        """The worker's frame in flight into the mirror (before a rebuild carries the mirror's state on)."""
+        try:
+            self.worker.collect(self.sim)
+        except UnstableError:
+            pass
 
     def _draw(self) -> float:
         t0 = time.perf_counter()
@@ -305,6 +352,8 @@ class Sandbox:
         live = changed & set(LIVE)
         if live:
             self.tuning.apply(self.sim, live)
+            if self.worker is not None:
+                self.worker.call("tune", self.tuning, live)
         if changed & set(REBUILD_NOW):
             self._rebuild(carry_state=True)
         if "reset" in clicked:
@@ -323,12 +372,16 @@ class Sandbox:
         self.message = f"saved {path.name}"
 
     def _trace(self, sim_ms: float, draw_ms: float) -> None:
+        pick, ray, paused = self.pick, self.pick_ray, self.paused
         extra = {"sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3),
-                 "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps,
-                 "paused": self.paused}  # True on a frame stepped with N while paused
-        if self.pick >= 0 and self.pick_ray is not None:
-            origin, d = self.pick_ray
-            extra.update(pick=self.pick, pick_x=self.sim.positions()[self.pick].tolist(),
+                 "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps}
+        if self.worker is not None:  # the frame in the mirror was stepped with what it was submitted with
+            pick, ray, paused = self.shown["pick"], self.shown["pick_ray"], self.shown["paused"]
+            extra.update(accel=self.shown["push"].tolist(), wait_ms=round(self.worker.wait_ms, 3))
+        extra["paused"] = paused  # True on a frame stepped with N while paused
+        if pick >= 0 and ray is not None:
+            origin, d = ray
+            extra.update(pick=pick, pick_x=self.sim.positions()[pick].tolist(),
                          ray_origin=origin.tolist(), ray_direction=d.tolist())
         self.tracer.write(self.sim_frames - 1, self.sim, extra)
 
@@ -355,11 +408,15 @@ class Sandbox:
     def _reset(self) -> None:
         self.pick, self.pick_ray = -1, None
         self.message = ""
+        if self.worker is not None:
+            self.worker.discard()  # the frame in flight started from the state being reset
         if any(getattr(self.tuning, n) != getattr(self.sim.cfg.springs, n) for n in REBUILD_ON_RESET):
             self._rebuild(carry_state=False)
             return
         self.sim.reset()
-        self.sim.solver.set_pick(-1, (0.0, 0.0, 0.0))
+        self._set_pick(self.sim.solver, -1, (0.0, 0.0, 0.0))
+        if self.worker is not None:
+            self.worker.call("reset")
 
     def _rebuild(self, carry_state: bool) -> None:
         """A new Simulation from the scene with the tuned values written in; with ``carry_state`` it continues
@@ -372,6 +429,11 @@ class Sandbox:
         except (ConfigError, MeshError) as exc:
             self.message = f"cannot rebuild: {exc}"
             return
+        if self.worker is not None:
+            if carry_state:
+                self._collect()  # the frame in flight lands in the old mirror, so the new one carries it on
+            self.worker.close()
+            self.worker = None
         if carry_state and new.n_particles == old.n_particles:
             _carry_state(old, new)
         self.view.destroy()
@@ -380,10 +442,15 @@ class Sandbox:
         self.view = SceneView(new, new.cfg.render)
         self.panel = self._make_panel()
         self.pick, self.pick_ray = -1, None
+        self.pick_args = (-1, (0.0, 0.0, 0.0), 0.0, 0.0)
+        self.worker = pipeline.SimWorker(new) if pipeline.problem(new) is None else None
         self._measure_body()
         self.message = f"rebuilt: {new.arrays.n_springs} springs, {new.cfg.solver.integrator.value}"
 
     def close(self) -> None:
+        if self.worker is not None:
+            self.worker.close()
+            self.worker = None
         if self.writer is not None:
             path = self.writer.finish()
             if path is not None:
