@@ -23,8 +23,9 @@ class TraceWriter:
         self.tmp = self.path.with_name(f".{self.path.name}.partial")
         self.file = open(self.tmp, "w", encoding="utf-8")  # noqa: SIM115 - closed in finish()
 
-    def write(self, frame: int, sim, extra: dict | None = None) -> None:
-        s = sim.stats()
+    def write(self, frame: int, sim, extra: dict | None = None, stats: dict | None = None) -> None:
+        """``stats``: the figures of ``sim.stats()`` the row uses, when the caller has them already."""
+        s = stats if stats is not None else sim.stats()
         row = {
             "frame": frame, "time": s["time"], "com": sim.center_of_mass().tolist(),
             "accel": sim.solver.push.tolist(), "kinetic_energy": s["kinetic_energy"],

@@ -137,6 +137,7 @@ class WallGeometry:
                 k += count
         g = self.fields = FieldGroup()
         self.plate_fields = [(g.vector(3, ti.f32, 4), g.vector(3, ti.f32, 4), g.scalar(ti.i32, 6)) for _ in self.plates]
+        self.plate_planes = [None] * len(self.plates)  # (point, normal) last written: a still plate is not re-sent
         corners = []
         for lo, hi in self.boxes:
             for a, b in _BOX_EDGES:
@@ -150,8 +151,14 @@ class WallGeometry:
 
     def update(self, t: float) -> None:
         walls = self.sim.solver.walls
-        for (k, half, _color), (verts, normals, _idx) in zip(self.plates, self.plate_fields, strict=True):
+        for j, ((k, half, _color), (verts, normals, _idx)) in enumerate(zip(self.plates, self.plate_fields,
+                                                                              strict=True)):
             point, n = walls.plane_at(k, t)
+            plane = (np.array(point, float), np.array(n, float))
+            last = self.plate_planes[j]
+            if last is not None and np.array_equal(last[0], plane[0]) and np.array_equal(last[1], plane[1]):
+                continue
+            self.plate_planes[j] = plane
             u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 0.0, 1.0])
             u /= np.linalg.norm(u)
             w = np.cross(n, u)

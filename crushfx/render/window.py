@@ -30,7 +30,9 @@ import taichi as ti
 from crushfx import runtime
 from crushfx.config import Model
 from crushfx.errors import ConfigError, MeshError, UnstableError
+from crushfx.physics import diagnostics
 from crushfx.physics.fields import FieldGroup
+from crushfx.physics.forces import kinetic_energy
 from crushfx.render import input as inp
 from crushfx.render import pipeline
 from crushfx.render.camera import light_scene, make_camera
@@ -194,9 +196,10 @@ class Sandbox:
             # worker: frame k + 1 simulates there while frame k is drawn; else simulate frame k here
             sim_ms = self._exchange() if self.worker is not None else self._simulate()
             draw_ms = self._draw()
+            stats = self._stats()
             if sim_ms is not None and self.tracer is not None:
-                self._trace(sim_ms, draw_ms)
-            self._update_readout(sim_ms, draw_ms, wall_dt)
+                self._trace(sim_ms, draw_ms, stats)
+            self._update_readout(sim_ms, draw_ms, wall_dt, stats)
             self.frames += 1
             self.frame_end.append(time.perf_counter())
             if max_frames is not None and self.frames >= max_frames:
@@ -371,7 +374,18 @@ class Sandbox:
         os.replace(tmp, path)
         self.message = f"saved {path.name}"
 
-    def _trace(self, sim_ms: float, draw_ms: float) -> None:
+    def _stats(self) -> dict:
+        """What the panel and the trace show of ``sim.stats()``: two kernels instead of its eight (0.2 ms against
+        1.5 ms per frame on the can, and the trace read it a second time)."""
+        if self.direct:
+            return self.sim.stats()
+        model, state, solver = self.sim.solver.model, self.sim.solver.state, self.sim.solver
+        plastic = int(diagnostics.spring_strain_stats(model, state)[2]) if self.sim.arrays.n_springs else 0
+        fractures = solver.fracture.fractures if solver.fracture is not None else 0
+        return {"time": self.sim.time, "kinetic_energy": float(kinetic_energy(model, state)),
+                "plastic_springs": plastic, "fractures": fractures, "backend": self.readout.backend}
+
+    def _trace(self, sim_ms: float, draw_ms: float, stats: dict) -> None:
         pick, ray, paused = self.pick, self.pick_ray, self.paused
         extra = {"sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3),
                  "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps}
@@ -383,14 +397,13 @@ class Sandbox:
             origin, d = ray
             extra.update(pick=pick, pick_x=self.sim.positions()[pick].tolist(),
                          ray_origin=origin.tolist(), ray_direction=d.tolist())
-        self.tracer.write(self.sim_frames - 1, self.sim, extra)
+        self.tracer.write(self.sim_frames - 1, self.sim, extra, stats)
 
-    def _update_readout(self, sim_ms: float | None, draw_ms: float, wall_dt: float) -> None:
+    def _update_readout(self, sim_ms: float | None, draw_ms: float, wall_dt: float, s: dict) -> None:
         r = self.readout
         if sim_ms is not None:
             self.sim_ms.append(sim_ms)
         self.draw_ms.append(draw_ms)
-        s = self.sim.stats()
         fps = 1.0 / wall_dt if wall_dt > 0 else 0.0
         ran = sim_ms is not None
         r.fps = fps if self.frames <= 1 else (1 - SMOOTH) * r.fps + SMOOTH * fps  # frame 0: no interval yet
