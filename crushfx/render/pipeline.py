@@ -17,7 +17,9 @@ crack; the direct model and the GPU backends keep the in-process loop). ``CRUSHF
 
 import multiprocessing as mp
 import os
+import sys
 import time
+import types
 
 import numpy as np
 import taichi as ti
@@ -116,7 +118,7 @@ class SimWorker:
         threads = runtime.init_threads() or int(os.environ.get("CRUSHFX_THREADS") or 1)
         self.proc = ctx.Process(target=_serve, args=(child, sim.cfg, threads, init), daemon=True,
                                 name="crushfx-sim")
-        self.proc.start()
+        _start_clean(self.proc)
         child.close()
         self.pending = None  # what the frame in flight was sent with (a dict), None when none is
         self.wait_ms = 0.0  # how long the last collect waited for the worker
@@ -178,6 +180,17 @@ class SimWorker:
         if "fatal" in reply:
             raise RuntimeError(f"the simulation worker failed: {reply['fatal']}")
         return reply
+
+
+def _start_clean(proc) -> None:
+    """Start a spawned process without the caller's __main__: spawn re-runs the main script in the child, and a
+    script without an ``if __name__ == "__main__"`` guard would open a second window there (and hang)."""
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        proc.start()
+    finally:
+        sys.modules["__main__"] = main
 
 
 def _serve(conn, cfg, threads, init: dict) -> None:
