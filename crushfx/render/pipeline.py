@@ -11,10 +11,12 @@ a stepped simulation. A frame then costs max(simulate, draw). What is drawn is t
 (push, pick) reaches the simulation one frame later than the picture shows it.
 
 Only spring scenes on a CPU backend without fracture go through the worker (fracture changes the topology every
-crack; the direct model and the GPU backends keep the in-process loop). ``CRUSHFX_WINDOW_PIPELINE=0`` turns it off.
+crack; the direct model and the GPU backends keep the in-process loop). ``CRUSHFX_WINDOW_PIPELINE=0`` turns it off,
+``=1`` keeps one frame in flight instead of :data:`DEPTH`'s two.
 """
 
 
+import collections
 import multiprocessing as mp
 import os
 import sys
@@ -29,6 +31,10 @@ from crushfx.errors import UnstableError
 # The dynamic state a frame changes, copied worker -> mirror each frame (as _carry_state copies on a rebuild).
 STATE = ("particle_x", "particle_x_prev", "particle_v", "spring_rest_length", "spring_plastic_strain")
 PINS = ("particle_pinned", "particle_pin_velocity")  # sent once at start (a resumed checkpoint may change them)
+# Frames in flight: with two the worker finds frame k + 2 queued when it finishes k + 1 and never waits for the
+# window to wake, receive and answer (1-2 ms a frame on a quiet machine, a scheduler tick or more on a loaded one);
+# input reaches the simulation two frames after the picture that prompted it (67 ms at 30 fps).
+DEPTH = max(1, int(os.environ.get("CRUSHFX_WINDOW_PIPELINE") or 2))  # CRUSHFX_WINDOW_PIPELINE=1: one in flight
 
 
 def problem(sim) -> str | None:
@@ -120,21 +126,21 @@ class SimWorker:
                                 name="crushfx-sim")
         _start_clean(self.proc)
         child.close()
-        self.pending = None  # what the frame in flight was sent with (a dict), None when none is
-        self.wait_ms = 0.0  # how long the last collect waited for the worker
+        self.pending = collections.deque()  # what each frame in flight was sent with (dicts), oldest first
+        self.wait_ms = 0.0  # how long the last receive waited for the worker
 
     def submit(self, substeps: int, push, pick: tuple, meta: dict) -> None:
-        """Start one frame of ``substeps`` steps under ``push`` (3,) and ``pick`` (set_pick's arguments)."""
-        assert self.pending is None, "a frame is already in flight"
+        """Queue one frame of ``substeps`` steps under ``push`` (3,) and ``pick`` (set_pick's arguments)."""
+        assert len(self.pending) < DEPTH, "too many frames in flight"
         self.conn.send(("step", int(substeps), np.asarray(push, float), pick))
-        self.pending = meta
+        self.pending.append(meta)
 
     def receive(self) -> tuple[dict, dict] | None:
-        """Wait for the frame in flight: (the worker's reply, the meta it was submitted with), None when nothing
-        was in flight. UnstableError when the worker's state went non-finite."""
-        if self.pending is None:
+        """Wait for the oldest frame in flight: (the worker's reply, the meta it was submitted with), None when
+        nothing was in flight. UnstableError when the worker's state went non-finite."""
+        if not self.pending:
             return None
-        meta, self.pending = self.pending, None
+        meta = self.pending.popleft()
         t0 = time.perf_counter()
         reply = self._recv()
         self.wait_ms = 1e3 * (time.perf_counter() - t0)
@@ -151,9 +157,9 @@ class SimWorker:
         return got[0]["ms"], got[1]
 
     def discard(self) -> None:
-        """Wait for the frame in flight, if any, and drop it (before a reset)."""
-        if self.pending is not None:
-            self.pending = None
+        """Wait for the frames in flight, if any, and drop them (before a reset)."""
+        while self.pending:
+            self.pending.popleft()
             self._recv()
 
     def call(self, op: str, *args) -> None:
@@ -208,6 +214,7 @@ def _serve(conn, cfg, threads, init: dict) -> None:
     except Exception as exc:  # noqa: BLE001 - reported to the window, which raises it
         conn.send({"fatal": f"{type(exc).__name__}: {exc}"})
         return
+    t_out = time.perf_counter()
     while True:
         try:
             msg = conn.recv()
@@ -216,6 +223,7 @@ def _serve(conn, cfg, threads, init: dict) -> None:
         op = msg[0]
         if op == "step":
             _, n, push, pick = msg
+            t_in = time.perf_counter()
             sim.apply_acceleration(push)
             sim.solver.set_pick(*pick)
             t0 = time.perf_counter()
@@ -224,8 +232,12 @@ def _serve(conn, cfg, threads, init: dict) -> None:
             except UnstableError as exc:
                 conn.send({"error": str(exc)})
                 continue
-            ms = 1e3 * (time.perf_counter() - t0)
-            conn.send({"ms": ms, "state": snapshot(sim)})
+            t1 = time.perf_counter()
+            state = snapshot(sim)
+            # ms: the steps; extra_ms: this frame's other work here (input, packing); idle_ms: waiting for it
+            conn.send({"ms": 1e3 * (t1 - t0), "state": state, "idle_ms": 1e3 * (t_in - t_out),
+                       "extra_ms": 1e3 * (t0 - t_in + time.perf_counter() - t1)})
+            t_out = time.perf_counter()
         elif op == "tune":
             tuning, live = msg[1], msg[2]
             tuning.apply(sim, live)

@@ -302,10 +302,11 @@ class Sandbox:
         self.worker.submit(self.tuning.substeps, meta["push"], self.pick_args, meta)
 
     def _exchange(self) -> float | None:
-        """Take the worker's frame k, start frame k + 1 (so the worker does not wait for the mirror), then write
-        frame k into the mirror; frame k's simulation ms, None when none was in flight."""
-        try:
-            got = self.worker.receive()
+        """Take the worker's oldest frame k, queue frame k + DEPTH (before the mirror is written, so the worker
+        does not wait), then write frame k into the mirror; frame k's simulation ms, None when none came."""
+        running = not self.paused or self.step_once
+        try:  # keep DEPTH frames in flight while running; drain them while paused
+            got = self.worker.receive() if len(self.worker.pending) >= (pipeline.DEPTH if running else 1) else None
         except UnstableError as exc:
             self.paused = True
             self.message = "non-finite state: R resets (lower stiffness or dt)"
@@ -315,6 +316,7 @@ class Sandbox:
         if got is None:
             return None
         reply, self.shown = got
+        self.shown = {**self.shown, "idle_ms": reply["idle_ms"], "extra_ms": reply["extra_ms"]}
         pipeline.load(self.sim, reply["state"])
         self.sim_frames += 1
         return reply["ms"]
@@ -391,7 +393,9 @@ class Sandbox:
                  "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps}
         if self.worker is not None:  # the frame in the mirror was stepped with what it was submitted with
             pick, ray, paused = self.shown["pick"], self.shown["pick_ray"], self.shown["paused"]
-            extra.update(accel=self.shown["push"].tolist(), wait_ms=round(self.worker.wait_ms, 3))
+            extra.update(accel=self.shown["push"].tolist(), wait_ms=round(self.worker.wait_ms, 3),
+                         worker_idle_ms=round(self.shown["idle_ms"], 3),
+                         worker_extra_ms=round(self.shown["extra_ms"], 3))
         extra["paused"] = paused  # True on a frame stepped with N while paused
         if pick >= 0 and ray is not None:
             origin, d = ray
@@ -443,8 +447,8 @@ class Sandbox:
             self.message = f"cannot rebuild: {exc}"
             return
         if self.worker is not None:
-            if carry_state:
-                self._collect()  # the frame in flight lands in the old mirror, so the new one carries it on
+            while carry_state and self.worker.pending:
+                self._collect()  # the frames in flight land in the old mirror, so the new one carries them on
             self.worker.close()
             self.worker = None
         if carry_state and new.n_particles == old.n_particles:
