@@ -8,7 +8,8 @@ the median wall time per frame (fracture scenes too: xpbd runs them with membran
 ``cpu_ms_mean``: the process's CPU time per frame, which other work on a shared machine does not inflate as much
 (for a serialized scene, one busy thread, it is the wall time an idle machine would give). Window: ``python main.py
 SCENE --trace`` on a private Xvfb screen at the scene's render size (960x540 by default) for ``--window-frames``
-frames; the factor is the simulated time over the wall time of the frames after the first 20 (compile, warm-up).
+frames; the factor is the simulated time over the wall time of the frames after the first 20 (compile, warm-up),
+with the medians of the frame's parts (SPLIT) from the trace.
 Writes recordings/bench/realtime.json and realtime.png (a bar per scene and integrator, 1x marked).
 ``--bending``: instead, the can crushed under n-ring springs against dihedral hinges (realtime_bending.json).
 """
@@ -31,6 +32,9 @@ from crushfx.bench.common import OUT, pyplot, save, table
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 WINDOW_SCENES = ("metal_ball", "can_crush")
+# the window's frame in parts (trace "split", ms): input, step (with the worker: waiting for its frame and writing
+# it into the mirror; without: the simulation), view update, scene set-up, panel, show (rasterize + present), stats
+SPLIT = ("input_ms", "step_ms", "view_ms", "scene_ms", "panel_ms", "show_ms", "stats_ms")
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -79,9 +83,11 @@ def _xvfb():
     return proc, f":{number}"
 
 
-def window(scene: str, frames: int) -> dict:
-    """The scene in the real window under Xvfb: real-time factor over the frames after the first 20."""
-    row = {"scene": scene, "mode": "window"}
+def window(scene: str, frames: int, in_process: bool = False) -> dict:
+    """The scene in the real window under Xvfb: real-time factor over the frames after the first 20.
+    ``in_process``: with CRUSHFX_WINDOW_PIPELINE=0 (simulation and drawing one after the other in one process)."""
+    row = {"scene": scene, "mode": "window, in-process" if in_process else "window"}
+    env = {**os.environ, **({"CRUSHFX_WINDOW_PIPELINE": "0"} if in_process else {})}
     if shutil.which("Xvfb") is None:
         return {**row, "note": "no Xvfb"}
     proc, display = _xvfb()
@@ -90,7 +96,7 @@ def window(scene: str, frames: int) -> dict:
             trace = Path(tmp) / "T.jsonl"
             res = subprocess.run([sys.executable, "main.py", f"configs/{scene}.toml", "--trace", str(trace),
                                   "--benchmark-frames", str(frames)], cwd=ROOT, capture_output=True, text=True,
-                                 env={**os.environ, "DISPLAY": display}, timeout=600)
+                                 env={**env, "DISPLAY": display}, timeout=600)
             if res.returncode != 0 or not trace.exists():
                 return {**row, "note": f"window exited {res.returncode}: {res.stderr.strip()[-200:]}"}
             rows = [json.loads(line) for line in trace.read_text().splitlines()]
@@ -102,7 +108,12 @@ def window(scene: str, frames: int) -> dict:
     sim_ms = float(np.median([r["sim_ms"] for r in rows[skip:]]))
     draw_ms = float(np.median([r["draw_ms"] for r in rows[skip:]]))
     wall = b["wall"] - a["wall"]
+    split = {f"{k}": float(np.median([r["split"][k] for r in rows[skip:] if k in r.get("split", {})]))
+             for k in SPLIT if any(k in r.get("split", {}) for r in rows[skip:])}
+    worker = {k: float(np.median([r[k] for r in rows[skip:]])) for k in ("wait_ms", "worker_idle_ms")
+              if k in rows[skip]}
     return {**row, "frames": len(rows) - skip, "sim_ms": sim_ms, "draw_ms": draw_ms,
+            "frame_ms": 1e3 * wall / (len(rows) - 1 - skip), **split, **worker,
             "fps": (len(rows) - 1 - skip) / wall, "realtime": (b["time"] - a["time"]) / wall}
 
 
@@ -168,6 +179,8 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=60, help="most frames per case")
     p.add_argument("--window", default=",".join(WINDOW_SCENES), help="scenes run in the window (empty: none)")
     p.add_argument("--window-frames", type=int, default=150)
+    p.add_argument("--in-process", action="store_true",
+                   help="also run each window scene with the simulation in the window's process, just before")
     p.add_argument("--bending", action="store_true", help="only: the can under n-ring springs vs dihedral hinges")
     args = p.parse_args(argv)
     import crushfx
@@ -190,9 +203,11 @@ def main(argv=None) -> int:
     rows = [sim_only(s, i, args.seconds, args.frames) for s in scenes for i in integrators]
     print(table(rows, ["scene", "integrator", "particles", "springs", "dt", "substeps", "frames", "ms_per_frame",
                        "realtime", "ms_mean", "realtime_mean", "cpu_ms", "cpu_ms_mean", "note"]))
-    wrows = [window(s, args.window_frames) for s in args.window.split(",") if s]
+    modes = (True, False) if args.in_process else (False,)
+    wrows = [window(s, args.window_frames, m) for s in args.window.split(",") if s for m in modes]
     if wrows:
-        print(table(wrows, ["scene", "mode", "frames", "sim_ms", "draw_ms", "fps", "realtime", "note"]))
+        print(table(wrows, ["scene", "mode", "frames", "sim_ms", "draw_ms", "frame_ms", *SPLIT, "wait_ms",
+                            "worker_idle_ms", "fps", "realtime", "note"]))
     path = save("realtime", {"simulation": rows, "window": wrows, "cpu_count": os.cpu_count()})
     plot(rows, OUT / "realtime.png")
     print(f"wrote {path} and {OUT / 'realtime.png'}")

@@ -151,6 +151,7 @@ class Sandbox:
         self.draw_ms: list[float] = []
         self.frame_end: list[float] = []  # perf_counter at the end of each drawn frame
         self.owns_sim = False
+        self.split: dict[str, float] = {}
         self.pick_args = (-1, (0.0, 0.0, 0.0), 0.0, 0.0)  # what set_pick was last given (sent to the worker)
         self.shown = None  # the worker's frame now in the mirror: what it was submitted with (push, pick, paused)
         self.worker = pipeline.SimWorker(sim) if pipeline.problem(sim) is None else None
@@ -184,6 +185,7 @@ class Sandbox:
         last = None
         while self.window.running and not self.quit:
             now = time.perf_counter()
+            self.split = {}  # this frame's parts, s (the trace gives them in ms)
             wall_dt, last = (min(now - last, 0.1) if last is not None else 0.0), now
             self._events()
             if self.quit:
@@ -193,10 +195,14 @@ class Sandbox:
                 {k for k in PUSH_KEYS if self.window.is_pressed(k)}, self.camera.position, self.camera.lookat,
                 self.tuning.acceleration, self.camera.up))
             self._pick_input()
+            t1 = time.perf_counter()
             # worker: frame k + 1 simulates there while frame k is drawn; else simulate frame k here
             sim_ms = self._exchange() if self.worker is not None else self._simulate()
+            t2 = time.perf_counter()
             draw_ms = self._draw()
+            t3 = time.perf_counter()
             stats = self._stats()
+            self.split.update(input_ms=t1 - now, step_ms=t2 - t1, stats_ms=time.perf_counter() - t3)
             if sim_ms is not None and self.tracer is not None:
                 self._trace(sim_ms, draw_ms, stats)
             self._update_readout(sim_ms, draw_ms, wall_dt, stats)
@@ -332,6 +338,7 @@ class Sandbox:
         t0 = time.perf_counter()
         render = self.sim.cfg.render
         self.view.update()
+        t1 = time.perf_counter()
         self.canvas.set_background_color(tuple(render.background))
         self.camera.apply(self.ti_camera)
         self.scene.set_camera(self.ti_camera)
@@ -342,16 +349,21 @@ class Sandbox:
             self.pick_line.from_numpy(np.array([self.sim.positions()[self.pick], target], np.float32))
             self.scene.lines(self.pick_line, width=2.0, color=(1.0, 0.85, 0.2))
         self.canvas.scene(self.scene)
+        t2 = time.perf_counter()
         changed, clicked = self.panel.draw(self.gui, self.tuning, self.readout)
         self._apply(changed, clicked)
+        t3 = time.perf_counter()
         if self.writer is not None or self.screenshot:
             image = frame_from_window(self.window)
             if self.writer is not None:
                 self.writer.append(image)
             if self.screenshot:
                 self._save_png(image)
-        self.window.show()
-        return 1e3 * (time.perf_counter() - t0)
+        t4 = time.perf_counter()
+        self.window.show()  # lavapipe rasterizes the frame here and show() waits for it (vkQueueWaitIdle)
+        t5 = time.perf_counter()
+        self.split.update(view_ms=t1 - t0, scene_ms=t2 - t1, panel_ms=t3 - t2, show_ms=t5 - t4)
+        return 1e3 * (t5 - t0)
 
     def _apply(self, changed: set, clicked: set) -> None:
         live = changed & set(LIVE)
@@ -397,6 +409,9 @@ class Sandbox:
                          worker_idle_ms=round(self.shown["idle_ms"], 3),
                          worker_extra_ms=round(self.shown["extra_ms"], 3))
         extra["paused"] = paused  # True on a frame stepped with N while paused
+        # this frame in the window: input, step (the worker: waiting for it and loading the mirror; else the
+        # simulation), view update, scene set-up, panel, show (rasterize + present), stats; ms
+        extra["split"] = {k: round(1e3 * v, 3) for k, v in self.split.items()}
         if pick >= 0 and ray is not None:
             origin, d = ray
             extra.update(pick=pick, pick_x=self.sim.positions()[pick].tolist(),
