@@ -19,6 +19,7 @@ crack; the direct model and the GPU backends keep the in-process loop). ``CRUSHF
 import collections
 import multiprocessing as mp
 import os
+import signal
 import sys
 import time
 import types
@@ -179,10 +180,14 @@ class SimWorker:
         self.conn.close()
 
     def _recv(self) -> dict:
-        while not self.conn.poll(0.5):
-            if not self.proc.is_alive():
-                raise RuntimeError(f"the simulation worker exited ({self.proc.exitcode})")
-        reply = self.conn.recv()
+        try:
+            while not self.conn.poll(0.5):
+                if not self.proc.is_alive():
+                    raise EOFError
+            reply = self.conn.recv()
+        except (EOFError, OSError):
+            self.proc.join(timeout=1)
+            raise RuntimeError(f"the simulation worker exited ({self.proc.exitcode})") from None
         if "fatal" in reply:
             raise RuntimeError(f"the simulation worker failed: {reply['fatal']}")
         return reply
@@ -201,6 +206,7 @@ def _start_clean(proc) -> None:
 
 def _serve(conn, cfg, threads, init: dict) -> None:
     """The worker's loop: a Simulation of ``cfg`` started from ``init``, stepped on request."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the window's: it closes the worker
     try:
         from crushfx import runtime
         from crushfx.simulation import Simulation
@@ -236,7 +242,7 @@ def _serve(conn, cfg, threads, init: dict) -> None:
             state = snapshot(sim)
             # ms: the steps; extra_ms: this frame's other work here (input, packing); idle_ms: waiting for it
             conn.send({"ms": 1e3 * (t1 - t0), "state": state, "idle_ms": 1e3 * (t_in - t_out),
-                       "extra_ms": 1e3 * (t0 - t_in + time.perf_counter() - t1)})
+                       "extra_ms": 1e3 * (t0 - t_in + time.perf_counter() - t1), "cpu": time.process_time()})
             t_out = time.perf_counter()
         elif op == "tune":
             tuning, live = msg[1], msg[2]

@@ -318,11 +318,18 @@ class Sandbox:
             self.message = "non-finite state: R resets (lower stiffness or dt)"
             print(f"unstable: {exc}", file=sys.stderr)
             return None
+        except RuntimeError as exc:  # the worker died or could not start: go on in this process from the mirror
+            print(f"{exc}; simulating in the window's process", file=sys.stderr)
+            self.worker.close()
+            self.worker = None
+            if self.sim.solver.contact is not None:
+                self.sim.solver.contact.invalidate()
+            return self._simulate()
         self._submit()
         if got is None:
             return None
         reply, self.shown = got
-        self.shown = {**self.shown, "idle_ms": reply["idle_ms"], "extra_ms": reply["extra_ms"]}
+        self.shown = {**self.shown, "idle_ms": reply["idle_ms"], "extra_ms": reply["extra_ms"], "cpu": reply["cpu"]}
         pipeline.load(self.sim, reply["state"])
         self.sim_frames += 1
         return reply["ms"]
@@ -402,10 +409,12 @@ class Sandbox:
     def _trace(self, sim_ms: float, draw_ms: float, stats: dict) -> None:
         pick, ray, paused = self.pick, self.pick_ray, self.paused
         extra = {"sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3),
-                 "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps}
+                 "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps,
+                 "cpu": round(time.process_time(), 4)}  # this process's CPU seconds (lavapipe's threads too)
         if self.worker is not None:  # the frame in the mirror was stepped with what it was submitted with
             pick, ray, paused = self.shown["pick"], self.shown["pick_ray"], self.shown["paused"]
             extra.update(accel=self.shown["push"].tolist(), wait_ms=round(self.worker.wait_ms, 3),
+                         worker_cpu=round(self.shown["cpu"], 4),
                          worker_idle_ms=round(self.shown["idle_ms"], 3),
                          worker_extra_ms=round(self.shown["extra_ms"], 3))
         extra["paused"] = paused  # True on a frame stepped with N while paused
