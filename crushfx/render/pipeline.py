@@ -133,7 +133,11 @@ class SimWorker:
     def submit(self, substeps: int, push, pick: tuple, meta: dict) -> None:
         """Queue one frame of ``substeps`` steps under ``push`` (3,) and ``pick`` (set_pick's arguments)."""
         assert len(self.pending) < DEPTH, "too many frames in flight"
-        self.conn.send(("step", int(substeps), np.asarray(push, float), pick))
+        try:
+            self.conn.send(("step", int(substeps), np.asarray(push, float), pick))
+        except OSError:
+            self.proc.join(timeout=1)
+            raise RuntimeError(f"the simulation worker exited ({self.proc.exitcode})") from None
         self.pending.append(meta)
 
     def receive(self) -> tuple[dict, dict] | None:
@@ -164,8 +168,12 @@ class SimWorker:
             self._recv()
 
     def call(self, op: str, *args) -> None:
-        """Run ``op`` on the worker after the frame in flight (``tune``: Tuning.apply; ``reset``)."""
-        self.conn.send((op, *args))
+        """Run ``op`` on the worker after the frames in flight (``tune``: Tuning.apply; ``reset``). A dead worker
+        is found by the next :meth:`receive`."""
+        try:
+            self.conn.send((op, *args))
+        except OSError:
+            pass
 
     def close(self) -> None:
         if self.proc.is_alive():

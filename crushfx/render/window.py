@@ -313,6 +313,7 @@ class Sandbox:
         running = not self.paused or self.step_once
         try:  # keep DEPTH frames in flight while running; drain them while paused
             got = self.worker.receive() if len(self.worker.pending) >= (pipeline.DEPTH if running else 1) else None
+            self._submit()
         except UnstableError as exc:
             self.paused = True
             self.message = "non-finite state: R resets (lower stiffness or dt)"
@@ -325,7 +326,6 @@ class Sandbox:
             if self.sim.solver.contact is not None:
                 self.sim.solver.contact.invalidate()
             return self._simulate()
-        self._submit()
         if got is None:
             return None
         reply, self.shown = got
