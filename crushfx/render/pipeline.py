@@ -1,20 +1,20 @@
-"""The window's simulation on a second process, one frame ahead of the drawing.
+"""The window's simulation on a second process, ahead of the drawing.
 
 Taichi holds Python's GIL through a kernel launch, and GGUI's ``window.show()`` holds it until lavapipe has
 rasterized the frame (``VulkanSurface::present_image`` ends in ``vkQueueWaitIdle``), so in one process a window
 frame costs simulate + draw even though the serialized xpbd frame kernel keeps only one of the cores busy. Here a
-worker process owns its own copy of the simulation and steps frame k + 1 while the window draws frame k from the
-window's own :class:`~crushfx.simulation.Simulation`, which is never stepped and serves as a mirror: after each
-frame the worker sends the dynamic state (the fields of :data:`STATE`, time and step count) and the window writes
-it into the mirror, so the view, the panel's read-outs, picking and the trace read the mirror exactly as they read
-a stepped simulation. A frame then costs max(simulate, draw). What is drawn is the same sequence of states; input
-(push, pick) reaches the simulation one frame later than the picture shows it.
+worker process owns its own copy of the simulation and steps frames k + 1 and k + 2 (:data:`DEPTH` in flight)
+while the window draws frame k from its own :class:`~crushfx.simulation.Simulation`, which is never stepped and
+serves as a mirror: after each frame the worker sends the dynamic state (the fields of :data:`STATE`, time and
+step count) and the window writes it into the mirror, so the view, the panel's read-outs, picking and the trace
+read the mirror exactly as they read a stepped simulation. A frame then costs max(simulate, draw) when two cores
+are free. What is drawn is the same sequence of states; input (push, pick) reaches the simulation DEPTH frames
+after the picture that prompted it.
 
 Only spring scenes on a CPU backend without fracture go through the worker (fracture changes the topology every
 crack; the direct model and the GPU backends keep the in-process loop). ``CRUSHFX_WINDOW_PIPELINE=0`` turns it off,
 ``=1`` keeps one frame in flight instead of :data:`DEPTH`'s two.
 """
-
 
 import collections
 import multiprocessing as mp
@@ -162,10 +162,14 @@ class SimWorker:
         return got[0]["ms"], got[1]
 
     def discard(self) -> None:
-        """Wait for the frames in flight, if any, and drop them (before a reset)."""
+        """Wait for the frames in flight, if any, and drop them (before a reset). A dead worker is found by the
+        next :meth:`submit`."""
         while self.pending:
             self.pending.popleft()
-            self._recv()
+            try:
+                self._recv()
+            except RuntimeError:
+                self.pending.clear()
 
     def call(self, op: str, *args) -> None:
         """Run ``op`` on the worker after the frames in flight (``tune``: Tuning.apply; ``reset``). A dead worker

@@ -9,7 +9,7 @@ Keys: W A S D push along the camera's ground axes, Q / E down / up; right-drag o
 under the mouse and dragging pulls it with a spring; Space pauses, N steps one frame while paused, R resets,
 P saves a PNG to recordings/, Esc quits.
 
-Spring scenes on the CPU step on a worker process one frame ahead of the drawing (crushfx.render.pipeline), so a
+Spring scenes on the CPU step on a worker process two frames ahead of the drawing (crushfx.render.pipeline), so a
 frame costs max(simulate, draw) rather than their sum; ``self.sim`` is then the mirror the worker's state is
 written into each frame, which the view, panel, picking and trace read.
 """
@@ -338,7 +338,7 @@ class Sandbox:
         """The worker's frame in flight into the mirror (before a rebuild carries the mirror's state on)."""
         try:
             self.worker.collect(self.sim)
-        except UnstableError:
+        except (UnstableError, RuntimeError):  # a dead worker is replaced by the rebuild anyway
             pass
 
     def _draw(self) -> float:
