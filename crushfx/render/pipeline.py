@@ -232,36 +232,41 @@ def _serve(conn, cfg, threads, init: dict) -> None:
     except Exception as exc:  # noqa: BLE001 - reported to the window, which raises it
         conn.send({"fatal": f"{type(exc).__name__}: {exc}"})
         return
-    t_out = time.perf_counter()
-    while True:
-        try:
+    idle_from = time.perf_counter()  # when the worker last finished a request
+    try:
+        while True:
             msg = conn.recv()
-        except EOFError:  # the window is gone
-            break
-        op = msg[0]
-        if op == "step":
-            _, n, push, pick = msg
-            t_in = time.perf_counter()
-            sim.apply_acceleration(push)
-            sim.solver.set_pick(*pick)
-            t0 = time.perf_counter()
-            try:
-                sim.step(n)
-            except UnstableError as exc:
-                conn.send({"error": str(exc)})
-                continue
-            t1 = time.perf_counter()
-            state = snapshot(sim)
-            # ms: the steps; extra_ms: this frame's other work here (input, packing); idle_ms: waiting for it
-            conn.send({"ms": 1e3 * (t1 - t0), "state": state, "idle_ms": 1e3 * (t_in - t_out),
-                       "extra_ms": 1e3 * (t0 - t_in + time.perf_counter() - t1), "cpu": time.process_time()})
-            t_out = time.perf_counter()
-        elif op == "tune":
-            tuning, live = msg[1], msg[2]
-            tuning.apply(sim, live)
-        elif op == "reset":
-            sim.reset()
-            sim.solver.set_pick(-1, (0.0, 0.0, 0.0))
-        elif op == "close":
-            break
+            if msg[0] == "close":
+                break
+            _handle(conn, sim, msg, idle_from)
+            idle_from = time.perf_counter()
+    except (EOFError, OSError):  # the window is gone (closed, or killed with its X server)
+        pass
     sim.close()
+
+
+def _handle(conn, sim, msg: tuple, idle_from: float) -> None:
+    """One request: ``step`` a frame and answer with its state, ``tune`` (Tuning.apply), or ``reset``."""
+    op = msg[0]
+    if op == "step":
+        _, n, push, pick = msg
+        t_in = time.perf_counter()
+        sim.apply_acceleration(push)
+        sim.solver.set_pick(*pick)
+        t0 = time.perf_counter()
+        try:
+            sim.step(n)
+        except UnstableError as exc:
+            conn.send({"error": str(exc)})
+            return
+        t1 = time.perf_counter()
+        state = snapshot(sim)
+        # ms: the steps; extra_ms: this frame's other work here (input, packing); idle_ms: waiting for the request
+        conn.send({"ms": 1e3 * (t1 - t0), "state": state, "idle_ms": 1e3 * (t_in - idle_from),
+                   "extra_ms": 1e3 * (t0 - t_in + time.perf_counter() - t1), "cpu": time.process_time()})
+    elif op == "tune":
+        tuning, live = msg[1], msg[2]
+        tuning.apply(sim, live)
+    elif op == "reset":
+        sim.reset()
+        sim.solver.set_pick(-1, (0.0, 0.0, 0.0))
