@@ -8,6 +8,10 @@ Keys: W A S D push along the camera's ground axes, Q / E down / up; right-drag o
 (GGUI 1.7 reports no mouse-wheel events to Python), arrow keys move the camera; left-click picks the particle
 under the mouse and dragging pulls it with a spring; Space pauses, N steps one frame while paused, R resets,
 P saves a PNG to recordings/, Esc quits.
+
+Spring scenes on the CPU step on a worker process two frames ahead of the drawing (crushfx.render.pipeline), so a
+frame costs max(simulate, draw) rather than their sum; ``self.sim`` is then the mirror the worker's state is
+written into each frame, which the view, panel, picking and trace read.
 """
 
 import ctypes
@@ -26,8 +30,11 @@ import taichi as ti
 from crushfx import runtime
 from crushfx.config import Model
 from crushfx.errors import ConfigError, MeshError, UnstableError
+from crushfx.physics import diagnostics
 from crushfx.physics.fields import FieldGroup
+from crushfx.physics.forces import kinetic_energy
 from crushfx.render import input as inp
+from crushfx.render import pipeline
 from crushfx.render.camera import light_scene, make_camera
 from crushfx.render.panel import LIVE, REBUILD_NOW, REBUILD_ON_RESET, Panel, Readout, Tuning, pick_spring
 from crushfx.render.recorder import VideoWriter, frame_from_window, steady_heap
@@ -144,6 +151,10 @@ class Sandbox:
         self.draw_ms: list[float] = []
         self.frame_end: list[float] = []  # perf_counter at the end of each drawn frame
         self.owns_sim = False
+        self.split: dict[str, float] = {}
+        self.pick_args = (-1, (0.0, 0.0, 0.0), 0.0, 0.0)  # what set_pick was last given (sent to the worker)
+        self.shown = None  # the worker's frame now in the mirror: what it was submitted with (push, pick, paused)
+        self.worker = pipeline.SimWorker(sim) if pipeline.problem(sim) is None else None
         self.start = time.perf_counter()
         self._measure_body()
 
@@ -174,6 +185,7 @@ class Sandbox:
         last = None
         while self.window.running and not self.quit:
             now = time.perf_counter()
+            self.split = {}  # this frame's parts, s (the trace gives them in ms)
             wall_dt, last = (min(now - last, 0.1) if last is not None else 0.0), now
             self._events()
             if self.quit:
@@ -183,11 +195,17 @@ class Sandbox:
                 {k for k in PUSH_KEYS if self.window.is_pressed(k)}, self.camera.position, self.camera.lookat,
                 self.tuning.acceleration, self.camera.up))
             self._pick_input()
-            sim_ms = self._simulate()
+            t1 = time.perf_counter()
+            # worker: frame k + 1 simulates there while frame k is drawn; else simulate frame k here
+            sim_ms = self._exchange() if self.worker is not None else self._simulate()
+            t2 = time.perf_counter()
             draw_ms = self._draw()
+            t3 = time.perf_counter()
+            stats = self._stats()
+            self.split.update(input_ms=t1 - now, step_ms=t2 - t1, stats_ms=time.perf_counter() - t3)
             if sim_ms is not None and self.tracer is not None:
-                self._trace(sim_ms, draw_ms)
-            self._update_readout(sim_ms, draw_ms, wall_dt)
+                self._trace(sim_ms, draw_ms, stats)
+            self._update_readout(sim_ms, draw_ms, wall_dt, stats)
             self.frames += 1
             self.frame_end.append(time.perf_counter())
             if max_frames is not None and self.frames >= max_frames:
@@ -249,14 +267,18 @@ class Sandbox:
         solver = self.sim.solver
         if self.pick >= 0 and not self.window.is_pressed(ti.ui.LMB):
             self.pick, self.pick_ray = -1, None
-            solver.set_pick(-1, (0.0, 0.0, 0.0))
+            self._set_pick(solver, -1, (0.0, 0.0, 0.0))
         if self.pick < 0:
             return
         origin, d = self.camera.ray(self.window.get_cursor_pos(), self.window.get_window_shape())
         self.pick_ray = (origin, d)
         k, c = pick_spring(float(self.sim.arrays.masses.sum()), float(self.sim.arrays.masses[self.pick]),
                            self.sim.dt, self.tuning.drag_hz)
-        solver.set_pick(self.pick, inp.point_on_ray(origin, d, self.pick_depth), k, c)
+        self._set_pick(solver, self.pick, inp.point_on_ray(origin, d, self.pick_depth), k, c)
+
+    def _set_pick(self, solver, index: int, target, stiffness: float = 0.0, damping: float = 0.0) -> None:
+        self.pick_args = (int(index), tuple(map(float, target)), float(stiffness), float(damping))
+        solver.set_pick(*self.pick_args)
 
     # -- simulate, draw, record ------------------------------------------------------------------------------
     def _simulate(self) -> float | None:
@@ -276,10 +298,54 @@ class Sandbox:
         self.sim_frames += 1
         return 1e3 * (time.perf_counter() - t0)
 
+    def _submit(self) -> None:
+        """Start the next frame on the worker unless paused, with the push and pick just set on the mirror."""
+        if self.paused and not self.step_once:
+            return
+        self.step_once = False
+        meta = {"push": self.sim.solver.push.copy(), "pick": self.pick, "pick_ray": self.pick_ray,
+                "paused": self.paused}
+        self.worker.submit(self.tuning.substeps, meta["push"], self.pick_args, meta)
+
+    def _exchange(self) -> float | None:
+        """Take the worker's oldest frame k, queue frame k + DEPTH (before the mirror is written, so the worker
+        does not wait), then write frame k into the mirror; frame k's simulation ms, None when none came."""
+        running = not self.paused or self.step_once
+        try:  # keep DEPTH frames in flight while running; drain them while paused
+            got = self.worker.receive() if len(self.worker.pending) >= (pipeline.DEPTH if running else 1) else None
+            self._submit()
+        except UnstableError as exc:
+            self.paused = True
+            self.message = "non-finite state: R resets (lower stiffness or dt)"
+            print(f"unstable: {exc}", file=sys.stderr)
+            return None
+        except RuntimeError as exc:  # the worker died or could not start: go on in this process from the mirror
+            print(f"{exc}; simulating in the window's process", file=sys.stderr)
+            self.worker.close()
+            self.worker = None
+            if self.sim.solver.contact is not None:
+                self.sim.solver.contact.invalidate()
+            return self._simulate()
+        if got is None:
+            return None
+        reply, self.shown = got
+        self.shown = {**self.shown, "idle_ms": reply["idle_ms"], "extra_ms": reply["extra_ms"], "cpu": reply["cpu"]}
+        pipeline.load(self.sim, reply["state"])
+        self.sim_frames += 1
+        return reply["ms"]
+
+    def _collect(self) -> None:
+        """The worker's frame in flight into the mirror (before a rebuild carries the mirror's state on)."""
+        try:
+            self.worker.collect(self.sim)
+        except (UnstableError, RuntimeError):  # a dead worker is replaced by the rebuild anyway
+            pass
+
     def _draw(self) -> float:
         t0 = time.perf_counter()
         render = self.sim.cfg.render
         self.view.update()
+        t1 = time.perf_counter()
         self.canvas.set_background_color(tuple(render.background))
         self.camera.apply(self.ti_camera)
         self.scene.set_camera(self.ti_camera)
@@ -290,21 +356,28 @@ class Sandbox:
             self.pick_line.from_numpy(np.array([self.sim.positions()[self.pick], target], np.float32))
             self.scene.lines(self.pick_line, width=2.0, color=(1.0, 0.85, 0.2))
         self.canvas.scene(self.scene)
+        t2 = time.perf_counter()
         changed, clicked = self.panel.draw(self.gui, self.tuning, self.readout)
         self._apply(changed, clicked)
+        t3 = time.perf_counter()
         if self.writer is not None or self.screenshot:
             image = frame_from_window(self.window)
             if self.writer is not None:
                 self.writer.append(image)
             if self.screenshot:
                 self._save_png(image)
-        self.window.show()
-        return 1e3 * (time.perf_counter() - t0)
+        t4 = time.perf_counter()
+        self.window.show()  # lavapipe rasterizes the frame here and show() waits for it (vkQueueWaitIdle)
+        t5 = time.perf_counter()
+        self.split.update(view_ms=t1 - t0, scene_ms=t2 - t1, panel_ms=t3 - t2, show_ms=t5 - t4)
+        return 1e3 * (t5 - t0)
 
     def _apply(self, changed: set, clicked: set) -> None:
         live = changed & set(LIVE)
         if live:
             self.tuning.apply(self.sim, live)
+            if self.worker is not None:
+                self.worker.call("tune", self.tuning, live)
         if changed & set(REBUILD_NOW):
             self._rebuild(carry_state=True)
         if "reset" in clicked:
@@ -322,22 +395,43 @@ class Sandbox:
         os.replace(tmp, path)
         self.message = f"saved {path.name}"
 
-    def _trace(self, sim_ms: float, draw_ms: float) -> None:
+    def _stats(self) -> dict:
+        """What the panel and the trace show of ``sim.stats()``: two kernels instead of its eight (0.2 ms against
+        1.5 ms per frame on the can, and the trace read it a second time)."""
+        if self.direct:
+            return self.sim.stats()
+        model, state, solver = self.sim.solver.model, self.sim.solver.state, self.sim.solver
+        plastic = int(diagnostics.spring_strain_stats(model, state)[2]) if self.sim.arrays.n_springs else 0
+        fractures = solver.fracture.fractures if solver.fracture is not None else 0
+        return {"time": self.sim.time, "kinetic_energy": float(kinetic_energy(model, state)),
+                "plastic_springs": plastic, "fractures": fractures, "backend": self.readout.backend}
+
+    def _trace(self, sim_ms: float, draw_ms: float, stats: dict) -> None:
+        pick, ray, paused = self.pick, self.pick_ray, self.paused
         extra = {"sim_ms": round(sim_ms, 3), "draw_ms": round(draw_ms, 3),
                  "wall": round(time.perf_counter() - self.start, 4), "substeps": self.tuning.substeps,
-                 "paused": self.paused}  # True on a frame stepped with N while paused
-        if self.pick >= 0 and self.pick_ray is not None:
-            origin, d = self.pick_ray
-            extra.update(pick=self.pick, pick_x=self.sim.positions()[self.pick].tolist(),
+                 "cpu": round(time.process_time(), 4)}  # this process's CPU seconds (lavapipe's threads too)
+        if self.worker is not None:  # the frame in the mirror was stepped with what it was submitted with
+            pick, ray, paused = self.shown["pick"], self.shown["pick_ray"], self.shown["paused"]
+            extra.update(accel=self.shown["push"].tolist(), wait_ms=round(self.worker.wait_ms, 3),
+                         worker_cpu=round(self.shown["cpu"], 4),
+                         worker_idle_ms=round(self.shown["idle_ms"], 3),
+                         worker_extra_ms=round(self.shown["extra_ms"], 3))
+        extra["paused"] = paused  # True on a frame stepped with N while paused
+        # this frame in the window: input, step (the worker: waiting for it and loading the mirror; else the
+        # simulation), view update, scene set-up, panel, show (rasterize + present), stats; ms
+        extra["split"] = {k: round(1e3 * v, 3) for k, v in self.split.items()}
+        if pick >= 0 and ray is not None:
+            origin, d = ray
+            extra.update(pick=pick, pick_x=self.sim.positions()[pick].tolist(),
                          ray_origin=origin.tolist(), ray_direction=d.tolist())
-        self.tracer.write(self.sim_frames - 1, self.sim, extra)
+        self.tracer.write(self.sim_frames - 1, self.sim, extra, stats)
 
-    def _update_readout(self, sim_ms: float | None, draw_ms: float, wall_dt: float) -> None:
+    def _update_readout(self, sim_ms: float | None, draw_ms: float, wall_dt: float, s: dict) -> None:
         r = self.readout
         if sim_ms is not None:
             self.sim_ms.append(sim_ms)
         self.draw_ms.append(draw_ms)
-        s = self.sim.stats()
         fps = 1.0 / wall_dt if wall_dt > 0 else 0.0
         ran = sim_ms is not None
         r.fps = fps if self.frames <= 1 else (1 - SMOOTH) * r.fps + SMOOTH * fps  # frame 0: no interval yet
@@ -355,11 +449,15 @@ class Sandbox:
     def _reset(self) -> None:
         self.pick, self.pick_ray = -1, None
         self.message = ""
+        if self.worker is not None:
+            self.worker.discard()  # the frame in flight started from the state being reset
         if any(getattr(self.tuning, n) != getattr(self.sim.cfg.springs, n) for n in REBUILD_ON_RESET):
             self._rebuild(carry_state=False)
             return
         self.sim.reset()
-        self.sim.solver.set_pick(-1, (0.0, 0.0, 0.0))
+        self._set_pick(self.sim.solver, -1, (0.0, 0.0, 0.0))
+        if self.worker is not None:
+            self.worker.call("reset")
 
     def _rebuild(self, carry_state: bool) -> None:
         """A new Simulation from the scene with the tuned values written in; with ``carry_state`` it continues
@@ -372,6 +470,11 @@ class Sandbox:
         except (ConfigError, MeshError) as exc:
             self.message = f"cannot rebuild: {exc}"
             return
+        if self.worker is not None:
+            while carry_state and self.worker.pending:
+                self._collect()  # the frames in flight land in the old mirror, so the new one carries them on
+            self.worker.close()
+            self.worker = None
         if carry_state and new.n_particles == old.n_particles:
             _carry_state(old, new)
         self.view.destroy()
@@ -380,10 +483,15 @@ class Sandbox:
         self.view = SceneView(new, new.cfg.render)
         self.panel = self._make_panel()
         self.pick, self.pick_ray = -1, None
+        self.pick_args = (-1, (0.0, 0.0, 0.0), 0.0, 0.0)
+        self.worker = pipeline.SimWorker(new) if pipeline.problem(new) is None else None
         self._measure_body()
         self.message = f"rebuilt: {new.arrays.n_springs} springs, {new.cfg.solver.integrator.value}"
 
     def close(self) -> None:
+        if self.worker is not None:
+            self.worker.close()
+            self.worker = None
         if self.writer is not None:
             path = self.writer.finish()
             if path is not None:
