@@ -155,8 +155,27 @@ def test_unstable_variant_is_recorded_as_failed(tmp_path):
 # -- Ray ---------------------------------------------------------------------------------------------------------
 
 
+@pytest.fixture(scope="session", autouse=True)
+def ray_token(tmp_path_factory):
+    """Ray >= 2.5x starts a cluster with token authentication only when a token exists (``ray start --head`` on a
+    fresh machine stops: "no authentication token was found"), and a local instance writes one to ~/.ray. As a
+    user gives the nodes theirs, this module gives every Ray process it starts (they inherit the environment) a
+    token of its own under the test's temporary folder: nothing is written to the home directory."""
+    import secrets
+
+    token = tmp_path_factory.mktemp("ray_auth") / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    before = os.environ.get("RAY_AUTH_TOKEN_PATH")
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
+    yield token
+    if before is None:
+        os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
+    else:
+        os.environ["RAY_AUTH_TOKEN_PATH"] = before
+
+
 @pytest.fixture(scope="session")
-def ray_cluster(tmp_path_factory):
+def ray_cluster(tmp_path_factory, ray_token):
     """A one-node cluster, as a user starts it: ``ray start --head --num-cpus 2 --block``. Stopping that one process
     (by its id) stops every Ray process it started, so the cluster is gone whatever the tests did."""
     log = open(tmp_path_factory.mktemp("ray") / "head.log", "w+")
