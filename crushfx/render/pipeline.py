@@ -29,7 +29,8 @@ import taichi as ti
 
 from crushfx.errors import UnstableError
 
-# The dynamic state a frame changes, copied worker -> mirror each frame (as _carry_state copies on a rebuild).
+# The dynamic state a frame changes: copied worker -> mirror each frame, and old -> new simulation on a window
+# rebuild (window.py _carry_state).
 STATE = ("particle_x", "particle_x_prev", "particle_v", "spring_rest_length", "spring_plastic_strain")
 PINS = ("particle_pinned", "particle_pin_velocity")  # sent once at start (a resumed checkpoint may change them)
 # Frames in flight: with two the worker finds frame k + 2 queued when it finishes k + 1 and never waits for the

@@ -517,7 +517,7 @@ class Sandbox:
 
 def _carry_state(old, new) -> None:
     """Copy the dynamic state (fields present in both) from one simulation to another built on the same body."""
-    for name in ("particle_x", "particle_x_prev", "particle_v", "spring_rest_length", "spring_plastic_strain"):
+    for name in pipeline.STATE:  # the fields the worker sends each frame
         src, dst = getattr(old.solver.state, name, None), getattr(new.solver.state, name, None)
         if src is not None and dst is not None and src.shape == dst.shape:
             dst.from_numpy(src.to_numpy())

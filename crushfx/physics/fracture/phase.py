@@ -279,7 +279,6 @@ class Fracture:
                        (st.particle_pinned, topo.state["pinned"], 1), (st.spring_rest_length, rest, 0),
                        (st.spring_plastic_strain, plastic, 0)]
                     + self._element_rows())
-        self._set_live_counts()
 
     def _write(self, rows: list) -> None:
         """rows: (field, array, fill): each field's first len(array) rows, ``fill`` past them, in one launch. One
@@ -330,26 +329,21 @@ class Fracture:
 
     def _upload_elements(self) -> None:
         self._write(self._element_rows())
-        self._set_live_counts()
 
     def _element_rows(self) -> list:
-        """(field, array, fill) of the element data: rest shapes, areas, the incidence CSR, crack flags."""
+        """(field, array, fill) of the element data: rest shapes, areas, the incidence CSR, crack flags, and the
+        live counts the kernels loop over (0-D fields, written in the same launch)."""
         topo, e = self.topo, self.elements
         beta, area = remesh.beta_area(topo.tri_uv)
         start, entry = remesh.incidence_csr(topo.n, topo.triangles)
         scale = 0.5 * area[:, None] * np.linalg.norm(beta, axis=2)  # (T, 3): (area / 2) |beta_k|
         rows = [(e.tri_beta, beta, 0), (e.tri_area, area, 0), (e.tri_corner_scale, scale, 0),
                 (e.inc_start, start, start[-1]),
-                (e.inc_entry, entry, 0), (e.particle_crack, self.crack, 0)]
+                (e.inc_entry, entry, 0), (e.particle_crack, self.crack, 0), (e.live_triangles, len(topo.triangles), 0),
+                (e.live_particles, topo.n, 0), (e.live_springs, self.arrays.n_springs, 0)]
         if topo.tri_plastic is not None:
             rows += [(e.tri_plastic, topo.tri_plastic, 0), (e.tri_plastic_acc, topo.tri_plastic_acc, 0)]
         return rows
-
-    def _set_live_counts(self) -> None:
-        e = self.elements
-        e.live_triangles[None], e.live_particles[None] = len(self.topo.triangles), self.topo.n
-        e.live_springs[None] = self.arrays.n_springs
-        e.live_springs[None] = self.arrays.n_springs
 
     # -- queries ------------------------------------------------------------------------------------
     def crack_particles(self) -> np.ndarray:
