@@ -45,7 +45,7 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
     if threads is not None:
         kwargs["cpu_max_num_threads"] = int(threads)
     elif os.environ.get("CRUSHFX_THREADS"):
-        kwargs["cpu_max_num_threads"] = int(os.environ["CRUSHFX_THREADS"])
+        kwargs["cpu_max_num_threads"] = env_int("CRUSHFX_THREADS", 1)
     targets = {"cpu": ti.cpu, "vulkan": ti.vulkan, "cuda": ti.cuda, "gpu": ti.gpu, "auto": ti.gpu}
     ti.init(arch=targets[arch], **kwargs)  # Taichi falls back to the CPU when the asked backend is missing
     used = _current()
@@ -57,6 +57,21 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         _reinit_narrow(targets[arch], used, kwargs)
     _ARCH, _THREADS = used, threads
     return _ARCH
+
+
+def env_int(name: str, minimum: int, default: int | None = None) -> int | None:
+    """The integer in environment variable ``name`` (``default`` when unset or empty); ConfigError naming the
+    variable when it is not an integer >= ``minimum``."""
+    value = os.environ.get(name, "").strip()
+    if not value:
+        return default
+    try:
+        number = int(value)
+    except ValueError:
+        number = None
+    if number is None or number < minimum:
+        raise ConfigError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+    return number
 
 
 def init_threads() -> int | None:

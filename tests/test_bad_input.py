@@ -229,3 +229,32 @@ def test_fracture_headroom_beyond_memory_fails_up_front(make_sim):
         make_sim({"fracture": {"enabled": True, "max_new_particles": 10_000_000, "max_new_triangles": 10_000_000},
                   "springs": {"bending_rings": 6}, "body": {"mesh": "sphere"}})
     assert "memory" in str(err.value)
+
+
+@pytest.mark.parametrize("name, minimum, value", [("CRUSHFX_THREADS", 1, "abc"), ("CRUSHFX_THREADS", 1, "0"),
+                                                   ("CRUSHFX_WINDOW_PIPELINE", 0, "two"),
+                                                   ("CRUSHFX_WINDOW_PIPELINE", 0, "-1")])
+def test_environment_variables_are_checked_like_keys(monkeypatch, name, minimum, value):
+    """A bad CRUSHFX_* variable is one ConfigError naming it (it was a ValueError traceback); unset is the default."""
+    from crushfx import runtime
+    from crushfx.errors import ConfigError
+
+    monkeypatch.setenv(name, value)
+    with pytest.raises(ConfigError, match=f"^{name}: must be an integer >= {minimum}, got '{value}'$"):
+        runtime.env_int(name, minimum)
+    monkeypatch.delenv(name)
+    assert runtime.env_int(name, minimum, 7) == 7
+
+
+def test_bad_thread_variable_through_the_cli_is_one_line_and_exit_2(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "main.py", "configs/bouncy.toml", "--headless", "--frames", "1", "--out",
+                           str(tmp_path / "a.gif")], cwd=os.path.dirname(os.path.dirname(__file__)),
+                          env={**os.environ, "CRUSHFX_THREADS": "many"}, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2
+    errors = [line for line in done.stderr.splitlines() if not line.startswith("[Taichi]")]
+    assert errors == ["error: CRUSHFX_THREADS: must be an integer >= 1, got 'many'"]
+    assert not list(tmp_path.iterdir())

@@ -27,6 +27,7 @@ import types
 import numpy as np
 import taichi as ti
 
+from crushfx import runtime
 from crushfx.errors import UnstableError
 
 # The dynamic state a frame changes: copied worker -> mirror each frame, and old -> new simulation on a window
@@ -36,15 +37,15 @@ PINS = ("particle_pinned", "particle_pin_velocity")  # sent once at start (a res
 # Frames in flight: with two the worker finds frame k + 2 queued when it finishes k + 1 and never waits for the
 # window to wake, receive and answer (1-2 ms a frame on a quiet machine, a scheduler tick or more on a loaded one);
 # input reaches the simulation two frames after the picture that prompted it (67 ms at 30 fps).
-DEPTH = max(1, int(os.environ.get("CRUSHFX_WINDOW_PIPELINE") or 2))  # CRUSHFX_WINDOW_PIPELINE=1: one in flight
+# CRUSHFX_WINDOW_PIPELINE=0: no worker (problem()), =1: one frame in flight; anything but an integer >= 0 is refused
+DEPTH = max(1, runtime.env_int("CRUSHFX_WINDOW_PIPELINE", 0, 2))
 
 
 def problem(sim) -> str | None:
     """None when ``sim`` can be stepped on a worker process, else why not."""
-    from crushfx import runtime
     from crushfx.config import Model
 
-    if os.environ.get("CRUSHFX_WINDOW_PIPELINE", "1") == "0":
+    if runtime.env_int("CRUSHFX_WINDOW_PIPELINE", 0, 2) == 0:
         return "CRUSHFX_WINDOW_PIPELINE=0"
     if getattr(sim.cfg, "model", None) is not Model.SPRINGS:
         return "not a spring model"
@@ -115,7 +116,6 @@ class SimWorker:
     and writes its state into ``sim``; one frame in flight at most."""
 
     def __init__(self, sim):
-        from crushfx import runtime
 
         ctx = mp.get_context("spawn")  # a fork would copy Taichi's and GGUI's threads and devices
         self.conn, child = ctx.Pipe()
@@ -221,7 +221,6 @@ def _serve(conn, cfg, threads, init: dict) -> None:
     """The worker's loop: a Simulation of ``cfg`` started from ``init``, stepped on request."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the window's: it closes the worker
     try:
-        from crushfx import runtime
         from crushfx.simulation import Simulation
 
         runtime.init("cpu", threads=threads)
