@@ -194,6 +194,33 @@ def test_fused_contact_frame_is_bit_identical_to_the_per_step_path(make_sim, mon
     assert x1[:, 1].max() < 0.012  # the press did squeeze the fold
 
 
+def test_the_response_reading_only_the_active_pairs_pushes_as_reading_all(make_sim):
+    """The response reads only the pairs that can be touching before the next gap measurement (the active lists,
+    self_contact.py 2. a.) while every vertex stays within its motion allowance, and every pair otherwise: the same
+    pushes in the same order as reading every pair always (active_margin 1e30 makes every pair active)."""
+    d = 0.003
+    verts, tris, _, _ = _fold(8, 6, 0.08, 0.006, 0.04, 4)
+    walls = [{"type": "plane", "point": [0, -0.001, 0], "normal": [0, 1, 0]},
+             {"type": "press", "point": [0, 0.013, 0], "normal": [0, -1, 0], "velocity": [0, -0.5, 0],
+              "travel": 0.014 - 1.3 * d, "retract": True}]
+    cfg = contact_cfg(contact={"thickness": d}, springs={"stiffness": 50.0}, walls=walls, gravity=[0, 0, 0],
+                      solver={"integrator": "xpbd"})
+    out = []
+    for margin in (0.0, 1e30):
+        sim = make_sim(cfg, vertices=verts, triangles=tris)
+        c = sim.solver.contact
+        c.active_margin[None] = margin
+        shorter = 0
+        for _ in range(16):
+            sim.step(25)
+            shorter += c.n_vt_active[None] + c.n_ee_active[None] < c.pairs()
+        out.append((sim.positions(), sim.velocities(), c.refreshes[None], shorter))
+    (x1, v1, refreshes1, shorter1), (x2, v2, refreshes2, shorter2) = out
+    assert shorter1 >= 8 and shorter2 == 0  # the active lists were shorter than the cache in most calls
+    assert refreshes1 == refreshes2 and np.array_equal(x1, x2) and np.array_equal(v1, v2)
+    assert x1[:, 1].max() < 0.012  # the press did squeeze the fold
+
+
 def test_a_fold_falling_as_a_whole_is_detected_once(make_sim):
     """The b_far bound is measured from a translation that follows the body's mean drift: a folded sheet in free fall
     (4.4 mm in 30 ms, three times b_far) keeps its first candidate pairs, and its layers their distance."""
