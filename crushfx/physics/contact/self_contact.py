@@ -164,8 +164,14 @@ class SelfContact:
         self.redetect = g.scalar(ti.i32)
         self.refresh = g.scalar(ti.i32)  # 1: measure the gaps again at the end of this step
         self.refreshes = g.scalar(ti.i32)  # gap measurements so far (stats)
-        self.vt_active = g.scalar(ti.i32, self.capacity)  # pairs that may touch before the next gap measurement
-        self.ee_active = g.scalar(ti.i32, self.capacity)
+        # the pairs that may touch before the next gap measurement: their corners (vertex, triangle's three; edge's
+        # two, edge's two), lower bound and reach, copied at the measurement so that the response reads them in order
+        self.vt_active = g.vector(4, ti.i32, self.capacity)
+        self.ee_active = g.vector(4, ti.i32, self.capacity)
+        self.vt_active_lower = g.scalar(real, self.capacity)
+        self.ee_active_lower = g.scalar(real, self.capacity)
+        self.vt_active_reach = g.scalar(real, self.capacity)
+        self.ee_active_reach = g.scalar(real, self.capacity)
         self.n_vt_active = g.scalar(ti.i32)
         self.n_ee_active = g.scalar(ti.i32)
         self.allow = g.scalar(real, n)  # m, the vertex's motion allowance A_i
@@ -371,18 +377,6 @@ class SelfContact:
         return ti.max(self.stepped[ea[0]], self.stepped[ea[1]]), ti.max(self.stepped[fa[0]], self.stepped[fa[1]])
 
     @ti.func
-    def _vt_bound(self, model: ti.template(), p):
-        """A lower bound on pair p's distance now (vertex-triangle): its bound at the end of the last step less both
-        primitives' motion in this step."""
-        a, b = self._vt_motion(model, p)
-        return self.vt_lower[p] - a - b
-
-    @ti.func
-    def _ee_bound(self, p):
-        a, b = self._ee_motion(p)
-        return self.ee_lower[p] - a - b
-
-    @ti.func
     def _gaps(self, model: ti.template(), state: ti.template(), r):
         """gap[i]: a lower bound on the current distance of every cached pair with corner i (r when it has none).
         Each pair's own bound is carried from step to step (less its corners' motion) and replaced by its exact
@@ -416,7 +410,9 @@ class SelfContact:
             self.vt_lower[p] = dist
             if dist < self.vt_reach[p] + margin + self.allow[vt[0]] + ti.max(self.allow[tri[0]], self.allow[tri[1]],
                                                                              self.allow[tri[2]]):
-                self.vt_active[ti.atomic_add(self.n_vt_active[None], 1)] = p
+                k = ti.atomic_add(self.n_vt_active[None], 1)
+                self.vt_active[k] = ti.Vector([vt[0], tri[0], tri[1], tri[2]])
+                self.vt_active_lower[k], self.vt_active_reach[k] = dist, self.vt_reach[p]
             ti.atomic_min(self.gap[vt[0]], dist)
             for q in ti.static(range(3)):
                 ti.atomic_min(self.gap[tri[q]], dist)
@@ -431,7 +427,9 @@ class SelfContact:
             ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
             if dist < self.ee_reach[p] + margin + ti.max(self.allow[ea[0]], self.allow[ea[1]]) + ti.max(
                     self.allow[fa[0]], self.allow[fa[1]]):
-                self.ee_active[ti.atomic_add(self.n_ee_active[None], 1)] = p
+                k = ti.atomic_add(self.n_ee_active[None], 1)
+                self.ee_active[k] = ti.Vector([ea[0], ea[1], fa[0], fa[1]])
+                self.ee_active_lower[k], self.ee_active_reach[k] = dist, self.ee_reach[p]
             for q in ti.static(range(2)):
                 ti.atomic_min(self.gap[ea[q]], dist)
                 ti.atomic_min(self.gap[fa[q]], dist)
@@ -592,27 +590,31 @@ class SelfContact:
         wide = self.wide[None]
         n_vt = ti.min(self.n_vt[None], self.capacity) if wide else self.n_vt_active[None]
         n_ee = ti.min(self.n_ee[None], self.capacity) if wide else self.n_ee_active[None]
+        x, moved = ti.static(state.particle_x, self.stepped)
         ti.loop_config(serialize=self.serial)
         for k in range(n_vt):
-            p = k if wide else self.vt_active[k]
-            if self._vt_bound(model, p) < self.vt_reach[p]:  # else it cannot be touching: skip the closest point
-                vt = self.vt_pairs[p]
+            ids, lower, reach = self.vt_active[k], self.vt_active_lower[k], self.vt_active_reach[k]
+            if wide:
+                vt = self.vt_pairs[k]
                 tri = model.tri_indices[vt[1]]
-                x = ti.static(state.particle_x)
-                b = point_triangle(x[vt[0]], x[tri[0]], x[tri[1]], x[tri[2]], model.real)
-                self._push(model, state, ti.Vector([vt[0], tri[0], tri[1], tri[2]]),
-                           ti.Vector([1.0, -b[0], -b[1], -b[2]], dt=model.real), self.vt_reach[p], m, ih)
+                ids, lower, reach = ti.Vector([vt[0], tri[0], tri[1], tri[2]]), self.vt_lower[k], self.vt_reach[k]
+            # a lower bound on the pair's distance now, its last one less both primitives' motion in this step (no
+            # point of a primitive moves farther than its farthest corner): only under its reach can it be touching,
+            # else skip the closest point
+            if lower - moved[ids[0]] - ti.max(moved[ids[1]], moved[ids[2]], moved[ids[3]]) < reach:
+                b = point_triangle(x[ids[0]], x[ids[1]], x[ids[2]], x[ids[3]], model.real)
+                self._push(model, state, ids, ti.Vector([1.0, -b[0], -b[1], -b[2]], dt=model.real), reach, m, ih)
         ti.loop_config(serialize=self.serial)
         for k in range(n_ee):
-            p = k if wide else self.ee_active[k]
-            if self._ee_bound(p) < self.ee_reach[p]:
-                ef = self.ee_pairs[p]
+            ids, lower, reach = self.ee_active[k], self.ee_active_lower[k], self.ee_active_reach[k]
+            if wide:
+                ef = self.ee_pairs[k]
                 ea, fa = self.edge_ends[ef[0]], self.edge_ends[ef[1]]
-                x = ti.static(state.particle_x)
-                st = segment_segment(x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], model.real)
-                self._push(model, state, ti.Vector([ea[0], ea[1], fa[0], fa[1]]),
-                           ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real), self.ee_reach[p], m,
-                           ih)
+                ids, lower, reach = ti.Vector([ea[0], ea[1], fa[0], fa[1]]), self.ee_lower[k], self.ee_reach[k]
+            if lower - ti.max(moved[ids[0]], moved[ids[1]]) - ti.max(moved[ids[2]], moved[ids[3]]) < reach:
+                st = segment_segment(x[ids[0]], x[ids[1]], x[ids[2]], x[ids[3]], model.real)
+                self._push(model, state, ids, ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real),
+                           reach, m, ih)
         if ti.static(not self.serial):
             for i in range(self.n_live[None]):
                 if self.hits[i] > 0:
