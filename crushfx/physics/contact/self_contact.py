@@ -56,6 +56,8 @@ from crushfx.physics.fields import FieldGroup, FieldWriter
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
+EDGE_CELL = 1.5  # the edge grid's cells are this many of the vertex grid's (fewer cells per edge and per query:
+# 0.91x the detection time of equal cells on the crushing can, 2.25 mean edges a cell)
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
 EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many of its own step
 # motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
@@ -83,14 +85,6 @@ def _near_entries(filter_rings: int, arrays, edge_capacity: int) -> int:
 @ti.func
 def _cell(p, inv_h):
     return ti.floor(p * inv_h, ti.i32)
-
-
-@ti.func
-def _cell_range(lo, hi, inv_h):
-    """Cells of the box lo..hi, at most MAX_SPAN per axis: a box can only be wider when the state is blowing up
-    (the solver reports that at the end of the step), and the loops over its cells must stay bounded."""
-    clo = _cell(lo, inv_h)
-    return clo, ti.min(_cell(hi, inv_h), clo + MAX_SPAN - 1)
 
 
 @ti.func
@@ -146,10 +140,15 @@ class SelfContact:
         self.slot_start = g.scalar(ti.i32, self.table + 1)
         self.slot_items = g.scalar(ti.i32, n)  # vertex ids by slot
         self.edge_items = g.scalar(ti.i32, 8 * ne)  # edge ids by slot, once per cell their box overlaps
-        # m, the box of each grid entry (a vertex: its position twice), stored in slot order: the queries read them
-        # in sequence, not gathered by item
-        self.item_lo = g.vector(3, real, 8 * ne)
-        self.item_hi = g.vector(3, real, 8 * ne)
+        # each grid entry's data stored in slot order (the queries read them in sequence, not gathered by item): an
+        # edge's box (lo, hi) in one record (m; one cache line per slot visited) and its cell range, a vertex's
+        # position (m) and cell
+        self.item_box = g.vector(6, real, 8 * ne)
+        self.item_clo = g.vector(3, ti.i32, 8 * ne)
+        self.item_chi = g.vector(3, ti.i32, 8 * ne)
+        self.item_p = g.vector(3, real, n)
+        self.entry = g.vector(3, ti.i32, 8 * ne)  # the grid build's (item, slot, rank in the slot), in count order
+        self.n_entries = g.scalar(ti.i32)
         self.overflow = g.scalar(ti.i32)
         self.vt_pairs = g.vector(2, ti.i32, self.capacity)  # (vertex, triangle)
         self.ee_pairs = g.vector(2, ti.i32, self.capacity)  # (edge, edge)
@@ -222,7 +221,7 @@ class SelfContact:
     def detect(self) -> None:
         """Cache the candidate pairs and bounds at the current positions."""
         self._detect(self.model, self.state, self.thickness, self.radius, 1.0 / self.cell)
-        for _ in range(6):  # edges grew past the cells: larger cells, fewer cells per edge
+        for _ in range(6):  # a box grew past MAX_SPAN cells, or edges past the grid: larger cells
             if not self.overflow[None]:
                 break
             self.cell *= 2.0
@@ -247,6 +246,18 @@ class SelfContact:
 
     # -- detection ------------------------------------------------------------------------------------
     @ti.func
+    def _cell_range(self, lo, hi, inv_h):
+        """Cells of the box lo..hi, at most MAX_SPAN per axis (the loops over them stay bounded whatever the state);
+        a wider box sets overflow, and the host detects again with cells twice as large: no range is cut short, so
+        no pair is missed (an item is in every cell its box overlaps, a query walks every cell of its box). Normal
+        boxes span 1-3 cells; a wider one means the state is blowing up (the solver reports that at the end of the
+        step) or an edge stretched to over twice the cell."""
+        clo, chi = _cell(lo, inv_h), _cell(hi, inv_h)
+        if (chi - clo >= MAX_SPAN).any():
+            self.overflow[None] = 1
+        return clo, ti.min(chi, clo + MAX_SPAN - 1)
+
+    @ti.func
     def _item_box(self, state: ti.template(), k, edges: ti.template()):
         """The box (lo, hi) of grid item k: vertex k's position, or edge k's box."""
         p = state.particle_x[k]
@@ -256,60 +267,67 @@ class SelfContact:
         return lo, hi
 
     @ti.func
-    def _item_cells(self, state: ti.template(), k, inv_h, edges: ti.template()):
-        """The cell range (lo, hi) of grid item k: the cell of vertex k, or the cells edge k's box overlaps."""
-        lo, hi = self._item_box(state, k, edges)
-        return _cell_range(lo, hi, inv_h)
-
-    @ti.func
     def _first_in_slot(self, lo, c, mask) -> ti.i32:
         """No cell of the range lo..c (row-major, before c) hashes to c's slot: an item goes into a slot once."""
         s = _slot(c, mask)
         first = True
-        for dx, dy, dz in ti.ndrange((lo[0], c[0] + 1), (lo[1], c[1] + 1), (lo[2], c[2] + 1)):
-            b = ti.Vector([dx, dy, dz])
-            before = b[0] < c[0] or (b[0] == c[0] and (b[1] < c[1] or (b[1] == c[1] and b[2] < c[2])))
-            if before and _slot(b, mask) == s:
-                first = False
+        # nested ranges, not ti.ndrange: that one divides to unflatten its index (every loop over cells here was
+        # 20 % of the detection)
+        for bx in range(lo[0], c[0] + 1):
+            for by in range(lo[1], c[1] + 1):
+                for bz in range(lo[2], c[2] + 1):
+                    before = bx < c[0] or (bx == c[0] and (by < c[1] or (by == c[1] and bz < c[2])))
+                    if before and _slot(ti.Vector([bx, by, bz]), mask) == s:
+                        first = False
         return first
 
     @ti.func
     def _build_grid(self, state: ti.template(), n, inv_h, edges: ti.template(), items: ti.template()):
         """Counting sort of the n grid items (vertices, or edge boxes over every cell they overlap) into the hash
-        slots: ``items[slot_start[s]:slot_start[s+1]]``; past ``items``' size, overflow is set (and nothing lost
-        is read: the host makes the cells larger and detects again)."""
+        slots: ``items[slot_start[s]:slot_start[s+1]]``, with the items' data in the same order; past ``items``'
+        size, overflow is set (and nothing lost is read: the host makes the cells larger and detects again). The
+        count pass walks the cells once and keeps each entry's slot and rank in it (a serial pass ranks a slot's
+        items in ascending order, which the edge query relies on); the fill pass only places the entries."""
         mask = self.table - 1
         for s in range(self.table):
             self.slot_count[s] = 0
+        self.n_entries[None] = 0
         ti.loop_config(serialize=self.serial)
         for k in range(n):
-            lo, hi = self._item_cells(state, k, inv_h, edges)
-            for cx, cy, cz in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
-                c = ti.Vector([cx, cy, cz])
-                if self._first_in_slot(lo, c, mask):
-                    self.slot_count[_slot(c, mask)] += 1
+            lo, hi = self._item_box(state, k, edges)
+            clo, chi = self._cell_range(lo, hi, inv_h)
+            for cx in range(clo[0], chi[0] + 1):
+                for cy in range(clo[1], chi[1] + 1):
+                    for cz in range(clo[2], chi[2] + 1):
+                        c = ti.Vector([cx, cy, cz])
+                        if self._first_in_slot(clo, c, mask):
+                            s = _slot(c, mask)
+                            rank = ti.atomic_add(self.slot_count[s], 1)
+                            at = ti.atomic_add(self.n_entries[None], 1)
+                            if at < self.entry.shape[0]:
+                                self.entry[at] = ti.Vector([k, s, rank])
         for _ in range(1):  # exclusive prefix sum, one thread on every backend
             total = 0
             for s in range(self.table):
                 self.slot_start[s] = total
                 total += self.slot_count[s]
-                self.slot_count[s] = 0
             self.slot_start[self.table] = total
             if total > items.shape[0]:
                 self.overflow[None] = 1
         ti.loop_config(serialize=self.serial)
-        for k in range(n):
-            lo, hi = self._item_cells(state, k, inv_h, edges)
-            for cx, cy, cz in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
-                c = ti.Vector([cx, cy, cz])
-                if self._first_in_slot(lo, c, mask):
-                    s = _slot(c, mask)
-                    at = self.slot_start[s] + ti.atomic_add(self.slot_count[s], 1)
-                    if at < items.shape[0]:
-                        items[at] = k
-                        box_lo, box_hi = self._item_box(state, k, edges)
-                        self.item_lo[at] = box_lo
-                        self.item_hi[at] = box_hi
+        for j in range(ti.min(self.n_entries[None], self.entry.shape[0])):
+            k, s, rank = self.entry[j]
+            at = self.slot_start[s] + rank
+            if at < items.shape[0]:
+                items[at] = k
+                lo, hi = self._item_box(state, k, edges)
+                clo, chi = self._cell_range(lo, hi, inv_h)
+                self.item_clo[at] = clo
+                if ti.static(edges):
+                    self.item_box[at] = ti.Vector([lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]])
+                    self.item_chi[at] = chi
+                else:
+                    self.item_p[at] = lo
 
     @ti.func
     def _vt_distance(self, xs: ti.template(), v, t, model: ti.template()):
@@ -473,51 +491,56 @@ class SelfContact:
             x = ti.static(state.particle_x)
             lo = ti.min(x[tri[0]], x[tri[1]], x[tri[2]]) - r
             hi = ti.max(x[tri[0]], x[tri[1]], x[tri[2]]) + r
-            clo, chi = _cell_range(lo, hi, inv_h)
-            for cx, cy, cz in ti.ndrange((clo[0], chi[0] + 1), (clo[1], chi[1] + 1), (clo[2], chi[2] + 1)):
-                c = ti.Vector([cx, cy, cz])
-                s = _slot(c, mask)
-                for k in range(self.slot_start[s], self.slot_start[s + 1]):
-                    v = self.slot_items[k]
-                    p = self.item_lo[k]  # x[v], in slot order
-                    # nested tests, cheapest first: Taichi's `and` evaluates both sides
-                    if (p >= lo).all() and (p <= hi).all():
-                        if (_cell(p, inv_h) == c).all():  # its own cell (not another one of this slot)
-                            if not self._near_any(ti.Vector([v]), tri, self.filter_rings):
-                                dist = self._vt_distance(x, v, t, model)
-                                if dist < r:
-                                    self._add_vt(model, v, t, d, dist)
+            clo, chi = self._cell_range(lo, hi, inv_h)
+            for cx in range(clo[0], chi[0] + 1):
+                for cy in range(clo[1], chi[1] + 1):
+                    for cz in range(clo[2], chi[2] + 1):
+                        c = ti.Vector([cx, cy, cz])
+                        s = _slot(c, mask)
+                        for k in range(self.slot_start[s], self.slot_start[s + 1]):
+                            p = self.item_p[k]  # x[v], in slot order
+                            # nested tests, cheapest first: Taichi's `and` evaluates both sides
+                            if (p >= lo).all() and (p <= hi).all():
+                                if (self.item_clo[k] == c).all():  # its own cell (not another one of this slot)
+                                    v = self.slot_items[k]
+                                    if not self._near_any(ti.Vector([v]), tri, self.filter_rings):
+                                        dist = self._vt_distance(x, v, t, model)
+                                        if dist < r:
+                                            self._add_vt(model, v, t, d, dist)
 
     @ti.func
     def _query_ee(self, state: ti.template(), d, r, inv_h):
-        """Every (edge, edge) pair closer than r, outside the topological filter: f's box inflated
-        by r against the edge boxes in the grid, each pair (e < f) taken in the lowest cell the two ranges share."""
+        """Every (edge, edge) pair closer than r, outside the topological filter: f's box inflated by r against the
+        edge boxes in the grid, each pair (e < f) taken in the lowest cell the two ranges share. (The bounding
+        spheres' test once made before the distance passed 99 % of the pairs whose boxes overlap: gone.)"""
         mask = self.table - 1
         ti.loop_config(serialize=self.serial)
         for f in range(self.n_edges[None]):
             fa = self.edge_ends[f]
-            x = ti.static(state.particle_x)
             lo, hi = self.edge_lo[f] - r, self.edge_hi[f] + r
-            clo, chi = _cell_range(lo, hi, inv_h)
-            for cx, cy, cz in ti.ndrange((clo[0], chi[0] + 1), (clo[1], chi[1] + 1), (clo[2], chi[2] + 1)):
-                c = ti.Vector([cx, cy, cz])
-                s = _slot(c, mask)
-                for k in range(self.slot_start[s], self.slot_start[s + 1]):
-                    e = self.edge_items[k]
-                    if ti.static(self.serial):  # a serial fill leaves each slot's items in ascending order
-                        if e >= f:
-                            break
-                    if e < f:
-                        elo, ehi = self.item_lo[k], self.item_hi[k]  # edge e's box, in slot order
-                        # nested tests, cheapest first: Taichi's `and` evaluates both sides
-                        if (ehi >= lo).all() and (elo <= hi).all():
-                            if (ti.max(_cell(elo, inv_h), clo) == c).all() and (_cell(ehi, inv_h) >= c).all():
-                                ea = self.edge_ends[e]
-                                if self._spheres_within(x[ea[0]], x[ea[1]], x[fa[0]], x[fa[1]], r):
-                                    if not self._near_any(ea, fa, self.filter_rings):
-                                        dist = self._ee_distance(x, e, f)
-                                        if dist < r:
-                                            self._add_ee(e, f, d, dist)
+            clo, chi = self._cell_range(lo, hi, inv_h)
+            for cx in range(clo[0], chi[0] + 1):
+                for cy in range(clo[1], chi[1] + 1):
+                    for cz in range(clo[2], chi[2] + 1):
+                        c = ti.Vector([cx, cy, cz])
+                        s = _slot(c, mask)
+                        for k in range(self.slot_start[s], self.slot_start[s + 1]):
+                            e = self.edge_items[k]
+                            if ti.static(self.serial):  # a serial fill leaves each slot's items in ascending order
+                                if e >= f:
+                                    break
+                            if e < f:
+                                b = self.item_box[k]  # edge e's box, in slot order
+                                # nested tests, cheapest first: Taichi's `and` evaluates both sides
+                                if b[3] >= lo[0] and b[4] >= lo[1] and b[5] >= lo[2] and b[0] <= hi[0] \
+                                        and b[1] <= hi[1] and b[2] <= hi[2]:
+                                    # c is the lowest cell of both ranges (and in e's: not another of this slot)
+                                    if (ti.max(self.item_clo[k], clo) == c).all() and (self.item_chi[k] >= c).all():
+                                        ea = self.edge_ends[e]
+                                        if not self._near_any(ea, fa, self.filter_rings):
+                                            dist = self._ee_distance(state.particle_x, e, f)
+                                            if dist < r:
+                                                self._add_ee(e, f, d, dist)
 
     @ti.kernel
     def _detect(self, model: ti.template(), state: ti.template(), d: ti.f64, r: ti.f64, inv_h: ti.f64):
@@ -538,8 +561,8 @@ class SelfContact:
             self.edge_hi[e] = ti.max(state.particle_x[ends[0]], state.particle_x[ends[1]])
         self._build_grid(state, self.n_live[None], ih, False, self.slot_items)
         self._query_vt(model, state, dr, rr, ih)
-        self._build_grid(state, self.n_edges[None], ih, True, self.edge_items)
-        self._query_ee(state, dr, rr, ih)
+        self._build_grid(state, self.n_edges[None], ih / EDGE_CELL, True, self.edge_items)
+        self._query_ee(state, dr, rr, ih / EDGE_CELL)
         self._gaps(model, state, rr)
 
     # -- response and bound ---------------------------------------------------------------------------
