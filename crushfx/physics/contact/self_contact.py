@@ -56,8 +56,6 @@ from crushfx.physics.fields import FieldGroup, FieldWriter
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
-EDGE_CELL = 1.5  # the edge grid's cells are this many of the vertex grid's (fewer cells per edge and per query:
-# 0.91x the detection time of equal cells on the crushing can, 2.25 mean edges a cell)
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
 EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many of its own step
 # motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
@@ -141,14 +139,11 @@ class SelfContact:
         self.slot_items = g.scalar(ti.i32, n)  # vertex ids by slot
         self.edge_items = g.scalar(ti.i32, 8 * ne)  # edge ids by slot, once per cell their box overlaps
         # each grid entry's data stored in slot order (the queries read them in sequence, not gathered by item): an
-        # edge's box (lo, hi) in one record (m; one cache line per slot visited) and its cell range, a vertex's
-        # position (m) and cell
+        # edge's box (lo, hi) in one record (m; one cache line per slot visited), a vertex's position (m), and the
+        # first cell of either
         self.item_box = g.vector(6, real, 8 * ne)
-        self.item_clo = g.vector(3, ti.i32, 8 * ne)
-        self.item_chi = g.vector(3, ti.i32, 8 * ne)
+        self.item_clo = g.vector(3, ti.i32, max(n, 8 * ne))  # the lowest cell of the item's range
         self.item_p = g.vector(3, real, n)
-        self.entry = g.vector(3, ti.i32, 8 * ne)  # the grid build's (item, slot, rank in the slot), in count order
-        self.n_entries = g.scalar(ti.i32)
         self.overflow = g.scalar(ti.i32)
         self.vt_pairs = g.vector(2, ti.i32, self.capacity)  # (vertex, triangle)
         self.ee_pairs = g.vector(2, ti.i32, self.capacity)  # (edge, edge)
@@ -271,8 +266,8 @@ class SelfContact:
         """No cell of the range lo..c (row-major, before c) hashes to c's slot: an item goes into a slot once."""
         s = _slot(c, mask)
         first = True
-        # nested ranges, not ti.ndrange: that one divides to unflatten its index (every loop over cells here was
-        # 20 % of the detection)
+        # nested ranges, not ti.ndrange: that one divides to unflatten its index (the loops over cells with it took
+        # 13 % more detection time on the crushing can)
         for bx in range(lo[0], c[0] + 1):
             for by in range(lo[1], c[1] + 1):
                 for bz in range(lo[2], c[2] + 1):
@@ -284,14 +279,34 @@ class SelfContact:
     @ti.func
     def _build_grid(self, state: ti.template(), n, inv_h, edges: ti.template(), items: ti.template()):
         """Counting sort of the n grid items (vertices, or edge boxes over every cell they overlap) into the hash
-        slots: ``items[slot_start[s]:slot_start[s+1]]``, with the items' data in the same order; past ``items``'
-        size, overflow is set (and nothing lost is read: the host makes the cells larger and detects again). The
-        count pass walks the cells once and keeps each entry's slot and rank in it (a serial pass ranks a slot's
-        items in ascending order, which the edge query relies on); the fill pass only places the entries."""
+        slots: ``items[slot_start[s]:slot_start[s+1]]``, with the items' data in the same order (a serial fill
+        leaves each slot's items in ascending order, which the edge query relies on); past ``items``' size,
+        overflow is set (and nothing lost is read: the host makes the cells larger and detects again). (Keeping
+        each entry's slot and rank from the count pass, so that the fill pass need not walk the cells again, saved
+        2-3 % of the can's detection time for 12 more bytes per entry of 8 per edge: not worth it.)"""
         mask = self.table - 1
+        ti.loop_config(serialize=self.serial)
         for s in range(self.table):
             self.slot_count[s] = 0
-        self.n_entries[None] = 0
+        ti.loop_config(serialize=self.serial)
+        for k in range(n):
+            lo, hi = self._item_box(state, k, edges)
+            clo, chi = self._cell_range(lo, hi, inv_h)
+            for cx in range(clo[0], chi[0] + 1):
+                for cy in range(clo[1], chi[1] + 1):
+                    for cz in range(clo[2], chi[2] + 1):
+                        c = ti.Vector([cx, cy, cz])
+                        if self._first_in_slot(clo, c, mask):
+                            self.slot_count[_slot(c, mask)] += 1
+        for _ in range(1):  # exclusive prefix sum, one thread on every backend
+            total = 0
+            for s in range(self.table):
+                self.slot_start[s] = total
+                total += self.slot_count[s]
+                self.slot_count[s] = 0
+            self.slot_start[self.table] = total
+            if total > items.shape[0]:
+                self.overflow[None] = 1
         ti.loop_config(serialize=self.serial)
         for k in range(n):
             lo, hi = self._item_box(state, k, edges)
@@ -302,32 +317,14 @@ class SelfContact:
                         c = ti.Vector([cx, cy, cz])
                         if self._first_in_slot(clo, c, mask):
                             s = _slot(c, mask)
-                            rank = ti.atomic_add(self.slot_count[s], 1)
-                            at = ti.atomic_add(self.n_entries[None], 1)
-                            if at < self.entry.shape[0]:
-                                self.entry[at] = ti.Vector([k, s, rank])
-        for _ in range(1):  # exclusive prefix sum, one thread on every backend
-            total = 0
-            for s in range(self.table):
-                self.slot_start[s] = total
-                total += self.slot_count[s]
-            self.slot_start[self.table] = total
-            if total > items.shape[0]:
-                self.overflow[None] = 1
-        ti.loop_config(serialize=self.serial)
-        for j in range(ti.min(self.n_entries[None], self.entry.shape[0])):
-            k, s, rank = self.entry[j]
-            at = self.slot_start[s] + rank
-            if at < items.shape[0]:
-                items[at] = k
-                lo, hi = self._item_box(state, k, edges)
-                clo, chi = self._cell_range(lo, hi, inv_h)
-                self.item_clo[at] = clo
-                if ti.static(edges):
-                    self.item_box[at] = ti.Vector([lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]])
-                    self.item_chi[at] = chi
-                else:
-                    self.item_p[at] = lo
+                            at = self.slot_start[s] + ti.atomic_add(self.slot_count[s], 1)
+                            if at < items.shape[0]:
+                                items[at] = k
+                                self.item_clo[at] = clo
+                                if ti.static(edges):
+                                    self.item_box[at] = ti.Vector([lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]])
+                                else:
+                                    self.item_p[at] = lo
 
     @ti.func
     def _vt_distance(self, xs: ti.template(), v, t, model: ti.template()):
@@ -534,8 +531,10 @@ class SelfContact:
                                 # nested tests, cheapest first: Taichi's `and` evaluates both sides
                                 if b[3] >= lo[0] and b[4] >= lo[1] and b[5] >= lo[2] and b[0] <= hi[0] \
                                         and b[1] <= hi[1] and b[2] <= hi[2]:
-                                    # c is the lowest cell of both ranges (and in e's: not another of this slot)
-                                    if (ti.max(self.item_clo[k], clo) == c).all() and (self.item_chi[k] >= c).all():
+                                    # c is the lowest cell of both ranges. Boxes that overlap have cell ranges that
+                                    # overlap (floor is monotonic; a range cut at MAX_SPAN redoes the detection), so
+                                    # that cell is in e's range too: c is not another cell of this slot
+                                    if (ti.max(self.item_clo[k], clo) == c).all():
                                         ea = self.edge_ends[e]
                                         if not self._near_any(ea, fa, self.filter_rings):
                                             dist = self._ee_distance(state.particle_x, e, f)
@@ -550,19 +549,21 @@ class SelfContact:
         self.redetect[None] = 0
         self.overflow[None] = 0
         self.refresh[None] = 1
+        ti.loop_config(serialize=self.serial)  # a parallel loop's thread wake-up costs more than these on a CPU
         for i in range(self.n_live[None]):
             self.x0[i] = state.particle_x[i]
             self.stepped[i] = 0
             self.moved[i] = 0
         self.shift[None] = ti.Vector.zero(model.real, 3)
+        ti.loop_config(serialize=self.serial)
         for e in range(self.n_edges[None]):
             ends = self.edge_ends[e]
             self.edge_lo[e] = ti.min(state.particle_x[ends[0]], state.particle_x[ends[1]])
             self.edge_hi[e] = ti.max(state.particle_x[ends[0]], state.particle_x[ends[1]])
         self._build_grid(state, self.n_live[None], ih, False, self.slot_items)
         self._query_vt(model, state, dr, rr, ih)
-        self._build_grid(state, self.n_edges[None], ih / EDGE_CELL, True, self.edge_items)
-        self._query_ee(state, dr, rr, ih / EDGE_CELL)
+        self._build_grid(state, self.n_edges[None], ih, True, self.edge_items)
+        self._query_ee(state, dr, rr, ih)
         self._gaps(model, state, rr)
 
     # -- response and bound ---------------------------------------------------------------------------
