@@ -140,3 +140,22 @@ def test_detection_during_the_can_crush_finds_the_brute_force_pairs(make_sim):
             sim.step_frame()
         done = frame
         assert_detection_matches_brute_force(sim, f"frame {frame}")
+
+
+def test_a_box_wider_than_the_grid_allows_grows_the_cells_and_misses_nothing(make_sim):
+    """A vertex of the folded sheet dragged 10 cells away: its triangles' and edges' boxes span more cells than a
+    query walks (MAX_SPAN), so the detection is made again with larger cells (it used to cut the range and skip the
+    cells past it); the pairs are still the brute-force ones, the long edges' included."""
+    v, t = folded_sheet(16)
+    v[:, 1] = 0.01 + 0.85 * (v[:, 1] - 0.01)
+    cfg = {"solver": {"dt": 2e-4}, "springs": {"stiffness": 1000.0, "damping": 0.05, "strain_iterations": 0},
+           "body": {"mass": 0.25}, "contact": {"self": True}}
+    sim = make_sim(cfg, vertices=v, triangles=t)
+    c = sim.solver.contact
+    cell = c.cell
+    x = v.copy()
+    far = np.argmax(x[:, 0])  # a corner of the top layer's free end, dragged back over both layers
+    x[far] = x[:, 0].min() - 10 * cell, x[far, 1], x[far, 2]
+    sim.set_positions(x)
+    assert_detection_matches_brute_force(sim, "dragged vertex")
+    assert c.cell > cell
