@@ -74,8 +74,9 @@ def brute_force_pairs(x, rest, tris, edges, r, rings):
         v, t = np.nonzero(_boxes_within(x[k0:k0 + 256], x[k0:k0 + 256], tlo, thi, r))
         v += k0
         dist = point_triangle_distance(x[v], *(x[tris[t, q]] for q in range(3)))
-        for vi, ti_, di in zip(v, t, dist, strict=True):
-            if di < r + eps and not is_near([vi], tris[ti_]):
+        keep = dist < r + eps  # the filter below is a Python loop: only over the pairs it can matter for
+        for vi, ti_, di in zip(v[keep], t[keep], dist[keep], strict=True):
+            if not is_near([vi], tris[ti_]):
                 (vt if di < r - eps else edge_vt).add((int(vi), int(ti_)))
     elo, ehi = x[edges].min(axis=1), x[edges].max(axis=1)
     for k0 in range(0, len(edges), 256):
@@ -83,8 +84,9 @@ def brute_force_pairs(x, rest, tris, edges, r, rings):
         e += k0
         e, f = e[e < f], f[e < f]
         dist = segment_distance(*(x[edges[e, q]] for q in range(2)), *(x[edges[f, q]] for q in range(2)))
-        for ei, fi, di in zip(e, f, dist, strict=True):
-            if di < r + eps and not is_near(edges[ei], edges[fi]):
+        keep = dist < r + eps
+        for ei, fi, di in zip(e[keep], f[keep], dist[keep], strict=True):
+            if not is_near(edges[ei], edges[fi]):
                 (ee if di < r - eps else edge_ee).add((int(ei), int(fi)))
     return vt, ee, edge_vt, edge_ee
 
