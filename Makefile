@@ -40,7 +40,7 @@ lint: $(STAMP)
 
 test: setup
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 bench: setup
 	$(PY) -m crushfx.bench all
