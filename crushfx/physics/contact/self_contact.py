@@ -23,7 +23,7 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
       corners (the active lists). In a step where no vertex has moved more than its allowance from its anchor, any
       other pair's bound is still at least its reach, so the response, which would skip it, reads only the active
       lists; in a step where one has, it reads every pair and the gaps are measured again. The same pushes in the
-      same order, 2,000 pairs read instead of 15,000 on the crushed can at rest;
+      same order, about 3,900 of the 14,700 cached pairs read on the crushed can at rest;
    b. bounds: each free vertex's displacement from its anchor (its position when the gaps were last measured) is
       clamped to ``GAMMA`` times its gap (the smallest distance of a cached pair it is a corner of, then), and its
       displacement from X0 + T to b_far (its velocity then follows the clamped motion);
