@@ -213,6 +213,7 @@ class Simulation(OwnsSolver):
             if self.solver.bending is not None:
                 self.solver.bending.reset()
             self.solver.xpbd_fracture.rebuild()
+            self.solver.xpbd_fracture.restart()
         self.solver.time = 0.0
         self.solver.n_steps = 0
         if self.solver.contact is not None:

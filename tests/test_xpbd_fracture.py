@@ -96,7 +96,9 @@ def test_pulled_strip_cracks_perpendicular_to_the_pull(make_sim):
     triangles, dihedral hinges) rebuilt and coloured for the new mesh."""
     sim = make_sim(xpbd_strip(springs={"dihedral_stiffness": 1e-4}))
     total = sim.arrays.masses.sum()
-    assert sim.cfg.solver.substeps >= 200  # dt = "auto": the membrane's wave (XPBD_FRACTURE_CFL), not 50
+    # dt = "auto": a step per crossing of the membrane's wave (XPBD_MEMBRANE_CFL), not 50, and 3 per crossing while a
+    # crack may grow (XPBD_FRACTURE_CFL)
+    assert sim.cfg.solver.substeps >= 80 and sim.cfg.solver.substeps * sim.solver.xpbd_fracture.refinement(sim.dt) >= 200
     events = 0
     for _ in range(2000):
         sim.step(1)
@@ -131,3 +133,46 @@ def test_serial_and_parallel_forms_agree_and_runs_repeat(make_sim):
 def test_config_accepts_fracture_with_xpbd():
     cfg = crushfx.load_config("configs/sheet_tear.toml", ['solver.integrator="xpbd"'])
     assert cfg.fracture.enabled and cfg.solver.integrator.value == "xpbd"
+
+
+def tear(make_sim, refine_always: bool, seconds: float = 0.04):
+    """configs/sheet_tear.toml under xpbd for ``seconds``: (sim, the time of its first crack, the substeps run after
+    10 ms). ``refine_always``: every step refined (the crack refinement's reference)."""
+    sim = make_sim(crushfx.load_config("configs/sheet_tear.toml", ['solver.integrator="xpbd"']))
+    xf = sim.solver.xpbd_fracture
+    if refine_always:
+        xf.warm_on = xf.warm_off = 0.0
+        xf.warm[None] = 1
+    first, early = None, None
+    while sim.time < seconds:
+        sim.step(1)
+        if first is None and sim.stats()["fractures"]:
+            first = sim.time
+        if early is None and sim.time >= 0.01:
+            early = xf.substeps_run, sim.solver.n_steps
+    return sim, first, early
+
+
+def cracked_rest_positions(sim) -> set:
+    el = sim.solver.xpbd_fracture.el
+    crack = el.particle_crack.to_numpy()[: el.live_particles[None]].astype(bool)
+    return {tuple(p) for p in np.round(np.asarray(sim.solver.fracture.topo.rest_x)[: len(crack)][crack] * 1e4)}
+
+
+def test_crack_refinement_tears_as_refining_every_step(make_sim):
+    """xpbd's crack refinement (physics/fracture/xpbd_frame.py): a step is one substep while no node's crack bound
+    is near the toughness and 3 substeps (XPBD_FRACTURE_CFL) while one is. sheet_tear tears as it does with every
+    step refined: the same cracked nodes, all on the straight line from the notch across (x = 0), the first crack
+    within a step of the reference's, and the first 10 ms (the pull starts) mostly unrefined."""
+    sim, first, early = tear(make_sim, refine_always=False)
+    ref, ref_first, ref_early = tear(make_sim, refine_always=True)
+    m = sim.solver.xpbd_fracture.refinement(sim.dt)
+    assert m == 3 and sim.cfg.solver.substeps >= 200
+    assert sim.stats()["fractures"] == ref.stats()["fractures"] >= 18  # notch to the far edge, 1 cm nodes
+    cracked = cracked_rest_positions(sim)
+    assert cracked == cracked_rest_positions(ref)
+    assert all(p[0] == 0 for p in cracked) and len(cracked) >= 18
+    assert abs(first - ref_first) <= sim.dt + 1e-12
+    assert early[0] < 1.5 * early[1] and ref_early[0] == m * ref_early[1]  # (the pins' start refines 8 of 61)
+    assert sim.solver.xpbd_fracture.substeps_run < 0.8 * ref.solver.xpbd_fracture.substeps_run  # (74 %: the tear
+    # and its snap-back, 27-40 ms, refine; the flapping halves after it do not: BENCHMARKS.md "Real time (xpbd)")

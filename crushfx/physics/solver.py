@@ -59,7 +59,8 @@ def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = Non
     """Substeps per rendered frame that dt = "auto" takes for xpbd (see XPBD_TRAVEL): dt = 1 / (fps n). With
     self-contact of ``thickness`` (m), also enough that no wall moves more than CONTACT_WALL_TRAVEL of it in a
     substep: walls win over the contact bounds, so a press must not drive one layer into the next within a step.
-    With fracture, also enough for XPBD_FRACTURE_CFL."""
+    With fracture, also enough for XPBD_MEMBRANE_CFL (and a step is cut finer while a crack may grow:
+    xpbd_crack_dt, physics/fracture/xpbd_frame.py)."""
     edges = arrays.rest_lengths[arrays.spring_ring <= 1] if arrays.n_springs else np.zeros(0)
     edge = float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
     if edge <= 0:
@@ -69,18 +70,32 @@ def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = Non
         wall = max((float(np.linalg.norm(w.velocity)) for w in cfg.walls), default=0.0)
         need = max(need, math.ceil(wall / (cfg.render.fps * CONTACT_WALL_TRAVEL * thickness)))
     if cfg.fracture.enabled:
-        need = max(need, math.ceil(membrane_wave_speed(cfg, arrays) / (cfg.render.fps * XPBD_FRACTURE_CFL * edge)))
+        need = max(need, math.ceil(membrane_wave_speed(cfg, arrays) / (cfg.render.fps * XPBD_MEMBRANE_CFL * edge)))
     return max(cfg.solver.substeps, need)
+
+
+def xpbd_crack_dt(cfg: Config, arrays: BodyArrays) -> float:
+    """The longest substep (s) xpbd's crack test may follow: XPBD_FRACTURE_CFL of the time the membrane's pressure
+    wave takes to cross the percentile edge (inf without fracture or edges)."""
+    edges = arrays.rest_lengths[arrays.spring_ring <= 1] if arrays.n_springs else np.zeros(0)
+    edge = float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
+    speed = membrane_wave_speed(cfg, arrays) if cfg.fracture.enabled else 0.0
+    return XPBD_FRACTURE_CFL * edge / speed if edge > 0 and speed > 0 else math.inf
 
 
 CONTACT_WALL_TRAVEL = 0.4  # with self-contact, a wall moves at most this fraction of the thickness per substep
 # With fracture, a substep is at most this fraction of the time the membrane's fastest (pressure) wave takes to cross
-# the percentile edge: a crack runs at a good part of that speed, and the crack test runs once per substep, so a
-# longer substep finds many over-toughness nodes at once, away from the tip, and the crack branches. Measured on
+# the percentile edge while a crack may grow (the crack refinement, physics/fracture/xpbd_frame.py): a crack runs at
+# a good part of that speed, and the crack test runs once per substep, so a longer substep finds many over-toughness
+# nodes at once, away from the tip, and the crack branches. Measured on
 # sheet_tear (c = 60 m/s, 1 cm edges, 30 fps): 60 substeps (10x this bound) shattered the sheet, 300 (2/3) branched,
 # 400 (1/2) tore cleanly but 40 % late, 600 (1/3) tore like the explicit reference (18 nodes at t = 0.03 s);
 # more iterations per substep did not help (10 at 60 substeps: 52 nodes, branched).
 XPBD_FRACTURE_CFL = 1.0 / 3.0
+# With fracture, a step (unrefined) is at most the time the pressure wave takes to cross the percentile edge: the
+# torn halves of sheet_tear then fold as the explicit reference's do (at 60 steps per frame, 3.3 crossings each,
+# they crumpled twice as early; 120: in between; 200, this bound: the reference's shapes at 67, 133 and 267 ms).
+XPBD_MEMBRANE_CFL = 1.0
 
 
 def membrane_wave_speed(cfg: Config, arrays: BodyArrays) -> float:
@@ -202,6 +217,8 @@ class Solver:
         # constraints and hinges over lists it rebuilds after each remesh, and the crack test after each substep.
         self.xpbd_fracture = XPBDFracture(self.integrator, fr, self.bending, cfg.solver.iterations,
                                           serial=serial and fr.elements.serial) if fr is not None else None
+        if self.xpbd_fracture is not None:
+            self.xpbd_fracture.crack_dt = xpbd_crack_dt(cfg, arrays)
         self.fracture_frame = self.xpbd_fracture
         self.launches = 0
         if cfg.solver.dt == "auto":
@@ -370,17 +387,26 @@ class Solver:
                                             self.damping, self.time, self.n_steps == 0, self.cfg.fracture,
                                             self.cfg.plasticity)
             self.launches += 1
+            # xpbd's crack refinement: a call may stop inside a refined step (k = 0) and the next go on with it; the
+            # contact phase then follows the part of the step each call ran (``subs`` substeps of dt / sub_n)
+            subs, seg, end = k, dt, 0.0
+            if self.fracture_frame is self.xpbd_fracture:
+                xf = self.xpbd_fracture
+                subs, ns, left = int(xf.subs_done[None]), int(xf.sub_n[None]), int(xf.sub_left[None])
+                if not (k == 1 and subs == ns):
+                    seg = subs * (dt / ns)
+                end = (ns - left) * (dt / ns) if k == 0 else 0.0
             for _ in range(k):
                 self.time += dt
             if self.contact is not None:
                 if not inline:
-                    self.launches += self._contact(dt)
+                    self.launches += self.contact.apply(seg, self.time + end)
                 elif self.contact.redetect[None]:  # the frame stopped for a detection
                     self.contact.detect()
                     self.launches += 1
             self.n_steps += k
             done += k
-            self._remesh(k)
+            self._remesh(subs)
 
     def _remesh(self, steps: int) -> None:
         """Crack this step's candidates (``steps`` solver steps since the last call); after a topology change,

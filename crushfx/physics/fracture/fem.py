@@ -177,6 +177,8 @@ class ElementForces:
         # the serialized frames' crack test (_bounded_test), per node: the sum of its triangles' bounds (N), whether
         # it reaches the toughness, and then the sums of its f+, f- and |f+|
         self.node_bound = g.scalar(real, n_cap)
+        self.bound_peak = g.scalar(real)  # N: the largest Weyl bound of eq. 17 at a free node (_candidate), or
+        # with _bounded_test of those whose bound reaches its ``warm_at`` (xpbd's crack refinement)
         self.node_hot = g.scalar(ti.i32, n_cap)
         self.node_plus = g.vector(3, real, n_cap)
         self.node_minus = g.vector(3, real, n_cap)
@@ -254,9 +256,10 @@ class ElementForces:
             self.node_bound[idx[k]] += bound * scale[k]
 
     @ti.func
-    def _bounded_test(self, model: ti.template(), state: ti.template(), mat: ti.template()):
+    def _bounded_test(self, model: ti.template(), state: ti.template(), mat: ti.template(), warm_at):
         """The crack test (eq. 17) of the serialized frames, on the state the bounds were taken from: node_bound
-        (zeroed, then every live triangle's _add_bound) flags the nodes that may crack; the triangles around them
+        (zeroed, then every live triangle's _add_bound) flags the nodes that may crack (or whose Weyl bound may reach
+        ``warm_at`` x the toughness, when that is lower: bound_peak); the triangles around them
         are split (eqs. 12-16, each once however many of its corners are flagged) into the per-corner f+, f- and
         the node sums that the per-substep kernel's _node gathers, and each flagged node is tested as there (Weyl
         bound, separation tensor, candidate). ``mat``: (lambda, mu, phi, psi, plastic yield, hardening, toughness).
@@ -266,13 +269,14 @@ class ElementForces:
         for i in range(self.live_particles[None]):
             flag = 0
             # eq. 17's largest eigenvalue <= 1/2 (sum |f+| + |sum f-|) (_candidate) <= 1/2 node_bound
-            if 0.5 * self.node_bound[i] > BOUND_MARGIN * tough and not state.particle_pinned[i]:
+            if 0.5 * self.node_bound[i] > ti.min(BOUND_MARGIN, warm_at) * tough and not state.particle_pinned[i]:
                 flag = 1
                 hot += 1
                 self.node_plus[i] = ti.Vector.zero(self.real, 3)
                 self.node_minus[i] = ti.Vector.zero(self.real, 3)
                 self.node_plus_norm[i] = 0.0
             self.node_hot[i] = flag
+        self.bound_peak[None] = 0.0
         if hot > 0:
             for e in range(self.live_triangles[None]):
                 idx = model.tri_indices[e]
@@ -335,7 +339,10 @@ class ElementForces:
         """Node i's crack test from the sums of its f+ (sp), f- (sm) and |f+| (plus_norms)."""
         # Weyl: eq. 17's largest eigenvalue <= 1/2 (sum |f+| + |sum f-|) (m(a) has the one eigenvalue |a|, and the
         # other two terms are negative semi-definite); most nodes stop here, before the 3x3 tensor is built
-        if 0.5 * (plus_norms + sm.norm()) > toughness and not state.particle_pinned[i]:
+        weyl = 0.5 * (plus_norms + sm.norm())
+        if not state.particle_pinned[i]:
+            ti.atomic_max(self.bound_peak[None], weyl)
+        if weyl > toughness and not state.particle_pinned[i]:
             self._separation(i, sp, sm, toughness)
 
     @ti.func
@@ -372,6 +379,7 @@ class ElementForces:
     def _compute(self, model: ti.template(), state: ti.template(), lam: ti.f64, mu: ti.f64, phi: ti.f64,
                  psi: ti.f64, toughness: ti.f64, yield_strain: ti.f64, hardening: ti.f64):
         self.event_count[None] = 0
+        self.bound_peak[None] = 0.0
         r = self.real
         ti.loop_config(serialize=self.serial)
         for t in range(self.live_triangles[None]):

@@ -26,6 +26,7 @@ meshes (fem.SERIAL_TRIANGLES, frame.GATHER_SERIAL_SPRINGS); elsewhere the per-su
 import taichi as ti
 
 from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fracture.fem import BOUND_MARGIN
 from crushfx.physics.forces import pair_force
 
 
@@ -111,7 +112,7 @@ class FractureFrame:
             magnitude, u = pair_force(model, state, c, s)
             state.particle_v_next[ij[0]] += magnitude * u
             state.particle_v_next[ij[1]] += magnitude * -u
-        el._bounded_test(model, state, mat)
+        el._bounded_test(model, state, mat, BOUND_MARGIN)
         for i in range(el.live_particles[None]):
             x0 = state.particle_x[i]
             x, v = it._move(model, state, i, x0, state.particle_v[i], state.particle_v_next[i], h, kick, t)

@@ -10,6 +10,14 @@ Per substep, in this order (physics/integrators/xpbd.py for the shared phases, w
        and builds the tensor only around nodes whose bound reaches it (fem.py ``_bounded_test``), the parallel
        form everywhere (the element kernel), with the same candidates and values.
 
+Crack refinement: a step of dt (``1 / (fps n)`` with dt = "auto", n from the scene's speeds and contact only) is one
+substep while no free node's crack bound is within WARM_ON of the toughness, and ``refinement(dt)`` substeps of dt
+/ m, each short enough for the crack to follow (XPBD_FRACTURE_CFL), from the step after one is until the bound
+falls under WARM_OFF. The crack test runs after every substep either way, and a call stops after the substep that
+found a candidate, inside its step if need be (``sub_left`` substeps are left; the next call goes on with them).
+A torn sheet that only flaps, or a pane that is not being hit, runs the scene's steps; a crack grows through
+refined ones (sheet_tear: 61 substeps per frame, 610 while it tears).
+
 The elements' forces are not applied (the membrane constraints carry the elasticity); the test reads the same
 stress the explicit path would at that state. A substep whose test found a candidate ends the call: the host
 remeshes (physics/fracture/phase.py ``remesh``), the solver calls ``rebuild()`` (every constraint list again:
@@ -24,6 +32,8 @@ Fields are sized to fracture's capacity (springs, triangles, hinges = 3/2 the tr
 0-D live counts, so a remesh changes no kernel.
 """
 
+import math
+
 import numpy as np
 import taichi as ti
 
@@ -31,6 +41,13 @@ from crushfx.physics.fields import FieldGroup
 from crushfx.physics.integrators.membrane import Membrane
 from crushfx.physics.integrators.xpbd import color_springs, launch_width
 from crushfx.physics.model import fill_rows
+
+# The crack refinement: a step is cut into ``refinement(dt)`` substeps (each at most crack_dt, the longest the crack
+# test may follow: solver.py XPBD_FRACTURE_CFL) while some free node's Weyl bound of eq. 17's largest eigenvalue
+# (fem.py bound_peak) is past WARM_ON x the toughness, until it falls under WARM_OFF x (hysteresis: a refined step
+# is stiffer, and the bound drops a little when refinement starts).
+WARM_ON = 0.5
+WARM_OFF = 0.35
 
 
 @ti.data_oriented
@@ -53,7 +70,16 @@ class XPBDFracture:
         self.hinge_order = g.scalar(ti.i32, bending.cap if self.has_bend else 1)
         self.counts = g.vector(3, ti.i32, None)  # live springs, triangles, hinges
         self.steps_done = g.scalar(ti.i32)
+        # the crack refinement (module docstring): whether the next step is refined, the current step's substeps and
+        # how many of them are left (a call can stop inside a refined step, at a crack), the substeps the last call ran
+        self.warm = g.scalar(ti.i32)
+        self.sub_n = g.scalar(ti.i32)
+        self.sub_left = g.scalar(ti.i32)
+        self.subs_done = g.scalar(ti.i32)
         g.finalize()
+        self.crack_dt = math.inf  # s: the longest substep the crack test may follow (solver.py XPBD_FRACTURE_CFL)
+        self.warm_on, self.warm_off = WARM_ON, WARM_OFF  # x toughness (0, 0: every step refined)
+        self.substeps_run = 0  # substeps so far (a refined step counts its own)
         self.starts = ([0], [0], [0])
         self.widths = (1, 1, 1)  # threads per colour launch (launch_width) of springs, triangles, hinges
         self.rebuild()
@@ -73,37 +99,82 @@ class XPBDFracture:
         self.widths = tuple(launch_width(start) for start in starts)
         self.counts[None] = [len(rows) for rows in lists]
 
+    def refinement(self, dt: float) -> int:
+        """Substeps of a refined step of dt (s): enough that each is at most ``crack_dt``."""
+        return max(1, math.ceil(dt / self.crack_dt * (1.0 - 1e-12))) if math.isfinite(self.crack_dt) else 1
+
+    def restart(self) -> None:
+        """The next step starts unrefined, at a step boundary (a reset)."""
+        self.warm[None], self.sub_n[None], self.sub_left[None] = 0, 0, 0
+        self.substeps_run = 0
+
     def advance(self, n: int, dt: float, damping: float, t0: float, restart: bool, fc, pc) -> int:
-        """Up to n substeps of dt (s) from time t0; stops after the first with a crack candidate. ``fc``, ``pc``:
-        the fracture and plasticity configs. Returns the substeps run (>= 1 when n >= 1)."""
+        """Up to n steps of dt (s) from time t0 (the start of the current step: a call may resume a refined step
+        that the last one stopped inside); stops after the first substep with a crack candidate. ``fc``, ``pc``:
+        the fracture and plasticity configs. Returns the steps completed (0 when it stopped inside a refined step);
+        ``subs_done`` holds the substeps run (>= 1 when n >= 1)."""
         sl, pl, it = self.it.strain_limit, self.it.plasticity, self.it
         ms = sl.max_strain if it.has_strain else 0.0
         y, hard = (pl.yield_strain, pl.hardening) if it.has_plastic else (0.0, 0.0)
         kb, cb = (self.bending.stiffness, self.bending.damping) if self.has_bend else (0.0, 0.0)
         mat = (fc.lam, fc.mu, fc.phi, fc.psi)
         m, s, e = self.model, self.state, it.external
+        refine = self.refinement(dt)
         if self.serial:
-            self._frame(m, s, e, dt, damping, t0, n, ms, y, hard, kb, cb, *mat, fc.toughness, pc.yield_strain,
-                        pc.hardening)
+            self._frame(m, s, e, dt, damping, t0, n, refine, self.warm_on, self.warm_off, ms, y, hard, kb, cb, *mat,
+                        fc.toughness, pc.yield_strain, pc.hardening)
+            self.substeps_run += int(self.subs_done[None])
             return int(self.steps_done[None])
-        for step in range(n):
-            it._predict_k(m, s, e, dt)
-            self._clear_k()
-            for _ in range(self.iterations):
-                for lo, hi in zip(self.starts[0][:-1], self.starts[0][1:], strict=True):
-                    self._springs_k(m, s, lo, hi, self.widths[0], dt, damping, ms)
-                for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
-                    self._tris_k(m, s, lo, hi, self.widths[1], dt, *mat)
-                for lo, hi in zip(self.starts[2][:-1], self.starts[2][1:], strict=True):
-                    self._hinges_k(m, s, lo, hi, self.widths[2], dt, kb, cb)
-            self._finish_k(m, s, e, dt, y, hard)
-            for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
-                self._damp_k(m, s, lo, hi, self.widths[1], dt, fc.phi, fc.psi)
-            self._walls_k(s, t0 + (step + 1) * dt)
+        steps = subs = 0
+        while steps < n:
+            if self.sub_left[None] == 0:  # a new step: refined while warm
+                self.sub_n[None] = refine if self.warm[None] else 1
+                self.sub_left[None] = self.sub_n[None]
+            ns, left = int(self.sub_n[None]), int(self.sub_left[None])
+            h = dt / ns
+            self._substep_k(h, damping, ms, y, hard, kb, cb, mat, t0 + steps * dt + (ns - left + 1) * h)
             self.fracture.forces()
+            if refine > 1:
+                self._warm_k(fc.toughness, self.warm_on, self.warm_off)
+            self.sub_left[None] = left - 1
+            subs += 1
+            steps += left == 1
             if self.el.event_count[None] > 0:
-                return step + 1
-        return n
+                break
+        self.subs_done[None] = subs
+        self.substeps_run += subs
+        return steps
+
+    def _substep_k(self, h, damping, ms, y, hard, kb, cb, mat, t_end) -> None:
+        """One substep of h (s) ending at t_end (s) as per-colour kernels (the parallel form)."""
+        m, s, e = self.model, self.state, self.it.external
+        self.it._predict_k(m, s, e, h)
+        self._clear_k()
+        for _ in range(self.iterations):
+            for lo, hi in zip(self.starts[0][:-1], self.starts[0][1:], strict=True):
+                self._springs_k(m, s, lo, hi, self.widths[0], h, damping, ms)
+            for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
+                self._tris_k(m, s, lo, hi, self.widths[1], h, *mat)
+            for lo, hi in zip(self.starts[2][:-1], self.starts[2][1:], strict=True):
+                self._hinges_k(m, s, lo, hi, self.widths[2], h, kb, cb)
+        self._finish_k(m, s, e, h, y, hard)
+        for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
+            self._damp_k(m, s, lo, hi, self.widths[1], h, mat[2], mat[3])
+        self._walls_k(s, t_end)
+
+    @ti.func
+    def _update_warm(self, tough, on, off):
+        """The on / off hysteresis (x tough; WARM_ON, WARM_OFF) on the substep's bound_peak (module docstring)."""
+        peak = self.el.bound_peak[None]
+        if peak > on * tough or on <= 0:
+            self.warm[None] = 1
+        elif peak < off * tough:
+            self.warm[None] = 0
+
+    @ti.kernel
+    def _warm_k(self, toughness: ti.f64, on: ti.f64, off: ti.f64):
+        r = self.model.real
+        self._update_warm(ti.cast(toughness, r), ti.cast(on, r), ti.cast(off, r))
 
     # -- serial: up to n substeps in one kernel -----------------------------------------------------------------
     @ti.func
@@ -132,49 +203,67 @@ class XPBDFracture:
                 for b in range(self.counts[None][2]):
                     self.bending.yield_hinge(state, b, y, hard)
 
+    @ti.func
+    def _substep(self, model: ti.template(), state: ti.template(), ext: ti.template(), h, c, inv_h, ms, y, hard,
+                 kb, cb, la, mu_, ph, ps, tough, ey, eh, tr, warm_at):
+        """One substep of h (s) ending at time tr (s), then its crack test (the module docstring's order)."""
+        el = self.el
+        for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
+            self.it._predict(model, state, ext, i, h)
+        if ti.static(self.has_lambda):
+            for s in range(model.n_springs):
+                self.it.spring_lambda[s] = 0.0
+            for t in range(el.live_triangles[None]):
+                self.membrane.clear(t)
+        for _it in range(self.iterations):
+            self._pass(model, state, h, c, ms, la, mu_, ph, ps, kb, cb)
+        self.it._pick(model, state, ext, h)
+        self._yield(model, state, y, hard)
+        for i in range(el.live_particles[None]):
+            self._velocity(state, i, inv_h)
+        for q in range(self.counts[None][1]):
+            self.membrane.damp(model, state, self.tri_order[q], h, ph, ps)
+        if ti.static(self.it.has_walls):
+            for i in range(el.live_particles[None]):
+                self.it.walls.collide(state, i, tr)
+        for i in range(el.live_particles[None]):  # the crack test on the substep's end state (fem.py)
+            el.node_bound[i] = 0.0
+        for e in range(el.live_triangles[None]):  # stress and crack bound only (its forces are not applied)
+            if el.tri_area[e] > 0:
+                el._add_bound(model, e, el._element_bound(model, state, e, la, mu_, ph, ps, ey, eh))
+        el._bounded_test(model, state, (la, mu_, ph, ps, ey, eh, tough), warm_at)
+
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
-               t0: ti.f64, n: ti.i32, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64, kb_: ti.f64,
-               cb_: ti.f64, lam: ti.f64, mu: ti.f64, phi: ti.f64, psi: ti.f64, toughness: ti.f64, e_yield: ti.f64,
-               e_hard: ti.f64):
+               t0: ti.f64, n: ti.i32, refine: ti.i32, warm_on: ti.f64, warm_off: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64,
+               kb_: ti.f64, cb_: ti.f64, lam: ti.f64, mu: ti.f64, phi: ti.f64, psi: ti.f64, toughness: ti.f64,
+               e_yield: ti.f64, e_hard: ti.f64):
         r = model.real
-        h, c, inv_h, ms = ti.cast(dt, r), ti.cast(damping, r), ti.cast(1.0 / dt, r), ti.cast(max_strain, r)
+        c, ms = ti.cast(damping, r), ti.cast(max_strain, r)
         y, hard, kb, cb = ti.cast(yield_strain, r), ti.cast(hardening, r), ti.cast(kb_, r), ti.cast(cb_, r)
         la, mu_, ph, ps = ti.cast(lam, r), ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r)
         tough, ey, eh = ti.cast(toughness, r), ti.cast(e_yield, r), ti.cast(e_hard, r)
         el = self.el
-        step, stop = 0, n
+        step, subs, go = 0, 0, n > 0
         el.event_count[None] = 0
-        while step < stop:  # top-level while: serial
-            for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
-                self.it._predict(model, state, ext, i, h)
-            if ti.static(self.has_lambda):
-                for s in range(model.n_springs):
-                    self.it.spring_lambda[s] = 0.0
-                for t in range(el.live_triangles[None]):
-                    self.membrane.clear(t)
-            for _it in range(self.iterations):
-                self._pass(model, state, h, c, ms, la, mu_, ph, ps, kb, cb)
-            self.it._pick(model, state, ext, h)
-            self._yield(model, state, y, hard)
-            tr = ti.cast(t0 + (step + 1) * dt, r)
-            for i in range(el.live_particles[None]):
-                self._velocity(state, i, inv_h)
-            for q in range(self.counts[None][1]):
-                self.membrane.damp(model, state, self.tri_order[q], h, ph, ps)
-            if ti.static(self.it.has_walls):
-                for i in range(el.live_particles[None]):
-                    self.it.walls.collide(state, i, tr)
-            for i in range(el.live_particles[None]):  # the crack test on the substep's end state (fem.py)
-                el.node_bound[i] = 0.0
-            for e in range(el.live_triangles[None]):  # stress and crack bound only (its forces are not applied)
-                if el.tri_area[e] > 0:
-                    el._add_bound(model, e, el._element_bound(model, state, e, la, mu_, ph, ps, ey, eh))
-            el._bounded_test(model, state, (la, mu_, ph, ps, ey, eh, tough))
-            step += 1
-            if el.event_count[None] > 0:
-                stop = step
+        while go:  # top-level while: serial
+            if self.sub_left[None] == 0:  # a new step: refined while warm
+                self.sub_n[None] = refine if self.warm[None] else 1
+                self.sub_left[None] = self.sub_n[None]
+            ns, left = self.sub_n[None], self.sub_left[None]
+            hs = dt / ns
+            self._substep(model, state, ext, ti.cast(hs, r), c, ti.cast(1.0 / hs, r), ms, y, hard, kb, cb, la, mu_,
+                          ph, ps, tough, ey, eh, ti.cast(t0 + step * dt + (ns - left + 1) * hs, r),
+                          ti.cast(warm_off if refine > 1 else 1.0, r))
+            if refine > 1:
+                self._update_warm(tough, ti.cast(warm_on, r), ti.cast(warm_off, r))
+            self.sub_left[None] = left - 1
+            subs += 1
+            if left == 1:
+                step += 1
+            go = step < n and el.event_count[None] == 0
         self.steps_done[None] = step
+        self.subs_done[None] = subs
 
     # -- parallel: per substep, one kernel per colour -----------------------------------------------------------
     @ti.kernel
