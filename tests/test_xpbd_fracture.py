@@ -98,7 +98,8 @@ def test_pulled_strip_cracks_perpendicular_to_the_pull(make_sim):
     total = sim.arrays.masses.sum()
     # dt = "auto": a step per crossing of the membrane's wave (XPBD_MEMBRANE_CFL), not 50, and 3 per crossing while a
     # crack may grow (XPBD_FRACTURE_CFL)
-    assert sim.cfg.solver.substeps >= 80 and sim.cfg.solver.substeps * sim.solver.xpbd_fracture.refinement(sim.dt) >= 200
+    substeps = sim.cfg.solver.substeps
+    assert substeps >= 80 and substeps * sim.solver.xpbd_fracture.refinement(sim.dt) >= 200
     events = 0
     for _ in range(2000):
         sim.step(1)

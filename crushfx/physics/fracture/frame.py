@@ -26,8 +26,8 @@ meshes (fem.SERIAL_TRIANGLES, frame.GATHER_SERIAL_SPRINGS); elsewhere the per-su
 import taichi as ti
 
 from crushfx.physics.fields import FieldGroup
-from crushfx.physics.fracture.fem import BOUND_MARGIN
 from crushfx.physics.forces import pair_force
+from crushfx.physics.fracture.fem import BOUND_MARGIN
 
 
 @ti.data_oriented

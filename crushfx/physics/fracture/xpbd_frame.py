@@ -235,9 +235,9 @@ class XPBDFracture:
 
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
-               t0: ti.f64, n: ti.i32, refine: ti.i32, warm_on: ti.f64, warm_off: ti.f64, max_strain: ti.f64, yield_strain: ti.f64, hardening: ti.f64,
-               kb_: ti.f64, cb_: ti.f64, lam: ti.f64, mu: ti.f64, phi: ti.f64, psi: ti.f64, toughness: ti.f64,
-               e_yield: ti.f64, e_hard: ti.f64):
+               t0: ti.f64, n: ti.i32, refine: ti.i32, warm_on: ti.f64, warm_off: ti.f64, max_strain: ti.f64,
+               yield_strain: ti.f64, hardening: ti.f64, kb_: ti.f64, cb_: ti.f64, lam: ti.f64, mu: ti.f64, phi: ti.f64,
+               psi: ti.f64, toughness: ti.f64, e_yield: ti.f64, e_hard: ti.f64):
         r = model.real
         c, ms = ti.cast(damping, r), ti.cast(max_strain, r)
         y, hard, kb, cb = ti.cast(yield_strain, r), ti.cast(hardening, r), ti.cast(kb_, r), ti.cast(cb_, r)
