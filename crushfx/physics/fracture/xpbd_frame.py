@@ -16,7 +16,7 @@ substep while no free node's crack bound is within WARM_ON of the toughness, and
 falls under WARM_OFF. The crack test runs after every substep either way, and a call stops after the substep that
 found a candidate, inside its step if need be (``sub_left`` substeps are left; the next call goes on with them).
 A torn sheet that only flaps, or a pane that is not being hit, runs the scene's steps; a crack grows through
-refined ones (sheet_tear: 61 substeps per frame, 610 while it tears).
+refined ones (sheet_tear: 201 steps per frame; its first frame, the tear, runs 497 substeps).
 
 The elements' forces are not applied (the membrane constraints carry the elasticity); the test reads the same
 stress the explicit path would at that state. A substep whose test found a candidate ends the call: the host
