@@ -12,6 +12,22 @@ import taichi as ti
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
 
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
+# On the CPU the queries run in QUERY_CHUNKS chunks of consecutive primitives, on both cores (Taichi 1.7 splits a
+# CPU loop into contiguous per-thread blocks of at least 512 iterations, so a loop of 1024 runs on two; _interleave
+# deals the chunks out even / odd), each chunk writing its pairs in query order into pages of PAGE records it takes
+# from a shared pool; the chunks' records are then copied in chunk order: the pairs in the order of one serial
+# loop, whatever the thread count.
+QUERY_CHUNKS = 1024
+PAGE = 32
+
+
+@ti.func
+def _interleave(i):
+    """The chunk that iteration i of the chunk loop runs: the first thread's block (i < QUERY_CHUNKS / 2) runs the
+    even chunks, the second's the odd ones, so that both get queries from all over the mesh (a crushed part of it
+    is a run of consecutive primitives)."""
+    half = QUERY_CHUNKS // 2
+    return 2 * i if i < half else 2 * (i - half) + 1
 
 
 @ti.func
@@ -168,96 +184,162 @@ class Detection:
         return found
 
     @ti.func
-    def _add_vt(self, model: ti.template(), v, t, d, dist):
-        """Cache pair (v, t) at distance dist; its reach is min(d, its rest distance), which is d when the rest
-        bounding spheres are 2 d apart (then the exact rest distance is not needed)."""
-        slot = ti.atomic_add(self.n_vt[None], 1)
-        if slot < self.capacity:
-            self.vt_pairs[slot] = ti.Vector([v, t])
-            reach = d
-            tri = model.tri_indices[t]
-            if self._sphere_triangle_within(self.rest_x[v], self.rest_x[tri[0]], self.rest_x[tri[1]],
-                                            self.rest_x[tri[2]], 2 * d):
-                reach = ti.min(d, self._vt_distance(self.rest_x, v, t, model))
-            self.vt_reach[slot] = reach
-            self.vt_lower[slot] = dist
+    def _vt_reach(self, model: ti.template(), v, t, d):
+        """Pair (v, t)'s reach: min(d, its rest distance), which is d when the rest bounding spheres are 2 d apart
+        (then the exact rest distance is not needed)."""
+        reach = d
+        tri = model.tri_indices[t]
+        if self._sphere_triangle_within(self.rest_x[v], self.rest_x[tri[0]], self.rest_x[tri[1]],
+                                        self.rest_x[tri[2]], 2 * d):
+            reach = ti.min(d, self._vt_distance(self.rest_x, v, t, model))
+        return reach
 
     @ti.func
-    def _add_ee(self, e, f, d, dist):
-        """Cache pair (e, f) at distance dist (its reach as in _add_vt)."""
-        slot = ti.atomic_add(self.n_ee[None], 1)
-        if slot < self.capacity:
-            self.ee_pairs[slot] = ti.Vector([e, f])
-            reach = d
-            ea, fa = self.edge_ends[e], self.edge_ends[f]
-            if self._spheres_within(self.rest_x[ea[0]], self.rest_x[ea[1]], self.rest_x[fa[0]], self.rest_x[fa[1]],
-                                    2 * d):
-                reach = ti.min(d, self._ee_distance(self.rest_x, e, f))
-            self.ee_reach[slot] = reach
-            self.ee_lower[slot] = dist
+    def _ee_reach(self, e, f, d):
+        """Pair (e, f)'s reach, as in _vt_reach."""
+        reach = d
+        ea, fa = self.edge_ends[e], self.edge_ends[f]
+        if self._spheres_within(self.rest_x[ea[0]], self.rest_x[ea[1]], self.rest_x[fa[0]], self.rest_x[fa[1]],
+                                2 * d):
+            reach = ti.min(d, self._ee_distance(self.rest_x, e, f))
+        return reach
+
+    @ti.func
+    def _add(self, ch, pair, reach, dist, pairs: ti.template(), reaches: ti.template(), lowers: ti.template(),
+             count: ti.template()):
+        """Cache a pair at distance dist: on the CPU into chunk ch's next record (a new page from the pool every PAGE
+        records; past the pool it is only counted, and the host reports the full cache), elsewhere at the next slot
+        of the pair arrays."""
+        if ti.static(self.serial):
+            j = self.chunks.count[ch]
+            if j % PAGE == 0:
+                page = ti.atomic_add(self.chunks.used[None], 1)
+                if j == 0:
+                    self.chunks.first[ch] = page
+                else:
+                    self.chunks.link[ti.min(self.chunks.page[ch], self.chunks.n_pages - 1)] = page
+                self.chunks.page[ch] = page
+            at = self.chunks.page[ch] * PAGE + j % PAGE
+            if self.chunks.page[ch] < self.chunks.n_pages:
+                self.chunks.pair[at], self.chunks.reach[at], self.chunks.lower[at] = pair, reach, dist
+            self.chunks.count[ch] = j + 1
+        else:
+            slot = ti.atomic_add(count[None], 1)
+            if slot < self.capacity:
+                pairs[slot], reaches[slot], lowers[slot] = pair, reach, dist
+
+    @ti.func
+    def _compact(self, pairs: ti.template(), reaches: ti.template(), lowers: ti.template(), count: ti.template()):
+        """The chunks' records into the pair arrays in chunk order (CPU), count = their total; the pool reset."""
+        if ti.static(self.serial):
+            for _ in range(1):  # a prefix sum: one thread
+                total = 0
+                for ch in range(QUERY_CHUNKS):
+                    self.chunks.base[ch] = total
+                    total += self.chunks.count[ch]
+                count[None] = total
+            for ch in range(QUERY_CHUNKS):
+                page = self.chunks.first[ch]
+                for j in range(self.chunks.count[ch]):
+                    if j > 0 and j % PAGE == 0:
+                        page = self.chunks.link[ti.min(page, self.chunks.n_pages - 1)]
+                    at, slot = page * PAGE + j % PAGE, self.chunks.base[ch] + j
+                    if slot < self.capacity and page < self.chunks.n_pages:
+                        pairs[slot], reaches[slot], lowers[slot] = self.chunks.pair[at], self.chunks.reach[at], \
+                            self.chunks.lower[at]
+                self.chunks.count[ch] = 0
+            self.chunks.used[None] = 0
 
     @ti.func
     def _query_vt(self, model: ti.template(), state: ti.template(), d, r, inv_h):
         """Every (vertex, triangle) pair closer than r, outside the topological filter."""
+        if ti.static(self.serial):  # the CPU: chunks of triangles, on both threads
+            for i in range(QUERY_CHUNKS):
+                ch = _interleave(i)
+                for t in range(ch * self.n_tris[None] // QUERY_CHUNKS, (ch + 1) * self.n_tris[None] // QUERY_CHUNKS):
+                    self._vt_of(model, state, t, ch, d, r, inv_h)
+        else:
+            for t in range(self.n_tris[None]):
+                self._vt_of(model, state, t, 0, d, r, inv_h)
+        self._compact(self.vt_pairs, self.vt_reach, self.vt_lower, self.n_vt)
+
+    @ti.func
+    def _vt_of(self, model: ti.template(), state: ti.template(), t, ch, d, r, inv_h):
+        """Triangle t's pairs (its box grown by r against the vertex grid), recorded by chunk ch."""
         mask = self.table - 1
-        ti.loop_config(serialize=self.serial)
-        for t in range(self.n_tris[None]):
-            tri = model.tri_indices[t]
-            x = ti.static(state.particle_x)
-            lo = ti.min(x[tri[0]], x[tri[1]], x[tri[2]]) - r
-            hi = ti.max(x[tri[0]], x[tri[1]], x[tri[2]]) + r
-            clo, chi = self._cell_range(lo, hi, inv_h)
-            for cx in range(clo[0], chi[0] + 1):
-                for cy in range(clo[1], chi[1] + 1):
-                    for cz in range(clo[2], chi[2] + 1):
-                        c = ti.Vector([cx, cy, cz])
-                        s = _slot(c, mask)
-                        for k in range(self.slot_start[s], self.slot_start[s + 1]):
-                            p = self.item_p[k]  # x[v], in slot order
-                            # nested tests, cheapest first: Taichi's `and` evaluates both sides
-                            if (p >= lo).all() and (p <= hi).all():
-                                if (self.item_clo[k] == c).all():  # its own cell (not another one of this slot)
-                                    v = self.slot_items[k]
-                                    if not self._near_any(ti.Vector([v]), tri, self.filter_rings):
-                                        dist = self._vt_distance(x, v, t, model)
-                                        if dist < r:
-                                            self._add_vt(model, v, t, d, dist)
+        tri = model.tri_indices[t]
+        x = ti.static(state.particle_x)
+        lo = ti.min(x[tri[0]], x[tri[1]], x[tri[2]]) - r
+        hi = ti.max(x[tri[0]], x[tri[1]], x[tri[2]]) + r
+        clo, chi = self._cell_range(lo, hi, inv_h)
+        for cx in range(clo[0], chi[0] + 1):
+            for cy in range(clo[1], chi[1] + 1):
+                for cz in range(clo[2], chi[2] + 1):
+                    c = ti.Vector([cx, cy, cz])
+                    s = _slot(c, mask)
+                    for k in range(self.slot_start[s], self.slot_start[s + 1]):
+                        p = self.item_p[k]  # x[v], in slot order
+                        # nested tests, cheapest first: Taichi's `and` evaluates both sides
+                        if (p >= lo).all() and (p <= hi).all():
+                            if (self.item_clo[k] == c).all():  # its own cell (not another one of this slot)
+                                v = self.slot_items[k]
+                                if not self._near_any(ti.Vector([v]), tri, self.filter_rings):
+                                    dist = self._vt_distance(x, v, t, model)
+                                    if dist < r:
+                                        self._add(ch, ti.Vector([v, t]), self._vt_reach(model, v, t, d),
+                                                  dist, self.vt_pairs, self.vt_reach, self.vt_lower,
+                                                  self.n_vt)
 
     @ti.func
     def _query_ee(self, state: ti.template(), d, r, inv_h):
         """Every (edge, edge) pair closer than r, outside the topological filter: f's box inflated by r against the
         edge boxes in the grid, each pair (e < f) taken in the lowest cell the two ranges share. (The bounding
         spheres' test once made before the distance passed 99 % of the pairs whose boxes overlap: gone.)"""
+        if ti.static(self.serial):  # the CPU: chunks of edges, on both threads
+            for i in range(QUERY_CHUNKS):
+                ch = _interleave(i)
+                for f in range(ch * self.n_edges[None] // QUERY_CHUNKS,
+                               (ch + 1) * self.n_edges[None] // QUERY_CHUNKS):
+                    self._ee_of(state, f, ch, d, r, inv_h)
+        else:
+            for f in range(self.n_edges[None]):
+                self._ee_of(state, f, 0, d, r, inv_h)
+        self._compact(self.ee_pairs, self.ee_reach, self.ee_lower, self.n_ee)
+
+    @ti.func
+    def _ee_of(self, state: ti.template(), f, ch, d, r, inv_h):
+        """Edge f's pairs with edges e < f, recorded by chunk ch."""
         mask = self.table - 1
-        ti.loop_config(serialize=self.serial)
-        for f in range(self.n_edges[None]):
-            fa = self.edge_ends[f]
-            lo, hi = self.edge_lo[f] - r, self.edge_hi[f] + r
-            clo, chi = self._cell_range(lo, hi, inv_h)
-            for cx in range(clo[0], chi[0] + 1):
-                for cy in range(clo[1], chi[1] + 1):
-                    for cz in range(clo[2], chi[2] + 1):
-                        c = ti.Vector([cx, cy, cz])
-                        s = _slot(c, mask)
-                        for k in range(self.slot_start[s], self.slot_start[s + 1]):
-                            e = self.edge_items[k]
-                            if ti.static(self.serial):  # a serial fill leaves each slot's items in ascending order
-                                if e >= f:
-                                    break
-                            if e < f:
-                                b = self.item_box[k]  # edge e's box, in slot order
-                                # nested tests, cheapest first: Taichi's `and` evaluates both sides
-                                if b[3] >= lo[0] and b[4] >= lo[1] and b[5] >= lo[2] and b[0] <= hi[0] \
-                                        and b[1] <= hi[1] and b[2] <= hi[2]:
-                                    # c is the lowest cell of both ranges. Boxes that overlap have cell ranges that
-                                    # overlap (floor is monotonic; a range cut at MAX_SPAN redoes the detection), so
-                                    # that cell is in e's range too: c is not another cell of this slot
-                                    if (ti.max(self.item_clo[k], clo) == c).all():
-                                        ea = self.edge_ends[e]
-                                        if not self._near_any(ea, fa, self.filter_rings):
-                                            dist = self._ee_distance(state.particle_x, e, f)
-                                            if dist < r:
-                                                self._add_ee(e, f, d, dist)
+        fa = self.edge_ends[f]
+        lo, hi = self.edge_lo[f] - r, self.edge_hi[f] + r
+        clo, chi = self._cell_range(lo, hi, inv_h)
+        for cx in range(clo[0], chi[0] + 1):
+            for cy in range(clo[1], chi[1] + 1):
+                for cz in range(clo[2], chi[2] + 1):
+                    c = ti.Vector([cx, cy, cz])
+                    s = _slot(c, mask)
+                    for k in range(self.slot_start[s], self.slot_start[s + 1]):
+                        e = self.edge_items[k]
+                        if ti.static(self.serial):  # a serial fill leaves each slot's items in ascending order
+                            if e >= f:
+                                break
+                        if e < f:
+                            b = self.item_box[k]  # edge e's box, in slot order
+                            # nested tests, cheapest first: Taichi's `and` evaluates both sides
+                            if b[3] >= lo[0] and b[4] >= lo[1] and b[5] >= lo[2] and b[0] <= hi[0] \
+                                    and b[1] <= hi[1] and b[2] <= hi[2]:
+                                # c is the lowest cell of both ranges. Boxes that overlap have cell ranges
+                                # that overlap (floor is monotonic; a range cut at MAX_SPAN redoes the
+                                # detection), so that cell is in e's range too: c is not another cell of
+                                # this slot
+                                if (ti.max(self.item_clo[k], clo) == c).all():
+                                    ea = self.edge_ends[e]
+                                    if not self._near_any(ea, fa, self.filter_rings):
+                                        dist = self._ee_distance(state.particle_x, e, f)
+                                        if dist < r:
+                                            self._add(ch, ti.Vector([e, f]), self._ee_reach(e, f, d), dist,
+                                                      self.ee_pairs, self.ee_reach, self.ee_lower,
+                                                      self.n_ee)
 
     @ti.kernel
     def _detect(self, model: ti.template(), state: ti.template(), d: ti.f64, r: ti.f64, inv_h: ti.f64):

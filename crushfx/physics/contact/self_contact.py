@@ -46,12 +46,14 @@ On the CPU every loop is serialized (deterministic, Gauss-Seidel response); on G
 and the response is Jacobi, each correction averaged over the pairs that touch a vertex.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 import taichi as ti
 
 from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
-from crushfx.physics.contact.detection import Detection
+from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, Detection
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
 from crushfx.physics.fields import FieldGroup, FieldWriter
 
@@ -168,6 +170,19 @@ class SelfContact(Detection):
         self.dx = g.vector(3, real, n) if not serial else None  # Jacobi accumulators (GPU backends)
         self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
+        if serial:  # the CPU's queries in chunks (detection.py QUERY_CHUNKS): records in pages, then compacted. A
+            # namespace, not attributes: scratch of one detection, which a checkpoint does not keep
+            pages = self.capacity // PAGE + QUERY_CHUNKS + 1
+            self.chunks = SimpleNamespace(
+                n_pages=pages,
+                count=g.scalar(ti.i32, QUERY_CHUNKS),  # records so far
+                first=g.scalar(ti.i32, QUERY_CHUNKS),  # its first page
+                page=g.scalar(ti.i32, QUERY_CHUNKS),  # the page it writes
+                base=g.scalar(ti.i32, QUERY_CHUNKS),  # where its records go in the pair arrays
+                link=g.scalar(ti.i32, pages),  # a page's next page of the same chunk
+                used=g.scalar(ti.i32),  # pages taken from the pool
+                pair=g.vector(2, ti.i32, pages * PAGE), reach=g.scalar(real, pages * PAGE),
+                lower=g.scalar(real, pages * PAGE))
         g.finalize()
         self.calm[None] = CALM * self.thickness
         self._writer = FieldWriter([self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other,
