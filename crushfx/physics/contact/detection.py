@@ -4,7 +4,8 @@ A hash grid of the vertices (counting sort into the slots of their cells) answer
 a grid of the edges' boxes (each edge in every cell its box overlaps) answers each edge's box grown by R, each pair
 (e < f) taken in the lowest cell the two ranges share. Pairs inside the topological filter (a shared vertex, one
 rest position, or ``contact.filter_rings`` rings) are skipped; the others closer than R are cached with their
-reach (min(d, rest distance)) and distance. On the CPU every loop is serialized (the pairs in a fixed order).
+reach (min(d, rest distance)) and distance. On the CPU every loop is serialized (the pairs in a fixed order), but
+a large mesh's queries run on both cores, with the pairs in the same fixed order (QUERY_CHUNKS below).
 """
 
 import taichi as ti
@@ -12,13 +13,15 @@ import taichi as ti
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
 
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
-# On the CPU the queries run in QUERY_CHUNKS chunks of consecutive primitives, on both cores (Taichi 1.7 splits a
-# CPU loop into contiguous per-thread blocks of at least 512 iterations, so a loop of 1024 runs on two; _interleave
-# deals the chunks out even / odd), each chunk writing its pairs in query order into pages of PAGE records it takes
-# from a shared pool; the chunks' records are then copied in chunk order: the pairs in the order of one serial
-# loop, whatever the thread count.
+# On the CPU, for a mesh of SPLIT_TRIANGLES or more, the queries run in QUERY_CHUNKS chunks of consecutive
+# primitives, on both cores (Taichi 1.7 splits a CPU loop into contiguous per-thread blocks of at least 512
+# iterations, so a loop of 1024 runs on two; _interleave deals the chunks out even / odd), each chunk writing its
+# pairs in query order into pages of PAGE records it takes from a shared pool; the chunks' records are then copied
+# in chunk order: the pairs in the order of one serial loop, whatever the thread count.
 QUERY_CHUNKS = 1024
 PAGE = 32
+SPLIT_TRIANGLES = 2000  # the smallest mesh (rest triangles) whose queries are split: on glass_pane's 1152 the split
+# cost 2.3 -> 3.0 ms per detection (thread hand-offs and the copy), on the can's 2560 it saved 6.1 -> 5.2 ms
 
 
 @ti.func
@@ -207,10 +210,10 @@ class Detection:
     @ti.func
     def _add(self, ch, pair, reach, dist, pairs: ti.template(), reaches: ti.template(), lowers: ti.template(),
              count: ti.template()):
-        """Cache a pair at distance dist: on the CPU into chunk ch's next record (a new page from the pool every PAGE
-        records; past the pool it is only counted, and the host reports the full cache), elsewhere at the next slot
-        of the pair arrays."""
-        if ti.static(self.serial):
+        """Cache a pair at distance dist: split queries (``split``) into chunk ch's next record (a new page from the
+        pool every PAGE records; past the pool it is only counted, and the host reports the full cache), else at the
+        next slot of the pair arrays."""
+        if ti.static(self.split):
             j = self.chunks.count[ch]
             if j % PAGE == 0:
                 page = ti.atomic_add(self.chunks.used[None], 1)
@@ -231,7 +234,7 @@ class Detection:
     @ti.func
     def _compact(self, pairs: ti.template(), reaches: ti.template(), lowers: ti.template(), count: ti.template()):
         """The chunks' records into the pair arrays in chunk order (CPU), count = their total; the pool reset."""
-        if ti.static(self.serial):
+        if ti.static(self.split):
             for _ in range(1):  # a prefix sum: one thread
                 total = 0
                 for ch in range(QUERY_CHUNKS):
@@ -253,12 +256,13 @@ class Detection:
     @ti.func
     def _query_vt(self, model: ti.template(), state: ti.template(), d, r, inv_h):
         """Every (vertex, triangle) pair closer than r, outside the topological filter."""
-        if ti.static(self.serial):  # the CPU: chunks of triangles, on both threads
+        if ti.static(self.split):  # the CPU, a large mesh: chunks of triangles, on both threads
             for i in range(QUERY_CHUNKS):
                 ch = _interleave(i)
                 for t in range(ch * self.n_tris[None] // QUERY_CHUNKS, (ch + 1) * self.n_tris[None] // QUERY_CHUNKS):
                     self._vt_of(model, state, t, ch, d, r, inv_h)
         else:
+            ti.loop_config(serialize=self.serial)
             for t in range(self.n_tris[None]):
                 self._vt_of(model, state, t, 0, d, r, inv_h)
         self._compact(self.vt_pairs, self.vt_reach, self.vt_lower, self.n_vt)
@@ -295,13 +299,14 @@ class Detection:
         """Every (edge, edge) pair closer than r, outside the topological filter: f's box inflated by r against the
         edge boxes in the grid, each pair (e < f) taken in the lowest cell the two ranges share. (The bounding
         spheres' test once made before the distance passed 99 % of the pairs whose boxes overlap: gone.)"""
-        if ti.static(self.serial):  # the CPU: chunks of edges, on both threads
+        if ti.static(self.split):  # the CPU, a large mesh: chunks of edges, on both threads
             for i in range(QUERY_CHUNKS):
                 ch = _interleave(i)
                 for f in range(ch * self.n_edges[None] // QUERY_CHUNKS,
                                (ch + 1) * self.n_edges[None] // QUERY_CHUNKS):
                     self._ee_of(state, f, ch, d, r, inv_h)
         else:
+            ti.loop_config(serialize=self.serial)
             for f in range(self.n_edges[None]):
                 self._ee_of(state, f, 0, d, r, inv_h)
         self._compact(self.ee_pairs, self.ee_reach, self.ee_lower, self.n_ee)

@@ -53,7 +53,7 @@ import taichi as ti
 
 from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
-from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, Detection
+from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, SPLIT_TRIANGLES, Detection
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
 from crushfx.physics.fields import FieldGroup, FieldWriter
 
@@ -170,8 +170,10 @@ class SelfContact(Detection):
         self.dx = g.vector(3, real, n) if not serial else None  # Jacobi accumulators (GPU backends)
         self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
-        if serial:  # the CPU's queries in chunks (detection.py QUERY_CHUNKS): records in pages, then compacted. A
-            # namespace, not attributes: scratch of one detection, which a checkpoint does not keep
+        # the CPU's queries in chunks on a large mesh (detection.py QUERY_CHUNKS): records in pages, then compacted.
+        # A namespace, not attributes: scratch of one detection, which a checkpoint does not keep
+        self.split = serial and len(tris) >= SPLIT_TRIANGLES
+        if self.split:
             pages = self.capacity // PAGE + QUERY_CHUNKS + 1
             self.chunks = SimpleNamespace(
                 n_pages=pages,
