@@ -55,14 +55,19 @@ def xpbd_speed(cfg: Config, arrays: BodyArrays) -> float:
     return float(np.linalg.norm(cfg.body.velocity)) + max(kinematic, default=0.0) + fall
 
 
+def xpbd_edge(arrays: BodyArrays) -> float:
+    """The XPBD_EDGE_PERCENTILE-th percentile of the edge (ring-1) springs' rest lengths (m), 0 without springs."""
+    edges = arrays.rest_lengths[arrays.spring_ring <= 1] if arrays.n_springs else np.zeros(0)
+    return float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
+
+
 def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = None) -> int:
     """Substeps per rendered frame that dt = "auto" takes for xpbd (see XPBD_TRAVEL): dt = 1 / (fps n). With
     self-contact of ``thickness`` (m), also enough that no wall moves more than CONTACT_WALL_TRAVEL of it in a
     substep: walls win over the contact bounds, so a press must not drive one layer into the next within a step.
     With fracture, also enough for XPBD_MEMBRANE_CFL (and a step is cut finer while a crack may grow:
     xpbd_crack_dt, physics/fracture/xpbd_frame.py)."""
-    edges = arrays.rest_lengths[arrays.spring_ring <= 1] if arrays.n_springs else np.zeros(0)
-    edge = float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
+    edge = xpbd_edge(arrays)
     if edge <= 0:
         return cfg.solver.substeps
     need = math.ceil(xpbd_speed(cfg, arrays) / (cfg.render.fps * XPBD_TRAVEL * edge))
@@ -77,8 +82,7 @@ def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = Non
 def xpbd_crack_dt(cfg: Config, arrays: BodyArrays) -> float:
     """The longest substep (s) xpbd's crack test may follow: XPBD_FRACTURE_CFL of the time the membrane's pressure
     wave takes to cross the percentile edge (inf without fracture or edges)."""
-    edges = arrays.rest_lengths[arrays.spring_ring <= 1] if arrays.n_springs else np.zeros(0)
-    edge = float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
+    edge = xpbd_edge(arrays)
     speed = membrane_wave_speed(cfg, arrays) if cfg.fracture.enabled else 0.0
     return XPBD_FRACTURE_CFL * edge / speed if edge > 0 and speed > 0 else math.inf
 
