@@ -165,23 +165,26 @@ class XPBD:
         d = xi - xj
         length = d.norm()
         if w > 0 and length > 1e-12:
-            n = d / length
+            n = d * (1.0 / length)
             k = model.spring_stiffness[s]
             lr = state.spring_rest_length[s]
             dl = ti.cast(0.0, model.real)
             if k > 0:
-                alpha = 1.0 / (k * h * h)  # alpha~ = compliance / h^2
-                gamma = c / (k * h)  # XPBD eq. 26 with beta~ = h^2 c
+                # XPBD eqs. 18 and 26 (alpha~ = 1 / (k h^2), gamma = alpha~ beta~ / h = c / (k h)) multiplied through
+                # by k h^2, so that one division is left: dl = -(k h^2 C + lambda + c h motion) / ((k h^2 + c h) w + 1)
+                kh2, ch = k * h * h, c * h
                 motion = n.dot(d - state.particle_x_prev[i] + state.particle_x_prev[j])
                 lam = ti.cast(0.0, model.real)
                 if ti.static(self.has_lambda):
                     lam = self.spring_lambda[s]
-                dl = (-(length - lr) - alpha * lam - gamma * motion) / ((1 + gamma) * w + alpha)
+                dl = (-kh2 * (length - lr) - lam - ch * motion) / ((kh2 + ch) * w + 1.0)
                 if ti.static(self.has_lambda):
                     self.spring_lambda[s] = lam + dl
             if ti.static(self.has_strain):
                 moved = length + w * dl
-                dl += (ti.math.clamp(moved, lr * (1 - ms), lr * (1 + ms)) - moved) / w
+                lo, hi = lr * (1 - ms), lr * (1 + ms)
+                if moved < lo or moved > hi:  # most springs are inside: no division for them
+                    dl += (ti.math.clamp(moved, lo, hi) - moved) / w
             state.particle_x[i] = xi + wi * dl * n
             state.particle_x[j] = xj - wj * dl * n
 
