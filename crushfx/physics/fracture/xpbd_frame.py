@@ -125,22 +125,24 @@ class XPBDFracture:
                         fc.toughness, pc.yield_strain, pc.hardening)
             self.substeps_run += int(self.subs_done[None])
             return int(self.steps_done[None])
+        # the step's substep count and those left live in host ints here, written back once at the end: per
+        # substep the host reads only the event counter (and, while refinement is possible, warm at a new step)
         steps = subs = 0
+        ns, left = int(self.sub_n[None]), int(self.sub_left[None])
         while steps < n:
-            if self.sub_left[None] == 0:  # a new step: refined while warm
-                self.sub_n[None] = refine if self.warm[None] else 1
-                self.sub_left[None] = self.sub_n[None]
-            ns, left = int(self.sub_n[None]), int(self.sub_left[None])
+            if left == 0:  # a new step: refined while warm
+                ns = left = refine if refine > 1 and self.warm[None] else 1
             h = dt / ns
             self._substep_k(h, damping, ms, y, hard, kb, cb, mat, t0 + steps * dt + (ns - left + 1) * h)
             self.fracture.forces()
             if refine > 1:
                 self._warm_k(fc.toughness, self.warm_on, self.warm_off)
-            self.sub_left[None] = left - 1
+            left -= 1
             subs += 1
-            steps += left == 1
+            steps += left == 0
             if self.el.event_count[None] > 0:
                 break
+        self.sub_n[None], self.sub_left[None] = ns, left
         self.subs_done[None] = subs
         self.substeps_run += subs
         return steps
