@@ -10,6 +10,8 @@ One substep of h:
                beta~ = h^2 c, i.e. gamma = c / (k h) (XPBD eq. 26: the spring's dashpot c, velocity-level):
                    dlambda = (-C - alpha~ lambda - gamma grad C . (x - x_prev)) / ((1 + gamma) (w_i + w_j) + alpha~)
                    x_i += w_i dlambda grad_i C
+               (computed multiplied through by k h^2, which leaves one division per spring:
+                   dlambda = -(k h^2 C + lambda + c h grad C . (x - x_prev)) / ((k h^2 + c h) (w_i + w_j) + 1))
                the strain limit as an inequality constraint of zero compliance (L kept in Lr (1 +- max_strain)).
                with ``springs.dihedral_stiffness`` > 0, the dihedral hinges after the springs (bending.py).
   plasticity   the same bilinear rule as the explicit step (physics/constraints.py Plasticity.yield_spring), and
