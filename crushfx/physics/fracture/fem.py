@@ -118,16 +118,13 @@ def crack_bound(f, sigma):
     """b with |f+_k| + |f-_k| <= b (area / 2) |beta_k| for each corner k of a triangle with deformation gradient f
     (3x2) and stress sigma (2x2): f+_k = g sigma+ beta_k with g = -(area / 2) f and beta_k row k of beta, so
     |f+_k| <= ||f||_2 l1+ (area / 2) |beta_k| (l1+ = max(l1, 0), the norm of sigma+), and |f-_k| the same with
-    l2- = max(-l2, 0). One square root: l1+ + l2- = r + max(|mean|, r) for sigma's eigenvalues mean +- r, and
-    ||f||_2 = sqrt(c1) <= (c1 + 1) / 2 (AM-GM) with c1, the largest eigenvalue of f^T f, at most its Gershgorin
-    bound max(C11, C22) + |C12| (the bound is then looser by under 1 % at sheet_tear's 9 % crack strain, and by
-    25 % at 100 % stretch: only more nodes are tested exactly)."""
-    a, b, d = sigma[0, 0], sigma[0, 1], sigma[1, 1]
-    mean = 0.5 * (a + d)
-    r = ti.sqrt(0.25 * (a - d) * (a - d) + b * b)
+    l2- = max(-l2, 0). One square root (principal's, for sigma): ||f||_2 = sqrt(c1) <= (c1 + 1) / 2 (AM-GM) with c1,
+    the largest eigenvalue of f^T f, at most its Gershgorin bound max(C11, C22) + |C12| (the bound is then looser by
+    under 1 % at sheet_tear's 9 % crack strain, and by 25 % at 100 % stretch: only more nodes are tested exactly)."""
+    l1, l2 = principal(sigma)
     c = f.transpose() @ f
     c1 = ti.max(c[0, 0], c[1, 1]) + ti.abs(c[0, 1])
-    return 0.5 * (c1 + 1.0) * (r + ti.max(ti.abs(mean), r))
+    return 0.5 * (c1 + 1.0) * (ti.max(l1, 0.0) + ti.max(-l2, 0.0))
 
 
 @ti.func
