@@ -49,7 +49,8 @@ class Remesh(StrEnum):
 
 
 def _f(default, **limits):
-    """A field with validation limits: gt, ge, lt, le (numbers), choices (strings), length (vectors)."""
+    """A field with validation limits: gt, ge, lt, le (numbers), choices (strings), length (vectors); inf=True
+    also takes +inf (TOML ``inf``)."""
     if isinstance(default, list | tuple | dict):
         return field(default_factory=lambda: type(default)(default), metadata=limits)
     return field(default=default, metadata=limits)
@@ -102,7 +103,9 @@ class FractureConfig:
     mu: float = _f(1e4, ge=0.0)  # Lame mu (rigidity)
     phi: float = _f(0.0, ge=0.0)  # viscous dilation
     psi: float = _f(0.0, ge=0.0)  # viscous rigidity
-    toughness: float = _f(10.0, gt=0.0)  # N, threshold on the separation tensor's largest eigenvalue
+    # N, threshold on the separation tensor's largest eigenvalue; inf: the elements never crack (an elastic
+    # membrane: no crack test is compiled, physics/fracture/phase.py)
+    toughness: float = _f(10.0, gt=0.0, inf=True)
     remesh: Remesh = Remesh.SPLIT
     max_new_particles: int = _f(2000, ge=0, le=10_000_000)  # preallocated headroom; running out is an error
     max_new_triangles: int = _f(4000, ge=0, le=10_000_000)
@@ -283,8 +286,8 @@ def _check_number(key: str, value, meta: dict, want_int: bool):
     if want_int and not (isinstance(value, int) or float(value).is_integer()):
         raise ConfigError(f"{key}: expected an integer, got {value!r}")
     value = int(value) if want_int else float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"{key}: must be finite, got {value!r}")
+    if not math.isfinite(value) and not (meta.get("inf") and value == math.inf):
+        raise ConfigError(f"{key}: must be finite{' or inf' if meta.get('inf') else ''}, got {value!r}")
     for op, test, word in (("gt", lambda a, b: a > b, ">"), ("ge", lambda a, b: a >= b, ">="),
                            ("lt", lambda a, b: a < b, "<"), ("le", lambda a, b: a <= b, "<=")):
         if op in meta and not test(value, meta[op]):

@@ -135,9 +135,23 @@ def fracture() -> dict:
                 "finite": sim.stats()["finite"]}
 
 
+def elastic_membrane(frames: int = 10) -> dict:
+    """The same strip with fracture.toughness = inf (the crack test compiled out): its fractures, whether it stayed
+    finite, and its positions (N, 3) m after ``frames`` frames."""
+    import math
+
+    from test_fracture import strip_cfg
+
+    with crushfx.Simulation(strip_cfg(toughness=math.inf)) as sim:
+        for _ in range(frames):
+            sim.step_frame()
+        return {"fractures": sim.stats()["fractures"], "finite": sim.stats()["finite"],
+                "positions": sim.positions().tolist()}
+
+
 def oracles() -> dict:
     return {"oscillator": oscillator(), "plasticity": plasticity(), "walls": walls(),
-            "strain_limit": strain_limit(), "fracture": fracture(),
+            "strain_limit": strain_limit(), "fracture": fracture(), "elastic_membrane": elastic_membrane(),
             "atomics_in_loops": runtime._atomics_in_loops_ok(), "block_dim": runtime.gpu_block_dim()}
 
 

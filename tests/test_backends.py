@@ -25,6 +25,7 @@ from crushfx import runtime
 
 ROOT = Path(__file__).resolve().parent.parent
 POS_TOL = 1e-7  # m
+MEMBRANE_TOL = 1e-7  # m: the uncrackable strip after 10 frames (serial against parallel CPU forms: 7e-9 m)
 # Self-contact's response is Gauss-Seidel on the CPU and Jacobi (averaged per vertex) on GPU backends: the same
 # physics, not the same bits (fine patches such as a UV sphere's poles are in contact from the start, 46 um apart
 # after 5 steps), and a buckling can is a bifurcation that turns rounding into a different fold (2.9 mm at a vertex
@@ -100,6 +101,15 @@ def test_oracles_on_vulkan(vulkan):
     fr = o["fracture"]  # the pulled strip cracks perpendicular to the pull
     assert fr["events"] >= 6 and fr["finite"]
     assert abs(fr["direction"][0]) < np.cos(np.radians(60.0))
+
+
+def test_uncrackable_membrane_is_the_same_on_cpu_and_vulkan(vulkan):
+    """fracture.toughness = inf on Vulkan (the per-substep element kernels without the crack test): no event, and
+    the pulled strip where the CPU's serialized frame puts it, to float32 rounding."""
+    el = vulkan[0]["elastic_membrane"]
+    assert el["fractures"] == 0 and el["finite"]
+    cpu = probe.elastic_membrane()
+    np.testing.assert_allclose(np.array(el["positions"]), np.array(cpu["positions"]), rtol=0, atol=MEMBRANE_TOL)
 
 
 def test_atomics_in_divergent_loops_count_on_vulkan(vulkan):

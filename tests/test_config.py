@@ -37,6 +37,9 @@ def test_defaults_fill_missing_keys():
     ({"walls": [{"type": "box", "min": [0, 0, 0], "max": [1, -1, 1]}]}, "walls[0]"),
     ({"walls": [{"type": "plane", "normal": [0, 0, 0]}]}, "walls[0].normal"),
     ({"body": {"mass": float("nan")}}, "body.mass"),
+    ({"body": {"mass": float("inf")}}, "body.mass"),  # inf only where a key says what it means (toughness)
+    ({"fracture": {"toughness": float("nan")}}, "fracture.toughness"),
+    ({"fracture": {"toughness": float("-inf")}}, "fracture.toughness"),
     ({"body": {"mass_distribution": "volume"}}, "body.mass_distribution"),
 ])
 def test_bad_values_name_the_key(data, key):
@@ -52,6 +55,12 @@ def test_missing_and_invalid_scene_files(tmp_path):
     bad.write_text("[springs\nstiffness = 1")
     with pytest.raises(ConfigError, match="bad.toml: invalid TOML"):
         load_config(bad)
+
+
+def test_infinite_toughness_is_accepted():
+    """fracture.toughness = inf (TOML's inf, also as --set): an elastic membrane that never cracks."""
+    assert load_config({"fracture": {"enabled": True, "toughness": float("inf")}}).fracture.toughness == float("inf")
+    assert parse_override("fracture.toughness=inf") == ("fracture.toughness", float("inf"))
 
 
 def test_overrides():

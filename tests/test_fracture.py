@@ -200,6 +200,37 @@ def test_pure_compression_never_cracks(make_sim):
     assert np.ptp(x[:, 0]) < 0.9 * W  # it really was compressed
 
 
+def test_infinite_toughness_is_an_elastic_membrane_that_never_cracks(make_sim):
+    """fracture.toughness = inf: the crack test is compiled out of the fused frame and the per-substep kernels. The
+    strip that cracks at toughness 0.05 is pulled for as long without a crack, and until that strip's first crack
+    both move alike: in float64 to round-off (the same element forces: each triangle's f+ + f- in one product)."""
+    import math
+
+    frames, first = 120, None
+    tough = make_sim(strip_cfg(precision="f64"))
+    ref = []
+    for k in range(frames):
+        tough.step_frame()
+        if tough.stats()["fractures"]:
+            first = k
+            break
+        ref.append(tough.positions())
+    assert first is not None and first >= 3
+    for fused in (True, False):
+        sim = make_sim(strip_cfg(precision="f64", toughness=math.inf))
+        el = sim.solver.fracture.elements
+        assert not el.cracks and (sim.solver.fracture_frame is not None) is True
+        if not fused:
+            sim.solver.fracture_frame = None  # the GPU / large-mesh path
+        for k in range(frames):
+            sim.step_frame()
+            if k < first:
+                np.testing.assert_allclose(sim.positions(), ref[k], rtol=0, atol=1e-12)
+        assert sim.stats()["fractures"] == 0 and el.event_count[None] == 0 and sim.stats()["finite"]
+        assert np.ptp(sim.positions()[:, 0]) > 1.5 * W  # pulled far past the strain that cracks the other strip
+        assert_mesh_valid(sim, tough.arrays.masses.sum())
+
+
 def test_capacity_runs_out_with_a_clear_error(make_sim):
     from crushfx.errors import ConfigError
 

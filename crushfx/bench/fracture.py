@@ -6,7 +6,9 @@
 3. ``--scenes``: configs/sheet_tear.toml and configs/glass_pane.toml as they are (dt = "auto"), ``--frames`` frames
    with fracture on against the same scene with fracture.enabled = false (with its own dt = "auto", and with the dt
    the scene has with fracture on), ms per frame, and the stable dt of the uncracked mesh, its lowest over the run
-   and at the end (issue #12 part 3: <= 3x; >= 0.5x).
+   and at the end (issue #12 part 3: <= 3x; >= 0.5x); and against the same material that never cracks
+   (fracture.toughness = inf, same dt: the elements' forces without the crack test and the remeshing), which is
+   what the crack test and the remeshing themselves cost.
 Each figure is the median of ``repeats`` runs after a warm-up (compilation) run; the ratios come from one run."""
 
 import argparse
@@ -50,20 +52,24 @@ def scenes(repeats: int, frames: int) -> None:
     so each step moves the body further), and off at the dt the scene takes with fracture on (the same substeps
     of the same length, hence the same motion per step: self-contact re-detects about as often)."""
     for scene in ("configs/sheet_tear.toml", "configs/glass_pane.toml"):
-        on, off, same, info, off_info = [], [], [], {}, {}
+        on, off, same, elastic, info, off_info = [], [], [], [], {}, {}
         for _ in range(repeats):
             per_frame, off_info = _time_frames(scene, ["fracture.enabled=false"], frames)
             off.append(per_frame)
             per_frame, info = _time_frames(scene, [], frames)
             on.append(per_frame)
             same.append(_time_frames(scene, ["fracture.enabled=false", f"solver.dt={info['dt0']!r}"], frames)[0])
+            elastic.append(_time_frames(scene, ["fracture.toughness=inf", f"solver.dt={info['dt0']!r}"], frames)[0])
         ratio = statistics.median(a / b for a, b in zip(on, off, strict=True))
         ratio_same = statistics.median(a / b for a, b in zip(on, same, strict=True))
+        ratio_elastic = statistics.median(a / b for a, b in zip(on, elastic, strict=True))
         print(f"{scene}: {frames} frames of {info['steps_per_frame']} steps (on and off alike), fracture on "
               f"{statistics.median(on) * 1e3:.2f} ms/frame (dt {info['dt0']:.3g} s at the start); off "
               f"{statistics.median(off) * 1e3:.2f} ms/frame (dt {off_info['dt0']:.3g} s), on/off x{ratio:.2f}; off at "
-              f"the on dt {statistics.median(same) * 1e3:.2f} ms/frame, on/off x{ratio_same:.2f} (per-run ratios, "
-              f"medians); fractures={info['fractures']} triangles={info['triangles']}; stable dt "
+              f"the on dt {statistics.median(same) * 1e3:.2f} ms/frame, on/off x{ratio_same:.2f}; the elements "
+              f"never cracking (toughness = inf, the on dt) {statistics.median(elastic) * 1e3:.2f} ms/frame, "
+              f"on/uncrackable x{ratio_elastic:.2f} (per-run ratios, medians); fractures={info['fractures']} "
+              f"triangles={info['triangles']}; stable dt "
               f"{info['dt_stable0']:.3g} s uncracked, lowest {info['dt_stable_min']:.3g} s "
               f"(x{info['dt_stable_min'] / info['dt_stable0']:.2f}), end {info['dt_stable']:.3g} s")
 
@@ -82,6 +88,7 @@ def main(argv=None) -> None:
     dt = ["solver.dt=5e-6"]
     cases = {
         "springs only (fracture off)": dt + ["fracture.enabled=false", "springs.stiffness=50.0"],
+        "elements only (toughness = inf)": dt + ["fracture.toughness=inf"],
         "fracture on, no event": dt + ["fracture.toughness=1e9"],
         "fracture split, tearing": dt + ["fracture.remesh=\"split\""],
         "fracture snap, tearing": dt + ["fracture.remesh=\"snap\""],

@@ -81,9 +81,11 @@ def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = Non
 
 def xpbd_crack_dt(cfg: Config, arrays: BodyArrays) -> float:
     """The longest substep (s) xpbd's crack test may follow: XPBD_FRACTURE_CFL of the time the membrane's pressure
-    wave takes to cross the percentile edge (inf without fracture or edges)."""
+    wave takes to cross the percentile edge (inf without fracture or edges, or with fracture.toughness = inf: no
+    crack to follow)."""
     edge = xpbd_edge(arrays)
-    speed = membrane_wave_speed(cfg, arrays) if cfg.fracture.enabled else 0.0
+    speed = membrane_wave_speed(cfg, arrays) if cfg.fracture.enabled and math.isfinite(cfg.fracture.toughness) \
+        else 0.0
     return XPBD_FRACTURE_CFL * edge / speed if edge > 0 and speed > 0 else math.inf
 
 

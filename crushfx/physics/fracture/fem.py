@@ -165,8 +165,12 @@ class ElementForces:
     event_count 0-D, event_node / event_value / event_normal / event_value2 / event_normal2
     (E,) the candidate cracks of the last step. With ``plastic``: tri_plastic (T, 2x2) and tri_plastic_acc (T,)."""
 
-    def __init__(self, real, n_cap: int, t_cap: int, max_events: int, plastic: bool, deterministic: bool = True):
+    def __init__(self, real, n_cap: int, t_cap: int, max_events: int, plastic: bool, deterministic: bool = True,
+                 cracks: bool = True):
         self.real, self.n_cap, self.t_cap, self.max_events, self.plastic = real, n_cap, t_cap, max_events, plastic
+        # compile-time: False (fracture.toughness = inf) compiles the crack test out of every kernel; the forces
+        # are then each triangle's f+ + f- in one product (no split), and no event is ever recorded
+        self.cracks = bool(cracks)
         # compile-time: small meshes run serially (no thread wake-ups), on a CPU backend only (runtime.serial_ok())
         self.serial = t_cap < SERIAL_TRIANGLES and runtime.serial_ok()
         # solver.deterministic: when more nodes crack than the event buffer holds, which ones get a slot depends on
@@ -222,11 +226,17 @@ class ElementForces:
 
     @ti.func
     def _element(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
-        """eqs. 1-16 for triangle t: writes its tensile and compressive forces on its three corners."""
-        fp, fm = self._element_forces(model, state, t, lam, mu, phi, psi, ys, hard, True)
-        for k in ti.static(range(3)):
-            self.tri_fplus[3 * t + k] = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
-            self.tri_fminus[3 * t + k] = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
+        """eqs. 1-16 for triangle t: writes its tensile and compressive forces on its three corners (without the
+        crack test: their sum, into tri_fplus)."""
+        if ti.static(self.cracks):
+            fp, fm = self._element_forces(model, state, t, lam, mu, phi, psi, ys, hard, True)
+            for k in ti.static(range(3)):
+                self.tri_fplus[3 * t + k] = ti.Vector([fp[0, k], fp[1, k], fp[2, k]])
+                self.tri_fminus[3 * t + k] = ti.Vector([fm[0, k], fm[1, k], fm[2, k]])
+        else:
+            total = self._element_force(model, state, t, lam, mu, phi, psi, ys, hard)
+            for k in ti.static(range(3)):
+                self.tri_fplus[3 * t + k] = ti.Vector([total[0, k], total[1, k], total[2, k]])
 
     @ti.func
     def _element_forces(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard,
@@ -243,6 +253,12 @@ class ElementForces:
         f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, True)
         total = (-0.5 * self.tri_area[t] * f) @ sigma @ self.tri_beta[t].transpose()
         return total, crack_bound(f, sigma)
+
+    @ti.func
+    def _element_force(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
+        """Triangle t's force f+ + f- as in _element_total, without the crack bound (no crack test)."""
+        f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, True)
+        return (-0.5 * self.tri_area[t] * f) @ sigma @ self.tri_beta[t].transpose()
 
     @ti.func
     def _element_bound(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
@@ -332,10 +348,12 @@ class ElementForces:
         for a in range(self.inc_start[i], self.inc_start[i + 1]):
             e = self.inc_entry[a]
             sp += self.tri_fplus[e]
-            sm += self.tri_fminus[e]
-            plus_norms += self.tri_fplus[e].norm()
+            if ti.static(self.cracks):
+                sm += self.tri_fminus[e]
+                plus_norms += self.tri_fplus[e].norm()
         self.particle_force[i] = sp + sm
-        self._candidate(state, i, sp, sm, plus_norms, toughness)
+        if ti.static(self.cracks):
+            self._candidate(state, i, sp, sm, plus_norms, toughness)
 
     @ti.func
     def _candidate(self, state: ti.template(), i, sp, sm, plus_norms, toughness):

@@ -89,6 +89,13 @@ class FractureFrame:
         self.steps_done[None] = step
 
     @ti.func
+    def _scatter(self, model: ti.template(), state: ti.template(), e, total):
+        """Triangle e's force (3x3, column k on corner k) onto its corners' particle_v_next."""
+        idx = model.tri_indices[e]
+        for k in ti.static(range(3)):
+            state.particle_v_next[idx[k]] += ti.Vector([total[0, k], total[1, k], total[2, k]])
+
+    @ti.func
     def _step(self, model: ti.template(), state: ti.template(), ext: ti.template(), h, c, kick, t, mat: ti.template(),
               inv_h, ms, y, hard):
         """One substep ending at time t (``mat``: lambda, mu, phi, psi, the elements' plastic yield and hardening,
@@ -99,20 +106,23 @@ class FractureFrame:
         la, mu_, ph, ps, ey, eh, tough = mat
         for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)
             state.particle_v_next[i] = ext.force(i, state.particle_x[i], state.particle_v[i], model.particle_mass[i])
-            el.node_bound[i] = 0.0
+            if ti.static(el.cracks):
+                el.node_bound[i] = 0.0
         for e in range(el.live_triangles[None]):  # physics/fracture/fem.py: eqs. 1-16
             if el.tri_area[e] > 0:
-                total, bound = el._element_total(model, state, e, la, mu_, ph, ps, ey, eh)
-                idx = model.tri_indices[e]
-                for k in ti.static(range(3)):
-                    state.particle_v_next[idx[k]] += ti.Vector([total[0, k], total[1, k], total[2, k]])
-                el._add_bound(model, e, bound)
+                if ti.static(el.cracks):
+                    total, bound = el._element_total(model, state, e, la, mu_, ph, ps, ey, eh)
+                    self._scatter(model, state, e, total)
+                    el._add_bound(model, e, bound)
+                else:  # fracture.toughness = inf: no crack test
+                    self._scatter(model, state, e, el._element_force(model, state, e, la, mu_, ph, ps, ey, eh))
         for s in range(el.live_springs[None]):
             ij = model.spring_ends[s]
             magnitude, u = pair_force(model, state, c, s)
             state.particle_v_next[ij[0]] += magnitude * u
             state.particle_v_next[ij[1]] += magnitude * -u
-        el._bounded_test(model, state, mat, BOUND_MARGIN)
+        if ti.static(el.cracks):
+            el._bounded_test(model, state, mat, BOUND_MARGIN)
         for i in range(el.live_particles[None]):
             x0 = state.particle_x[i]
             x, v = it._move(model, state, i, x0, state.particle_v[i], state.particle_v_next[i], h, kick, t)

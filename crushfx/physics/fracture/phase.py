@@ -1,7 +1,9 @@
 """The fracture phase: O'Brien-Hodgins element forces every step, remeshing when a node cracks.
 
 Built only when ``fracture.enabled``; a scene without it allocates none of this and launches none of its kernels
-(the integrator's ``extra_force`` switch is compiled out). Per step:
+(the integrator's ``extra_force`` switch is compiled out). With ``fracture.toughness = inf`` the elements are an
+elastic membrane that never cracks: the crack test (bounds, split, separation tensor, events) is compiled out of
+every kernel and ``remesh()`` reads nothing back. Per step:
 
 1. ``forces()`` (before integrating): one kernel computes every triangle's forces (physics/fracture/fem.py, eqs. 1-16),
    gathers them per particle into ``particle_force`` (the integrator adds it: the stress that cracks is the
@@ -87,8 +89,9 @@ class Fracture:
         self.ring_springs = bool(arrays.n_springs) and bool(np.all(arrays.spring_ring > 0))
         self.n_cap, self.s_cap, self.t_cap = model.n_particles, model.n_springs, model.n_triangles
         buffer = max(64, 4 * self.fc.max_events_per_step)
+        self.cracks = math.isfinite(self.fc.toughness)  # toughness = inf: an elastic membrane, no crack test
         self.elements = ElementForces(model.real, self.n_cap, self.t_cap, buffer, cfg.plasticity.enabled,
-                                      cfg.solver.deterministic)
+                                      cfg.solver.deterministic, self.cracks)
         self.n0 = arrays.n_particles
         self.original_boundary = remesh.boundary_keys(arrays.triangles, self.n0)
         # cuts stay within this stiffness per unit mass (remesh.kappa): the uncracked mesh's worst, times the growth
@@ -186,7 +189,7 @@ class Fracture:
         """Crack the candidate nodes of the last step (``steps`` solver steps since the last call); True when the
         topology changed."""
         self.n_steps += steps
-        if self.elements.event_count[None] == 0:
+        if not self.cracks or self.elements.event_count[None] == 0:
             return False
         _count, ev = self.elements.events()
         order = np.lexsort((ev["node"], -ev["value"]))

@@ -134,12 +134,14 @@ class XPBDFracture:
                 ns = left = refine if refine > 1 and self.warm[None] else 1
             h = dt / ns
             self._substep_k(h, damping, ms, y, hard, kb, cb, mat, t0 + steps * dt + (ns - left + 1) * h)
-            self.fracture.forces()
-            if refine > 1:
-                self._warm_k(fc.toughness, self.warm_on, self.warm_off)
             left -= 1
             subs += 1
             steps += left == 0
+            if not self.el.cracks:  # toughness = inf: no crack test (and no refinement: crack_dt is inf)
+                continue
+            self.fracture.forces()
+            if refine > 1:
+                self._warm_k(fc.toughness, self.warm_on, self.warm_off)
             if self.el.event_count[None] > 0:
                 break
         self.sub_n[None], self.sub_left[None] = ns, left
@@ -228,12 +230,13 @@ class XPBDFracture:
         if ti.static(self.it.has_walls):
             for i in range(el.live_particles[None]):
                 self.it.walls.collide(state, i, tr)
-        for i in range(el.live_particles[None]):  # the crack test on the substep's end state (fem.py)
-            el.node_bound[i] = 0.0
-        for e in range(el.live_triangles[None]):  # stress and crack bound only (its forces are not applied)
-            if el.tri_area[e] > 0:
-                el._add_bound(model, e, el._element_bound(model, state, e, la, mu_, ph, ps, ey, eh))
-        el._bounded_test(model, state, (la, mu_, ph, ps, ey, eh, tough), warm_at)
+        if ti.static(el.cracks):  # the crack test on the substep's end state (fem.py); none at toughness = inf
+            for i in range(el.live_particles[None]):
+                el.node_bound[i] = 0.0
+            for e in range(el.live_triangles[None]):  # stress and crack bound only (its forces are not applied)
+                if el.tri_area[e] > 0:
+                    el._add_bound(model, e, el._element_bound(model, state, e, la, mu_, ph, ps, ey, eh))
+            el._bounded_test(model, state, (la, mu_, ph, ps, ey, eh, tough), warm_at)
 
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
