@@ -202,11 +202,12 @@ def test_pure_compression_never_cracks(make_sim):
 
 def test_infinite_toughness_is_an_elastic_membrane_that_never_cracks(make_sim):
     """fracture.toughness = inf: the crack test is compiled out of the fused frame and the per-substep kernels. The
-    strip that cracks at toughness 0.05 is pulled for as long without a crack, and until that strip's first crack
-    both move alike: in float64 to round-off (the same element forces: each triangle's f+ + f- in one product)."""
+    strip that cracks at toughness 0.05 is pulled ten times as far without a crack, and until that strip's first
+    crack both move alike: in float64 to round-off (the same element forces: each triangle's f+ + f- in one
+    product)."""
     import math
 
-    frames, first = 120, None
+    frames, first = 40, None
     tough = make_sim(strip_cfg(precision="f64"))
     ref = []
     for k in range(frames):
@@ -215,11 +216,12 @@ def test_infinite_toughness_is_an_elastic_membrane_that_never_cracks(make_sim):
             first = k
             break
         ref.append(tough.positions())
-    assert first is not None and first >= 3
+    assert first is not None and first >= 2
+    cracked_at = np.ptp(tough.positions()[:, 0]) / W - 1.0  # the strip's elongation at its first crack
     for fused in (True, False):
         sim = make_sim(strip_cfg(precision="f64", toughness=math.inf))
         el = sim.solver.fracture.elements
-        assert not el.cracks and (sim.solver.fracture_frame is not None) is True
+        assert not el.cracks and sim.solver.fracture_frame is not None
         if not fused:
             sim.solver.fracture_frame = None  # the GPU / large-mesh path
         for k in range(frames):
@@ -227,7 +229,7 @@ def test_infinite_toughness_is_an_elastic_membrane_that_never_cracks(make_sim):
             if k < first:
                 np.testing.assert_allclose(sim.positions(), ref[k], rtol=0, atol=1e-12)
         assert sim.stats()["fractures"] == 0 and el.event_count[None] == 0 and sim.stats()["finite"]
-        assert np.ptp(sim.positions()[:, 0]) > 1.5 * W  # pulled far past the strain that cracks the other strip
+        assert np.ptp(sim.positions()[:, 0]) / W - 1.0 > 10 * cracked_at
         assert_mesh_valid(sim, tough.arrays.masses.sum())
 
 

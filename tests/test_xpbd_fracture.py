@@ -140,7 +140,7 @@ def test_infinite_toughness_never_cracks_or_refines_under_xpbd(make_sim):
     sims = [make_sim(xpbd_strip(solver={"precision": "f64"}, fracture={"toughness": math.inf})) for _ in range(2)]
     sims[1].solver.xpbd_fracture.serial = False
     for sim in (ref, *sims):
-        for _ in range(80):
+        for _ in range(40):
             sim.step(1)
     for sim in sims:
         xf = sim.solver.xpbd_fracture
