@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from crushfx.bench.common import INTEGRATORS, OUT, pyplot, save, sim_from_mesh, table
+from crushfx.bench.common import INTEGRATORS, OUT, pyplot, save, save_figure, sim_from_mesh, table
 
 ACCURACY_SCENES = "oscillator,sheet"  # the default set; the can (slow: a 2e-8 s reference) is asked for by name
 
@@ -123,7 +123,7 @@ def bench_accuracy(args) -> list[dict]:
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(OUT / f"{out_name}_pareto.png", dpi=110)
+    save_figure(fig, OUT / f"{out_name}_pareto.png")
     return rows
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
@@ -16,9 +17,21 @@ def sim_from_mesh(cfg: dict, vertices, edges=None, triangles=None):
 
 
 def save(name: str, data) -> Path:
+    """recordings/bench/<name>.json, renamed into place when written."""
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{name}.json"
-    path.write_text(json.dumps(data, indent=1))
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+    return path
+
+
+def save_figure(fig, path: Path) -> Path:
+    """A matplotlib figure as a PNG at ``path``, renamed into place when written."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    fig.savefig(tmp, format="png", dpi=110)
+    os.replace(tmp, path)
     return path
 
 

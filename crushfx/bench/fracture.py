@@ -9,13 +9,18 @@
    and at the end (issue #12 part 3: <= 3x; >= 0.5x); and against the same material that never cracks
    (fracture.toughness = inf, same dt: the elements' forces without the crack test and the remeshing), which is
    what the crack test and the remeshing themselves cost.
-Each figure is the median of ``repeats`` runs after a warm-up (compilation) run; the ratios come from one run."""
+Each figure is the median of ``repeats`` runs after a warm-up (compilation) run; the ratios come from one run.
+``--scenes`` also writes recordings/bench/fracture_scenes.json and a bar plot, fracture_scenes.png."""
 
 import argparse
 import statistics
 import time
+from pathlib import Path
+
+import numpy as np
 
 import crushfx
+from crushfx.bench.common import OUT, pyplot, save, save_figure
 
 
 def _time_steps(overrides: list[str], steps: int) -> tuple[float, dict]:
@@ -47,10 +52,33 @@ def _time_frames(scene: str, overrides: list[str], frames: int) -> tuple[float, 
         sim.close()
 
 
+def plot(rows: list[dict]) -> Path:
+    """recordings/bench/fracture_scenes.png: ms per frame of each scene's runs, side by side, with the ratios."""
+    plt = pyplot()
+    runs = (("off_same_dt", "fracture.enabled = false\n(same dt)"),
+            ("uncrackable", "toughness = inf\n(same material)"), ("on", "fracture on"))
+    fig, axes = plt.subplots(1, len(rows), figsize=(5 * len(rows), 4))
+    for ax, row in zip(np.atleast_1d(axes), rows, strict=True):
+        values = [row[f"{key}_ms"] for key, _ in runs]
+        ax.bar(range(len(runs)), values, color=["#8a9aa8", "#5b8fb9", "#d9822b"])
+        ax.set_xticks(range(len(runs)), [label for _, label in runs], fontsize=8)
+        for k, v in enumerate(values):
+            ax.text(k, v, f"{v:.2f}", ha="center", va="bottom", fontsize=8)
+        ax.set_title(f"{Path(row['scene']).stem}: on/off x{row['on_over_off_same_dt']:.2f}, "
+                     f"on/uncrackable x{row['on_over_uncrackable']:.2f}", fontsize=9)
+        ax.set_ylabel("ms per frame (median)")
+    fig.tight_layout()
+    path = save_figure(fig, OUT / "fracture_scenes.png")
+    plt.close(fig)
+    return path
+
+
 def scenes(repeats: int, frames: int) -> None:
     """Per scene: fracture on, off (its own dt = "auto": without the elements' terms the stable dt is much larger,
-    so each step moves the body further), and off at the dt the scene takes with fracture on (the same substeps
-    of the same length, hence the same motion per step: self-contact re-detects about as often)."""
+    so each step moves the body further), off at the dt the scene takes with fracture on (the same substeps
+    of the same length, hence the same motion per step: self-contact re-detects about as often), and the same
+    material never cracking at that dt. Writes recordings/bench/fracture_scenes.json and .png."""
+    rows = []
     for scene in ("configs/sheet_tear.toml", "configs/glass_pane.toml"):
         on, off, same, elastic, info, off_info = [], [], [], [], {}, {}
         for _ in range(repeats):
@@ -72,6 +100,14 @@ def scenes(repeats: int, frames: int) -> None:
               f"triangles={info['triangles']}; stable dt "
               f"{info['dt_stable0']:.3g} s uncracked, lowest {info['dt_stable_min']:.3g} s "
               f"(x{info['dt_stable_min'] / info['dt_stable0']:.2f}), end {info['dt_stable']:.3g} s")
+        rows.append({"scene": scene, "frames": frames, "repeats": repeats, "steps_per_frame": info["steps_per_frame"],
+                     "on_ms": 1e3 * statistics.median(on), "off_ms": 1e3 * statistics.median(off),
+                     "off_same_dt_ms": 1e3 * statistics.median(same),
+                     "uncrackable_ms": 1e3 * statistics.median(elastic), "on_over_off": ratio,
+                     "on_over_off_same_dt": ratio_same, "on_over_uncrackable": ratio_elastic,
+                     "fractures": info["fractures"], "dt_stable0": info["dt_stable0"],
+                     "dt_stable_min": info["dt_stable_min"]})
+    print(f"wrote {save('fracture_scenes', rows)} and {plot(rows)}")
 
 
 def main(argv=None) -> None:

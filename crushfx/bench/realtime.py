@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import OUT, pyplot, save, table
+from crushfx.bench.common import OUT, pyplot, save, save_figure, table
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 WINDOW_SCENES = ("metal_ball", "can_crush")
@@ -167,7 +167,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax.set_ylabel("real-time factor (simulation only)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
 
 

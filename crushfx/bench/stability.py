@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from crushfx.bench.common import INTEGRATORS, OUT, pyplot, save, sim_from_mesh, table
+from crushfx.bench.common import INTEGRATORS, OUT, pyplot, save, save_figure, sim_from_mesh, table
 
 
 def _stable_cell(integrator: str, k: float, dt: float, v, t, e, mass: float, steps: int) -> tuple[bool, float]:
@@ -114,7 +114,7 @@ def bench_stability(args) -> list[dict]:
     axes[0].set_ylabel("log10 k (N/m)")
     axes[0].legend(fontsize=8, loc="lower left")
     fig.tight_layout()
-    fig.savefig(OUT / "stability.png", dpi=110)
+    save_figure(fig, OUT / "stability.png")
     return summary
 
 

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from crushfx.bench import reference
-from crushfx.bench.common import OUT, pyplot, save, sim_from_mesh, table
+from crushfx.bench.common import OUT, pyplot, save, save_figure, sim_from_mesh, table
 
 STEPS_PER_CALL = 20
 ROUNDS = 7  # interleaved timing rounds per size (_throughput_child)
@@ -185,6 +185,6 @@ def bench_throughput(args) -> list[dict]:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(OUT / f"{name}.png", dpi=110)
+    save_figure(fig, OUT / f"{name}.png")
     return rows
 
