@@ -201,10 +201,11 @@ def test_pure_compression_never_cracks(make_sim):
 
 
 def test_infinite_toughness_is_an_elastic_membrane_that_never_cracks(make_sim):
-    """fracture.toughness = inf: the crack test is compiled out of the fused frame and the per-substep kernels. The
-    strip that cracks at toughness 0.05 is pulled ten times as far without a crack, and until that strip's first
-    crack both move alike: in float64 to round-off (the same element forces: each triangle's f+ + f- in one
-    product)."""
+    """fracture.toughness = inf: the crack test is compiled out of the fused frame and the per-substep kernels
+    (their per-node and per-corner crack fields shrink to one slot). Until the toughness-0.05 strip's first crack
+    both strips move alike: in float64 to round-off (the same element forces: each triangle's f+ + f- in one
+    product). The uncrackable one is pulled on without a crack to a state where, at rest, the elastic stress alone
+    makes more than half its free nodes crack candidates at toughness 0.05."""
     import math
 
     frames, first = 40, None
@@ -217,11 +218,11 @@ def test_infinite_toughness_is_an_elastic_membrane_that_never_cracks(make_sim):
             break
         ref.append(tough.positions())
     assert first is not None and first >= 2
-    cracked_at = np.ptp(tough.positions()[:, 0]) / W - 1.0  # the strip's elongation at its first crack
     for fused in (True, False):
         sim = make_sim(strip_cfg(precision="f64", toughness=math.inf))
         el = sim.solver.fracture.elements
         assert not el.cracks and sim.solver.fracture_frame is not None
+        assert el.tri_fminus.shape == el.node_bound.shape == (1,)
         if not fused:
             sim.solver.fracture_frame = None  # the GPU / large-mesh path
         for k in range(frames):
@@ -229,8 +230,12 @@ def test_infinite_toughness_is_an_elastic_membrane_that_never_cracks(make_sim):
             if k < first:
                 np.testing.assert_allclose(sim.positions(), ref[k], rtol=0, atol=1e-12)
         assert sim.stats()["fractures"] == 0 and el.event_count[None] == 0 and sim.stats()["finite"]
-        assert np.ptp(sim.positions()[:, 0]) / W - 1.0 > 10 * cracked_at
         assert_mesh_valid(sim, tough.arrays.masses.sum())
+    probe = make_sim(strip_cfg(precision="f64", max_events_per_step=64))  # toughness 0.05, the same mesh, at rest
+    probe.set_positions(sim.positions())
+    probe.solver.fracture.forces()
+    free = int((probe.solver.state.particle_pinned.to_numpy()[: probe.n_particles] == 0).sum())
+    assert probe.solver.fracture.elements.event_count[None] > free / 2
 
 
 def test_capacity_runs_out_with_a_clear_error(make_sim):

@@ -183,15 +183,16 @@ class ElementForces:
         self.tri_corner_scale = g.vector(3, real, t_cap)  # (area / 2) |beta_k| per corner k (crack_bound)
         # the serialized frames' crack test (_bounded_test), per node: the sum of its triangles' bounds (N), whether
         # it reaches the toughness, and then the sums of its f+, f- and |f+|
-        self.node_bound = g.scalar(real, n_cap)
+        crack_n, crack_t = (n_cap, 3 * t_cap) if self.cracks else (1, 1)  # fields only the crack test uses
+        self.node_bound = g.scalar(real, crack_n)
         self.bound_peak = g.scalar(real)  # N: the largest Weyl bound of eq. 17 at a free node (_candidate), or
         # with _bounded_test of those whose bound reaches its ``warm_at`` (xpbd's crack refinement)
-        self.node_hot = g.scalar(ti.i32, n_cap)
-        self.node_plus = g.vector(3, real, n_cap)
-        self.node_minus = g.vector(3, real, n_cap)
-        self.node_plus_norm = g.scalar(real, n_cap)
-        self.tri_fplus = g.vector(3, real, 3 * t_cap)
-        self.tri_fminus = g.vector(3, real, 3 * t_cap)
+        self.node_hot = g.scalar(ti.i32, crack_n)
+        self.node_plus = g.vector(3, real, crack_n)
+        self.node_minus = g.vector(3, real, crack_n)
+        self.node_plus_norm = g.scalar(real, crack_n)
+        self.tri_fplus = g.vector(3, real, 3 * t_cap)  # without the crack test: f+ + f-
+        self.tri_fminus = g.vector(3, real, crack_t)
         self.inc_start = g.scalar(ti.i32, n_cap + 1)
         self.inc_entry = g.scalar(ti.i32, 3 * t_cap)
         self.particle_force = g.vector(3, real, n_cap)
@@ -247,18 +248,37 @@ class ElementForces:
         return split_forces(-0.5 * self.tri_area[t] * f, sigma, self.tri_beta[t].transpose(), self.real)
 
     @ti.func
+    def _total(self, t, f, sigma):
+        """eqs. 15-16 summed for triangle t: f+ + f- = -(area / 2) F sigma beta2^T (3x3, column k on corner k, N)
+        in one product, without the split."""
+        return (-0.5 * self.tri_area[t] * f) @ sigma @ self.tri_beta[t].transpose()
+
+    @ti.func
     def _element_total(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
-        """Triangle t's force f+ + f- (eqs. 15-16 summed: 3x3, column k on corner k, N) in one product, without the
-        split, and the crack bound b of its corners (crack_bound): |f+_k| + |f-_k| <= b * tri_corner_scale[t][k]."""
+        """Triangle t's force f+ + f- (_total) and the crack bound b of its corners (crack_bound):
+        |f+_k| + |f-_k| <= b * tri_corner_scale[t][k]."""
         f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, True)
-        total = (-0.5 * self.tri_area[t] * f) @ sigma @ self.tri_beta[t].transpose()
-        return total, crack_bound(f, sigma)
+        return self._total(t, f, sigma), crack_bound(f, sigma)
 
     @ti.func
     def _element_force(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
-        """Triangle t's force f+ + f- as in _element_total, without the crack bound (no crack test)."""
+        """Triangle t's force f+ + f- (_total) without the crack bound (no crack test)."""
         f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, True)
-        return (-0.5 * self.tri_area[t] * f) @ sigma @ self.tri_beta[t].transpose()
+        return self._total(t, f, sigma)
+
+    @ti.func
+    def _flow(self, model: ti.template(), state: ti.template(), t, ys, hard):
+        """The elements' plastic flow rule alone for triangle t (_stress with ``flow``; its stress is not used): what
+        xpbd's crack test would apply, when there is none (toughness = inf)."""
+        self._stress(model, state, t, 0.0, 0.0, 0.0, 0.0, ys, hard, True)
+
+    @ti.kernel
+    def flow(self, model: ti.template(), state: ti.template(), yield_strain: ti.f64, hardening: ti.f64):
+        """_flow for every live triangle (xpbd's parallel form without a crack test)."""
+        if ti.static(self.plastic):
+            for t in range(self.live_triangles[None]):
+                if self.tri_area[t] > 0:
+                    self._flow(model, state, t, ti.cast(yield_strain, self.real), ti.cast(hardening, self.real))
 
     @ti.func
     def _element_bound(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):

@@ -101,7 +101,8 @@ class FractureFrame:
         """One substep ending at time t (``mat``: lambda, mu, phi, psi, the elements' plastic yield and hardening,
         toughness). Forces are scattered into particle_v_next (serial loop, plain adds): each triangle's f+ + f-
         once, without the split (fem.py _element_total), and its corners' crack bounds into node_bound; each spring
-        once, to both ends. Then the crack test (fem.py _bounded_test), the kick and drift, and the position phases."""
+        once, to both ends. Then the crack test (fem.py _bounded_test), the kick and drift, and the position phases.
+        With toughness = inf (``elements.cracks`` False) no bound is taken and there is no crack test."""
         el, it = self.elements, self.integrator
         la, mu_, ph, ps, ey, eh, tough = mat
         for i in range(el.live_particles[None]):  # the headroom past it is inert (pinned at rest)

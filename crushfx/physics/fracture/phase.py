@@ -2,8 +2,9 @@
 
 Built only when ``fracture.enabled``; a scene without it allocates none of this and launches none of its kernels
 (the integrator's ``extra_force`` switch is compiled out). With ``fracture.toughness = inf`` the elements are an
-elastic membrane that never cracks: the crack test (bounds, split, separation tensor, events) is compiled out of
-every kernel and ``remesh()`` reads nothing back. Per step:
+elastic membrane that never cracks (a configured notch is still cut, and with ``plasticity.enabled`` the elements
+still yield): the crack test (bounds, split, separation tensor, events) is compiled out of every kernel, its
+per-node and per-corner fields shrink to one slot, and ``remesh()`` reads nothing back. Per step:
 
 1. ``forces()`` (before integrating): one kernel computes every triangle's forces (physics/fracture/fem.py, eqs. 1-16),
    gathers them per particle into ``particle_force`` (the integrator adds it: the stress that cracks is the
@@ -108,7 +109,8 @@ class Fracture:
         self._notch()
         # compile the host copies of a cracking step now rather than in the first one: the event rows, and the
         # download and upload of a remesh (the same values back: nothing changes on the device)
-        self.elements.events()
+        if self.cracks:
+            self.elements.events()
         self._download()
         self._upload_all(self._old_rest, self._old_plastic)
 

@@ -16,7 +16,9 @@ substep while no free node's crack bound is within WARM_ON of the toughness, and
 falls under WARM_OFF. The crack test runs after every substep either way, and a call stops after the substep that
 found a candidate, inside its step if need be (``sub_left`` substeps are left; the next call goes on with them).
 A torn sheet that only flaps, or a pane that is not being hit, runs the scene's steps; a crack grows through
-refined ones (sheet_tear: 201 steps per frame; its first frame, the tear, runs 497 substeps).
+refined ones (sheet_tear: 201 steps per frame; its first frame, the tear, runs 497 substeps). With
+``fracture.toughness = inf`` there is no crack test and no refinement; where the elements are plastic, their flow
+rule (which the test applies) still runs at that point of every substep.
 
 The elements' forces are not applied (the membrane constraints carry the elasticity); the test reads the same
 stress the explicit path would at that state. A substep whose test found a candidate ends the call: the host
@@ -138,6 +140,8 @@ class XPBDFracture:
             subs += 1
             steps += left == 0
             if not self.el.cracks:  # toughness = inf: no crack test (and no refinement: crack_dt is inf)
+                if self.el.plastic:  # the flow rule the crack test applies
+                    self.el.flow(m, s, pc.yield_strain, pc.hardening)
                 continue
             self.fracture.forces()
             if refine > 1:
@@ -230,13 +234,17 @@ class XPBDFracture:
         if ti.static(self.it.has_walls):
             for i in range(el.live_particles[None]):
                 self.it.walls.collide(state, i, tr)
-        if ti.static(el.cracks):  # the crack test on the substep's end state (fem.py); none at toughness = inf
+        if ti.static(el.cracks):  # the crack test on the substep's end state (fem.py), the plastic flow applied
             for i in range(el.live_particles[None]):
                 el.node_bound[i] = 0.0
             for e in range(el.live_triangles[None]):  # stress and crack bound only (its forces are not applied)
                 if el.tri_area[e] > 0:
                     el._add_bound(model, e, el._element_bound(model, state, e, la, mu_, ph, ps, ey, eh))
             el._bounded_test(model, state, (la, mu_, ph, ps, ey, eh, tough), warm_at)
+        elif ti.static(el.plastic):  # toughness = inf: no crack test, but the elements still yield
+            for e in range(el.live_triangles[None]):
+                if el.tri_area[e] > 0:
+                    el._flow(model, state, e, ey, eh)
 
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
