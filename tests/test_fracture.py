@@ -231,11 +231,11 @@ def test_infinite_toughness_is_an_elastic_membrane_that_never_cracks(make_sim):
                 np.testing.assert_allclose(sim.positions(), ref[k], rtol=0, atol=1e-12)
         assert sim.stats()["fractures"] == 0 and el.event_count[None] == 0 and sim.stats()["finite"]
         assert_mesh_valid(sim, tough.arrays.masses.sum())
-    probe = make_sim(strip_cfg(precision="f64", max_events_per_step=64))  # toughness 0.05, the same mesh, at rest
-    probe.set_positions(sim.positions())
-    probe.solver.fracture.forces()
-    free = int((probe.solver.state.particle_pinned.to_numpy()[: probe.n_particles] == 0).sum())
-    assert probe.solver.fracture.elements.event_count[None] > free / 2
+    tough.reset()  # the uncracked strip at toughness 0.05 again (the same mesh), in the final state, at rest
+    tough.set_positions(sim.positions())
+    tough.solver.fracture.forces()
+    free = int((tough.solver.state.particle_pinned.to_numpy()[: tough.n_particles] == 0).sum())
+    assert tough.solver.fracture.elements.event_count[None] > free / 2
 
 
 def test_capacity_runs_out_with_a_clear_error(make_sim):

@@ -137,26 +137,24 @@ def test_infinite_toughness_never_cracks_or_refines_under_xpbd(make_sim):
     and their plastic elements yield as there (the flow rule that the crack test applies runs alone)."""
     import math
 
-    plastic = True
     extra = {"plasticity": {"enabled": True, "yield_strain": 0.002}}
     ref = make_sim(xpbd_strip(solver={"precision": "f64"}, fracture={"toughness": 1e6}, **extra))
-    sims = [make_sim(xpbd_strip(solver={"precision": "f64"}, fracture={"toughness": math.inf}, **extra))
-            for _ in range(2)]
-    sims[1].solver.xpbd_fracture.serial = False
-    for sim in (ref, *sims):
+    for _ in range(40):
+        ref.step(1)
+    ref_plastic = ref.solver.fracture.elements.tri_plastic_acc.to_numpy()
+    assert ref_plastic.max() > 0.05  # the reference's elements did yield
+    sim = make_sim(xpbd_strip(solver={"precision": "f64"}, fracture={"toughness": math.inf}, **extra))
+    for serial in (True, False):  # one body, reset between the two forms
+        xf = sim.solver.xpbd_fracture
+        sim.reset()
+        xf.serial = serial
         for _ in range(40):
             sim.step(1)
-    ref_plastic = ref.solver.fracture.elements.tri_plastic_acc.to_numpy() if plastic else None
-    if plastic:
-        assert ref_plastic.max() > 0.05  # the reference's elements did yield
-    for sim in sims:
-        xf = sim.solver.xpbd_fracture
         assert not xf.el.cracks and xf.refinement(sim.dt) == 1
         assert xf.substeps_run == ref.solver.xpbd_fracture.substeps_run
         assert sim.stats()["fractures"] == 0 and sim.stats()["finite"]
         np.testing.assert_allclose(sim.positions(), ref.positions(), rtol=0, atol=1e-12)
-        if plastic:
-            np.testing.assert_allclose(xf.el.tri_plastic_acc.to_numpy(), ref_plastic, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(xf.el.tri_plastic_acc.to_numpy(), ref_plastic, rtol=0, atol=1e-12)
 
 
 def test_config_accepts_fracture_with_xpbd():

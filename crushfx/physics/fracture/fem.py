@@ -163,7 +163,9 @@ class ElementForces:
     -> 3 t + corner CSR, particle_force (N, 3) N (the integrator's ``extra_force``), particle_crack (N,) 1 on a
     crack (render colour), live_triangles / live_particles 0-D loop bounds,
     event_count 0-D, event_node / event_value / event_normal / event_value2 / event_normal2
-    (E,) the candidate cracks of the last step. With ``plastic``: tri_plastic (T, 2x2) and tri_plastic_acc (T,)."""
+    (E,) the candidate cracks of the last step. With ``plastic``: tri_plastic (T, 2x2) and tri_plastic_acc (T,).
+    Without ``cracks`` (fracture.toughness = inf) tri_fplus holds f+ + f-, and tri_fminus and the node_* fields of
+    the crack test have one slot."""
 
     def __init__(self, real, n_cap: int, t_cap: int, max_events: int, plastic: bool, deterministic: bool = True,
                  cracks: bool = True):
