@@ -116,6 +116,11 @@ class FractureConfig:
     notch_to: Vec3 = _f((0.0, 0.0, 0.0))  # nodes nearest the segment cracked at start along notch_normal
     notch_normal: Vec3 = _f((1.0, 0.0, 0.0))
 
+    @property
+    def cracks(self) -> bool:
+        """False at toughness = inf: the elements never crack and no crack test is built."""
+        return math.isfinite(self.toughness)
+
 
 @dataclass(frozen=True)
 class ContactConfig:

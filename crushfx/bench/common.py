@@ -6,6 +6,8 @@ import json
 import os
 from pathlib import Path
 
+from crushfx.export.base import partial_path
+
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 OUT = Path("recordings/bench")
 
@@ -20,7 +22,7 @@ def save(name: str, data) -> Path:
     """recordings/bench/<name>.json, renamed into place when written."""
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{name}.json"
-    tmp = path.with_name(path.name + ".part")
+    tmp = partial_path(path)
     try:
         tmp.write_text(json.dumps(data, indent=1))
         os.replace(tmp, path)
@@ -32,7 +34,7 @@ def save(name: str, data) -> Path:
 def save_figure(fig, path: Path) -> Path:
     """A matplotlib figure as a PNG at ``path``, renamed into place when written."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
+    tmp = partial_path(path)
     try:
         fig.savefig(tmp, format="png", dpi=110)
         os.replace(tmp, path)

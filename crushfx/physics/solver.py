@@ -84,8 +84,7 @@ def xpbd_crack_dt(cfg: Config, arrays: BodyArrays) -> float:
     wave takes to cross the percentile edge (inf without fracture or edges, or with fracture.toughness = inf: no
     crack to follow)."""
     edge = xpbd_edge(arrays)
-    speed = membrane_wave_speed(cfg, arrays) if cfg.fracture.enabled and math.isfinite(cfg.fracture.toughness) \
-        else 0.0
+    speed = membrane_wave_speed(cfg, arrays) if cfg.fracture.enabled and cfg.fracture.cracks else 0.0
     return XPBD_FRACTURE_CFL * edge / speed if edge > 0 and speed > 0 else math.inf
 
 

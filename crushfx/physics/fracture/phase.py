@@ -90,9 +90,8 @@ class Fracture:
         self.ring_springs = bool(arrays.n_springs) and bool(np.all(arrays.spring_ring > 0))
         self.n_cap, self.s_cap, self.t_cap = model.n_particles, model.n_springs, model.n_triangles
         buffer = max(64, 4 * self.fc.max_events_per_step)
-        self.cracks = math.isfinite(self.fc.toughness)  # toughness = inf: an elastic membrane, no crack test
         self.elements = ElementForces(model.real, self.n_cap, self.t_cap, buffer, cfg.plasticity.enabled,
-                                      cfg.solver.deterministic, self.cracks)
+                                      cfg.solver.deterministic, self.fc.cracks)
         self.n0 = arrays.n_particles
         self.original_boundary = remesh.boundary_keys(arrays.triangles, self.n0)
         # cuts stay within this stiffness per unit mass (remesh.kappa): the uncracked mesh's worst, times the growth
@@ -109,7 +108,7 @@ class Fracture:
         self._notch()
         # compile the host copies of a cracking step now rather than in the first one: the event rows, and the
         # download and upload of a remesh (the same values back: nothing changes on the device)
-        if self.cracks:
+        if self.elements.cracks:
             self.elements.events()
         self._download()
         self._upload_all(self._old_rest, self._old_plastic)
@@ -191,7 +190,7 @@ class Fracture:
         """Crack the candidate nodes of the last step (``steps`` solver steps since the last call); True when the
         topology changed."""
         self.n_steps += steps
-        if not self.cracks or self.elements.event_count[None] == 0:
+        if not self.elements.cracks or self.elements.event_count[None] == 0:
             return False
         _count, ev = self.elements.events()
         order = np.lexsort((ev["node"], -ev["value"]))
