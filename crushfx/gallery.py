@@ -6,11 +6,12 @@ project's own offscreen renderer.
 """
 
 import argparse
-import os
 from pathlib import Path
 
 import imageio.v2 as imageio
 import numpy as np
+
+from crushfx.export.base import into_place
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -41,9 +42,8 @@ def render_strip(scene: Path, out_dir: Path, frames: int | None, gif: bool, widt
         writer.finish()
     strip = np.concatenate(shots, axis=1)
     path = out_dir / f"{scene.stem}.png"
-    tmp = path.with_name(f".{path.stem}.partial.png")
-    imageio.imwrite(tmp, strip)
-    os.replace(tmp, path)
+    with into_place(path) as tmp:
+        imageio.imwrite(tmp, strip)
     return path
 
 
@@ -69,9 +69,8 @@ def render_closeup(scene: Path, out_dir: Path, frames: tuple[int, ...], camera, 
         offscreen.close()
         sim.close()
     path = out_dir / f"{scene.stem}_closeup.png"
-    tmp = path.with_name(f".{path.stem}.partial.png")
-    imageio.imwrite(tmp, np.concatenate(shots, axis=1))
-    os.replace(tmp, path)
+    with into_place(path) as tmp:
+        imageio.imwrite(tmp, np.concatenate(shots, axis=1))
     return path
 
 

@@ -272,3 +272,21 @@ def test_ctrl_c_leaves_a_valid_usd_file_of_the_frames_so_far(tmp_path):
     assert stage.GetEndTimeCode() == shown - 1
     assert not list(tmp_path.rglob(".*partial*"))
     assert usd_errors(export / "can_crush.usdc") == []
+
+
+def test_into_place_leaves_the_file_complete_or_untouched(tmp_path):
+    """The rename every PNG, CSV and JSON output goes through (bench, gallery, wedge, the window's screenshot): a
+    write that raises leaves the old file as it was and no partial file; one that ends renames it into place."""
+    from crushfx.export.base import into_place
+
+    path = tmp_path / "plot.png"
+    path.write_bytes(b"old")
+    with pytest.raises(RuntimeError), into_place(path) as tmp:
+        tmp.write_bytes(b"half")
+        raise RuntimeError("the writer failed")
+    assert path.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["plot.png"]
+    with into_place(path) as tmp:
+        assert tmp.parent == path.parent and tmp.suffix == ".png"  # the format is picked from the suffix
+        tmp.write_bytes(b"new")
+        assert path.read_bytes() == b"old"  # not in place before the block ends
+    assert path.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == ["plot.png"]

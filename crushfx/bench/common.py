@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
-from crushfx.export.base import partial_path
+from crushfx.export.base import into_place
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 OUT = Path("recordings/bench")
@@ -22,24 +21,16 @@ def save(name: str, data) -> Path:
     """recordings/bench/<name>.json, renamed into place when written."""
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"{name}.json"
-    tmp = partial_path(path)
-    try:
+    with into_place(path) as tmp:
         tmp.write_text(json.dumps(data, indent=1))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 
 def save_figure(fig, path: Path) -> Path:
     """A matplotlib figure as a PNG at ``path``, renamed into place when written."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = partial_path(path)
-    try:
+    with into_place(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -1,5 +1,7 @@
 """The exporter interface, and what every exporter reads from a simulation once per rendered frame."""
 
+import contextlib
+import os
 import re
 from pathlib import Path
 
@@ -20,6 +22,18 @@ def partial_path(path: Path) -> Path:
     """Where ``path`` is written until it is complete: ``.<stem>.partial<suffix>`` beside it (the suffix is kept,
     USD picks its file format from it)."""
     return path.with_name(f".{path.stem}.partial{path.suffix}")
+
+
+@contextlib.contextmanager
+def into_place(path: Path):
+    """``with into_place(path) as tmp:`` write the whole file at ``tmp`` (:func:`partial_path`); it is renamed to
+    ``path`` when the block ends, and removed if the block raises, so ``path`` is either complete or untouched."""
+    tmp = partial_path(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 class Exporter:

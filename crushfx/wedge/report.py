@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from crushfx.export.base import into_place
 from crushfx.wedge import tomlw
 
 METRIC_COLUMNS = ("crushed_height", "springback", "initial_height", "final_height", "max_strain", "yielded_springs",
@@ -19,10 +19,6 @@ METRIC_COLUMNS = ("crushed_height", "springback", "initial_height", "final_heigh
                   "message")
 PLOTTED = ("crushed_height", "springback", "max_strain", "yielded_springs", "fractures", "self_intersections",
            "wall_seconds")
-
-
-def _tmp(path: Path) -> Path:
-    return path.with_name(f".{path.name}.partial")
 
 
 def _cell(v):
@@ -36,13 +32,11 @@ def _cell(v):
 def write_csv(path: Path, rows: list[dict], param_keys: list[str]) -> Path:
     """One row per variant: id, status (ok / failed), the parameters, then METRIC_COLUMNS."""
     columns = ["id", "status", *param_keys, *METRIC_COLUMNS]
-    tmp = _tmp(path)
-    with open(tmp, "w", newline="", encoding="utf-8") as f:
+    with into_place(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         for row in rows:
             w.writerow({k: _cell(row.get(k)) for k in columns})
-    os.replace(tmp, path)
     return path
 
 
@@ -111,9 +105,8 @@ def contact_sheet(path: Path, tiles: list[tuple[Path | None, list[str], bool]], 
         for j, line in enumerate(lines):
             draw.text((left + 2, bottom + 2 + j * LINE_H), line, fill=(255, 120, 120) if failed else (235, 235, 235),
                       font=font)
-    tmp = _tmp(path)
-    sheet.save(tmp, format="PNG")
-    os.replace(tmp, path)
+    with into_place(path) as tmp:
+        sheet.save(tmp, format="PNG")
     return layout
 
 
@@ -162,9 +155,8 @@ def plots(folder: Path, rows: list[dict], param_keys: list[str]) -> list[Path]:
             ax.grid(alpha=0.3)
             fig.tight_layout()
             path = folder / f"{metric}_vs_{key}.png"
-            tmp = _tmp(path)
-            fig.savefig(tmp, format="png")
+            with into_place(path) as tmp:
+                fig.savefig(tmp, format="png")
             plt.close(fig)
-            os.replace(tmp, path)
             written.append(path)
     return written

@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from crushfx.export.base import into_place
 
 
 def press_axis(cfg) -> np.ndarray:
@@ -119,16 +120,14 @@ def save_last_frame(video: Path, png: Path) -> None:
     for last in iio.imiter(video):  # noqa: B007 - keep the last frame
         pass
     if last is not None:
-        tmp = png.with_name(f".{png.name}.partial")
-        iio.imwrite(tmp, last, extension=".png")
-        os.replace(tmp, png)
+        with into_place(png) as tmp:
+            iio.imwrite(tmp, last, extension=".png")
 
 
 def write_metrics(folder: Path, metrics: dict) -> None:
     """metrics.json, written under a temporary name and renamed (the last file of a variant)."""
-    tmp = folder / ".metrics.json.partial"
-    tmp.write_text(json.dumps(metrics, indent=1) + "\n", encoding="utf-8")
-    os.replace(tmp, folder / "metrics.json")
+    with into_place(folder / "metrics.json") as tmp:
+        tmp.write_text(json.dumps(metrics, indent=1) + "\n", encoding="utf-8")
 
 
 def main(argv: list[str] | None = None) -> int:
