@@ -11,8 +11,25 @@ from crushfx.config import Config, Model, load_config
 from crushfx.errors import ConfigError, MeshError
 from crushfx.lifecycle import OwnsSolver
 from crushfx.physics import diagnostics
-from crushfx.physics.forces import elastic_energy, kinetic_energy
 from crushfx.physics.solver import Solver
+
+
+def initial_motion(cfg: Config, arrays: builder.BodyArrays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scene's pins and body velocity as the state's first (pinned (N,) int, pin velocity (N, 3) m/s, velocity
+    (N, 3) m/s): each ``[[pins]]`` box, in order, pins the particles inside it at its velocity (a later box wins
+    where two overlap); the free particles start at ``body.velocity``, the pinned ones at their pin's velocity.
+    A box that holds no particle is a ConfigError (before any field is allocated)."""
+    x = arrays.positions
+    pinned, pin_v = np.zeros(len(x), np.int64), np.zeros((len(x), 3))
+    for pin in cfg.pins:
+        inside = np.all((x >= np.asarray(pin.min)) & (x <= np.asarray(pin.max)), axis=1)
+        if not inside.any():
+            raise ConfigError(f"{cfg.source}: pins: the box {pin.min}..{pin.max} holds no particle")
+        pinned[inside] = 1
+        pin_v[inside] = np.asarray(pin.velocity, float)
+    v = np.tile(np.asarray(cfg.body.velocity, float), (len(x), 1))
+    v[pinned == 1] = pin_v[pinned == 1]
+    return pinned, pin_v, v
 
 
 class Simulation(OwnsSolver):
@@ -35,12 +52,11 @@ class Simulation(OwnsSolver):
         if not runtime.initialized():
             runtime.init("cpu")
         self.arrays = _arrays if _arrays is not None else builder.build_body(self.cfg)
-        self.solver = Solver(self.cfg, self.arrays)
+        # the pins and the body's velocity go in with the state's first write (no per-field copies at build)
+        self.solver = Solver(self.cfg, self.arrays, initial_motion(self.cfg, self.arrays))
         if self.solver.frame_substeps != self.cfg.solver.substeps:  # xpbd's dt = "auto" chose the frame's substeps
             self.cfg = dataclasses.replace(self.cfg, solver=dataclasses.replace(
                 self.cfg.solver, substeps=self.solver.frame_substeps))
-        self._apply_pins_from_config()
-        self._set_initial_velocity()
 
     @classmethod
     def from_mesh(cls, vertices, triangles=None, edges=None, config: Config | dict | None = None, weld: bool = False):
@@ -158,17 +174,14 @@ class Simulation(OwnsSolver):
         """Scalars of the current state: time (s), kinetic_energy and elastic_energy (J), plastic_springs (count),
         fractures (count), max_strain (max |L - Lr| / Lr), finite (bool), dt and dt_stable (s), steps, backend (the
         Taichi backend in use: "x64", "vulkan", "cuda", ...)."""
-        model, state = self.solver.model, self.solver.state
-        strain = diagnostics.spring_strain_stats(model, state) if self.arrays.n_springs else np.zeros(3)
-        finite = diagnostics.first_nonfinite(model, state) < 0
+        strain_e, strain_total, yielded, bad, kinetic, elastic = diagnostics.summary(self.solver.model,
+                                                                                   self.solver.state)
         return {
             "time": self.time, "steps": self.solver.n_steps, "backend": runtime.backend(),
-            "kinetic_energy": float(kinetic_energy(model, state)),
-            "elastic_energy": float(elastic_energy(model, state)) if self.arrays.n_springs else 0.0,
-            "plastic_springs": int(strain[2]),
+            "kinetic_energy": float(kinetic), "elastic_energy": float(elastic), "plastic_springs": int(yielded),
             "fractures": self.solver.fracture.fractures if self.solver.fracture is not None else 0,
-            "max_strain": float(strain[0]), "max_total_strain": float(strain[1]),
-            "finite": bool(finite), "dt": self.solver.dt, "dt_stable": self.solver.dt_stable,
+            "max_strain": float(strain_e), "max_total_strain": float(strain_total),
+            "finite": bool(bad < 0), "dt": self.solver.dt, "dt_stable": self.solver.dt_stable,
             **self._contact_stats(),
             "particles": self.n_particles, "springs": self.arrays.n_springs, "triangles": len(self.arrays.triangles),
             **memory.simulation_memory(self.solver),  # field_bytes, bytes_per_particle, bytes_per_spring
@@ -184,22 +197,6 @@ class Simulation(OwnsSolver):
         return np.average(self.positions(), axis=0, weights=self.arrays.masses)
 
     # -- scene set-up -------------------------------------------------------------------------------
-    def _apply_pins_from_config(self) -> None:
-        x = self.arrays.positions
-        for pin in self.cfg.pins:
-            inside = np.all((x >= np.asarray(pin.min)) & (x <= np.asarray(pin.max)), axis=1)
-            if not inside.any():
-                raise ConfigError(f"{self.cfg.source}: pins: the box {pin.min}..{pin.max} holds no particle")
-            self.pin(np.nonzero(inside)[0], pin.velocity)
-
-    def _set_initial_velocity(self) -> None:
-        v0 = np.asarray(self.cfg.body.velocity, float)
-        if np.any(v0):
-            v = np.tile(v0, (self.n_particles, 1))
-            pinned = self.pinned()
-            v[pinned] = self.solver.state.particle_pin_velocity.to_numpy()[pinned]
-            self.set_velocities(v)
-
     def reset(self) -> None:
         """Back to the initial state (same springs, rest lengths restored, pins from the config)."""
         if self.solver.fracture is not None:  # the uncracked mesh again, its state, springs and stable dt
@@ -218,5 +215,3 @@ class Simulation(OwnsSolver):
         self.solver.n_steps = 0
         if self.solver.contact is not None:
             self.solver.contact.rebuild(self.arrays)  # the uncracked topology again, when there was fracture
-        self._apply_pins_from_config()
-        self._set_initial_velocity()

@@ -2,6 +2,7 @@
 plasticity, walls, pins, welding and n-ring springs, seamless normals."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +11,8 @@ from conftest import tol
 import crushfx
 from crushfx import geometry as geo
 
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+EXPLICIT = 'solver.integrator="symplectic_euler"'
 TWO = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
 EDGE = np.array([[0, 1]])
 
@@ -306,6 +309,65 @@ def test_pinned_particles_move_at_their_velocity(make_sim):
     sim.step(100)
     np.testing.assert_allclose(sim.positions()[0], x0 + [0.0, 0.1, 0.0], atol=1e-12)
     assert list(sim.pinned()) == [0]
+
+
+def test_config_pins_and_body_velocity_are_the_initial_state_and_what_reset_restores(make_sim):
+    """[[pins]] boxes in order (the later one wins where two overlap) and body.velocity for the free particles are
+    in the state the build writes; reset() restores exactly them, dropping a pin made through the API."""
+    x = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0]])
+    cfg = {"gravity": [0, 0, 0], "solver": {"dt": 1e-3, "precision": "f64"},
+           "body": {"velocity": [0.0, 0.0, 2.0]}, "springs": {"stiffness": 0.0, "damping": 0.0},
+           "pins": [{"min": [-0.5, -1, -1], "max": [1.5, 1, 1], "velocity": [1.0, 0, 0]},
+                    {"min": [0.5, -1, -1], "max": [1.5, 1, 1], "velocity": [0.0, -1.0, 0]}]}
+    sim = make_sim(cfg, vertices=x, edges=np.array([[0, 1], [2, 3]]))
+    want = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, 2.0], [0, 0, 2.0]])
+    for _ in range(2):
+        assert list(sim.pinned()) == [0, 1]
+        np.testing.assert_array_equal(sim.velocities(), want)
+        sim.step(10)  # no force: every particle moves at its initial velocity
+        np.testing.assert_allclose(sim.positions(), x + 10 * 1e-3 * want, atol=1e-14)
+        sim.pin([3])
+        sim.reset()
+    np.testing.assert_array_equal(sim.positions(), x)
+
+
+def test_a_pin_box_holding_no_particle_names_the_box_before_allocating(make_sim):
+    from crushfx.physics.fields import FieldGroup
+
+    live = FieldGroup.live_bytes
+    cfg = {"pins": [{"min": [5.0, 5, 5], "max": [6.0, 6, 6]}]}
+    with pytest.raises(crushfx.ConfigError, match=r"pins: the box \(5.0, 5.0, 5.0\)\.\.\(6.0, 6.0, 6.0\) holds no"):
+        make_sim(cfg, vertices=TWO, edges=EDGE)
+    assert FieldGroup.live_bytes == live  # refused before any field was allocated
+
+
+@pytest.mark.parametrize("scene,overrides", [(s.name, []) for s in sorted(CONFIGS.glob("*.toml"))
+                                             if not s.name.startswith("direct")]
+                         + [("can_crush.toml", [EXPLICIT]), ("sheet_tear.toml", [EXPLICIT])])
+def test_a_build_writes_its_fields_in_one_launch_before_any_kernel_reads_them(make_sim, monkeypatch, scene,
+                                                                              overrides):
+    """Every object's build-time writes are queued and sent as one FieldWriter launch (fields.Uploads); no kernel
+    runs while a write is queued (it would read or overwrite stale fields). Without fracture that is the build's
+    only launch; the fracture phase (it reads the body while it is built) writes and reads its own after a send."""
+    from taichi.lang import kernel_impl
+
+    from crushfx.physics.fields import Uploads
+
+    launches, launch, before = [], kernel_impl.Kernel.launch_kernel, Uploads.pending()
+
+    def checked(kernel, *args):
+        assert Uploads.pending() == before, f"{kernel.func.__qualname__} ran while writes were queued"
+        launches.append(kernel.func.__qualname__)
+        return launch(kernel, *args)
+
+    monkeypatch.setattr(kernel_impl.Kernel, "launch_kernel", checked)
+    sim = make_sim(crushfx.load_config(CONFIGS / scene, overrides))
+    monkeypatch.undo()
+    assert Uploads.pending() == before
+    if sim.solver.fracture is None:
+        assert launches == ["FieldWriter._copy"]
+    else:
+        assert launches[0] == "FieldWriter._copy"
 
 
 def test_welding_and_ring_springs_on_a_cube(make_sim):

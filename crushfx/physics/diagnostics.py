@@ -3,6 +3,8 @@
 
 import taichi as ti
 
+from crushfx.physics import forces
+
 LARGE = 1e30  # a coordinate or speed beyond this is treated as non-finite (float32 overflows near 3e38)
 
 
@@ -11,14 +13,19 @@ def _finite3(a) -> ti.i32:
     return ti.abs(a[0]) < LARGE and ti.abs(a[1]) < LARGE and ti.abs(a[2]) < LARGE  # False for NaN too
 
 
-@ti.kernel
-def first_nonfinite(model: ti.template(), state: ti.template()) -> ti.i32:
-    """Lowest particle index whose position or velocity is not finite, or -1."""
+@ti.func
+def _first_nonfinite(model: ti.template(), state: ti.template()) -> ti.i32:
     worst = model.n_particles
     for i in range(model.n_particles):
         if not (_finite3(state.particle_x[i]) and _finite3(state.particle_v[i])):
             ti.atomic_min(worst, i)
     return -1 if worst == model.n_particles else worst
+
+
+@ti.kernel
+def first_nonfinite(model: ti.template(), state: ti.template()) -> ti.i32:
+    """Lowest particle index whose position or velocity is not finite, or -1."""
+    return _first_nonfinite(model, state)
 
 
 @ti.func
@@ -50,6 +57,24 @@ def health_check(model: ti.template(), state: ti.template()) -> (ti.i32, ti.f64)
 @ti.kernel
 def spring_strain_stats(model: ti.template(), state: ti.template()) -> ti.types.vector(3, ti.f64):
     """(max |L - Lr| / Lr, max |L - L0| / L0, number of springs that have yielded)."""
+    return _spring_strain(model, state)
+
+
+@ti.kernel
+def summary(model: ti.template(), state: ti.template()) -> ti.types.vector(6, ti.f64):
+    """``sim.stats()``'s reductions in one launch: (max |L - Lr| / Lr, max |L - L0| / L0, springs yielded, first
+    non-finite particle or -1, kinetic energy J, elastic energy J). One kernel compiles once per body where four
+    did (about 50-90 ms of CPU each, most of it a fixed cost per kernel); each loop is the one its own kernel runs
+    (spring_strain_stats, first_nonfinite, forces.kinetic_energy and elastic_energy), so are the values."""
+    strain = _spring_strain(model, state)
+    bad = _first_nonfinite(model, state)
+    kinetic = forces.kinetic(model, state)
+    elastic = forces.elastic(model, state)
+    return ti.Vector([strain[0], strain[1], strain[2], ti.cast(bad, ti.f64), kinetic, elastic])
+
+
+@ti.func
+def _spring_strain(model: ti.template(), state: ti.template()):
     elastic = ti.cast(0.0, ti.f64)
     total = ti.cast(0.0, ti.f64)
     yielded = ti.cast(0.0, ti.f64)

@@ -6,9 +6,13 @@ session, a benchmark sweep, the window's reset) would run out. A :class:`FieldGr
 ``ti.FieldsBuilder`` tree and ``destroy()`` frees it.
 """
 
+import weakref
+
 import numpy as np
 import taichi as ti
 from taichi.lang.util import to_numpy_type
+
+UNROLL = 32  # Taichi's default unrolling limit: compile-time loops longer than this warn
 
 
 class FieldGroup:
@@ -115,15 +119,22 @@ class FieldWriter:
     @ti.kernel
     def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1)):
         for i in range(self.rows):  # one loop: a task per field would cost a compile each
-            for j in ti.static(range(len(self.fields))):
-                f = ti.static(self.fields[j])
-                offset, rows, shape, is_real = ti.static(self.layout[j])
-                width = ti.static(int(np.prod(shape, dtype=np.int64)))
-                if ti.static(rows == 0):
-                    if i == 0:
-                        self._put(f, None, reals, ints, offset, shape, is_real)
-                elif i < rows:
-                    self._put(f, i, reals, ints, offset + i * width, shape, is_real)
+            # the fields in groups of UNROLL: Taichi warns of a compile-time loop longer than its unrolling limit
+            for c in ti.static(range(0, len(self.fields), UNROLL)):
+                for j in ti.static(range(c, min(c + UNROLL, len(self.fields)))):
+                    self._copy_field(j, i, reals, ints)
+
+    @ti.func
+    def _copy_field(self, j: ti.template(), i, reals: ti.template(), ints: ti.template()):
+        """Row i of field j (every row of a 0-D field is its one value, written at i = 0)."""
+        f = ti.static(self.fields[j])
+        offset, rows, shape, is_real = ti.static(self.layout[j])
+        width = ti.static(int(np.prod(shape, dtype=np.int64)))
+        if ti.static(rows == 0):
+            if i == 0:
+                self._put(f, None, reals, ints, offset, shape, is_real)
+        elif i < rows:
+            self._put(f, i, reals, ints, offset + i * width, shape, is_real)
 
     @ti.func
     def _put(self, f: ti.template(), i: ti.template(), reals: ti.template(), ints: ti.template(), at,
@@ -137,3 +148,50 @@ class FieldWriter:
         else:
             for a, b in ti.static(ti.ndrange(shape[0], shape[1])):
                 f[i][a, b] = ti.cast(src[at + a * shape[1] + b], f.dtype)
+
+
+class Uploads:
+    """A body's build-time writes, from every object that owns fields, sent as one :class:`FieldWriter` launch.
+
+    Each writer compiles a kernel (about 0.1 s of CPU, most of it a fixed cost per kernel), and a body used to build
+    one per object (model, state, walls, self-contact, hinges, xpbd's colouring): collecting their first writes
+    here compiles one. ``add`` takes what ``FieldWriter.write`` takes; ``send`` writes everything added so far,
+    in order, and must run before any kernel reads those fields (the solver sends at the end of its build, and
+    before a phase that reads the body while it is built)."""
+
+    _queued = weakref.WeakSet()  # the instances holding queued writes (a failed build's go with it)
+
+    def __init__(self):
+        self.fields, self.values = [], []
+
+    @classmethod
+    def pending(cls) -> int:
+        """How many Uploads in this process hold writes not yet sent (tests: no kernel may run while one does)."""
+        return len(cls._queued)
+
+    def add(self, fields, values) -> None:
+        fields, values = list(fields), list(values)
+        if len(fields) != len(values):
+            raise ValueError(f"Uploads.add: {len(fields)} fields, {len(values)} values")
+        self.fields += fields
+        self.values += values
+        if self.fields:
+            Uploads._queued.add(self)
+
+    def send(self) -> None:
+        fields, values = self.fields, self.values
+        self.fields, self.values = [], []
+        Uploads._queued.discard(self)
+        if fields:
+            FieldWriter(fields).write(values)
+
+
+def write(fields, values, uploads: Uploads | None, writer: FieldWriter | None = None) -> FieldWriter | None:
+    """Write ``values`` into ``fields``: queued on ``uploads`` when given (a build), else at once through ``writer``
+    (made when None). Returns the writer used, so its owner can keep it for later writes (None when queued)."""
+    if uploads is not None:
+        uploads.add(fields, values)
+        return writer
+    writer = writer if writer is not None else FieldWriter(fields)
+    writer.write(values)
+    return writer

@@ -7,8 +7,10 @@ loop, scattered from each spring once to its two ends (pair_force).
 """
 
 
+import numpy as np
 import taichi as ti
 
+from crushfx.physics import fields as fieldio
 from crushfx.physics.fields import FieldGroup
 
 
@@ -17,7 +19,9 @@ class ExternalForces:
     """Uniform acceleration (gravity + the user's push, m/s^2) and one picked particle pulled by a spring toward
     a target point (the mouse drag: a force, not a teleport)."""
 
-    def __init__(self, real):
+    def __init__(self, real, gravity=(0.0, 0.0, 0.0), uploads=None):
+        """``gravity`` (3,) m/s^2: the first ``accel``; nothing picked. ``uploads``: queued there (physics/fields.py
+        Uploads; a Python-scope ``field[None] = ...`` compiles an accessor per field)."""
         g = self.fields = FieldGroup()
         self.accel = g.vector(3, real)  # gravity + push, m/s^2
         self.pick_index = g.scalar(ti.i32)  # -1: nothing picked
@@ -25,7 +29,8 @@ class ExternalForces:
         self.pick_stiffness = g.scalar(real)  # N/m
         self.pick_damping = g.scalar(real)  # N s/m
         g.finalize()
-        self.pick_index[None] = -1
+        # a 0-D field takes its value as one row
+        fieldio.write([self.accel, self.pick_index], [np.asarray(gravity, float).reshape(1, 3), -1], uploads)
 
     @ti.func
     def force(self, i, x, v, mass):
@@ -87,6 +92,18 @@ def pair_force(model: ti.template(), state: ti.template(), damping, s):
 @ti.kernel
 def elastic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
     """Sum over springs of 1/2 k (L - Lr)^2, J."""
+    return elastic(model, state)
+
+
+@ti.kernel
+def kinetic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
+    """Sum over particles of 1/2 m |v|^2, J."""
+    return kinetic(model, state)
+
+
+@ti.func
+def elastic(model: ti.template(), state: ti.template()):
+    """:func:`elastic_energy`'s sum, J (f64), for kernels that reduce several things in one launch."""
     e = ti.cast(0.0, ti.f64)
     for s in range(model.n_springs):
         ij = model.spring_ends[s]
@@ -96,9 +113,9 @@ def elastic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
     return e
 
 
-@ti.kernel
-def kinetic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
-    """Sum over particles of 1/2 m |v|^2, J."""
+@ti.func
+def kinetic(model: ti.template(), state: ti.template()):
+    """:func:`kinetic_energy`'s sum, J (f64)."""
     e = ti.cast(0.0, ti.f64)
     for i in range(model.n_particles):
         e += 0.5 * ti.cast(model.particle_mass[i] * state.particle_v[i].norm_sqr(), ti.f64)

@@ -11,6 +11,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.builder import BodyArrays
+from crushfx.physics import fields as fieldio
 from crushfx.physics.fields import FieldGroup, FieldWriter
 
 
@@ -46,7 +47,7 @@ class Model:
     """Static body data. Shapes: N particles, S springs, T triangles; ``real`` is ti.f32 or ti.f64."""
 
     def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None,
-                 static_rest: bool = False, bending_yield_scale: float | None = None):
+                 static_rest: bool = False, bending_yield_scale: float | None = None, uploads=None):
         """``capacity`` (particles, springs, triangles): fracture's headroom; the slots past the live counts hold
         zero mass / inverse mass, springs (0, 0) of zero rest length and stiffness, triangles (0, 0, 0), so every
         loop over them is a no-op there (physics/fracture/phase.py). None: sized exactly to ``arrays``.
@@ -56,7 +57,9 @@ class Model:
         ``adj_stiffness``, 16 B more per spring) instead of through the spring index: sequential reads.
 
         ``bending_yield_scale`` (with plasticity): ``spring_yield_scale`` holds it for the bending springs (ring 2
-        and up) and 1 for the others; a spring yields at yield_strain times its scale (constraints.py)."""
+        and up) and 1 for the others; a spring yields at yield_strain times its scale (constraints.py).
+
+        ``uploads`` (a physics/fields.py Uploads): the first upload is queued there, sent with the body's others."""
         self.static_rest = static_rest
         self.bending_yield_scale = bending_yield_scale
         self.real = real
@@ -82,15 +85,15 @@ class Model:
         g.finalize()
         self._writer = None  # made at the first upload
         self._mass_writer = self._stiffness_writer = None  # made at the first live change
-        self.upload(arrays)
+        self.upload(arrays, uploads)
 
-    def upload(self, arrays: BodyArrays) -> None:
-        """Write the static data of ``arrays`` into the fields: at build time, and after fracture changed the
-        topology (the slots past the live counts get inert values: zero mass, empty adjacency)."""
+    def upload(self, arrays: BodyArrays, uploads=None) -> None:
+        """Write the static data of ``arrays`` into the fields: at build time (queued on ``uploads`` when given),
+        and after fracture changed the topology (the slots past the live counts get inert values: zero mass, empty
+        adjacency). One kernel for all of them (fields.FieldWriter), made at the first write that is not queued."""
         rows = self.upload_rows(arrays)
-        if self._writer is None:  # one kernel for all of them (fields.FieldWriter)
-            self._writer = FieldWriter([field for field, *_ in rows])
-        self._writer.write([(array, fill) for _, array, _, fill in rows])
+        self._writer = fieldio.write([field for field, *_ in rows], [(array, fill) for _, array, _, fill in rows],
+                                     uploads, self._writer)
 
     def upload_rows(self, arrays: BodyArrays) -> list:
         """What ``upload`` writes: (field, array, numpy dtype, fill past the array) per field (fracture sends the
@@ -131,7 +134,12 @@ class State:
     """Dynamic body data: positions x (N, 3) m, velocities v (N, 3) m/s, previous positions, the velocity
     buffer the force gather writes, pins, and the plastic rest length and accumulated plastic strain per spring."""
 
-    def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None):
+    def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None, motion=None,
+                 uploads=None):
+        """``motion``: the initial (pinned (N,), pin velocity (N, 3), velocity (N, 3)) that ``reset`` restores
+        (:func:`crushfx.simulation.initial_motion`: the config's pins and body velocity); None: all free, at rest.
+        Slots past the live particles (fracture's headroom) are pinned at rest. ``uploads``: the first write is
+        queued there (physics/fields.py Uploads)."""
         n, s = (capacity[0], capacity[1]) if capacity else (arrays.n_particles, arrays.n_springs)
         g = self.fields = FieldGroup()
         self.particle_x = g.vector(3, real, n)
@@ -144,10 +152,16 @@ class State:
         self.spring_plastic_strain = g.scalar(real, s)  # accumulated |plastic strain|
         g.finalize()
         self.np_real = np.float64 if real == ti.f64 else np.float32
-        self._writer = FieldWriter([self.particle_x, self.particle_x_prev, self.particle_v, self.particle_v_next,
-                                    self.particle_pinned, self.particle_pin_velocity, self.spring_rest_length,
-                                    self.spring_plastic_strain])
-        self.reset(arrays)
+        self.motion = motion
+        self._writer = None  # made at the first write that is not queued
+        self.reset(arrays, uploads)
 
-    def reset(self, arrays: BodyArrays) -> None:
-        self._writer.write([arrays.positions, arrays.positions, 0, 0, 0, 0, arrays.rest_lengths, 0])
+    def reset(self, arrays: BodyArrays, uploads=None) -> None:
+        """Positions at rest, rest lengths from ``arrays``, no plastic strain, and the initial ``motion``."""
+        n = arrays.n_particles
+        pinned, pin_v, v = self.motion if self.motion is not None else (np.zeros(n, np.int64), 0, 0)
+        self._writer = fieldio.write(
+            [self.particle_x, self.particle_x_prev, self.particle_v, self.particle_v_next, self.particle_pinned,
+             self.particle_pin_velocity, self.spring_rest_length, self.spring_plastic_strain],
+            [arrays.positions, arrays.positions, v, 0, (pinned, 1), pin_v, arrays.rest_lengths, 0],
+            uploads, self._writer)

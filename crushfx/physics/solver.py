@@ -19,6 +19,7 @@ from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
 from crushfx.physics.contact.self_contact import SelfContact
 from crushfx.physics.contact.walls import WallSet
+from crushfx.physics.fields import Uploads
 from crushfx.physics.forces import ExternalForces
 from crushfx.physics.fracture.frame import FractureFrame
 from crushfx.physics.fracture.xpbd_frame import XPBDFracture
@@ -142,7 +143,12 @@ def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=N
 class Solver:
     """Owns the body's fields and the phases a scene enabled. ``step()`` advances one dt."""
 
-    def __init__(self, cfg: Config, arrays: BodyArrays):
+    def __init__(self, cfg: Config, arrays: BodyArrays, motion=None):
+        """``motion``: the body's initial (pinned, pin velocity, velocity), physics/model.py State; None: at rest.
+
+        Every object's first writes are queued on one physics/fields.py Uploads and sent in one launch (one kernel
+        compiled per build instead of one per object): before the fracture phase, which reads the body while it is
+        built, before xpbd's fracture frame, which writes order fields of its own, and at the end."""
         self.cfg = cfg
         self.arrays = arrays
         if cfg.solver.precision == "f64" and not runtime.f64_ok():
@@ -153,10 +159,14 @@ class Solver:
         if cap is not None:  # refused before allocating when the headroom cannot fit this machine
             memory.check_capacity(cap, 8 if self.real == ti.f64 else 4, "fracture.max_new_particles/triangles")
         static_rest = not cfg.plasticity.enabled and not cfg.fracture.enabled  # nothing moves rest lengths
+        uploads = self._uploads = Uploads()
         self.model = Model(arrays, self.real, cap, static_rest=static_rest, bending_yield_scale=(
-            cfg.plasticity.bending_yield_scale if cfg.plasticity.enabled and arrays.n_springs else None))
-        self.state = State(arrays, self.real, cap)
-        self.external = ExternalForces(self.real)
+            cfg.plasticity.bending_yield_scale if cfg.plasticity.enabled and arrays.n_springs else None),
+            uploads=uploads)
+        self.state = State(arrays, self.real, cap, motion, uploads)
+        self.external = ExternalForces(self.real, cfg.gravity, uploads)
+        if cfg.fracture.enabled:
+            uploads.send()
         self.fracture = fracture.Fracture(cfg, arrays, self.model, self.state) if cfg.fracture.enabled else None
         self.damping = cfg.springs.damping
         sl = cfg.springs
@@ -165,11 +175,11 @@ class Solver:
         pc = cfg.plasticity
         self.plasticity = Plasticity(self.model, self.state, pc.yield_strain, pc.hardening) \
             if pc.enabled and arrays.n_springs else None
-        self.walls = WallSet(list(cfg.walls), self.real) if cfg.walls else None
+        self.walls = WallSet(list(cfg.walls), self.real, uploads) if cfg.walls else None
         # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
         # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
         self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok(),
-                                   walls=self.walls) \
+                                   walls=self.walls, uploads=uploads) \
             if cfg.contact.enabled and len(arrays.triangles) else None
         # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.
@@ -209,14 +219,17 @@ class Solver:
         # with fracture: hinge slots for the remeshed triangles (an interior edge per 2 of 3 triangle edges)
         self.bending = bending.Bending(arrays.triangles, arrays.positions, cfg.springs.dihedral_stiffness,
                                        cfg.springs.dihedral_damping, self.real,
-                                       capacity=3 * self.model.n_triangles // 2 + 1 if fr is not None else None) \
+                                       capacity=3 * self.model.n_triangles // 2 + 1 if fr is not None else None,
+                                       uploads=self._uploads) \
             if cfg.springs.dihedral_stiffness > 0 and len(arrays.triangles) else None
         serial = on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS
         self.integrator = xpbd.XPBD(self.model, self.state, self.external, walls=self.walls,
                                     strain_limit=self.strain_limit, plasticity=self.plasticity,
                                     iterations=cfg.solver.iterations, serial=serial,
                                     springs=arrays.springs if fr is None else None,
-                                    bending=self.bending if fr is None else None)
+                                    bending=self.bending if fr is None else None, uploads=self._uploads)
+        if fr is not None:
+            self._uploads.send()
         self.fused_walls, self.fused, self.frame, self.fracture_frame = self.walls is not None, fr is None, None, None
         # With fracture, its own frame (physics/fracture/xpbd_frame.py) runs the substeps: springs, the membrane
         # constraints and hinges over lists it rebuilds after each remesh, and the crack test after each substep.
@@ -231,10 +244,11 @@ class Solver:
         self._init_common(cfg, arrays)
 
     def _init_common(self, cfg: Config, arrays: BodyArrays) -> None:
+        self._uploads.send()  # the build's writes (accel = gravity among them: ExternalForces)
+        self._uploads = None
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)
-        self._update_accel()
         self.dt_stable = stable_dt(arrays, self.stiffness, self.damping, self._element_terms())
         self.dt = self._choose_dt(cfg.solver.dt)
         self.time = 0.0

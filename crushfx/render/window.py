@@ -30,9 +30,9 @@ import taichi as ti
 from crushfx import runtime
 from crushfx.config import Model
 from crushfx.errors import ConfigError, MeshError, UnstableError
+from crushfx.export.base import into_place
 from crushfx.physics import diagnostics
 from crushfx.physics.fields import FieldGroup
-from crushfx.physics.forces import kinetic_energy
 from crushfx.render import input as inp
 from crushfx.render import pipeline
 from crushfx.render.camera import light_scene, make_camera
@@ -390,21 +390,21 @@ class Sandbox:
         RECORDINGS.mkdir(parents=True, exist_ok=True)
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         path = RECORDINGS / f"{self.scene_path.stem}_{stamp}_{self.frames:05d}.png"
-        tmp = path.with_name(f".{path.stem}.partial.png")
-        imageio.imwrite(tmp, image)
-        os.replace(tmp, path)
+        with into_place(path) as tmp:
+            imageio.imwrite(tmp, image)
         self.message = f"saved {path.name}"
 
     def _stats(self) -> dict:
-        """What the panel and the trace show of ``sim.stats()``: two kernels instead of its eight (0.2 ms against
-        1.5 ms per frame on the can, and the trace read it a second time)."""
+        """What the panel and the trace show of ``sim.stats()``: its one reduction kernel (diagnostics.summary),
+        without the contact, memory and dt read-outs (0.2 ms against 1.5 ms per frame on the can, and the trace
+        read it a second time)."""
         if self.direct:
             return self.sim.stats()
-        model, state, solver = self.sim.solver.model, self.sim.solver.state, self.sim.solver
-        plastic = int(diagnostics.spring_strain_stats(model, state)[2]) if self.sim.arrays.n_springs else 0
+        solver = self.sim.solver
+        _, _, yielded, _, kinetic, _ = diagnostics.summary(solver.model, solver.state)
         fractures = solver.fracture.fractures if solver.fracture is not None else 0
-        return {"time": self.sim.time, "kinetic_energy": float(kinetic_energy(model, state)),
-                "plastic_springs": plastic, "fractures": fractures, "backend": self.readout.backend}
+        return {"time": self.sim.time, "kinetic_energy": float(kinetic), "plastic_springs": int(yielded),
+                "fractures": fractures, "backend": self.readout.backend}
 
     def _trace(self, sim_ms: float, draw_ms: float, stats: dict) -> None:
         pick, ray, paused = self.pick, self.pick_ray, self.paused

@@ -53,9 +53,10 @@ import taichi as ti
 
 from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
+from crushfx.physics import fields as fieldio
 from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, SPLIT_TRIANGLES, Detection
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
-from crushfx.physics.fields import FieldGroup, FieldWriter
+from crushfx.physics.fields import FieldGroup
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
@@ -86,7 +87,7 @@ def _near_entries(filter_rings: int, arrays, edge_capacity: int) -> int:
 class SelfContact(Detection):
     """Owns the contact fields of one body. ``begin_step()`` before a step, ``apply(dt)`` after it."""
 
-    def __init__(self, cfg, arrays, model, state, serial: bool, walls=None):
+    def __init__(self, cfg, arrays, model, state, serial: bool, walls=None, uploads=None):
         """``walls``: the scene's WallSet; each vertex's step is raycast against it again after the response, so a
         contact push never leaves a particle behind a wall, and before the bounds, so no wall undoes them.
 
@@ -186,15 +187,14 @@ class SelfContact(Detection):
                 pair=g.vector(2, ti.i32, pages * PAGE), reach=g.scalar(real, pages * PAGE),
                 lower=g.scalar(real, pages * PAGE))
         g.finalize()
-        self.calm[None] = CALM * self.thickness
-        self._writer = FieldWriter([self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other,
-                                    self.near_ring, self.n_live, self.n_tris, self.n_edges])
+        self._writer = None  # made at the first rebuild that is not queued
         self.detections = 0
-        self.rebuild(arrays)
+        self.rebuild(arrays, uploads, first=True)
 
-    def rebuild(self, arrays) -> None:
+    def rebuild(self, arrays, uploads=None, first: bool = False) -> None:
         """Take the body's current topology (at build time, and after fracture cracked it): its rest positions,
-        edges and topological filter; the next step detects again."""
+        edges and topological filter; the next step detects again. ``uploads``: the write is queued there
+        (physics/fields.py Uploads); ``first`` (the build): CALM x d too, which is set once."""
         n, tris = arrays.n_particles, arrays.triangles
         edges = unique_edges(tris)
         if len(edges) > self.edge_ends.shape[0]:
@@ -208,8 +208,14 @@ class SelfContact(Detection):
         # duplicates a node at its rest position) start in contact at distance 0, and guarding such a pair would
         # hold its corners still (a gap of 0 allows no motion), so the crack could not open
         rest_id = np.unique(arrays.positions, axis=0, return_inverse=True)[1].reshape(-1)
-        self._writer.write([arrays.positions, rest_id, edges, (start, start[-1]), others,
-                            ring[pair] if len(pair) else np.zeros(0), n, len(tris), len(edges)])
+        fields = [self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other, self.near_ring,
+                  self.n_live, self.n_tris, self.n_edges]
+        values = [arrays.positions, rest_id, edges, (start, start[-1]), others,
+                  ring[pair] if len(pair) else np.zeros(0), n, len(tris), len(edges)]
+        if first:
+            fieldio.write(fields + [self.calm], values + [CALM * self.thickness], uploads)
+        else:
+            self._writer = fieldio.write(fields, values, None, self._writer)
         self.stale = True
 
     def invalidate(self) -> None:

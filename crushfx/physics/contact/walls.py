@@ -21,7 +21,8 @@ import numpy as np
 import taichi as ti
 
 from crushfx.config import WallConfig, WallResponse, WallType
-from crushfx.physics.fields import FieldGroup, FieldWriter
+from crushfx.physics import fields as fieldio
+from crushfx.physics.fields import FieldGroup
 
 
 @dataclass
@@ -102,7 +103,8 @@ class WallSet:
 
     PASSES = 2  # a second pass settles particles pushed behind one wall by projecting onto another (corners)
 
-    def __init__(self, walls: list[WallConfig], real):
+    def __init__(self, walls: list[WallConfig], real, uploads=None):
+        """``uploads``: the planes' write is queued there (physics/fields.py Uploads)."""
         self.colliders = [COLLIDERS[w.type](w) for w in walls]
         self.planes = [h for c in self.colliders for h in c.half_spaces()]
         w = max(len(self.planes), 1)
@@ -126,12 +128,13 @@ class WallSet:
         self.plane_revert = g.scalar(ti.i32, w)
         g.finalize()
         p = self.planes
-        FieldWriter([self.plane_point0, self.plane_normal, self.plane_velocity, self.plane_travel,
-                     self.plane_retract, self.plane_friction, self.plane_restitution, self.plane_revert]).write([
+        fieldio.write([self.plane_point0, self.plane_normal, self.plane_velocity, self.plane_travel,
+                       self.plane_retract, self.plane_friction, self.plane_restitution, self.plane_revert], [
             np.array([h.point for h in p]).reshape(-1, 3), np.array([h.normal for h in p]).reshape(-1, 3),
             np.array([h.velocity for h in p]).reshape(-1, 3), np.array([h.travel for h in p]),
             np.array([int(h.retract) for h in p]), np.array([h.friction for h in p]),
-            np.array([h.restitution for h in p]), np.array([int(h.response is WallResponse.REVERT) for h in p])])
+            np.array([h.restitution for h in p]), np.array([int(h.response is WallResponse.REVERT) for h in p])],
+            uploads)
 
     def plane_at(self, k: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Host copy of plane k at time t: (point, normal)."""

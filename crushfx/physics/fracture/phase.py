@@ -136,8 +136,7 @@ class Fracture:
             state={})
         self.spring_l0 = a.rest_lengths.copy()
         self.crack = np.zeros(a.n_particles, np.int32)
-        self._upload_elements()
-        self._pin_padding()
+        self._upload_elements()  # (the headroom past the live particles is pinned by State.reset)
 
     def reset(self) -> None:
         """Back to the uncracked body: arrays, model and state (headroom pinned)."""
@@ -171,13 +170,6 @@ class Fracture:
         for p in dict.fromkeys(nodes):  # in order, each once
             self._crack(p, np.asarray(fc.notch_normal, float), self.fc.remesh is Remesh.SPLIT)
         self._commit()
-
-    def _pin_padding(self) -> None:
-        """Slots past the live particle count are pinned at rest (walls and integrators leave them alone)."""
-        n = self.arrays.n_particles
-        pinned = self.state.particle_pinned.to_numpy()
-        pinned[n:] = 1
-        self.state.particle_pinned.from_numpy(pinned)
 
     # -- per step -----------------------------------------------------------------------------------
     def forces(self) -> None:

@@ -19,7 +19,8 @@ ey = yield_strain + hardening * p the rest angle moves so that |theta - theta_r|
 import numpy as np
 import taichi as ti
 
-from crushfx.physics.fields import FieldGroup, FieldWriter
+from crushfx.physics import fields as fieldio
+from crushfx.physics.fields import FieldGroup
 from crushfx.physics.fracture.remesh import inherit_springs
 
 
@@ -61,7 +62,7 @@ class Bending:
     change p (B,) rad; ``stiffness`` k_b N m / rad."""
 
     def __init__(self, triangles: np.ndarray, positions: np.ndarray, stiffness: float, damping: float, real,
-                 capacity: int | None = None):
+                 capacity: int | None = None, uploads=None):
         """``capacity``: hinge slots for a body that fractures (``rebuild`` after each remesh; the loops then run
         over a live count, physics/fracture/xpbd_frame.py); None: sized exactly to the mesh's hinges."""
         self.hinges = hinges(triangles)
@@ -76,15 +77,17 @@ class Bending:
         self.rest = g.scalar(real, self.cap)
         self.plastic = g.scalar(real, self.cap)
         g.finalize()
-        self._writer = FieldWriter([self.idx, self.rest, self.plastic])
-        self.reset()
+        self._writer = None  # made at the first write that is not queued
+        self.reset(uploads)
 
-    def reset(self) -> None:
+    def reset(self, uploads=None) -> None:
+        """The mesh's hinges at their rest angles, no plastic change (``uploads``: queued there, physics/fields.py)."""
         self.hinges, self.n = self.hinges0, len(self.hinges0)
-        self._upload(self.rest0, np.zeros(self.n))
+        self._upload(self.rest0, np.zeros(self.n), uploads)
 
-    def _upload(self, rest: np.ndarray, plastic: np.ndarray) -> None:
-        self._writer.write([self.hinges, rest, plastic])
+    def _upload(self, rest: np.ndarray, plastic: np.ndarray, uploads=None) -> None:
+        self._writer = fieldio.write([self.idx, self.rest, self.plastic], [self.hinges, rest, plastic], uploads,
+                                     self._writer)
 
     def rebuild(self, triangles: np.ndarray, rest_positions: np.ndarray, parent: np.ndarray) -> None:
         """The hinges of a remeshed body (fracture): every hinge whose edge joins the same pre-crack particles

@@ -37,7 +37,8 @@ substep's start) and x (its end) in the state.
 import numpy as np
 import taichi as ti
 
-from crushfx.physics.fields import FieldGroup, FieldWriter
+from crushfx.physics import fields as fieldio
+from crushfx.physics.fields import FieldGroup
 
 SERIAL_SPRINGS = 30_000  # fewer springs than this (on the CPU): the serialized frame
 
@@ -80,7 +81,7 @@ class XPBD:
     explicit = False
 
     def __init__(self, model, state, external, walls=None, strain_limit=None, plasticity=None, iterations: int = 1,
-                 serial: bool = True, springs: np.ndarray | None = None, bending=None):
+                 serial: bool = True, springs: np.ndarray | None = None, bending=None, uploads=None):
         self.model, self.state, self.external = model, state, external
         self.walls, self.strain_limit, self.plasticity = walls, strain_limit, plasticity
         self.has_walls, self.has_strain, self.has_plastic = walls is not None, strain_limit is not None, \
@@ -102,7 +103,7 @@ class XPBD:
         if self.has_lambda:
             self.spring_lambda = g.scalar(model.real, model.n_springs)
         g.finalize()
-        FieldWriter([self.order, self.bend_order]).write([order, np.asarray(bend_order)])
+        fieldio.write([self.order, self.bend_order], [order, np.asarray(bend_order)], uploads)  # queued at a build
         self.n_order = len(order)
         self.last_launches = 0
 
