@@ -15,7 +15,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.builder import BodyArrays
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, FieldWriter
 
 
 def noise_vectors(n: int, triangles: np.ndarray, seed: int, smoothing: int) -> np.ndarray:
@@ -55,12 +55,9 @@ class DirectModel:
         self.adj_start = g.scalar(ti.i32, n + 1)  # view adaptor: identity CSR, particle i -> entry i
         self.adj_spring = g.scalar(ti.i32, n)
         g.finalize()
-        self.particle_x0.from_numpy(arrays.positions.astype(self.np_real))
-        self.particle_noise.from_numpy(noise.astype(self.np_real))
-        if self.n_triangles:
-            self.tri_indices.from_numpy(arrays.triangles.astype(np.int32))
-        self.adj_start.from_numpy(np.arange(n + 1, dtype=np.int32))
-        self.adj_spring.from_numpy(np.arange(n, dtype=np.int32))
+        # one launch (one kernel to compile) for all five, not a from_numpy kernel per field
+        FieldWriter([self.particle_x0, self.particle_noise, self.tri_indices, self.adj_start, self.adj_spring]).write(
+            [arrays.positions, noise, arrays.triangles, np.arange(n + 1), np.arange(n)])
 
     def destroy(self) -> None:
         self.fields.destroy()

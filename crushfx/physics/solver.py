@@ -148,7 +148,9 @@ class Solver:
 
         Every object's first writes are queued on one physics/fields.py Uploads and sent in one launch (one kernel
         compiled per build instead of one per object): before the fracture phase, which reads the body while it is
-        built, before xpbd's fracture frame, which writes order fields of its own, and at the end."""
+        built, before xpbd's fracture frame, which writes order fields of its own, and at the end. With fracture,
+        self-contact and the hinges write their own at once: a crack rewrites them, and that writer is then compiled
+        at the build, not in the first cracking step (as the fracture phase's own, physics/fracture/phase.py)."""
         self.cfg = cfg
         self.arrays = arrays
         if cfg.solver.precision == "f64" and not runtime.f64_ok():
@@ -179,7 +181,7 @@ class Solver:
         # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
         # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
         self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok(),
-                                   walls=self.walls, uploads=uploads) \
+                                   walls=self.walls, uploads=uploads if self.fracture is None else None) \
             if cfg.contact.enabled and len(arrays.triangles) else None
         # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.
@@ -220,7 +222,7 @@ class Solver:
         self.bending = bending.Bending(arrays.triangles, arrays.positions, cfg.springs.dihedral_stiffness,
                                        cfg.springs.dihedral_damping, self.real,
                                        capacity=3 * self.model.n_triangles // 2 + 1 if fr is not None else None,
-                                       uploads=self._uploads) \
+                                       uploads=self._uploads if fr is None else None) \
             if cfg.springs.dihedral_stiffness > 0 and len(arrays.triangles) else None
         serial = on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS
         self.integrator = xpbd.XPBD(self.model, self.state, self.external, walls=self.walls,
