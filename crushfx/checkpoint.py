@@ -20,13 +20,16 @@ import json
 import os
 import signal
 import tempfile
+import weakref
 from pathlib import Path
 
 import numpy as np
 import taichi as ti
 from taichi.lang.field import Field
+from taichi.lang.util import to_numpy_type
 
 from crushfx.errors import ConfigError
+from crushfx.physics.fields import FieldReader, FieldWriter
 
 FORMAT = 1
 
@@ -39,6 +42,17 @@ def _fields(obj) -> dict:
             seen.add(id(value))
             out[name] = value
     return out
+
+
+_READERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # simulation -> its FieldReader
+
+
+def _reader(sim, fields: tuple) -> FieldReader:
+    """One FieldReader per simulation (and field list): every later save of a run reuses its compiled kernel."""
+    cached = _READERS.get(sim)
+    if cached is None or tuple(map(id, cached.fields)) != tuple(map(id, fields)):
+        cached = _READERS[sim] = FieldReader(fields)
+    return cached
 
 
 def _is_direct(sim) -> bool:
@@ -68,13 +82,14 @@ def save_state(sim, path: str | Path, frame: int) -> Path:
     path = Path(path)
     if path.suffix.lower() != ".npz":
         raise ConfigError(f"--save-state {path}: must end in .npz")
-    arrays = {f"state/{k}": f.to_numpy() for k, f in _fields(sim.solver.state).items()}
+    named = {f"state/{k}": f for k, f in _fields(sim.solver.state).items()}
     meta = {"format": FORMAT, "frame": int(frame), "config": _physics_config(sim.cfg),
             "n_particles": int(sim.n_particles), "time": float(sim.time)}
     contact = getattr(getattr(sim, "solver", None), "contact", None)
     if contact is not None:  # the cached pairs and bounds: a resumed run detects when the uninterrupted one does
-        arrays.update({f"contact/{k}": f.to_numpy() for k, f in _fields(contact).items()})
+        named.update({f"contact/{k}": f for k, f in _fields(contact).items()})
         meta["contact"] = {"detections": contact.detections, "stale": contact.stale, "cell": contact.cell}
+    arrays = dict(zip(named, _reader(sim, tuple(named.values())).read(), strict=True))
     if _is_direct(sim):
         meta.update(model="direct", steps=int(sim.n_steps), next_key=int(sim._next_key), running=bool(sim.running),
                     direction=sim.solver.direction.tolist(),
@@ -147,9 +162,9 @@ def load_state(sim, path: str | Path) -> int:
                 raise ConfigError(f"--resume {path}: field {name} is missing or has another shape")
         for name, field in fields.items():
             array = data[f"state/{name}"]
-            if array.dtype != field.to_numpy().dtype:
+            if array.dtype != to_numpy_type(field.dtype):
                 raise ConfigError(f"--resume {path}: field {name} was saved as {array.dtype} (another precision)")
-            field.from_numpy(array)
+        FieldWriter(fields.values()).write([data[f"state/{name}"] for name in fields])  # one launch, one compile
         if model == "direct":
             sim.time, sim.n_steps, sim._next_key = meta["time"], meta["steps"], meta["next_key"]
             sim.running = meta["running"]
@@ -169,11 +184,12 @@ def _restore_contact(sim, meta: dict, data, path) -> None:
         return
     if "contact" not in meta:
         raise ConfigError(f"--resume {path}: saved without self-contact state (another contact.self)")
-    for name, field in _fields(contact).items():
+    fields = _fields(contact)
+    for name, field in fields.items():
         key = f"contact/{name}"
         if key not in data.files or data[key].shape != field.shape + _components(field):
             raise ConfigError(f"--resume {path}: contact field {name} is missing or has another shape")
-        field.from_numpy(data[key])
+    FieldWriter(fields.values()).write([data[f"contact/{name}"] for name in fields])
     c = meta["contact"]
     contact.detections, contact.stale, contact.cell = int(c["detections"]), bool(c["stale"]), float(c["cell"])
 

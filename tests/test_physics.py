@@ -370,6 +370,36 @@ def test_a_build_writes_its_fields_in_one_launch_before_any_kernel_reads_them(ma
         assert launches[0] == "FieldWriter._copy"
 
 
+def test_field_reader_and_writer_round_trip_every_kind_of_field_exactly():
+    """FieldReader (checkpoints: one kernel for all of a body's fields) returns what to_numpy returns, dtype and
+    shape included, for scalar, vector and matrix fields, 0-D ones, f32, f64 and i32; FieldWriter writes it back
+    exactly; a 64-bit integer field, which int32 cannot carry, is refused."""
+    import taichi as ti
+
+    from crushfx.physics.fields import FieldGroup, FieldReader, FieldWriter
+
+    g = FieldGroup()
+    fields = [g.scalar(ti.f32, 7), g.vector(3, ti.f64, 5), g.matrix(3, 2, ti.f32, 4), g.scalar(ti.i32, 6),
+              g.vector(3, ti.f32), g.scalar(ti.i32)]
+    wide = g.scalar(ti.i64, 2)
+    g.finalize()
+    try:
+        rng = np.random.default_rng(7)
+        values = [rng.normal(size=7).astype(np.float32), rng.normal(size=(5, 3)),
+                  rng.normal(size=(4, 3, 2)).astype(np.float32), rng.integers(-2**31, 2**31 - 1, 6),
+                  rng.normal(size=3).astype(np.float32), np.int64(-123456789)]
+        FieldWriter(fields).write(values)
+        got = FieldReader(fields).read()
+        for f, v, a in zip(fields, values, got, strict=True):
+            ref = f.to_numpy()
+            assert a.dtype == ref.dtype and a.shape == ref.shape and np.array_equal(a, ref)
+            assert np.array_equal(a, np.asarray(v).astype(ref.dtype))
+        with pytest.raises(TypeError, match="i64"):
+            FieldReader([wide])
+    finally:
+        g.destroy()
+
+
 def test_welding_and_ring_springs_on_a_cube(make_sim):
     """cube(n=2) has 24 display vertices and 8 particles; ring-1 springs are the 18 mesh edges."""
     sim = make_sim({"body": {"mesh": "cube", "params": {"n": 2}}, "springs": {"bending_rings": 1}})

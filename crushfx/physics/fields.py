@@ -72,14 +72,9 @@ class FieldGroup:
             FieldGroup.live_bytes -= self.nbytes
 
 
-@ti.data_oriented
-class FieldWriter:
-    """Writes a fixed list of 1-D fields from numpy arrays in one kernel launch.
-
-    Taichi compiles its ``from_numpy`` and ``fill`` kernels anew for every field (the field is a template
-    argument), about 20 ms each, so a body's 30-60 uploads used to cost a second per build. A writer compiles
-    one kernel for its whole list, on its first ``write``; later writes (a remesh, a live parameter change) reuse
-    it. Build- and event-time only: never per step."""
+class _Layout:
+    """A fixed list of 1-D or 0-D fields laid out in two host buffers, float64 for the real fields and int32 for the
+    integer ones, with each field's slice of them as a (rows, components...) view (one row for a 0-D field)."""
 
     def __init__(self, fields):
         self.fields = tuple(fields)
@@ -101,13 +96,25 @@ class FieldWriter:
         self._views = [(self._reals if is_real else self._ints)[offset:offset + max(rows, 1) * int(np.prod(
             shape, dtype=np.int64))].reshape((max(rows, 1),) + shape) for offset, rows, shape, is_real in layout]
 
+
+@ti.data_oriented
+class FieldWriter(_Layout):
+    """Writes a fixed list of 1-D (or 0-D) fields from numpy arrays in one kernel launch.
+
+    Taichi compiles its ``from_numpy`` and ``fill`` kernels anew for every field (the field is a template
+    argument), about 20 ms each, so a body's 30-60 uploads used to cost a second per build. A writer compiles
+    one kernel for its whole list, on its first ``write``; later writes (a remesh, a live parameter change) reuse
+    it. Build- and event-time only: never per step."""
+
     def write(self, values) -> None:
         """``values``: one entry per field, in order: an array of its first rows (the rest get 0), a pair
         (array, fill) for another fill value, or a number for the whole field. Values are rounded to a field's
         type in the kernel (float64 -> float32 as numpy's astype: to nearest)."""
-        for view, value in zip(self._views, values, strict=True):
+        for view, value, (_, rows, _, _) in zip(self._views, values, self.layout, strict=True):
             array, fill = value if isinstance(value, tuple) else (value, 0)
-            if np.ndim(array):
+            if rows == 0:  # a 0-D field: its one value (a vector's components)
+                view[...] = np.asarray(array).reshape(view.shape)
+            elif np.ndim(array):
                 array = np.asarray(array)
                 n = len(array)
                 view[:n] = array.reshape((n,) + view.shape[1:])
@@ -195,3 +202,65 @@ def write(fields, values, uploads: Uploads | None, writer: FieldWriter | None = 
     writer = writer if writer is not None else FieldWriter(fields)
     writer.write(values)
     return writer
+
+
+@ti.data_oriented
+class FieldReader(_Layout):
+    """Reads a fixed list of 1-D (or 0-D) fields into numpy arrays in one kernel launch: what ``to_numpy`` does with
+    a kernel compiled per field (about 50 ms of CPU each; a checkpoint of the can's state and self-contact is 48
+    fields). The values come back exactly, in each field's numpy dtype (reals through float64, integers of at
+    most 32 bits through int32). Save-time only: never per step."""
+
+    def __init__(self, fields):
+        super().__init__(fields)
+        for f in self.fields:
+            if f.dtype not in (ti.f32, ti.f64, ti.i32, ti.i16, ti.i8, ti.u16, ti.u8):
+                raise TypeError(f"FieldReader: {f.dtype} fields are not read exactly through int32 or float64")
+        self.dtypes = [np.dtype(to_numpy_type(f.dtype)) for f in self.fields]
+
+    def read(self) -> list[np.ndarray]:
+        """Each field's whole contents, shaped as its ``to_numpy()`` (new arrays)."""
+        self._copy(self._reals, self._ints)
+        return [view.reshape(f.shape + view.shape[1:]).astype(dtype) for f, view, dtype in
+                zip(self.fields, self._views, self.dtypes, strict=True)]
+
+    @ti.kernel
+    def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for i in range(self.rows):
+            for c in ti.static(range(0, len(self.fields), UNROLL)):
+                for j in ti.static(range(c, min(c + UNROLL, len(self.fields)))):
+                    self._read_field(j, i, reals, ints)
+
+    @ti.func
+    def _read_field(self, j: ti.template(), i, reals: ti.template(), ints: ti.template()):
+        """Row i of field j into the buffers (a 0-D field's value at i = 0)."""
+        f = ti.static(self.fields[j])
+        offset, rows, shape, is_real = ti.static(self.layout[j])
+        width = ti.static(int(np.prod(shape, dtype=np.int64)))
+        dst = ti.static(reals if is_real else ints)
+        if ti.static(rows == 0):
+            if i == 0:
+                _get(f, None, dst, offset, shape, is_real)
+        elif i < rows:
+            _get(f, i, dst, offset + i * width, shape, is_real)
+
+
+@ti.func
+def _get(f: ti.template(), i: ti.template(), dst: ti.template(), at, shape: ti.template(), is_real: ti.template()):
+    """Field f's row i (every component) into dst from index ``at``, cast to float64 or int32."""
+    if ti.static(len(shape) == 0):
+        _put_as(dst, at, f[i], is_real)
+    elif ti.static(len(shape) == 1):
+        for a in ti.static(range(shape[0])):
+            _put_as(dst, at + a, f[i][a], is_real)
+    else:
+        for a, b in ti.static(ti.ndrange(shape[0], shape[1])):
+            _put_as(dst, at + a * shape[1] + b, f[i][a, b], is_real)
+
+
+@ti.func
+def _put_as(dst: ti.template(), at, value, is_real: ti.template()):
+    if ti.static(is_real):
+        dst[at] = ti.cast(value, ti.f64)
+    else:
+        dst[at] = ti.cast(value, ti.i32)
