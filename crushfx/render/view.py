@@ -8,7 +8,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.config import RenderConfig, WallType
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, FieldWriter
 from crushfx.render.colors import strain_color
 
 WALL_COLOR = (0.36, 0.40, 0.46)
@@ -42,23 +42,18 @@ class SceneView:
         self.particle_position = g.vector(3, ti.f32, n)  # drawn as points when the body has no triangles
         self.particle_damage = g.scalar(ti.f32, n)
         g.finalize()
+        self._topology = FieldWriter([self.vertex_particle, self.indices])  # compiled at its first write
         self._upload_topology()
         self.walls = WallGeometry(sim, render)
         self.base_color = ti.Vector(render.color)
 
     def _upload_topology(self) -> None:
-        """Display mesh -> vertex_particle and indices (at start, and after a fracture changed the mesh)."""
+        """Display mesh -> vertex_particle and indices, 0 past the live counts (at start, and after a fracture
+        changed the mesh): one launch."""
         arrays = self.sim.arrays
         self.live_vertices, self.live_triangles = len(arrays.display_to_particle), len(arrays.display_triangles)
         self.version = self.fracture.version if self.fracture is not None else 0
-        if self.live_vertices:
-            vp = np.zeros(self.vertex_particle.shape[0], np.int32)
-            vp[: self.live_vertices] = arrays.display_to_particle
-            self.vertex_particle.from_numpy(vp)
-        if self.live_triangles:
-            idx = np.zeros(self.indices.shape[0], np.int32)
-            idx[: 3 * self.live_triangles] = arrays.display_triangles.reshape(-1)
-            self.indices.from_numpy(idx)
+        self._topology.write([arrays.display_to_particle, arrays.display_triangles.reshape(-1)])
 
     def update(self) -> None:
         """Refresh every render buffer from the current state (one kernel) and the walls' geometry."""
@@ -144,28 +139,32 @@ class WallGeometry:
                 corners += [np.where(_CORNERS[a], hi, lo), np.where(_CORNERS[b], hi, lo)]
         self.box_lines = g.vector(3, ti.f32, len(corners)) if corners else None
         g.finalize()
-        for _verts, _normals, idx in self.plate_fields:
-            idx.from_numpy(np.array([0, 1, 2, 0, 2, 3], np.int32))
-        if corners:
-            self.box_lines.from_numpy(np.asarray(corners, np.float32))
+        # every plate's two triangles and the boxes' edges in one launch; each update's moved plates in another
+        still = [idx for _verts, _normals, idx in self.plate_fields] + ([self.box_lines] if corners else [])
+        if still:
+            FieldWriter(still).write([np.array([0, 1, 2, 0, 2, 3])] * len(self.plate_fields)
+                                     + ([np.asarray(corners, np.float32)] if corners else []))
+        self._plates = FieldWriter([f for verts, normals, _idx in self.plate_fields for f in (verts, normals)]) \
+            if self.plate_fields else None
 
     def update(self, t: float) -> None:
+        """The plates at time t (s): re-sent, all in one launch, only when one of them moved."""
         walls = self.sim.solver.walls
-        for j, ((k, half, _color), (verts, normals, _idx)) in enumerate(zip(self.plates, self.plate_fields,
-                                                                              strict=True)):
-            point, n = walls.plane_at(k, t)
-            plane = (np.array(point, float), np.array(n, float))
-            last = self.plate_planes[j]
-            if last is not None and np.array_equal(last[0], plane[0]) and np.array_equal(last[1], plane[1]):
-                continue
-            self.plate_planes[j] = plane
+        planes = [walls.plane_at(k, t) for k, _half, _color in self.plates]
+        planes = [(np.array(point, float), np.array(n, float)) for point, n in planes]
+        if all(last is not None and np.array_equal(last[0], p[0]) and np.array_equal(last[1], p[1])
+               for last, p in zip(self.plate_planes, planes, strict=True)):
+            return
+        self.plate_planes = planes
+        values = []
+        for (_k, half, _color), (point, n) in zip(self.plates, planes, strict=True):
             u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 0.0, 1.0])
             u /= np.linalg.norm(u)
             w = np.cross(n, u)
             c = self.center - np.dot(self.center - point, n) * n  # the body's centre projected on the plane
             quad = [c + half * (su * u + sw * w) for su, sw in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
-            verts.from_numpy(np.asarray(quad, np.float32))
-            normals.from_numpy(np.tile(n, (4, 1)).astype(np.float32))
+            values += [np.asarray(quad, np.float32), np.tile(n, (4, 1)).astype(np.float32)]
+        self._plates.write(values)
 
     def draw(self, scene) -> None:
         for (_k, _half, color), (verts, normals, idx) in zip(self.plates, self.plate_fields, strict=True):
