@@ -111,7 +111,7 @@ def plot(rows: list[dict]) -> Path:
         ax.bar(labels, values, bottom=bottom, label=phase)
         bottom += values
     ax.set_ylabel("CPU s")
-    ax.set_title("Before a scene plays: CPU seconds per phase, kernel cache empty (cold) and filled (warm)")
+    ax.set_title("CPU seconds before a scene plays: kernel cache empty (cold), filled (warm)", fontsize=10)
     ax.legend(fontsize=7)
     ax.tick_params(axis="x", labelsize=6)
     fig.tight_layout()
