@@ -281,8 +281,20 @@ def test_auto_dt_stable_with_strong_viscosity(make_sim):
 
 
 def test_reset_restores_uncracked_mesh(make_sim):
-    sim = make_sim(strip_cfg())
+    """reset() after cracks: the uncracked mesh, the config's pins and body velocity as at the build, and every slot
+    of the headroom past the live particles pinned at rest (walls and integrators leave those alone)."""
+    cfg = strip_cfg()
+    cfg["body"]["velocity"] = [0.0, 0.05, 0.0]
+    sim = make_sim(cfg)
     n0, t0 = sim.n_particles, len(sim.arrays.triangles)
+    state = sim.solver.state
+
+    def motion():
+        return (state.particle_pinned.to_numpy(), state.particle_pin_velocity.to_numpy(), sim.velocities())
+
+    built = motion()
+    assert np.all(built[0][n0:] == 1) and 0 < built[0][:n0].sum() < n0  # headroom and both ends pinned
+    assert np.all(built[2][built[0][:n0] == 0] == np.float32([0.0, 0.05, 0.0]))  # free particles: body.velocity
     for _ in range(120):
         sim.step_frame()
         if sim.stats()["fractures"]:
@@ -290,6 +302,8 @@ def test_reset_restores_uncracked_mesh(make_sim):
     assert sim.n_particles > n0
     sim.reset()
     assert sim.n_particles == n0 and len(sim.arrays.triangles) == t0 and sim.stats()["fractures"] == 0
+    for before, after in zip(built, motion(), strict=True):
+        np.testing.assert_array_equal(after, before)
 
 
 def test_crack_edges_are_highlighted_in_the_render():

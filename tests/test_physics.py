@@ -13,6 +13,7 @@ from crushfx import geometry as geo
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 EXPLICIT = 'solver.integrator="symplectic_euler"'
+FLOOR = 'walls=[{type = "plane", point = [0.0, -1.0, 0.0], normal = [0.0, 1.0, 0.0]}]'  # fracture with a wall
 TWO = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
 EDGE = np.array([[0, 1]])
 
@@ -343,13 +344,19 @@ def test_a_pin_box_holding_no_particle_names_the_box_before_allocating(make_sim)
 
 @pytest.mark.parametrize("scene,overrides", [(s.name, []) for s in sorted(CONFIGS.glob("*.toml"))
                                              if not s.name.startswith("direct")]
-                         + [("can_crush.toml", [EXPLICIT]), ("sheet_tear.toml", [EXPLICIT])])
+                         + [("can_crush.toml", [EXPLICIT]), ("sheet_tear.toml", [EXPLICIT]),
+                            ("bouncy.toml", ['solver.integrator="verlet"']),
+                            ("bouncy.toml", ['solver.integrator="implicit_euler"']),
+                            ("sheet_tear.toml", [FLOOR]), ("sheet_tear.toml", [FLOOR, EXPLICIT])])
 def test_a_build_writes_its_fields_in_one_launch_before_any_kernel_reads_them(make_sim, monkeypatch, scene,
                                                                               overrides):
     """Every object's build-time writes are queued and sent as one FieldWriter launch (fields.Uploads); no kernel
-    runs while a write is queued (it would read or overwrite stale fields). Without fracture that is the build's
-    only launch; the fracture phase (it reads the body while it is built) writes and reads its own after a send."""
+    and no Python-scope field access runs while a write is queued (it would read stale fields, or be overwritten by
+    the send). Without fracture that is the build's only launch; with it, model and state are sent before the
+    fracture phase (it reads the body while it is built) and the objects after it write at once."""
     from taichi.lang import kernel_impl
+    from taichi.lang.field import ScalarField
+    from taichi.lang.matrix import MatrixField
 
     from crushfx.physics.fields import Uploads
 
@@ -360,14 +367,24 @@ def test_a_build_writes_its_fields_in_one_launch_before_any_kernel_reads_them(ma
         launches.append(kernel.func.__qualname__)
         return launch(kernel, *args)
 
+    def guarded(method):
+        def access(field, *args):
+            assert Uploads.pending() == before, "a field was read or written from Python while writes were queued"
+            return method(field, *args)
+        return access
+
     monkeypatch.setattr(kernel_impl.Kernel, "launch_kernel", checked)
+    for cls in (ScalarField, MatrixField):
+        for name in ("__getitem__", "__setitem__"):
+            monkeypatch.setattr(cls, name, guarded(getattr(cls, name)))
     sim = make_sim(crushfx.load_config(CONFIGS / scene, overrides))
     monkeypatch.undo()
     assert Uploads.pending() == before
+    upload = "_Layout._copy"  # the kernel of a FieldWriter (and of a FieldReader, which no build uses)
     if sim.solver.fracture is None:
-        assert launches == ["FieldWriter._copy"]
+        assert launches == [upload]
     else:
-        assert launches[0] == "FieldWriter._copy"
+        assert launches[0] == upload
 
 
 def test_field_reader_and_writer_round_trip_every_kind_of_field_exactly():

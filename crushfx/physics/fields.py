@@ -72,9 +72,13 @@ class FieldGroup:
             FieldGroup.live_bytes -= self.nbytes
 
 
+@ti.data_oriented
 class _Layout:
     """A fixed list of 1-D or 0-D fields laid out in two host buffers, float64 for the real fields and int32 for the
-    integer ones, with each field's slice of them as a (rows, components...) view (one row for a 0-D field)."""
+    integer ones, with each field's slice of them as a (rows, components...) view (one row for a 0-D field), and the
+    one kernel that copies between them: buffers -> fields (FieldWriter) or fields -> buffers (FieldReader)."""
+
+    READS = False  # the copy's direction (a compile-time switch)
 
     def __init__(self, fields):
         self.fields = tuple(fields)
@@ -96,6 +100,59 @@ class _Layout:
         self._views = [(self._reals if is_real else self._ints)[offset:offset + max(rows, 1) * int(np.prod(
             shape, dtype=np.int64))].reshape((max(rows, 1),) + shape) for offset, rows, shape, is_real in layout]
 
+    @ti.kernel
+    def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for i in range(self.rows):  # one loop: a task per field would cost a compile each
+            # the fields in groups of UNROLL: Taichi warns of a compile-time loop longer than its unrolling limit
+            for c in ti.static(range(0, len(self.fields), UNROLL)):
+                for j in ti.static(range(c, min(c + UNROLL, len(self.fields)))):
+                    self._row(j, i, reals, ints)
+
+    @ti.func
+    def _row(self, j: ti.template(), i, reals: ti.template(), ints: ti.template()):
+        """Row i of field j to or from its slice of the buffers (a 0-D field's one value at i = 0)."""
+        f = ti.static(self.fields[j])
+        offset, rows, shape, is_real = ti.static(self.layout[j])
+        width = ti.static(int(np.prod(shape, dtype=np.int64)))
+        buf = ti.static(reals if is_real else ints)
+        if ti.static(rows == 0):
+            if i == 0:
+                _move(f, None, buf, offset, shape, is_real, self.READS)
+        elif i < rows:
+            _move(f, i, buf, offset + i * width, shape, is_real, self.READS)
+
+
+@ti.func
+def _move(f: ti.template(), i: ti.template(), buf: ti.template(), at, shape: ti.template(), is_real: ti.template(),
+          reads: ti.template()):
+    """Every component of f's row i and buf from index ``at``: buf -> f cast to the field's type, or (``reads``)
+    f -> buf cast to float64 or int32."""
+    if ti.static(len(shape) == 0):
+        if ti.static(reads):
+            _store(buf, at, f[i], is_real)
+        else:
+            f[i] = ti.cast(buf[at], f.dtype)
+    elif ti.static(len(shape) == 1):
+        for a in ti.static(range(shape[0])):
+            if ti.static(reads):
+                _store(buf, at + a, f[i][a], is_real)
+            else:
+                f[i][a] = ti.cast(buf[at + a], f.dtype)
+    else:
+        for a, b in ti.static(ti.ndrange(shape[0], shape[1])):
+            if ti.static(reads):
+                _store(buf, at + a * shape[1] + b, f[i][a, b], is_real)
+            else:
+                f[i][a, b] = ti.cast(buf[at + a * shape[1] + b], f.dtype)
+
+
+@ti.func
+def _store(buf: ti.template(), at, value, is_real: ti.template()):
+    if ti.static(is_real):
+        buf[at] = ti.cast(value, ti.f64)
+    else:
+        buf[at] = ti.cast(value, ti.i32)
+
 
 @ti.data_oriented
 class FieldWriter(_Layout):
@@ -112,8 +169,9 @@ class FieldWriter(_Layout):
         type in the kernel (float64 -> float32 as numpy's astype: to nearest)."""
         for view, value, (_, rows, _, _) in zip(self._views, values, self.layout, strict=True):
             array, fill = value if isinstance(value, tuple) else (value, 0)
-            if rows == 0:  # a 0-D field: its one value (a vector's components)
-                view[...] = np.asarray(array).reshape(view.shape)
+            if rows == 0:  # a 0-D field: its one value (a vector's components, or a number for all of them)
+                array = np.asarray(array)
+                view[...] = array.reshape(view.shape) if array.size == view.size else array
             elif np.ndim(array):
                 array = np.asarray(array)
                 n = len(array)
@@ -122,39 +180,6 @@ class FieldWriter(_Layout):
             else:
                 view[...] = array
         self._copy(self._reals, self._ints)
-
-    @ti.kernel
-    def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1)):
-        for i in range(self.rows):  # one loop: a task per field would cost a compile each
-            # the fields in groups of UNROLL: Taichi warns of a compile-time loop longer than its unrolling limit
-            for c in ti.static(range(0, len(self.fields), UNROLL)):
-                for j in ti.static(range(c, min(c + UNROLL, len(self.fields)))):
-                    self._copy_field(j, i, reals, ints)
-
-    @ti.func
-    def _copy_field(self, j: ti.template(), i, reals: ti.template(), ints: ti.template()):
-        """Row i of field j (every row of a 0-D field is its one value, written at i = 0)."""
-        f = ti.static(self.fields[j])
-        offset, rows, shape, is_real = ti.static(self.layout[j])
-        width = ti.static(int(np.prod(shape, dtype=np.int64)))
-        if ti.static(rows == 0):
-            if i == 0:
-                self._put(f, None, reals, ints, offset, shape, is_real)
-        elif i < rows:
-            self._put(f, i, reals, ints, offset + i * width, shape, is_real)
-
-    @ti.func
-    def _put(self, f: ti.template(), i: ti.template(), reals: ti.template(), ints: ti.template(), at,
-             shape: ti.template(), is_real: ti.template()):
-        src = ti.static(reals if is_real else ints)
-        if ti.static(len(shape) == 0):
-            f[i] = ti.cast(src[at], f.dtype)
-        elif ti.static(len(shape) == 1):
-            for a in ti.static(range(shape[0])):
-                f[i][a] = ti.cast(src[at + a], f.dtype)
-        else:
-            for a, b in ti.static(ti.ndrange(shape[0], shape[1])):
-                f[i][a, b] = ti.cast(src[at + a * shape[1] + b], f.dtype)
 
 
 class Uploads:
@@ -207,9 +232,11 @@ def write(fields, values, uploads: Uploads | None, writer: FieldWriter | None = 
 @ti.data_oriented
 class FieldReader(_Layout):
     """Reads a fixed list of 1-D (or 0-D) fields into numpy arrays in one kernel launch: what ``to_numpy`` does with
-    a kernel compiled per field (about 50 ms of CPU each; a checkpoint of the can's state and self-contact is 48
+    a kernel compiled per field (about 50 ms of CPU each; a checkpoint of the can's state and self-contact is 61
     fields). The values come back exactly, in each field's numpy dtype (reals through float64, integers of at
     most 32 bits through int32). Save-time only: never per step."""
+
+    READS = True
 
     def __init__(self, fields):
         super().__init__(fields)
@@ -223,44 +250,3 @@ class FieldReader(_Layout):
         self._copy(self._reals, self._ints)
         return [view.reshape(f.shape + view.shape[1:]).astype(dtype) for f, view, dtype in
                 zip(self.fields, self._views, self.dtypes, strict=True)]
-
-    @ti.kernel
-    def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1)):
-        for i in range(self.rows):
-            for c in ti.static(range(0, len(self.fields), UNROLL)):
-                for j in ti.static(range(c, min(c + UNROLL, len(self.fields)))):
-                    self._read_field(j, i, reals, ints)
-
-    @ti.func
-    def _read_field(self, j: ti.template(), i, reals: ti.template(), ints: ti.template()):
-        """Row i of field j into the buffers (a 0-D field's value at i = 0)."""
-        f = ti.static(self.fields[j])
-        offset, rows, shape, is_real = ti.static(self.layout[j])
-        width = ti.static(int(np.prod(shape, dtype=np.int64)))
-        dst = ti.static(reals if is_real else ints)
-        if ti.static(rows == 0):
-            if i == 0:
-                _get(f, None, dst, offset, shape, is_real)
-        elif i < rows:
-            _get(f, i, dst, offset + i * width, shape, is_real)
-
-
-@ti.func
-def _get(f: ti.template(), i: ti.template(), dst: ti.template(), at, shape: ti.template(), is_real: ti.template()):
-    """Field f's row i (every component) into dst from index ``at``, cast to float64 or int32."""
-    if ti.static(len(shape) == 0):
-        _put_as(dst, at, f[i], is_real)
-    elif ti.static(len(shape) == 1):
-        for a in ti.static(range(shape[0])):
-            _put_as(dst, at + a, f[i][a], is_real)
-    else:
-        for a, b in ti.static(ti.ndrange(shape[0], shape[1])):
-            _put_as(dst, at + a * shape[1] + b, f[i][a, b], is_real)
-
-
-@ti.func
-def _put_as(dst: ti.template(), at, value, is_real: ti.template()):
-    if ti.static(is_real):
-        dst[at] = ti.cast(value, ti.f64)
-    else:
-        dst[at] = ti.cast(value, ti.i32)

@@ -147,10 +147,8 @@ class Solver:
         """``motion``: the body's initial (pinned, pin velocity, velocity), physics/model.py State; None: at rest.
 
         Every object's first writes are queued on one physics/fields.py Uploads and sent in one launch (one kernel
-        compiled per build instead of one per object): before the fracture phase, which reads the body while it is
-        built, before xpbd's fracture frame, which writes order fields of its own, and at the end. With fracture,
-        self-contact and the hinges write their own at once: a crack rewrites them, and that writer is then compiled
-        at the build, not in the first cracking step (as the fracture phase's own, physics/fracture/phase.py)."""
+        compiled per build instead of one per object) at the end; with fracture, model, state and external forces
+        are sent before the fracture phase, and the objects after it write at once."""
         self.cfg = cfg
         self.arrays = arrays
         if cfg.solver.precision == "f64" and not runtime.f64_ok():
@@ -167,8 +165,9 @@ class Solver:
             uploads=uploads)
         self.state = State(arrays, self.real, cap, motion, uploads)
         self.external = ExternalForces(self.real, cfg.gravity, uploads)
-        if cfg.fracture.enabled:
-            uploads.send()
+        if cfg.fracture.enabled:  # the fracture phase reads the body while it is built; after it, every object
+            uploads.send()  # writes at once (a crack rewrites self-contact's and the hinges' fields: their writers
+            uploads = self._uploads = None  # are then compiled at the build, not in the first cracking step)
         self.fracture = fracture.Fracture(cfg, arrays, self.model, self.state) if cfg.fracture.enabled else None
         self.damping = cfg.springs.damping
         sl = cfg.springs
@@ -181,7 +180,7 @@ class Solver:
         # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
         # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
         self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok(),
-                                   walls=self.walls, uploads=uploads if self.fracture is None else None) \
+                                   walls=self.walls, uploads=uploads) \
             if cfg.contact.enabled and len(arrays.triangles) else None
         # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.
@@ -222,7 +221,7 @@ class Solver:
         self.bending = bending.Bending(arrays.triangles, arrays.positions, cfg.springs.dihedral_stiffness,
                                        cfg.springs.dihedral_damping, self.real,
                                        capacity=3 * self.model.n_triangles // 2 + 1 if fr is not None else None,
-                                       uploads=self._uploads if fr is None else None) \
+                                       uploads=self._uploads) \
             if cfg.springs.dihedral_stiffness > 0 and len(arrays.triangles) else None
         serial = on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS
         self.integrator = xpbd.XPBD(self.model, self.state, self.external, walls=self.walls,
@@ -230,8 +229,6 @@ class Solver:
                                     iterations=cfg.solver.iterations, serial=serial,
                                     springs=arrays.springs if fr is None else None,
                                     bending=self.bending if fr is None else None, uploads=self._uploads)
-        if fr is not None:
-            self._uploads.send()
         self.fused_walls, self.fused, self.frame, self.fracture_frame = self.walls is not None, fr is None, None, None
         # With fracture, its own frame (physics/fracture/xpbd_frame.py) runs the substeps: springs, the membrane
         # constraints and hinges over lists it rebuilds after each remesh, and the crack test after each substep.
@@ -246,7 +243,8 @@ class Solver:
         self._init_common(cfg, arrays)
 
     def _init_common(self, cfg: Config, arrays: BodyArrays) -> None:
-        self._uploads.send()  # the build's writes (accel = gravity among them: ExternalForces)
+        if self._uploads is not None:
+            self._uploads.send()  # the build's writes (accel = gravity among them: ExternalForces)
         self._uploads = None
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)

@@ -33,6 +33,7 @@ from crushfx.errors import ConfigError, MeshError, UnstableError
 from crushfx.export.base import into_place
 from crushfx.physics import diagnostics
 from crushfx.physics.fields import FieldGroup
+from crushfx.physics.forces import kinetic_energy
 from crushfx.render import input as inp
 from crushfx.render import pipeline
 from crushfx.render.camera import light_scene, make_camera
@@ -395,16 +396,16 @@ class Sandbox:
         self.message = f"saved {path.name}"
 
     def _stats(self) -> dict:
-        """What the panel and the trace show of ``sim.stats()``: its one reduction kernel (diagnostics.summary),
-        without the contact, memory and dt read-outs (0.2 ms against 1.5 ms per frame on the can, and the trace
-        read it a second time)."""
+        """What the panel and the trace show of ``sim.stats()``: two kernels instead of its one summary of four
+        reductions (on the can's 12,192 springs, two runs: 0.35-0.39 against 0.42-0.51 ms per call; the four
+        kernels stats() ran before took 0.65 ms; its contact, memory and dt read-outs cost more again)."""
         if self.direct:
             return self.sim.stats()
-        solver = self.sim.solver
-        _, _, yielded, _, kinetic, _ = diagnostics.summary(solver.model, solver.state)
+        model, state, solver = self.sim.solver.model, self.sim.solver.state, self.sim.solver
+        plastic = int(diagnostics.spring_strain_stats(model, state)[2]) if self.sim.arrays.n_springs else 0
         fractures = solver.fracture.fractures if solver.fracture is not None else 0
-        return {"time": self.sim.time, "kinetic_energy": float(kinetic), "plastic_springs": int(yielded),
-                "fractures": fractures, "backend": self.readout.backend}
+        return {"time": self.sim.time, "kinetic_energy": float(kinetic_energy(model, state)),
+                "plastic_springs": plastic, "fractures": fractures, "backend": self.readout.backend}
 
     def _trace(self, sim_ms: float, draw_ms: float, stats: dict) -> None:
         pick, ray, paused = self.pick, self.pick_ray, self.paused

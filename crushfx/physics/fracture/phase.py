@@ -153,7 +153,8 @@ class Fracture:
 
     def _notch(self) -> None:
         """``fracture.notch_from`` -> ``notch_to``: crack the free nodes nearest the segment (sampled at half the
-        mean edge length) along ``notch_normal`` before the first step: a flaw where a tear starts."""
+        mean edge length) along ``notch_normal`` before the first step: a flaw where a tear starts. Pinned nodes are
+        skipped, the config's pins among them (they are in the state the build writes before this phase)."""
         fc = self.fc
         a, b = np.asarray(fc.notch_from), np.asarray(fc.notch_to)
         if np.array_equal(a, b):
