@@ -14,7 +14,7 @@ import numpy as np
 from crushfx import geometry as geo
 from crushfx import memory
 from crushfx.config import Config
-from crushfx.errors import MeshError
+from crushfx.errors import ConfigError, MeshError
 
 
 @dataclass
@@ -200,3 +200,21 @@ def _masses(cfg: Config, points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     if cfg.body.mass_distribution == "area" and len(tris):
         return geo.lumped_masses(points, tris, total, "area")
     return np.full(len(points), total / len(points))
+
+
+def initial_motion(cfg: Config, arrays: BodyArrays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scene's pins and body velocity as the state's first (pinned (N,) int, pin velocity (N, 3) m/s, velocity
+    (N, 3) m/s): each ``[[pins]]`` box, in order, pins the particles inside it at its velocity (a later box wins
+    where two overlap); the free particles start at ``body.velocity``, the pinned ones at their pin's velocity.
+    A box that holds no particle is a ConfigError (before any field is allocated)."""
+    x = arrays.positions
+    pinned, pin_v = np.zeros(len(x), np.int64), np.zeros((len(x), 3))
+    for pin in cfg.pins:
+        inside = np.all((x >= np.asarray(pin.min)) & (x <= np.asarray(pin.max)), axis=1)
+        if not inside.any():
+            raise ConfigError(f"{cfg.source}: pins: the box {pin.min}..{pin.max} holds no particle")
+        pinned[inside] = 1
+        pin_v[inside] = np.asarray(pin.velocity, float)
+    v = np.tile(np.asarray(cfg.body.velocity, float), (len(x), 1))
+    v[pinned == 1] = pin_v[pinned == 1]
+    return pinned, pin_v, v

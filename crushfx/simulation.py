@@ -8,28 +8,10 @@ import numpy as np
 
 from crushfx import builder, memory, runtime
 from crushfx.config import Config, Model, load_config
-from crushfx.errors import ConfigError, MeshError
+from crushfx.errors import MeshError
 from crushfx.lifecycle import OwnsSolver
 from crushfx.physics import diagnostics
 from crushfx.physics.solver import Solver
-
-
-def initial_motion(cfg: Config, arrays: builder.BodyArrays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The scene's pins and body velocity as the state's first (pinned (N,) int, pin velocity (N, 3) m/s, velocity
-    (N, 3) m/s): each ``[[pins]]`` box, in order, pins the particles inside it at its velocity (a later box wins
-    where two overlap); the free particles start at ``body.velocity``, the pinned ones at their pin's velocity.
-    A box that holds no particle is a ConfigError (before any field is allocated)."""
-    x = arrays.positions
-    pinned, pin_v = np.zeros(len(x), np.int64), np.zeros((len(x), 3))
-    for pin in cfg.pins:
-        inside = np.all((x >= np.asarray(pin.min)) & (x <= np.asarray(pin.max)), axis=1)
-        if not inside.any():
-            raise ConfigError(f"{cfg.source}: pins: the box {pin.min}..{pin.max} holds no particle")
-        pinned[inside] = 1
-        pin_v[inside] = np.asarray(pin.velocity, float)
-    v = np.tile(np.asarray(cfg.body.velocity, float), (len(x), 1))
-    v[pinned == 1] = pin_v[pinned == 1]
-    return pinned, pin_v, v
 
 
 class Simulation(OwnsSolver):
@@ -53,7 +35,7 @@ class Simulation(OwnsSolver):
             runtime.init("cpu")
         self.arrays = _arrays if _arrays is not None else builder.build_body(self.cfg)
         # the pins and the body's velocity go in with the state's first write (no per-field copies at build)
-        self.solver = Solver(self.cfg, self.arrays, initial_motion(self.cfg, self.arrays))
+        self.solver = Solver(self.cfg, self.arrays, builder.initial_motion(self.cfg, self.arrays))
         if self.solver.frame_substeps != self.cfg.solver.substeps:  # xpbd's dt = "auto" chose the frame's substeps
             self.cfg = dataclasses.replace(self.cfg, solver=dataclasses.replace(
                 self.cfg.solver, substeps=self.solver.frame_substeps))

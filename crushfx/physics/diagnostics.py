@@ -65,7 +65,8 @@ def summary(model: ti.template(), state: ti.template()) -> ti.types.vector(6, ti
     """``sim.stats()``'s reductions in one launch: (max |L - Lr| / Lr, max |L - L0| / L0, springs yielded, first
     non-finite particle or -1, kinetic energy J, elastic energy J). One kernel compiles once per body where four
     did (about 50-90 ms of CPU each, most of it a fixed cost per kernel); each loop is the one its own kernel runs
-    (spring_strain_stats, first_nonfinite, forces.kinetic_energy and elastic_energy), so are the values."""
+    (spring_strain_stats, first_nonfinite, forces.kinetic_energy; the elastic energy's was elastic_energy's),
+    so are the values."""
     strain = _spring_strain(model, state)
     bad = _first_nonfinite(model, state)
     kinetic = forces.kinetic(model, state)

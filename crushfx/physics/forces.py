@@ -90,12 +90,6 @@ def pair_force(model: ti.template(), state: ti.template(), damping, s):
 
 
 @ti.kernel
-def elastic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
-    """Sum over springs of 1/2 k (L - Lr)^2, J."""
-    return elastic(model, state)
-
-
-@ti.kernel
 def kinetic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
     """Sum over particles of 1/2 m |v|^2, J."""
     return kinetic(model, state)
@@ -103,7 +97,7 @@ def kinetic_energy(model: ti.template(), state: ti.template()) -> ti.f64:
 
 @ti.func
 def elastic(model: ti.template(), state: ti.template()):
-    """:func:`elastic_energy`'s sum, J (f64), for kernels that reduce several things in one launch."""
+    """Sum over springs of 1/2 k (L - Lr)^2, J (f64): stats()' elastic energy (diagnostics.summary)."""
     e = ti.cast(0.0, ti.f64)
     for s in range(model.n_springs):
         ij = model.spring_ends[s]

@@ -12,7 +12,7 @@ import taichi as ti
 
 from crushfx.builder import BodyArrays
 from crushfx.physics import fields as fieldio
-from crushfx.physics.fields import FieldGroup, FieldWriter
+from crushfx.physics.fields import FieldGroup
 
 
 def csr_from_springs(n: int, springs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -116,17 +116,15 @@ class Model:
 
     def set_masses(self, masses: np.ndarray) -> None:
         """Replace every particle's mass (N,) kg, > 0 (a live parameter change)."""
-        if self._mass_writer is None:
-            self._mass_writer = FieldWriter([self.particle_mass, self.particle_inv_mass])
-        self._mass_writer.write([np.asarray(masses), 1.0 / np.asarray(masses)])
+        self._mass_writer = fieldio.write([self.particle_mass, self.particle_inv_mass],
+                                          [np.asarray(masses), 1.0 / np.asarray(masses)], None, self._mass_writer)
 
     def set_stiffness(self, stiffness: np.ndarray) -> None:
         """Replace every spring's stiffness (S,) N/m (a live parameter change, not a per-step copy)."""
-        if self._stiffness_writer is None:
-            self._stiffness_writer = FieldWriter([self.spring_stiffness] + ([self.adj_stiffness] if self.static_rest
-                                                                             else []))
         k = np.asarray(stiffness)
-        self._stiffness_writer.write([k] + ([k[self._adj_spring]] if self.static_rest else []))
+        self._stiffness_writer = fieldio.write(
+            [self.spring_stiffness] + ([self.adj_stiffness] if self.static_rest else []),
+            [k] + ([k[self._adj_spring]] if self.static_rest else []), None, self._stiffness_writer)
 
 
 @ti.data_oriented
@@ -137,7 +135,7 @@ class State:
     def __init__(self, arrays: BodyArrays, real, capacity: tuple[int, int, int] | None = None, motion=None,
                  uploads=None):
         """``motion``: the initial (pinned (N,), pin velocity (N, 3), velocity (N, 3)) that ``reset`` restores
-        (:func:`crushfx.simulation.initial_motion`: the config's pins and body velocity); None: all free, at rest.
+        (:func:`crushfx.builder.initial_motion`: the config's pins and body velocity); None: all free, at rest.
         Slots past the live particles (fracture's headroom) are pinned at rest. ``uploads``: the first write is
         queued there (physics/fields.py Uploads)."""
         n, s = (capacity[0], capacity[1]) if capacity else (arrays.n_particles, arrays.n_springs)

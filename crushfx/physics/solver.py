@@ -159,7 +159,7 @@ class Solver:
         if cap is not None:  # refused before allocating when the headroom cannot fit this machine
             memory.check_capacity(cap, 8 if self.real == ti.f64 else 4, "fracture.max_new_particles/triangles")
         static_rest = not cfg.plasticity.enabled and not cfg.fracture.enabled  # nothing moves rest lengths
-        uploads = self._uploads = Uploads()
+        uploads = Uploads()
         self.model = Model(arrays, self.real, cap, static_rest=static_rest, bending_yield_scale=(
             cfg.plasticity.bending_yield_scale if cfg.plasticity.enabled and arrays.n_springs else None),
             uploads=uploads)
@@ -167,7 +167,7 @@ class Solver:
         self.external = ExternalForces(self.real, cfg.gravity, uploads)
         if cfg.fracture.enabled:  # the fracture phase reads the body while it is built; after it, every object
             uploads.send()  # writes at once (a crack rewrites self-contact's and the hinges' fields: their writers
-            uploads = self._uploads = None  # are then compiled at the build, not in the first cracking step)
+            uploads = None  # are then compiled at the build, not in the first cracking step)
         self.fracture = fracture.Fracture(cfg, arrays, self.model, self.state) if cfg.fracture.enabled else None
         self.damping = cfg.springs.damping
         sl = cfg.springs
@@ -189,7 +189,7 @@ class Solver:
         self.bending = None  # xpbd's dihedral hinges (physics/integrators/bending.py), when the scene has them
         self.xpbd_fracture = None  # xpbd's fracture frame (physics/fracture/xpbd_frame.py), with fracture on
         if cfg.solver.integrator is Integrator.XPBD:
-            self._init_xpbd(cfg, arrays)
+            self._init_xpbd(cfg, arrays, uploads)
             return
         kind = INTEGRATORS[cfg.solver.integrator]
         self.fused_walls = fusable and kind.explicit and self.walls is not None
@@ -210,9 +210,9 @@ class Solver:
                                             self.plasticity, self.walls, self.contact) \
             if self.fracture is not None and kind.explicit and runtime.serial_ok() and self.fracture.elements.serial \
             and arrays.n_springs < frame.GATHER_SERIAL_SPRINGS else None
-        self._init_common(cfg, arrays)
+        self._init_common(cfg, arrays, uploads)
 
-    def _init_xpbd(self, cfg: Config, arrays: BodyArrays) -> None:
+    def _init_xpbd(self, cfg: Config, arrays: BodyArrays, uploads: Uploads | None) -> None:
         """XPBD runs every phase itself (strain limit, plasticity, walls, pick) in one advance(n); advance(1) is
         exactly one substep (x_prev its start), so a phase that must run between substeps can loop over it."""
         on_cpu = runtime.serial_ok()
@@ -221,14 +221,14 @@ class Solver:
         self.bending = bending.Bending(arrays.triangles, arrays.positions, cfg.springs.dihedral_stiffness,
                                        cfg.springs.dihedral_damping, self.real,
                                        capacity=3 * self.model.n_triangles // 2 + 1 if fr is not None else None,
-                                       uploads=self._uploads) \
+                                       uploads=uploads) \
             if cfg.springs.dihedral_stiffness > 0 and len(arrays.triangles) else None
         serial = on_cpu and arrays.n_springs < xpbd.SERIAL_SPRINGS
         self.integrator = xpbd.XPBD(self.model, self.state, self.external, walls=self.walls,
                                     strain_limit=self.strain_limit, plasticity=self.plasticity,
                                     iterations=cfg.solver.iterations, serial=serial,
                                     springs=arrays.springs if fr is None else None,
-                                    bending=self.bending if fr is None else None, uploads=self._uploads)
+                                    bending=self.bending if fr is None else None, uploads=uploads)
         self.fused_walls, self.fused, self.frame, self.fracture_frame = self.walls is not None, fr is None, None, None
         # With fracture, its own frame (physics/fracture/xpbd_frame.py) runs the substeps: springs, the membrane
         # constraints and hinges over lists it rebuilds after each remesh, and the crack test after each substep.
@@ -240,12 +240,11 @@ class Solver:
         self.launches = 0
         if cfg.solver.dt == "auto":
             self.frame_substeps = xpbd_substeps(cfg, arrays, self.contact.thickness if self.contact else None)
-        self._init_common(cfg, arrays)
+        self._init_common(cfg, arrays, uploads)
 
-    def _init_common(self, cfg: Config, arrays: BodyArrays) -> None:
-        if self._uploads is not None:
-            self._uploads.send()  # the build's writes (accel = gravity among them: ExternalForces)
-        self._uploads = None
+    def _init_common(self, cfg: Config, arrays: BodyArrays, uploads: Uploads | None) -> None:
+        if uploads is not None:
+            uploads.send()  # the build's writes (accel = gravity among them: ExternalForces)
         self.stiffness = arrays.stiffness.copy()
         self.gravity = np.asarray(cfg.gravity, float)
         self.push = np.zeros(3)

@@ -189,12 +189,12 @@ class SelfContact(Detection):
         g.finalize()
         self._writer = None  # made at the first rebuild that is not queued
         self.detections = 0
-        self.rebuild(arrays, uploads, first=True)
+        self.rebuild(arrays, uploads)
 
-    def rebuild(self, arrays, uploads=None, first: bool = False) -> None:
+    def rebuild(self, arrays, uploads=None) -> None:
         """Take the body's current topology (at build time, and after fracture cracked it): its rest positions,
         edges and topological filter; the next step detects again. ``uploads``: the write is queued there
-        (physics/fields.py Uploads); ``first`` (the build): CALM x d too, which is set once."""
+        (physics/fields.py Uploads). CALM x d goes with it (the same value every time)."""
         n, tris = arrays.n_particles, arrays.triangles
         edges = unique_edges(tris)
         if len(edges) > self.edge_ends.shape[0]:
@@ -208,14 +208,11 @@ class SelfContact(Detection):
         # duplicates a node at its rest position) start in contact at distance 0, and guarding such a pair would
         # hold its corners still (a gap of 0 allows no motion), so the crack could not open
         rest_id = np.unique(arrays.positions, axis=0, return_inverse=True)[1].reshape(-1)
-        fields = [self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other, self.near_ring,
-                  self.n_live, self.n_tris, self.n_edges]
-        values = [arrays.positions, rest_id, edges, (start, start[-1]), others,
-                  ring[pair] if len(pair) else np.zeros(0), n, len(tris), len(edges)]
-        if first:
-            fieldio.write(fields + [self.calm], values + [CALM * self.thickness], uploads)
-        else:
-            self._writer = fieldio.write(fields, values, None, self._writer)
+        self._writer = fieldio.write(
+            [self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other, self.near_ring, self.n_live,
+             self.n_tris, self.n_edges, self.calm],
+            [arrays.positions, rest_id, edges, (start, start[-1]), others, ring[pair] if len(pair) else np.zeros(0), n,
+             len(tris), len(edges), CALM * self.thickness], uploads, self._writer)
         self.stale = True
 
     def invalidate(self) -> None:
