@@ -79,8 +79,14 @@ def main(argv=None) -> int:
     if args.child:
         print(json.dumps(_child(args.child)))
         return 0
+    scenes = args.scenes.split(",")
+    missing = [s for s in scenes if not Path(f"configs/{s}.toml").is_file()]
+    if missing or args.repeats < 1:
+        print(f"bench startup: --scenes: no configs/{missing[0]}.toml" if missing else
+              f"bench startup: --repeats must be at least 1, got {args.repeats}", file=sys.stderr)
+        return 2
     rows = []
-    for scene in args.scenes.split(","):
+    for scene in scenes:
         runs = {"cold": [], "warm": []}
         for _ in range(args.repeats):
             with tempfile.TemporaryDirectory() as cache:  # empty, then filled by the cold run
