@@ -30,6 +30,13 @@ _F64 = None  # cached answer of _device_f64()
 _BLOCK_DIM = None  # threads per GPU block forced at init (a backend that failed _atomics_in_loops_ok), or None
 _THREADS = None  # the CPU thread count asked of init (None: Taichi's default), for a worker process to match
 SAFE_BLOCK_DIMS = (8, 1)  # tried in order; 8: lavapipe's SIMD width on 256-bit AVX
+# Taichi's control-flow-graph passes (store-to-load forwarding, dead stores over the whole kernel) take most of the
+# compile time of the big serialized step kernels, and LLVM, which runs after them on the CPU, makes nearly as fast
+# code without them: a scene's first frame compiles in 2.3-3x less CPU (metal_ball 16.7 -> 6.1 s, glass_pane
+# 23.6 -> 7.9 s) for a step at most a few per cent slower (BENCHMARKS.md "Compiling without Taichi's
+# control-flow-graph passes"). Left on for GPU backends, whose kernels were not timed without them.
+# TI_CFG_OPTIMIZATION=1 in the environment turns them on.
+CPU_CFG_OPTIMIZATION = False
 
 
 def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> str:
@@ -46,6 +53,8 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         kwargs["cpu_max_num_threads"] = int(threads)
     elif os.environ.get("CRUSHFX_THREADS"):
         kwargs["cpu_max_num_threads"] = env_int("CRUSHFX_THREADS", 1)
+    if arch == "cpu" and not os.environ.get("TI_CFG_OPTIMIZATION"):
+        kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION
     targets = {"cpu": ti.cpu, "vulkan": ti.vulkan, "cuda": ti.cuda, "gpu": ti.gpu, "auto": ti.gpu}
     ti.init(arch=targets[arch], **kwargs)  # Taichi falls back to the CPU when the asked backend is missing
     used = _current()

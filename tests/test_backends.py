@@ -200,3 +200,13 @@ def test_cli_refuses_an_absent_backend():
                          capture_output=True, text=True, timeout=120)
     lines = [ln for ln in res.stderr.splitlines() if ln.startswith("error")]
     assert res.returncode == 2 and len(lines) == 1 and "--arch cuda" in lines[0], res.stderr[-2000:]
+
+
+def test_cpu_init_compiles_without_the_cfg_passes(make_sim):
+    """On the CPU, Taichi's control-flow-graph passes are off (runtime.CPU_CFG_OPTIMIZATION: a scene's first frame
+    compiles in 2-3x less CPU, the step as fast); the backend in use is the CPU and the setting is what ti.init got."""
+    import taichi as ti
+
+    make_sim()
+    assert runtime.backend() in runtime.CPU_BACKENDS
+    assert ti.lang.impl.current_cfg().cfg_optimization is runtime.CPU_CFG_OPTIMIZATION is False

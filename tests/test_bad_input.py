@@ -258,3 +258,20 @@ def test_bad_thread_variable_through_the_cli_is_one_line_and_exit_2(tmp_path):
     errors = [line for line in done.stderr.splitlines() if not line.startswith("[Taichi]")]
     assert errors == ["error: CRUSHFX_THREADS: must be an integer >= 1, got 'many'"]
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("argv", [
+    ["startup", "--cfg-passes", "sometimes"], ["startup", "--scenes", "no_such_scene"], ["startup", "--repeats", "0"],
+    ["throughput", "--threads", "two"], ["accuracy", "--no-such-option"], ["no-such-bench"],
+    *([name, "--no-such-option"] for name in ("fracture", "determinism", "contact", "headless", "realtime")),
+])
+def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
+    """Every bench subcommand: a bad option or value prints one line naming it (no usage dump, no traceback) and
+    exits 2, before anything is run or written."""
+    from crushfx.bench.__main__ import main as bench_main
+
+    with pytest.raises(SystemExit) as exit_info:
+        bench_main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and len(err) == 1, err
+    assert argv[-1] in err[0] or argv[-2] in err[0], err

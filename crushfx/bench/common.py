@@ -1,7 +1,9 @@
-"""Shared helpers of the benchmarks: bodies from meshes, JSON/plot output under recordings/bench/, text tables."""
+"""Shared helpers of the benchmarks: their argument parser, bodies from meshes, JSON/plot output under
+recordings/bench/, text tables."""
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -9,6 +11,13 @@ from crushfx.export.base import into_place
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 OUT = Path("recordings/bench")
+
+
+class Parser(argparse.ArgumentParser):
+    """Every bench's argument parser: a bad option or value is one line on stderr and exit 2, without the usage."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see --help)\n")
 
 
 def sim_from_mesh(cfg: dict, vertices, edges=None, triangles=None):

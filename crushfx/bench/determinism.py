@@ -8,11 +8,11 @@ both forms (BENCHMARKS.md "Determinism").
 Each row: ms per step (best of 3 after a warm-up) and whether the positions match bit for bit.
 """
 
-import argparse
 import hashlib
 import time
 
 import crushfx
+from crushfx.bench.common import Parser
 
 CASES = {
     "implicit_euler can (f64)": ("configs/can_crush.toml", [
@@ -38,7 +38,7 @@ def run(scene: str, overrides: list[str], steps: int) -> tuple[float, str, dict]
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="python -m crushfx.bench determinism")
+    p = Parser(prog="python -m crushfx.bench determinism")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)

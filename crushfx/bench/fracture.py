@@ -12,7 +12,6 @@
 Each figure is the median of ``repeats`` runs after a warm-up (compilation) run; the ratios come from one run.
 ``--scenes`` also writes recordings/bench/fracture_scenes.json and a bar plot, fracture_scenes.png."""
 
-import argparse
 import statistics
 import time
 from pathlib import Path
@@ -20,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import crushfx
-from crushfx.bench.common import OUT, pyplot, save, save_figure
+from crushfx.bench.common import OUT, Parser, pyplot, save, save_figure
 
 
 def _time_steps(overrides: list[str], steps: int) -> tuple[float, dict]:
@@ -111,7 +110,7 @@ def scenes(repeats: int, frames: int) -> None:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="python -m crushfx.bench fracture")
+    p = Parser(prog="python -m crushfx.bench fracture")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--scenes", action="store_true", help="sheet_tear and glass_pane, fracture on vs off, per frame")

@@ -6,7 +6,12 @@ first rendered frame's steps: mostly compiling the step kernels), ``stats`` (sim
 buffers and their first update, without a window) and, for scenes that can be checkpointed, ``save`` and ``load``
 (the first checkpoint of the run, and resuming it into a new simulation). Compiling dominates all of them: Taichi
 compiles a kernel per set of fields it touches, 50-90 ms of CPU each even for a tiny one, so every phase here is
-a count of kernels as much as a size. Medians over ``--repeats`` processes.
+a count of kernels as much as a size. ``play_ms`` (not a phase) is the median wall time of the PLAY_FRAMES frames
+after the first, for comparing how fast the compiled code runs. Medians over ``--repeats`` processes.
+
+``--cfg-passes both`` runs every scene with Taichi's control-flow-graph passes off (as CrushFX ships on the CPU,
+runtime.CPU_CFG_OPTIMIZATION) and on (TI_CFG_OPTIMIZATION=1), alternating which goes first, and prints the on / off
+ratios of the first frame's compile and of play_ms.
 """
 
 from __future__ import annotations
@@ -22,10 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import OUT, pyplot, save, save_figure, table
+from crushfx.bench.common import OUT, Parser, pyplot, save, save_figure, table
 
 SCENES = ("can_crush", "bouncy", "metal_ball", "sheet_tear", "glass_pane", "direct_barrel")
 PHASES = ("build", "first_frame", "stats", "view", "save", "load")
+PLAY_FRAMES = 20
+CFG_ENV = {"off": {}, "on": {"TI_CFG_OPTIMIZATION": "1"}}  # "off": as shipped (runtime.CPU_CFG_OPTIMIZATION)
 
 
 def _child(scene: str) -> dict:
@@ -47,6 +54,12 @@ def _child(scene: str) -> dict:
 
     sim = timed("build", lambda: crushfx.Simulation(cfg))
     timed("first_frame", sim.step_frame)
+    frames = []
+    for _ in range(PLAY_FRAMES):
+        t = time.perf_counter()
+        sim.step_frame()
+        frames.append(time.perf_counter() - t)
+    out["play_ms"] = 1e3 * float(np.median(frames))
     timed("stats", sim.stats)
     timed("view", lambda: SceneView(sim, cfg.render).update())  # its buffers and their first fill
     try:
@@ -61,8 +74,10 @@ def _child(scene: str) -> dict:
     return out
 
 
-def run(scene: str, cache: str) -> dict:
-    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": cache}
+def run(scene: str, cache: str, cfg_passes: str = "off") -> dict:
+    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": cache, **CFG_ENV[cfg_passes]}
+    if cfg_passes == "off":
+        env.pop("TI_CFG_OPTIMIZATION", None)
     done = subprocess.run([sys.executable, "-m", "crushfx.bench", "startup", "--child", scene], env=env,
                           capture_output=True, text=True, timeout=600)
     if done.returncode != 0:
@@ -71,9 +86,11 @@ def run(scene: str, cache: str) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m crushfx.bench startup", description=__doc__.splitlines()[0])
+    p = Parser(prog="python -m crushfx.bench startup", description=__doc__.splitlines()[0])
     p.add_argument("--scenes", default=",".join(SCENES), help="comma list of configs/<name>.toml")
     p.add_argument("--repeats", type=int, default=3, help="processes per scene and cache state (medians)")
+    p.add_argument("--cfg-passes", choices=("off", "on", "both"), default="off",
+                   help="Taichi's control-flow-graph passes: off (as shipped on the CPU), on, or both side by side")
     p.add_argument("--child", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
@@ -81,43 +98,57 @@ def main(argv=None) -> int:
         return 0
     scenes = args.scenes.split(",")
     missing = [s for s in scenes if not Path(f"configs/{s}.toml").is_file()]
-    if missing or args.repeats < 1:
-        print(f"bench startup: --scenes: no configs/{missing[0]}.toml" if missing else
-              f"bench startup: --repeats must be at least 1, got {args.repeats}", file=sys.stderr)
-        return 2
+    if missing:
+        p.error(f"--scenes: no configs/{missing[0]}.toml")
+    if args.repeats < 1:
+        p.error(f"--repeats must be at least 1, got {args.repeats}")
+    settings = ("off", "on") if args.cfg_passes == "both" else (args.cfg_passes,)
+    columns = ["scene", "cache", *(["cfg"] if len(settings) > 1 else []), *PHASES, "total", "play_ms"]
     rows = []
     for scene in scenes:
-        runs = {"cold": [], "warm": []}
-        for _ in range(args.repeats):
-            with tempfile.TemporaryDirectory() as cache:  # empty, then filled by the cold run
-                runs["cold"].append(run(scene, cache))
-                runs["warm"].append(run(scene, cache))
-        for state, got in runs.items():
-            row = {"scene": scene, "cache": state}
-            for phase in PHASES:
+        runs = {(cfg, state): [] for cfg in settings for state in ("cold", "warm")}
+        for k in range(args.repeats):
+            for cfg in settings if k % 2 == 0 else settings[::-1]:
+                with tempfile.TemporaryDirectory() as cache:  # empty, then filled by the cold run
+                    runs[cfg, "cold"].append(run(scene, cache, cfg))
+                    runs[cfg, "warm"].append(run(scene, cache, cfg))
+        for (cfg, state), got in runs.items():
+            row = {"scene": scene, "cache": state, "cfg": cfg}
+            for phase in (*PHASES, "play_ms"):
                 values = [g[phase] for g in got if phase in g]
                 if values:
                     row[phase] = float(np.median(values))
             row["total"] = sum(row.get(phase, 0.0) for phase in PHASES)
             rows.append(row)
-            print(table([row], ["scene", "cache", *PHASES, "total"]), flush=True)
-    print(table(rows, ["scene", "cache", *PHASES, "total"]))
-    save("startup", {"unit": "CPU s", "repeats": args.repeats, "rows": rows})
+            print(table([row], columns), flush=True)
+    print(table(rows, columns))
+    if len(settings) > 1:
+        for scene in scenes:
+            got = {(r["cfg"], r["cache"]): r for r in rows if r["scene"] == scene}
+            on, off = got["on", "cold"], got["off", "cold"]
+            warm = got["on", "warm"]["play_ms"] / got["off", "warm"]["play_ms"]
+            print(f"{scene}: cfg passes on / off: cold first frame {on['first_frame']:.2f} / {off['first_frame']:.2f} s"
+                  f" = x{on['first_frame'] / off['first_frame']:.2f}; play {on['play_ms']:.2f} / {off['play_ms']:.2f}"
+                  f" ms per frame = x{on['play_ms'] / off['play_ms']:.2f} in the cold processes, x{warm:.2f} warm")
+    save("startup", {"unit": "CPU s (play_ms: wall ms per frame)", "repeats": args.repeats,
+                     "cfg_passes": args.cfg_passes, "rows": rows})
     plot(rows)
     return 0
 
 
 def plot(rows: list[dict]) -> Path:
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4))
-    labels = [f"{r['scene']}\n{r['cache']}" for r in rows]
+    both = len({r["cfg"] for r in rows}) > 1
+    fig, ax = plt.subplots(figsize=(max(8.0, 0.6 * len(rows)), 4.5))
+    labels = [f"{r['scene']}\n{r['cache']}" + (f"\ncfg {r['cfg']}" if both else "") for r in rows]
     bottom = np.zeros(len(rows))
     for phase in PHASES:
         values = np.array([r.get(phase, 0.0) for r in rows])
         ax.bar(labels, values, bottom=bottom, label=phase)
         bottom += values
     ax.set_ylabel("CPU s")
-    ax.set_title("CPU seconds before a scene plays: kernel cache empty (cold), filled (warm)", fontsize=10)
+    ax.set_title("CPU seconds before a scene plays: kernel cache empty (cold), filled (warm)"
+                 + ("; Taichi's control-flow-graph passes off (as shipped) and on" if both else ""), fontsize=10)
     ax.legend(fontsize=7)
     ax.tick_params(axis="x", labelsize=6)
     fig.tight_layout()
