@@ -32,10 +32,11 @@ _THREADS = None  # the CPU thread count asked of init (None: Taichi's default), 
 SAFE_BLOCK_DIMS = (8, 1)  # tried in order; 8: lavapipe's SIMD width on 256-bit AVX
 # Taichi's control-flow-graph passes (store-to-load forwarding, dead stores over the whole kernel) take most of the
 # compile time of the big serialized step kernels, and LLVM, which runs after them on the CPU, makes nearly as fast
-# code without them: a scene's first frame compiles in 2.3-3x less CPU (metal_ball 16.7 -> 6.1 s, glass_pane
-# 23.6 -> 7.9 s) for a step at most a few per cent slower (BENCHMARKS.md "Compiling without Taichi's
-# control-flow-graph passes"). Left on for GPU backends, whose kernels were not timed without them.
-# TI_CFG_OPTIMIZATION=1 in the environment turns them on.
+# code without them: the first frame of a contact or fracture scene compiles in 2.3-3x less CPU (metal_ball 16.7 ->
+# 6.1 s, glass_pane 23.6 -> 7.9 s) for a step a few per cent slower at most (BENCHMARKS.md "Compiling without
+# Taichi's control-flow-graph passes"). Left on for GPU backends, whose kernels were not timed without them.
+# CFG_ENV=1 in the environment turns them on (0 off), on any backend.
+CFG_ENV = "TI_CFG_OPTIMIZATION"
 CPU_CFG_OPTIMIZATION = False
 
 
@@ -53,7 +54,8 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         kwargs["cpu_max_num_threads"] = int(threads)
     elif os.environ.get("CRUSHFX_THREADS"):
         kwargs["cpu_max_num_threads"] = env_int("CRUSHFX_THREADS", 1)
-    if arch == "cpu" and not os.environ.get("TI_CFG_OPTIMIZATION"):
+    cfg_env = cfg_passes_env()
+    if cfg_env is None and arch == "cpu":
         kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION
     targets = {"cpu": ti.cpu, "vulkan": ti.vulkan, "cuda": ti.cuda, "gpu": ti.gpu, "auto": ti.gpu}
     ti.init(arch=targets[arch], **kwargs)  # Taichi falls back to the CPU when the asked backend is missing
@@ -62,10 +64,33 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         ti.reset()
         what = "no GPU backend (CUDA, Vulkan, Metal)" if arch == "gpu" else f"the {arch} backend"
         raise ConfigError(f"--arch {arch}: {what} is not available here; use --arch cpu")
+    if cfg_env is None and (used in CPU_BACKENDS) != (arch == "cpu"):  # "auto" landed on the CPU (or TI_ARCH
+        # moved "cpu" to a GPU): initialise again with the setting of the backend in use
+        kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION if used in CPU_BACKENDS else True
+        ti.reset()
+        ti.init(arch=targets[arch], **kwargs)
     if used not in CPU_BACKENDS and not _atomics_in_loops_ok():
         _reinit_narrow(targets[arch], used, kwargs)
     _ARCH, _THREADS = used, threads
     return _ARCH
+
+
+def cfg_passes_env() -> bool | None:
+    """CFG_ENV as this process has it: None when unset or empty (CrushFX chooses by backend), else True for 1 and
+    False for 0; anything else is a ConfigError naming the variable (Taichi would stop with a traceback)."""
+    value = os.environ.get(CFG_ENV, "").strip()
+    if not value:
+        return None
+    if value not in ("0", "1"):
+        raise ConfigError(f"{CFG_ENV}: must be 0 or 1, got {value!r}")
+    return value == "1"
+
+
+def compile_env() -> dict[str, str]:
+    """The compile settings of this process's environment that a worker on another machine must share to compute
+    the same bits (CFG_ENV, where set): a Ray task does not inherit the driver's environment."""
+    value = cfg_passes_env()
+    return {} if value is None else {CFG_ENV: "1" if value else "0"}
 
 
 def env_int(name: str, minimum: int, default: int | None = None) -> int | None:

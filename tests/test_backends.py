@@ -13,6 +13,7 @@ with fractures are compared as sets of positions (Hausdorff distance) plus the c
 """
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -202,11 +203,22 @@ def test_cli_refuses_an_absent_backend():
     assert res.returncode == 2 and len(lines) == 1 and "--arch cuda" in lines[0], res.stderr[-2000:]
 
 
+@pytest.mark.skipif(bool(os.environ.get("TI_CFG_OPTIMIZATION", "").strip()), reason="TI_CFG_OPTIMIZATION is set")
 def test_cpu_init_compiles_without_the_cfg_passes(make_sim):
-    """On the CPU, Taichi's control-flow-graph passes are off (runtime.CPU_CFG_OPTIMIZATION: a scene's first frame
-    compiles in 2-3x less CPU, the step as fast); the backend in use is the CPU and the setting is what ti.init got."""
+    """On the CPU, Taichi's control-flow-graph passes are off (runtime.CPU_CFG_OPTIMIZATION: the first frame of a
+    contact or fracture scene compiles in 2.3-3x less CPU); the backend in use is the CPU and the setting is what
+    ti.init got."""
     import taichi as ti
 
     make_sim()
     assert runtime.backend() in runtime.CPU_BACKENDS
     assert ti.lang.impl.current_cfg().cfg_optimization is runtime.CPU_CFG_OPTIMIZATION is False
+
+
+def test_cfg_passes_variable_turns_the_passes_on():
+    """TI_CFG_OPTIMIZATION=1 in the environment wins over CrushFX's CPU default (a fresh process: one init each)."""
+    code = ("from crushfx import runtime; import taichi as ti; runtime.init('cpu'); "
+            "print('cfg_optimization', ti.lang.impl.current_cfg().cfg_optimization)")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env={**os.environ, "TI_CFG_OPTIMIZATION": "1"},
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and "cfg_optimization True" in done.stdout, done.stderr[-2000:]

@@ -246,18 +246,38 @@ def test_environment_variables_are_checked_like_keys(monkeypatch, name, minimum,
     assert runtime.env_int(name, minimum, 7) == 7
 
 
-def test_bad_thread_variable_through_the_cli_is_one_line_and_exit_2(tmp_path):
+@pytest.mark.parametrize("name, value, message", [
+    ("CRUSHFX_THREADS", "many", "CRUSHFX_THREADS: must be an integer >= 1, got 'many'"),
+    ("TI_CFG_OPTIMIZATION", "yes", "TI_CFG_OPTIMIZATION: must be 0 or 1, got 'yes'"),
+])
+def test_bad_variable_through_the_cli_is_one_line_and_exit_2(tmp_path, name, value, message):
     import os
     import subprocess
     import sys
 
     done = subprocess.run([sys.executable, "main.py", "configs/bouncy.toml", "--headless", "--frames", "1", "--out",
                            str(tmp_path / "a.gif")], cwd=os.path.dirname(os.path.dirname(__file__)),
-                          env={**os.environ, "CRUSHFX_THREADS": "many"}, capture_output=True, text=True, timeout=300)
+                          env={**os.environ, name: value}, capture_output=True, text=True, timeout=300)
     assert done.returncode == 2
     errors = [line for line in done.stderr.splitlines() if not line.startswith("[Taichi]")]
-    assert errors == ["error: CRUSHFX_THREADS: must be an integer >= 1, got 'many'"]
+    assert errors == [f"error: {message}"]
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("value, expected", [("", None), (" ", None), ("0", False), ("1", True)])
+def test_cfg_passes_variable_is_read_and_handed_to_workers(monkeypatch, value, expected):
+    """TI_CFG_OPTIMIZATION: unset or empty leaves the choice to CrushFX (off on the CPU), 0 and 1 are obeyed and
+    carried to wedge workers (runtime.compile_env, in every job: a Ray task does not inherit the driver's
+    environment); other values are refused above."""
+    from crushfx import runtime
+    from crushfx.wedge import engines
+
+    monkeypatch.setenv("TI_CFG_OPTIMIZATION", value)
+    assert runtime.cfg_passes_env() is expected
+    carried = runtime.compile_env()
+    assert carried == ({} if expected is None else {"TI_CFG_OPTIMIZATION": value})
+    monkeypatch.delenv("TI_CFG_OPTIMIZATION")
+    assert engines._env(1, carried).get("TI_CFG_OPTIMIZATION") == (None if expected is None else value)
 
 
 @pytest.mark.parametrize("argv", [

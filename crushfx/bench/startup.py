@@ -7,7 +7,7 @@ buffers and their first update, without a window) and, for scenes that can be ch
 (the first checkpoint of the run, and resuming it into a new simulation). Compiling dominates all of them: Taichi
 compiles a kernel per set of fields it touches, 50-90 ms of CPU each even for a tiny one, so every phase here is
 a count of kernels as much as a size. ``play_ms`` (not a phase) is the median wall time of the PLAY_FRAMES frames
-after the first, for comparing how fast the compiled code runs. Medians over ``--repeats`` processes.
+stepped after the phases, for comparing how fast the compiled code runs. Medians over ``--repeats`` processes.
 
 ``--cfg-passes both`` runs every scene with Taichi's control-flow-graph passes off (as CrushFX ships on the CPU,
 runtime.CPU_CFG_OPTIMIZATION) and on (TI_CFG_OPTIMIZATION=1), alternating which goes first, and prints the on / off
@@ -54,23 +54,25 @@ def _child(scene: str) -> dict:
 
     sim = timed("build", lambda: crushfx.Simulation(cfg))
     timed("first_frame", sim.step_frame)
-    frames = []
+    timed("stats", sim.stats)
+    timed("view", lambda: SceneView(sim, cfg.render).update())  # its buffers and their first fill
+    try:
+        checkpoint.check_resumable(sim)
+        resumable = True
+    except ConfigError:
+        resumable = False
+    if resumable:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "s.npz"
+            timed("save", lambda: checkpoint.save_state(sim, path, 1))
+            other = crushfx.Simulation(cfg)
+            timed("load", lambda: checkpoint.load_state(other, path))
+    frames = []  # after the phases, which then time the state after the first frame, as before play_ms was added
     for _ in range(PLAY_FRAMES):
         t = time.perf_counter()
         sim.step_frame()
         frames.append(time.perf_counter() - t)
     out["play_ms"] = 1e3 * float(np.median(frames))
-    timed("stats", sim.stats)
-    timed("view", lambda: SceneView(sim, cfg.render).update())  # its buffers and their first fill
-    try:
-        checkpoint.check_resumable(sim)
-    except ConfigError:
-        return out
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "s.npz"
-        timed("save", lambda: checkpoint.save_state(sim, path, 1))
-        other = crushfx.Simulation(cfg)
-        timed("load", lambda: checkpoint.load_state(other, path))
     return out
 
 
@@ -90,7 +92,8 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", default=",".join(SCENES), help="comma list of configs/<name>.toml")
     p.add_argument("--repeats", type=int, default=3, help="processes per scene and cache state (medians)")
     p.add_argument("--cfg-passes", choices=("off", "on", "both"), default="off",
-                   help="Taichi's control-flow-graph passes: off (as shipped on the CPU), on, or both side by side")
+                   help="Taichi's control-flow-graph passes in the scenes' processes: off (as CrushFX ships on the "
+                   "CPU), on, or both side by side; this sets TI_CFG_OPTIMIZATION for them, whatever yours is")
     p.add_argument("--child", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:

@@ -13,7 +13,9 @@ import sys
 from collections import deque
 from pathlib import Path
 
+from crushfx import runtime
 from crushfx.cli import EXPORT_FORMATS
+from crushfx.errors import ConfigError
 from crushfx.wedge import engines, report, tomlw
 from crushfx.wedge.engines import INTERRUPTED
 from crushfx.wedge.spec import Mode, SpecError, expand, parse_param
@@ -157,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         variants, frames, keys = plan(args)
-    except SpecError as exc:
+        compile_env = runtime.compile_env()  # the workers compile as this process would (a Ray task's node too)
+    except (SpecError, ConfigError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
@@ -172,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         engine, threads = _make_engine(args, out, len(todo))
         print(f"wedge: {engine.describe()}, {threads} thread(s) per variant", file=sys.stderr)
         jobs = [{"id": v.id, "scene_toml": v.scene_toml, "frames": frames, "export_format": args.export_format,
-                 "threads": threads, "arch": args.arch} for v in todo]
+                 "threads": threads, "arch": args.arch, "compile_env": compile_env} for v in todo]
         try:
             failed = run_variants(engine, jobs, out, progress=not args.no_progress)
         except KeyboardInterrupt:

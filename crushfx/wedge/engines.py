@@ -35,8 +35,10 @@ def cpu_count() -> int:
         return os.cpu_count() or 1
 
 
-def _env(threads: int) -> dict:
-    env = dict(os.environ)
+def _env(threads: int, compile_env: dict | None = None) -> dict:
+    """The worker's environment: this process's, the thread counts, and the driver's compile settings
+    (runtime.compile_env, carried in the job so that a Ray task on another node compiles as the driver does)."""
+    env = {**os.environ, **(compile_env or {})}
     for name in ("CRUSHFX_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[name] = str(threads)
     return env
@@ -86,7 +88,7 @@ def run_job(job: dict, folder: Path, procs: Processes | None = None) -> int:
     start = time.perf_counter()
     with open(folder / "log.txt", "wb") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env=_env(job["threads"]), start_new_session=True)
+                                env=_env(job["threads"], job.get("compile_env")), start_new_session=True)
         if procs is not None:
             procs.add(proc)
         try:
