@@ -32,8 +32,8 @@ _THREADS = None  # the CPU thread count asked of init (None: Taichi's default), 
 SAFE_BLOCK_DIMS = (8, 1)  # tried in order; 8: lavapipe's SIMD width on 256-bit AVX
 # Taichi's control-flow-graph passes (store-to-load forwarding, dead stores over the whole kernel) take most of the
 # compile time of the big serialized step kernels, and LLVM, which runs after them on the CPU, makes nearly as fast
-# code without them: the first frame of a contact or fracture scene compiles in 2.3-3x less CPU (metal_ball 16.7 ->
-# 6.1 s, glass_pane 23.6 -> 7.9 s) for a step a few per cent slower at most (BENCHMARKS.md "Compiling without
+# code without them: the first frame of a contact or fracture scene compiles in 2.3-2.9x less CPU (metal_ball 16.6
+# -> 5.7 s, glass_pane 23.4 -> 8.3 s) for a step a few per cent slower at most (BENCHMARKS.md "Compiling without
 # Taichi's control-flow-graph passes"). Left on for GPU backends, whose kernels were not timed without them.
 # CFG_ENV=1 in the environment turns them on (0 off), on any backend.
 CFG_ENV = "TI_CFG_OPTIMIZATION"

@@ -206,7 +206,7 @@ def test_cli_refuses_an_absent_backend():
 @pytest.mark.skipif(bool(os.environ.get("TI_CFG_OPTIMIZATION", "").strip()), reason="TI_CFG_OPTIMIZATION is set")
 def test_cpu_init_compiles_without_the_cfg_passes(make_sim):
     """On the CPU, Taichi's control-flow-graph passes are off (runtime.CPU_CFG_OPTIMIZATION: the first frame of a
-    contact or fracture scene compiles in 2.3-3x less CPU); the backend in use is the CPU and the setting is what
+    contact or fracture scene compiles in 2.3-2.9x less CPU); the backend in use is the CPU and the setting is what
     ti.init got."""
     import taichi as ti
 
