@@ -156,15 +156,12 @@ def load_state(sim, path: str | Path) -> int:
             raise ConfigError(f"--resume {path}: saved with {meta['n_particles']} particles, the scene has "
                               f"{sim.n_particles}")
         fields = _fields(sim.solver.state)
+        arrays = _saved_arrays(data, "state", fields, f"--resume {path}: field")
         for name, field in fields.items():
-            key = f"state/{name}"
-            if key not in data.files or data[key].shape != field.shape + _components(field):
-                raise ConfigError(f"--resume {path}: field {name} is missing or has another shape")
-        for name, field in fields.items():
-            array = data[f"state/{name}"]
-            if array.dtype != to_numpy_type(field.dtype):
-                raise ConfigError(f"--resume {path}: field {name} was saved as {array.dtype} (another precision)")
-        FieldWriter(fields.values()).write([data[f"state/{name}"] for name in fields])  # one launch, one compile
+            if arrays[name].dtype != to_numpy_type(field.dtype):
+                raise ConfigError(f"--resume {path}: field {name} was saved as {arrays[name].dtype} (another "
+                                  "precision)")
+        FieldWriter(fields.values()).write(list(arrays.values()))  # one launch, one compile
         if model == "direct":
             sim.time, sim.n_steps, sim._next_key = meta["time"], meta["steps"], meta["next_key"]
             sim.running = meta["running"]
@@ -178,6 +175,19 @@ def load_state(sim, path: str | Path) -> int:
     return int(meta["frame"])
 
 
+def _saved_arrays(data, prefix: str, fields: dict, what: str) -> dict:
+    """The saved arrays ``prefix/<name>`` for ``fields``, each read from the archive once (every ``data[key]`` of
+    an npz reads its member again); ConfigError "``what`` <name> is missing or has another shape"."""
+    arrays = {}
+    for name, field in fields.items():
+        key = f"{prefix}/{name}"
+        array = data[key] if key in data.files else None
+        if array is None or array.shape != field.shape + _components(field):
+            raise ConfigError(f"{what} {name} is missing or has another shape")
+        arrays[name] = array
+    return arrays
+
+
 def _restore_contact(sim, meta: dict, data, path) -> None:
     contact = sim.solver.contact
     if contact is None:
@@ -185,11 +195,8 @@ def _restore_contact(sim, meta: dict, data, path) -> None:
     if "contact" not in meta:
         raise ConfigError(f"--resume {path}: saved without self-contact state (another contact.self)")
     fields = _fields(contact)
-    for name, field in fields.items():
-        key = f"contact/{name}"
-        if key not in data.files or data[key].shape != field.shape + _components(field):
-            raise ConfigError(f"--resume {path}: contact field {name} is missing or has another shape")
-    FieldWriter(fields.values()).write([data[f"contact/{name}"] for name in fields])
+    FieldWriter(fields.values()).write(list(_saved_arrays(data, "contact", fields,
+                                                          f"--resume {path}: contact field").values()))
     c = meta["contact"]
     contact.detections, contact.stale, contact.cell = int(c["detections"]), bool(c["stale"]), float(c["cell"])
 

@@ -35,7 +35,7 @@ SAFE_BLOCK_DIMS = (8, 1)  # tried in order; 8: lavapipe's SIMD width on 256-bit 
 # code without them: the first frame of a contact or fracture scene compiles in 2.3-2.9x less CPU (metal_ball 16.6
 # -> 5.7 s, glass_pane 23.4 -> 8.3 s) for a step a few per cent slower at most (BENCHMARKS.md "Compiling without
 # Taichi's control-flow-graph passes"). Left on for GPU backends, whose kernels were not timed without them.
-# CFG_ENV=1 in the environment turns them on (0 off), on any backend.
+# TI_CFG_OPTIMIZATION=1 in the environment turns them on (0 off), on any backend.
 CFG_ENV = "TI_CFG_OPTIMIZATION"
 CPU_CFG_OPTIMIZATION = False
 

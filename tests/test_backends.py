@@ -203,7 +203,7 @@ def test_cli_refuses_an_absent_backend():
     assert res.returncode == 2 and len(lines) == 1 and "--arch cuda" in lines[0], res.stderr[-2000:]
 
 
-@pytest.mark.skipif(bool(os.environ.get("TI_CFG_OPTIMIZATION", "").strip()), reason="TI_CFG_OPTIMIZATION is set")
+@pytest.mark.skipif(runtime.cfg_passes_env() is not None, reason="TI_CFG_OPTIMIZATION is set")
 def test_cpu_init_compiles_without_the_cfg_passes(make_sim):
     """On the CPU, Taichi's control-flow-graph passes are off (runtime.CPU_CFG_OPTIMIZATION: the first frame of a
     contact or fracture scene compiles in 2.3-2.9x less CPU); the backend in use is the CPU and the setting is what

@@ -32,7 +32,7 @@ from crushfx.bench.common import OUT, Parser, pyplot, save, save_figure, table
 SCENES = ("can_crush", "bouncy", "metal_ball", "sheet_tear", "glass_pane", "direct_barrel")
 PHASES = ("build", "first_frame", "stats", "view", "save", "load")
 PLAY_FRAMES = 20
-CFG_ENV = {"off": {}, "on": {"TI_CFG_OPTIMIZATION": "1"}}  # "off": as shipped (runtime.CPU_CFG_OPTIMIZATION)
+CFG_VALUES = {"off": "0", "on": "1"}  # runtime.CFG_ENV in the scenes' processes; "off" is as CrushFX ships on the CPU
 
 
 def _child(scene: str) -> dict:
@@ -77,9 +77,9 @@ def _child(scene: str) -> dict:
 
 
 def run(scene: str, cache: str, cfg_passes: str = "off") -> dict:
-    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": cache, **CFG_ENV[cfg_passes]}
-    if cfg_passes == "off":
-        env.pop("TI_CFG_OPTIMIZATION", None)
+    from crushfx.runtime import CFG_ENV
+
+    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": cache, CFG_ENV: CFG_VALUES[cfg_passes]}
     done = subprocess.run([sys.executable, "-m", "crushfx.bench", "startup", "--child", scene], env=env,
                           capture_output=True, text=True, timeout=600)
     if done.returncode != 0:

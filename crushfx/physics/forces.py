@@ -29,8 +29,7 @@ class ExternalForces:
         self.pick_stiffness = g.scalar(real)  # N/m
         self.pick_damping = g.scalar(real)  # N s/m
         g.finalize()
-        # a 0-D field takes its value as one row
-        fieldio.write([self.accel, self.pick_index], [np.asarray(gravity, float).reshape(1, 3), -1], uploads)
+        fieldio.write([self.accel, self.pick_index], [np.asarray(gravity, float), -1], uploads)
 
     @ti.func
     def force(self, i, x, v, mass):
