@@ -107,6 +107,18 @@ class Session:
             time.sleep(0.2)
         pytest.fail(f"no frames after {timeout} s: {self.output()}")
 
+    def wait_until(self, seen, what, timeout=60):
+        """Poll the partial trace until ``seen(rows)`` holds (a loaded machine may take seconds for a frame)."""
+        partial = self.trace.with_name(f".{self.trace.name}.partial")
+        t0 = time.time()
+        while time.time() - t0 < timeout:
+            lines = partial.read_text().split("\n")[:-1] if partial.exists() else []  # complete lines only
+            if seen([json.loads(line) for line in lines]):
+                return
+            assert self.proc.poll() is None, f"main.py exited early: {self.output()}"
+            time.sleep(0.2)
+        pytest.fail(f"{what} not in the trace after {timeout} s: {self.output()}")
+
     def output(self):
         self.log.seek(0)
         return self.log.read()
@@ -142,6 +154,7 @@ def test_holding_d_pushes_the_body_to_the_camera_right(display, tmp_path):
     time.sleep(1.0)
     xdo(display, "keyup", "d")
     time.sleep(0.5)
+    s.wait_until(lambda rows: any(any(r["accel"]) for r in rows) and not any(rows[-1]["accel"]), "a frame after D")
     rows = s.finish()
 
     accel = np.array([r["accel"] for r in rows])
@@ -189,6 +202,7 @@ def test_click_and_drag_pulls_the_picked_particle_toward_the_mouse(display, tmp_
     time.sleep(1.5)
     xdo(display, "mouseup", "1")
     time.sleep(0.3)
+    s.wait_until(lambda rows: any("pick" in r for r in rows) and "pick" not in rows[-1], "a frame after the release")
     rows = s.finish()
 
     picked = [r for r in rows if "pick" in r]
@@ -225,6 +239,8 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
     for key, wait in (("space", 0.6), ("n", 0.5), ("n", 0.5), ("space", 0.4), ("r", 0.4)):
         xdo(display, "key", key)
         time.sleep(wait)
+    # the reset's first frame may come late on a loaded machine: Esc only once a row after it is written
+    s.wait_until(lambda rows: any(b["time"] < a["time"] for a, b in zip(rows, rows[1:])), "the frame after R")
     rows = s.finish()
     t = np.array([r["time"] for r in rows])
     wall = np.array([r["wall"] for r in rows])
