@@ -555,7 +555,14 @@ def test_fused_frame_matches_the_per_substep_kernels(make_sim):
 def test_fused_frame_with_self_contact_matches_the_per_substep_kernels(make_sim):
     """With self-contact, the fused fracture frame runs the contact phase inside (stopping for a detection as well
     as for a crack candidate): it follows the per-substep kernels through cracks and re-detections, in fewer
-    launches (a 13 x 13 glass pane punched, in float64: to round-off, see the test above)."""
+    launches (a 13 x 13 glass pane punched, in float64, the same cracks and triangles).
+
+    The positions agree to round-off (2.5e-16 m) until a crack plane comes out differently in float32: the
+    separation tensor (eq. 17) is a difference of nearly equal sums, so its round-off is far above float64's, and
+    fem.sym_eig3 solves it in float32 (which is what snaps the punch's nearly degenerate tensors to one plane in
+    both paths). Where one component rounds to the neighbouring float32 value, the plane turns by ~1e-7 rad and
+    the cut moves by ~1e-9 m; the punch then carries that to about 2e-7 m and 1e-5 m/s in 14 frames. So: the same
+    cracks node for node, and the state within 1e-6 m and 1e-4 m/s (a wrong force is millimetres off)."""
     import crushfx
 
     runs = []
@@ -572,6 +579,6 @@ def test_fused_frame_with_self_contact_matches_the_per_substep_kernels(make_sim)
                      sim.solver.contact.detections, sim.mesh()[1]))
     (x1, v1, f1, l1, d1, t1), (x2, v2, f2, l2, d2, t2) = runs
     assert f1 == f2 and f1 > 0 and d1 == d2 and d1 > 1 and np.array_equal(t1, t2)
-    np.testing.assert_allclose(x1, x2, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(v1, v2, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(x1, x2, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(v1, v2, rtol=0, atol=1e-4)
     assert l1 < l2 / 10
