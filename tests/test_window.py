@@ -240,7 +240,8 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
         xdo(display, "key", key)
         time.sleep(wait)
     # the reset's first frame may come late on a loaded machine: Esc only once a row after it is written
-    s.wait_until(lambda rows: any(b["time"] < a["time"] for a, b in zip(rows, rows[1:])), "the frame after R")
+    s.wait_until(lambda rows: any(b["time"] < a["time"] for a, b in zip(rows, rows[1:], strict=False)),
+                 "the frame after R")
     rows = s.finish()
     t = np.array([r["time"] for r in rows])
     wall = np.array([r["wall"] for r in rows])

@@ -26,8 +26,8 @@ def csr_from_springs(n: int, springs: np.ndarray) -> tuple[np.ndarray, np.ndarra
     ids = np.concatenate([np.arange(s), np.arange(s)])
     order = np.lexsort((others, ends))
     start = np.zeros(n + 1, np.int64)
-    np.add.at(start, ends + 1, 1)
-    return np.cumsum(start).astype(np.int32), ids[order].astype(np.int32), others[order].astype(np.int32)
+    np.cumsum(np.bincount(ends, minlength=n), out=start[1:])
+    return start.astype(np.int32), ids[order].astype(np.int32), others[order].astype(np.int32)
 
 
 def fill_rows(field, array: np.ndarray, dtype, fill=0) -> None:

@@ -128,12 +128,11 @@ def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=N
     m = arrays.masses
     i, j = arrays.springs[:, 0], arrays.springs[:, 1]
     cross = 1.0 / np.sqrt(m[i] * m[j])
-    w2 = np.zeros(len(m)) if extra is None else extra[0].copy()
-    np.add.at(w2, i, stiffness * (1.0 / m[i] + cross))
-    np.add.at(w2, j, stiffness * (1.0 / m[j] + cross))
-    g = np.zeros(len(m)) if extra is None else extra[1].copy()
-    np.add.at(g, i, damping * (1.0 / m[i] + cross))
-    np.add.at(g, j, damping * (1.0 / m[j] + cross))
+    n = len(m)
+    w2 = np.bincount(i, stiffness * (1.0 / m[i] + cross), n) + np.bincount(j, stiffness * (1.0 / m[j] + cross), n)
+    g = np.bincount(i, damping * (1.0 / m[i] + cross), n) + np.bincount(j, damping * (1.0 / m[j] + cross), n)
+    if extra is not None:
+        w2, g = w2 + extra[0], g + extra[1]
     with np.errstate(divide="ignore", invalid="ignore"):
         damped = (np.sqrt(g * g + 4 * w2) - g) / np.where(w2 > 0, w2, 1.0)
         limit = np.where(w2 > 0, damped, np.where(g > 0, 2.0 / g, np.inf))
@@ -276,7 +275,9 @@ class Solver:
         return float(dt)
 
     def _element_terms(self):
-        return fracture.element_stability(self.arrays, self.cfg) if self.fracture is not None else None
+        if self.fracture is None:
+            return None
+        return fracture.element_stability(self.arrays, self.cfg, self.fracture.topo.tri_uv)
 
     def _update_accel(self) -> None:
         self.external.accel[None] = (self.gravity + self.push).tolist()

@@ -322,8 +322,9 @@ class ElementForces:
         are split (eqs. 12-16, each once however many of its corners are flagged) into the per-corner f+, f- and
         the node sums that the per-substep kernel's _node gathers, and each flagged node is tested as there (Weyl
         bound, separation tensor, candidate). ``reuse``: the element loop was _element_warm's, so a triangle
-        with tri_split set is already split (the same values) and is only read. ``mat``: (lambda, mu, phi, psi, plastic yield, hardening, toughness).
-        Most substeps flag no node (sheet_tear: 1-2 of 654 outside the tear, about 120 in it)."""
+        with tri_split set is already split (the same values) and is only read. ``mat``: (lambda, mu, phi, psi,
+        plastic yield, hardening, toughness). Most substeps flag no node (sheet_tear: 1-2 of 654 outside the tear,
+        about 120 in it)."""
         la, mu_, ph, ps, ey, eh, tough = mat
         hot = 0
         for i in range(self.live_particles[None]):

@@ -55,7 +55,7 @@ def capacity(cfg: Config, arrays: BodyArrays) -> tuple[int, int, int]:
     return n + fc.max_new_particles, s + per_particle * fc.max_new_particles + 8, t + fc.max_new_triangles
 
 
-def element_stability(arrays: BodyArrays, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+def element_stability(arrays: BodyArrays, cfg: Config, uv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per-particle Gershgorin terms (w2 (N,) 1/s^2, g (N,) 1/s) of the element forces for the explicit stable dt.
 
     Linearised at rest, a triangle's stiffness block between corners a, b is bounded by area (lambda + 2 mu)
@@ -63,18 +63,19 @@ def element_stability(arrays: BodyArrays, cfg: Config) -> tuple[np.ndarray, np.n
     with the mass scaling of the spring bound, w2_a = sum area (lambda + 2 mu) |gN_a| |gN_b| / sqrt(m_a m_b). St
     Venant-Kirchhoff stiffens in tension: at a stretch 1 + e the tangent stiffness grows by about (3 (1+e)^2 - 1)/2
     and the viscous term by (1+e)^2; both factors are taken at e = springs.max_strain (the strain the scene
-    allows), so the bound still holds for a sheet pulled that far."""
+    allows), so the bound still holds for a sheet pulled that far. ``uv``: the triangles' rest frames (T, 3, 2)
+    when known (the remesher's Topology.tri_uv, what the elements use), else derived from the rest positions."""
     fc = cfg.fracture
-    uv = remesh.rest_frames(arrays.positions, arrays.triangles)
+    uv = remesh.rest_frames(arrays.positions, arrays.triangles) if uv is None else uv
     beta, area = remesh.beta_area(uv)
     grad = np.linalg.norm(beta, axis=2)  # (T, 3): |grad N_a|
     m = arrays.masses[arrays.triangles]  # (T, 3)
     scaled = grad / np.sqrt(m)
     coupling = scaled * scaled.sum(axis=1, keepdims=True)  # |gN_a| / sqrt(m_a) * sum_b |gN_b| / sqrt(m_b)
     stretch2 = (1.0 + cfg.springs.max_strain) ** 2
-    w2, g = np.zeros(arrays.n_particles), np.zeros(arrays.n_particles)
-    np.add.at(w2, arrays.triangles, area[:, None] * (fc.lam + 2 * fc.mu) * 0.5 * (3 * stretch2 - 1) * coupling)
-    np.add.at(g, arrays.triangles, area[:, None] * (fc.phi + 2 * fc.psi) * stretch2 * coupling)
+    n, corners = arrays.n_particles, arrays.triangles.reshape(-1)
+    w2 = np.bincount(corners, (area[:, None] * (fc.lam + 2 * fc.mu) * 0.5 * (3 * stretch2 - 1) * coupling).ravel(), n)
+    g = np.bincount(corners, (area[:, None] * (fc.phi + 2 * fc.psi) * stretch2 * coupling).ravel(), n)
     return w2, g
 
 

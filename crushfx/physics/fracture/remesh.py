@@ -203,9 +203,7 @@ def element_w2(topo: Topology, nodes) -> np.ndarray:
     beta, area = beta_area(topo.tri_uv[tris])
     scaled = np.linalg.norm(beta, axis=2) / np.sqrt(topo.masses[topo.triangles[tris]])
     coupling = area[:, None] * scaled * scaled.sum(axis=1, keepdims=True)
-    w2 = np.zeros(topo.n)
-    np.add.at(w2, topo.triangles[tris], coupling)
-    return w2[nodes]
+    return np.bincount(topo.triangles[tris].reshape(-1), coupling.reshape(-1), topo.n)[nodes]
 
 
 def _cut_ok(topo: Topology, t: int, k: int, s: float, max_kappa: float) -> bool:
