@@ -417,36 +417,6 @@ def test_field_reader_and_writer_round_trip_every_kind_of_field_exactly():
         g.destroy()
 
 
-def test_field_writer_copies_only_changed_rows_and_leaves_the_fill_past_the_data():
-    """A FieldWriter's later writes copy only the rows that can have changed (the new data and the rows the last
-    write filled with data); what the field holds is always the array then the fill, as a full write would leave
-    it: after a longer write, a shorter one, a change of fill, and a whole-field number."""
-    import taichi as ti
-
-    from crushfx.physics.fields import FieldGroup, FieldWriter
-
-    g = FieldGroup()
-    a, b = g.scalar(ti.f32, 50), g.vector(3, ti.i32, 20)
-    g.finalize()
-    try:
-        writer = FieldWriter([a, b])
-        copied = []
-        copy = writer._copy
-        writer._copy = lambda reals, ints, rows: (copied.append(rows), copy(reals, ints, rows))
-        steps = [((np.arange(30.0), 0), (np.ones((12, 3), int), -1)), ((np.arange(5.0) + 1, 0), (np.ones((4, 3)), -1)),
-                 ((np.arange(8.0), 7), (np.ones((2, 3)), -1)), (2.5, (np.zeros((0, 3)), -1))]
-        for av, bv in steps:
-            writer.write([av, bv])
-            want_a = np.concatenate([av[0], np.full(50 - len(av[0]), av[1])]).astype(np.float32) \
-                if isinstance(av, tuple) else np.full(50, av, np.float32)
-            want_b = np.concatenate([bv[0], np.full((20 - len(bv[0]), 3), bv[1])]).astype(np.int32)
-            assert np.array_equal(a.to_numpy(), want_a) and np.array_equal(b.to_numpy(), want_b)
-        # every row first; then the 30 rows the first write filled; 12 of b's then 8 (< 50: the fill changed: all)
-        assert copied == [50, 30, 50, 50]
-    finally:
-        g.destroy()
-
-
 def test_welding_and_ring_springs_on_a_cube(make_sim):
     """cube(n=2) has 24 display vertices and 8 particles; ring-1 springs are the 18 mesh edges."""
     sim = make_sim({"body": {"mesh": "cube", "params": {"n": 2}}, "springs": {"bending_rings": 1}})

@@ -101,23 +101,38 @@ class Session:
         partial = self.trace.with_name(f".{self.trace.name}.partial")
         t0 = time.time()
         while time.time() - t0 < timeout:
-            if partial.exists() and partial.read_text().count("\n") >= n:
-                return
-            assert self.proc.poll() is None, f"main.py exited early: {self.output()}"
+            try:
+                if partial.read_text().count("\n") >= n:
+                    return
+            except FileNotFoundError:
+                pass
+            if self.proc.poll() is not None:
+                self.fail(f"main.py exited early: {self.output()}")
             time.sleep(0.2)
-        pytest.fail(f"no frames after {timeout} s: {self.output()}")
+        self.fail(f"no frames after {timeout} s: {self.output()}")
 
     def wait_until(self, seen, what, timeout=60):
         """Poll the partial trace until ``seen(rows)`` holds (a loaded machine may take seconds for a frame)."""
         partial = self.trace.with_name(f".{self.trace.name}.partial")
         t0 = time.time()
         while time.time() - t0 < timeout:
-            lines = partial.read_text().split("\n")[:-1] if partial.exists() else []  # complete lines only
+            try:
+                lines = partial.read_text().split("\n")[:-1]  # complete lines only
+            except FileNotFoundError:  # not written yet, or renamed into place as the program ends
+                lines = []
             if seen([json.loads(line) for line in lines]):
                 return
-            assert self.proc.poll() is None, f"main.py exited early: {self.output()}"
+            if self.proc.poll() is not None:
+                self.fail(f"main.py exited early: {self.output()}")
             time.sleep(0.2)
-        pytest.fail(f"{what} not in the trace after {timeout} s: {self.output()}")
+        self.fail(f"{what} not in the trace after {timeout} s: {self.output()}")
+
+    def fail(self, message):
+        """Stop main.py first: a window left on the shared display could take the next test's keys."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        pytest.fail(message)
 
     def output(self):
         self.log.seek(0)

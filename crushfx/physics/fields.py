@@ -101,9 +101,8 @@ class _Layout:
             shape, dtype=np.int64))].reshape((max(rows, 1),) + shape) for offset, rows, shape, is_real in layout]
 
     @ti.kernel
-    def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1),
-              rows: ti.i32):
-        for i in range(rows):  # the first ``rows`` rows; one loop: a task per field would cost a compile each
+    def _copy(self, reals: ti.types.ndarray(dtype=ti.f64, ndim=1), ints: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for i in range(self.rows):  # one loop: a task per field would cost a compile each
             # the fields in groups of UNROLL: Taichi warns of a compile-time loop longer than its unrolling limit
             for c in ti.static(range(0, len(self.fields), UNROLL)):
                 for j in ti.static(range(c, min(c + UNROLL, len(self.fields)))):
@@ -162,47 +161,25 @@ class FieldWriter(_Layout):
     Taichi compiles its ``from_numpy`` and ``fill`` kernels anew for every field (the field is a template
     argument), about 20 ms each, so a body's 30-60 uploads used to cost a second per build. A writer compiles
     one kernel for its whole list, on its first ``write``; later writes (a remesh, a live parameter change) reuse
-    it. Build- and event-time only: never per step.
-
-    A write copies only the rows that can have changed since the writer's last write: each field's new rows and
-    the rows its last write filled with data, past which the field still holds the fill it wrote there (a remesh
-    writes a body's live rows, a few thousand, into capacities several times larger: sheet_tear 3,700 of 27,700).
-    So the rows past a field's data must be changed only through this writer or to the same fill (the solver's
-    kernels loop over the live rows; a reset writes the fill past them)."""
-
-    def __init__(self, fields):
-        super().__init__(fields)
-        self._data_rows = [max(rows, 1) for _, rows, _, _ in self.layout]  # the first write copies every row
-        self._fills = [None] * len(self.fields)
+    it. Build- and event-time only: never per step."""
 
     def write(self, values) -> None:
         """``values``: one entry per field, in order: an array of its first rows (the rest get 0), a pair
         (array, fill) for another fill value, or a number for the whole field. Values are rounded to a field's
         type in the kernel (float64 -> float32 as numpy's astype: to nearest)."""
-        copy = 1
-        data_rows, fills = self._data_rows, self._fills  # locals: a data_oriented attribute is a slow lookup
-        for j, (view, value, (_, rows, _, _)) in enumerate(zip(self._views, values, self.layout, strict=True)):
+        for view, value, (_, rows, _, _) in zip(self._views, values, self.layout, strict=True):
             array, fill = value if isinstance(value, tuple) else (value, 0)
-            n = max(rows, 1)  # rows holding data after this write
             if rows == 0:  # a 0-D field: its one value (a vector's components, or a number for all of them)
                 array = np.asarray(array)
                 view[...] = array.reshape(view.shape) if array.size == view.size else array
             elif np.ndim(array):
                 array = np.asarray(array)
                 n = len(array)
-                last = fills[j]
-                same = last is not None and (fill == last if np.ndim(fill) == 0 else np.array_equal(fill, last))
-                stale = data_rows[j] if same else rows
                 view[:n] = array.reshape((n,) + view.shape[1:])
-                view[n:max(n, stale)] = fill
-                copy = max(copy, n, stale)
-                fills[j] = fill
+                view[n:] = fill
             else:
                 view[...] = array
-                n = rows
-            data_rows[j] = n
-            copy = max(copy, n)
-        self._copy(self._reals, self._ints, copy)
+        self._copy(self._reals, self._ints)
 
 
 class Uploads:
@@ -270,6 +247,6 @@ class FieldReader(_Layout):
 
     def read(self) -> list[np.ndarray]:
         """Each field's whole contents, shaped as its ``to_numpy()`` (new arrays)."""
-        self._copy(self._reals, self._ints, self.rows)
+        self._copy(self._reals, self._ints)
         return [view.reshape(f.shape + view.shape[1:]).astype(dtype) for f, view, dtype in
                 zip(self.fields, self._views, self.dtypes, strict=True)]
