@@ -128,9 +128,9 @@ def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=N
     m = arrays.masses
     i, j = arrays.springs[:, 0], arrays.springs[:, 1]
     cross = 1.0 / np.sqrt(m[i] * m[j])
-    n = len(m)
-    w2 = np.bincount(i, stiffness * (1.0 / m[i] + cross), n) + np.bincount(j, stiffness * (1.0 / m[j] + cross), n)
-    g = np.bincount(i, damping * (1.0 / m[i] + cross), n) + np.bincount(j, damping * (1.0 / m[j] + cross), n)
+    n, at_i, at_j = len(m), 1.0 / m[i] + cross, 1.0 / m[j] + cross
+    w2 = np.bincount(i, stiffness * at_i, n) + np.bincount(j, stiffness * at_j, n)
+    g = np.bincount(i, damping * at_i, n) + np.bincount(j, damping * at_j, n)
     if extra is not None:
         w2, g = w2 + extra[0], g + extra[1]
     with np.errstate(divide="ignore", invalid="ignore"):

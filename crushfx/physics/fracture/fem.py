@@ -245,7 +245,11 @@ class ElementForces:
                         flow: ti.template()):
         """eqs. 1-16 for triangle t: (f+, f-), 3x3, column k the force on corner k (N); ``flow`` as in _stress."""
         f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, flow)
-        # eqs. 12-16: column i of fp (fm) is f+ (f-) on corner i
+        return self._split(t, f, sigma)
+
+    @ti.func
+    def _split(self, t, f, sigma):
+        """eqs. 12-16 for triangle t from its F and sigma: (f+, f-), 3x3, column k the force on corner k (N)."""
         return split_forces(-0.5 * self.tri_area[t] * f, sigma, self.tri_beta[t].transpose(), self.real)
 
     @ti.func
@@ -267,8 +271,7 @@ class ElementForces:
         warm = 0
         if self.node_hot[idx[0]] + self.node_hot[idx[1]] + self.node_hot[idx[2]] > 0:
             warm = 1
-            fp, fm = split_forces(-0.5 * self.tri_area[t] * f, sigma, self.tri_beta[t].transpose(), self.real)
-            self._store_split(t, fp, fm)
+            self._store_split(t, *self._split(t, f, sigma))
         self.tri_split[t] = warm
         return self._total(t, f, sigma), crack_bound(f, sigma)
 
