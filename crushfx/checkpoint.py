@@ -161,7 +161,12 @@ def load_state(sim, path: str | Path) -> int:
             if arrays[name].dtype != to_numpy_type(field.dtype):
                 raise ConfigError(f"--resume {path}: field {name} was saved as {arrays[name].dtype} (another "
                                   "precision)")
-        FieldWriter(fields.values()).write(list(arrays.values()))  # one launch, one compile
+        targets, values = list(fields.values()), list(arrays.values())
+        contact = _saved_contact(sim, meta, data, path) if model == "springs" else None
+        if contact is not None:
+            targets += contact[0]
+            values += contact[1]
+        FieldWriter(targets).write(values)  # everything checked first, then one launch and one compile
         if model == "direct":
             sim.time, sim.n_steps, sim._next_key = meta["time"], meta["steps"], meta["next_key"]
             sim.running = meta["running"]
@@ -171,7 +176,9 @@ def load_state(sim, path: str | Path) -> int:
             sim.refresh()
         else:
             _restore_springs(sim, meta, data)
-            _restore_contact(sim, meta, data, path)
+            if contact is not None:
+                c, cc = meta["contact"], sim.solver.contact
+                cc.detections, cc.stale, cc.cell = int(c["detections"]), bool(c["stale"]), float(c["cell"])
     return int(meta["frame"])
 
 
@@ -188,17 +195,16 @@ def _saved_arrays(data, prefix: str, fields: dict, what: str) -> dict:
     return arrays
 
 
-def _restore_contact(sim, meta: dict, data, path) -> None:
+def _saved_contact(sim, meta: dict, data, path) -> tuple[list, list] | None:
+    """Self-contact's fields and their saved arrays (None without self-contact)."""
     contact = sim.solver.contact
     if contact is None:
-        return
+        return None
     if "contact" not in meta:
         raise ConfigError(f"--resume {path}: saved without self-contact state (another contact.self)")
     fields = _fields(contact)
-    FieldWriter(fields.values()).write(list(_saved_arrays(data, "contact", fields,
-                                                          f"--resume {path}: contact field").values()))
-    c = meta["contact"]
-    contact.detections, contact.stale, contact.cell = int(c["detections"]), bool(c["stale"]), float(c["cell"])
+    arrays = _saved_arrays(data, "contact", fields, f"--resume {path}: contact field")
+    return list(fields.values()), list(arrays.values())
 
 
 def _components(field) -> tuple:

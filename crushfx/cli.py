@@ -8,6 +8,8 @@ import os
 import sys
 from pathlib import Path
 
+from crushfx.errors import OneLineParser
+
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "configs" / "can_crush.toml"
 EXPORT_FORMATS = ("ply", "obj", "vtu", "usd", "usda", "usdc", "pc2", "mdd")  # crushfx.export.EXPORT_FORMATS
@@ -17,9 +19,8 @@ class BadInput(Exception):
     """A problem with what the user gave: printed as one line, exit code 2."""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, no usage dump
-        raise BadInput(f"{self.prog}: {message} (see --help)")
+class _Parser(OneLineParser):
+    failure = BadInput
 
 
 def _export_formats(text: str) -> tuple[str, ...]:

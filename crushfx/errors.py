@@ -1,4 +1,6 @@
-"""The three error classes of the public API."""
+"""The three error classes of the public API, and the argument parser every command line shares."""
+
+import argparse
 
 
 class ConfigError(ValueError):
@@ -11,3 +13,17 @@ class MeshError(ValueError):
 
 class UnstableError(RuntimeError):
     """The simulation state became non-finite. The message gives the time, where, and a stable dt."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """A bad option or value is one line and exit code 2, without the usage dump: raised as ``failure`` (the
+    command's own error, which its main prints and turns into exit 2) or, when that is None, printed to stderr and
+    exited at once."""
+
+    failure: type[Exception] | None = None
+
+    def error(self, message):
+        line = f"{self.prog}: {message} (see --help)"
+        if self.failure is None:
+            self.exit(2, line + "\n")
+        raise self.failure(line)

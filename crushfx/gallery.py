@@ -5,12 +5,12 @@ recordings/gallery/<scene>.png, and with ``--gif`` a small animated GIF as well.
 project's own offscreen renderer.
 """
 
-import argparse
 from pathlib import Path
 
 import imageio.v2 as imageio
 import numpy as np
 
+from crushfx.errors import OneLineParser
 from crushfx.export.base import into_place
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -75,7 +75,7 @@ def render_closeup(scene: Path, out_dir: Path, frames: tuple[int, ...], camera, 
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="crushfx.gallery", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="crushfx.gallery", description=__doc__.splitlines()[0])
     p.add_argument("scenes", nargs="*", help="scene files (default: configs/*.toml)")
     p.add_argument("--out", default=str(ROOT / "recordings" / "gallery"))
     p.add_argument("--frames", type=int, help="frames per scene (default: render.frames)")

@@ -34,8 +34,7 @@ class Simulation(OwnsSolver):
         if not runtime.initialized():
             runtime.init("cpu")
         self.arrays = _arrays if _arrays is not None else builder.build_body(self.cfg)
-        # the pins and the body's velocity go in with the state's first write (no per-field copies at build)
-        self.solver = Solver(self.cfg, self.arrays, builder.initial_motion(self.cfg, self.arrays))
+        self.solver = Solver(self.cfg, self.arrays)
         if self.solver.frame_substeps != self.cfg.solver.substeps:  # xpbd's dt = "auto" chose the frame's substeps
             self.cfg = dataclasses.replace(self.cfg, solver=dataclasses.replace(
                 self.cfg.solver, substeps=self.solver.frame_substeps))
@@ -110,21 +109,10 @@ class Simulation(OwnsSolver):
 
     def pin(self, indices, velocity=(0.0, 0.0, 0.0)) -> None:
         """Make particles kinematic: they move at ``velocity`` (3,) m/s whatever the forces."""
-        idx = self._check_indices(indices)
-        st = self.solver.state
-        pinned, pin_v, v = st.particle_pinned.to_numpy(), st.particle_pin_velocity.to_numpy(), st.particle_v.to_numpy()
-        pinned[idx] = 1
-        pin_v[idx] = np.asarray(velocity, float).reshape(3)
-        v[idx] = pin_v[idx]
-        st.particle_pinned.from_numpy(pinned)
-        st.particle_pin_velocity.from_numpy(pin_v)
-        st.particle_v.from_numpy(v)
+        self.solver.state.set_pins(self._check_indices(indices), True, velocity)
 
     def unpin(self, indices) -> None:
-        idx = self._check_indices(indices)
-        pinned = self.solver.state.particle_pinned.to_numpy()
-        pinned[idx] = 0
-        self.solver.state.particle_pinned.from_numpy(pinned)
+        self.solver.state.set_pins(self._check_indices(indices), False)
 
     def pinned(self) -> np.ndarray:
         """Indices of the pinned particles."""

@@ -3,21 +3,17 @@ recordings/bench/, text tables."""
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
+from crushfx.errors import OneLineParser
 from crushfx.export.base import into_place
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 OUT = Path("recordings/bench")
 
 
-class Parser(argparse.ArgumentParser):
-    """Every bench's argument parser: a bad option or value is one line on stderr and exit 2, without the usage."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: {message} (see --help)\n")
+Parser = OneLineParser  # every bench's argument parser: a bad option or value is one line on stderr and exit 2
 
 
 def sim_from_mesh(cfg: dict, vertices, edges=None, triangles=None):

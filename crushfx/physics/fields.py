@@ -218,7 +218,7 @@ class Uploads:
             FieldWriter(fields).write(values)
 
 
-def write(fields, values, uploads: Uploads | None, writer: FieldWriter | None = None) -> FieldWriter | None:
+def write_fields(fields, values, uploads: Uploads | None, writer: FieldWriter | None = None) -> FieldWriter | None:
     """Write ``values`` into ``fields``: queued on ``uploads`` when given (a build), else at once through ``writer``
     (made when None). Returns the writer used, so its owner can keep it for later writes (None when queued)."""
     if uploads is not None:

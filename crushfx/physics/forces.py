@@ -10,8 +10,7 @@ loop, scattered from each spring once to its two ends (pair_force).
 import numpy as np
 import taichi as ti
 
-from crushfx.physics import fields as fieldio
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, write_fields
 
 
 @ti.data_oriented
@@ -29,7 +28,7 @@ class ExternalForces:
         self.pick_stiffness = g.scalar(real)  # N/m
         self.pick_damping = g.scalar(real)  # N s/m
         g.finalize()
-        fieldio.write([self.accel, self.pick_index], [np.asarray(gravity, float), -1], uploads)
+        write_fields([self.accel, self.pick_index], [np.asarray(gravity, float), -1], uploads)
 
     @ti.func
     def force(self, i, x, v, mass):

@@ -11,8 +11,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.builder import BodyArrays
-from crushfx.physics import fields as fieldio
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, write_fields
 
 
 def csr_from_springs(n: int, springs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -92,7 +91,7 @@ class Model:
         and after fracture changed the topology (the slots past the live counts get inert values: zero mass, empty
         adjacency). One kernel for all of them (fields.FieldWriter), made at the first write that is not queued."""
         rows = self.upload_rows(arrays)
-        self._writer = fieldio.write([field for field, *_ in rows], [(array, fill) for _, array, _, fill in rows],
+        self._writer = write_fields([field for field, *_ in rows], [(array, fill) for _, array, _, fill in rows],
                                      uploads, self._writer)
 
     def upload_rows(self, arrays: BodyArrays) -> list:
@@ -116,13 +115,13 @@ class Model:
 
     def set_masses(self, masses: np.ndarray) -> None:
         """Replace every particle's mass (N,) kg, > 0 (a live parameter change)."""
-        self._mass_writer = fieldio.write([self.particle_mass, self.particle_inv_mass],
+        self._mass_writer = write_fields([self.particle_mass, self.particle_inv_mass],
                                           [np.asarray(masses), 1.0 / np.asarray(masses)], None, self._mass_writer)
 
     def set_stiffness(self, stiffness: np.ndarray) -> None:
         """Replace every spring's stiffness (S,) N/m (a live parameter change, not a per-step copy)."""
         k = np.asarray(stiffness)
-        self._stiffness_writer = fieldio.write(
+        self._stiffness_writer = write_fields(
             [self.spring_stiffness] + ([self.adj_stiffness] if self.static_rest else []),
             [k] + ([k[self._adj_spring]] if self.static_rest else []), None, self._stiffness_writer)
 
@@ -158,8 +157,25 @@ class State:
         """Positions at rest, rest lengths from ``arrays``, no plastic strain, and the initial ``motion``."""
         n = arrays.n_particles
         pinned, pin_v, v = self.motion if self.motion is not None else (np.zeros(n, np.int64), 0, 0)
-        self._writer = fieldio.write(
+        self._writer = write_fields(
             [self.particle_x, self.particle_x_prev, self.particle_v, self.particle_v_next, self.particle_pinned,
              self.particle_pin_velocity, self.spring_rest_length, self.spring_plastic_strain],
             [arrays.positions, arrays.positions, v, 0, (pinned, 1), pin_v, arrays.rest_lengths, 0],
             uploads, self._writer)
+
+    def set_pins(self, indices: np.ndarray, pinned: bool, velocity=(0.0, 0.0, 0.0)) -> None:
+        """Pin particles ``indices`` (int) at ``velocity`` (3,) m/s, their velocity set to it, or (``pinned``
+        False) free them. One launch (the API's pin / unpin; never per step)."""
+        idx = np.ascontiguousarray(indices, dtype=np.int32).reshape(-1)
+        if idx.size:  # the velocity in the fields' own precision (no 64-bit argument where the device has none)
+            self._set_pins(idx, int(pinned), np.asarray(velocity, self.np_real).reshape(3))
+
+    @ti.kernel
+    def _set_pins(self, idx: ti.types.ndarray(dtype=ti.i32, ndim=1), on: ti.i32, vel: ti.types.ndarray(ndim=1)):
+        for k in range(idx.shape[0]):
+            i = idx[k]
+            self.particle_pinned[i] = on
+            if on:
+                for c in ti.static(range(3)):
+                    self.particle_pin_velocity[i][c] = vel[c]
+                    self.particle_v[i][c] = vel[c]

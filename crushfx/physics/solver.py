@@ -12,7 +12,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx import memory, runtime
-from crushfx.builder import BodyArrays
+from crushfx.builder import BodyArrays, initial_motion
 from crushfx.config import Config, Integrator
 from crushfx.errors import ConfigError, UnstableError
 from crushfx.physics import diagnostics, fracture
@@ -142,8 +142,9 @@ def stable_dt(arrays: BodyArrays, stiffness: np.ndarray, damping: float, extra=N
 class Solver:
     """Owns the body's fields and the phases a scene enabled. ``step()`` advances one dt."""
 
-    def __init__(self, cfg: Config, arrays: BodyArrays, motion=None):
-        """``motion``: the body's initial (pinned, pin velocity, velocity), physics/model.py State; None: at rest.
+    def __init__(self, cfg: Config, arrays: BodyArrays):
+        """The body's initial motion (pins, pin velocities, velocity) comes from ``cfg`` (builder.initial_motion,
+        which refuses an empty pin box before any field is allocated) and goes in with the state's first write.
 
         Every object's first writes are queued on one physics/fields.py Uploads and sent in one launch (one kernel
         compiled per build instead of one per object) at the end; with fracture, model, state and external forces
@@ -154,6 +155,7 @@ class Solver:
             raise ConfigError(f"{cfg.source}: solver.precision: f64 is not supported by the {runtime.backend()} "
                               "backend on this device (no 64-bit floats); use \"f32\" or --arch cpu")
         self.real = ti.f64 if cfg.solver.precision == "f64" else ti.f32
+        motion = initial_motion(cfg, arrays)
         cap = fracture.capacity(cfg, arrays) if cfg.fracture.enabled else None  # headroom only with fracture
         if cap is not None:  # refused before allocating when the headroom cannot fit this machine
             memory.check_capacity(cap, 8 if self.real == ti.f64 else 4, "fracture.max_new_particles/triangles")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from crushfx import runtime
 from crushfx.cli import EXPORT_FORMATS
-from crushfx.errors import ConfigError
+from crushfx.errors import ConfigError, OneLineParser
 from crushfx.wedge import engines, report, tomlw
 from crushfx.wedge.engines import INTERRUPTED
 from crushfx.wedge.spec import Mode, SpecError, expand, parse_param
@@ -24,9 +24,8 @@ from crushfx.wedge.variant import FAILED, Variant, is_complete, place, read_metr
 ATTEMPTS = 2  # a failed variant is retried once
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2
-        raise SpecError(f"{self.prog}: {message} (see --help)")
+class _Parser(OneLineParser):
+    failure = SpecError
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,13 +15,13 @@ Also ``FOLDER/last_frame.png``, the video's last frame (the contact sheet's tile
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from crushfx.errors import OneLineParser
 from crushfx.export.base import into_place
 
 
@@ -131,7 +131,7 @@ def write_metrics(folder: Path, metrics: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="crushfx.wedge.worker", description="render and measure one wedge variant")
+    p = OneLineParser(prog="crushfx.wedge.worker", description="render and measure one wedge variant")
     p.add_argument("folder", type=Path, help="the variant's folder, holding scene.toml")
     p.add_argument("--frames", type=int, required=True)
     p.add_argument("--export-format", default=None)

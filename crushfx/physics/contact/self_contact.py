@@ -53,10 +53,9 @@ import taichi as ti
 
 from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
-from crushfx.physics import fields as fieldio
 from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, SPLIT_TRIANGLES, Detection
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, write_fields
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
@@ -208,7 +207,7 @@ class SelfContact(Detection):
         # duplicates a node at its rest position) start in contact at distance 0, and guarding such a pair would
         # hold its corners still (a gap of 0 allows no motion), so the crack could not open
         rest_id = np.unique(arrays.positions, axis=0, return_inverse=True)[1].reshape(-1)
-        self._writer = fieldio.write(
+        self._writer = write_fields(
             [self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other, self.near_ring, self.n_live,
              self.n_tris, self.n_edges, self.calm],
             [arrays.positions, rest_id, edges, (start, start[-1]), others, ring[pair] if len(pair) else np.zeros(0), n,

@@ -21,8 +21,7 @@ import numpy as np
 import taichi as ti
 
 from crushfx.config import WallConfig, WallResponse, WallType
-from crushfx.physics import fields as fieldio
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, write_fields
 
 
 @dataclass
@@ -128,7 +127,7 @@ class WallSet:
         self.plane_revert = g.scalar(ti.i32, w)
         g.finalize()
         p = self.planes
-        fieldio.write([self.plane_point0, self.plane_normal, self.plane_velocity, self.plane_travel,
+        write_fields([self.plane_point0, self.plane_normal, self.plane_velocity, self.plane_travel,
                        self.plane_retract, self.plane_friction, self.plane_restitution, self.plane_revert], [
             np.array([h.point for h in p]).reshape(-1, 3), np.array([h.normal for h in p]).reshape(-1, 3),
             np.array([h.velocity for h in p]).reshape(-1, 3), np.array([h.travel for h in p]),

@@ -19,8 +19,7 @@ ey = yield_strain + hardening * p the rest angle moves so that |theta - theta_r|
 import numpy as np
 import taichi as ti
 
-from crushfx.physics import fields as fieldio
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, write_fields
 from crushfx.physics.fracture.remesh import inherit_springs
 
 
@@ -86,7 +85,7 @@ class Bending:
         self._upload(self.rest0, np.zeros(self.n), uploads)
 
     def _upload(self, rest: np.ndarray, plastic: np.ndarray, uploads=None) -> None:
-        self._writer = fieldio.write([self.idx, self.rest, self.plastic], [self.hinges, rest, plastic], uploads,
+        self._writer = write_fields([self.idx, self.rest, self.plastic], [self.hinges, rest, plastic], uploads,
                                      self._writer)
 
     def rebuild(self, triangles: np.ndarray, rest_positions: np.ndarray, parent: np.ndarray) -> None:

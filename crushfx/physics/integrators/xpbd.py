@@ -37,8 +37,7 @@ substep's start) and x (its end) in the state.
 import numpy as np
 import taichi as ti
 
-from crushfx.physics import fields as fieldio
-from crushfx.physics.fields import FieldGroup
+from crushfx.physics.fields import FieldGroup, write_fields
 
 SERIAL_SPRINGS = 30_000  # fewer springs than this (on the CPU): the serialized frame
 
@@ -103,7 +102,7 @@ class XPBD:
         if self.has_lambda:
             self.spring_lambda = g.scalar(model.real, model.n_springs)
         g.finalize()
-        fieldio.write([self.order, self.bend_order], [order, np.asarray(bend_order)], uploads)  # queued at a build
+        write_fields([self.order, self.bend_order], [order, np.asarray(bend_order)], uploads)  # queued at a build
         self.n_order = len(order)
         self.last_launches = 0
 
