@@ -130,7 +130,8 @@ class ContactConfig:
     thickness: float | str = _f("auto")  # m: contact distance between surface primitives; "auto": 0.2 x the
     # median rest edge (stats()["contact_thickness"] prints it)
     friction: float = _f(0.3, ge=0.0)  # Coulomb coefficient between touching layers
-    query_radius: float = _f(2.0, gt=1.0, le=20.0)  # candidate pairs within this many thicknesses are cached
+    query_radius: float = _f(3.0, gt=1.0, le=20.0)  # candidate pairs within this many thicknesses are cached
+    # (b_far = (query_radius - 1) / 2 thicknesses: at 2 the can detected 338 times in 30 frames, at 3 149 times)
     filter_rings: int = _f(0, ge=0, le=6)  # 0: primitives sharing a vertex never collide; n: also those whose
     # corners are within n rings (cheaper, but sharp folds can then pass through: the can's do at 1)
     max_pairs_per_vertex: int = _f(48, ge=1, le=10_000)  # candidate-list headroom; running out is an error

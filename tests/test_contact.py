@@ -178,8 +178,8 @@ def test_fused_contact_frame_is_bit_identical_to_the_per_step_path(make_sim, mon
     walls = [{"type": "plane", "point": [0, -0.001, 0], "normal": [0, 1, 0]},
              {"type": "press", "point": [0, 0.013, 0], "normal": [0, -1, 0], "velocity": [0, -0.5, 0],
               "travel": 0.014 - 1.3 * d}]
-    cfg = contact_cfg(contact={"thickness": d}, springs={"stiffness": 50.0}, walls=walls, gravity=[0, 0, 0],
-                      solver={"integrator": integrator})
+    cfg = contact_cfg(contact={"thickness": d, "query_radius": 2.0}, springs={"stiffness": 50.0}, walls=walls,
+                      gravity=[0, 0, 0], solver={"integrator": integrator})  # radius 2: more detections mid-call
     out = []
     for fused in (True, False):
         if not fused:
@@ -228,7 +228,8 @@ def test_a_fold_falling_as_a_whole_is_detected_once(make_sim):
     (4.4 mm in 30 ms, three times b_far) keeps its first candidate pairs, and its layers their distance."""
     d = 0.003
     verts, tris, lower, upper = _fold(8, 6, 0.06, 0.006, 0.04, 4)
-    sim = make_sim(contact_cfg(contact={"thickness": d}, springs={"stiffness": 50.0}), vertices=verts, triangles=tris)
+    sim = make_sim(contact_cfg(contact={"thickness": d, "query_radius": 2.0}, springs={"stiffness": 50.0}),
+                   vertices=verts, triangles=tris)
     sim.step(300)
     x = sim.positions()
     c = sim.solver.contact
@@ -236,6 +237,35 @@ def test_a_fold_falling_as_a_whole_is_detected_once(make_sim):
     assert c.detections == 1 and c.pairs() > 0
     gap = x[upper, 1].reshape(4, -1) - x[lower, 1].reshape(4, -1)[:, ::-1]
     assert np.abs(gap - 0.012).max() < 1e-4 and count_intersecting_pairs(x, tris) == 0
+
+
+def test_a_thrown_body_keeps_its_speed(make_sim):
+    """Both bounds are measured from a translation that follows the body: the thrown metal ball (3 m/s, zero
+    gravity) flies as without self-contact until it reaches its wall. Measured from the anchors alone, the gap bound
+    held the 194 vertices with a near pair to 0.4 of their gap per step (1.5 mm against 3.3 mm) and the ball slowed
+    to 0.4 m/s; following the start of each step, T lagged a step behind and every vertex was clamped at b_far."""
+    sim = make_sim(crushfx.load_config("configs/metal_ball.toml"))
+    v0 = sim.velocities().mean(axis=0)
+    sim.step(50)  # 55 mm: the wall is 100 mm past the ball
+    assert np.abs(sim.velocities().mean(axis=0) - v0).max() < 1e-4  # float32 round-off: 4e-6 m/s
+    assert sim.solver.contact.pairs() > 0
+
+
+def test_the_crushed_can_does_not_depend_on_the_query_radius(make_sim):
+    """The cache radius is a speed setting: detecting before a vertex's next step could pass b_far, the can crushes to
+    the same height at query radius 3 (the default) and 5 (0.7 mm apart after 6 frames; converged: 39.4 mm).
+    Detecting only once a vertex had drifted 0.9 b_far clamped the folds snapping through at b_far, and the can
+    stopped 8.6 mm taller at radius 2 than at 4 (48.0 against 39.8 mm)."""
+    heights = []
+    for radius in (3.0, 5.0):
+        sim = make_sim(crushfx.load_config("configs/can_crush.toml", [f"contact.query_radius={radius}",
+                                                                       "contact.max_pairs_per_vertex=128"]))
+        for _ in range(6):
+            sim.step_frame()
+        heights.append(float(np.ptp(sim.positions()[:, 1])))
+        sim.close()
+    assert heights[0] < 0.5 * 0.122  # it was crushed
+    assert abs(heights[0] - heights[1]) < 1e-3, heights
 
 
 def test_twisted_tube_stays_intersection_free(make_sim):
@@ -315,7 +345,16 @@ def test_the_crushed_can_stays_crushed_and_never_passes_through_itself(make_sim,
     assert final - crushed <= 0.10 * crushed, f"springback {(final - crushed) / crushed:.1%}"
 
 
+def _thinnest_extent(x: np.ndarray) -> float:
+    """The body's extent along its thinnest principal axis (m): a dent's depth whatever the body's spin."""
+    q = x - x.mean(axis=0)
+    return float(np.ptp(q @ np.linalg.eigh(q.T @ q)[1][:, 0]))
+
+
 def test_the_metal_ball_keeps_its_dent_in_free_flight(make_sim):
+    """Dented flat on the wall at 6 m/s, the ball keeps that dent through 2 s of free flight. It leaves the wall
+    spinning, so the dent is measured along the ball's thinnest principal axis (its extent along y grows from 98 to
+    143 mm in those 2 s as it turns; the thinnest extent stays 98.8-99.0 mm)."""
     cfg = crushfx.load_config("configs/metal_ball.toml", overrides=[
         "walls=[{type = \"plane\", point = [0.0, -0.12, 0.0], normal = [0.0, 1.0, 0.0], restitution = 0.3}]",
         "body.velocity=[0.0, -6.0, 0.0]"])
@@ -326,10 +365,10 @@ def test_the_metal_ball_keeps_its_dent_in_free_flight(make_sim):
         if sim.velocities()[:, 1].mean() > 0 and sim.positions()[:, 1].min() > -0.115:
             break
     assert sim.velocities()[:, 1].mean() > 0, "still on the wall after 0.3 s"
-    dent = diameter - np.ptp(sim.positions()[:, 1])
+    dent = diameter - _thinnest_extent(sim.positions())
     assert dent > 0.1 * diameter
     sim.step(int(round(2.0 / sim.dt)))  # 2 s of free flight (no gravity, nothing to hit)
-    later = diameter - np.ptp(sim.positions()[:, 1])
+    later = diameter - _thinnest_extent(sim.positions())
     assert later == pytest.approx(dent, rel=0.10)
 
 

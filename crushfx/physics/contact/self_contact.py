@@ -7,10 +7,13 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    neighbours on the rest mesh (pairs that share a vertex, vertices at one rest position, such as a crack's two
    faces, counting as one; or with corners within ``contact.filter_rings`` rings). A pair closer than d at rest (a
    fine patch of the mesh) keeps its rest distance as its own contact distance, so nothing is pushed apart at the
-   start while it is still guarded. The pairs are cached until a vertex has moved ``REDETECT`` of
-   b_far = (R - d) / 2 from X0 + T, T a translation common to all vertices (0 at the detection; it follows the free
-   vertices' mean drift whenever that keeps every vertex within ``FOLLOW`` b_far of it, so a body that falls or
-   slides as a whole is not detected again for it).
+   start while it is still guarded. The pairs are cached until a vertex's drift from X0 + T plus its motion in the
+   step just done (less T's) passes ``REDETECT`` of b_far = (R - d) / 2, so that the next step at that speed would not
+   take it past b_far, where it would be clamped and lose its speed (detecting only once the drift itself passed
+   0.9 b_far left the default can 8.6 mm taller: 48.0 against 39.4 mm). T is a translation common to all vertices
+   (0 at the detection; at each step it follows the free vertices' mean drift at the integrator's end of the step,
+   whenever that keeps every vertex within ``FOLLOW`` b_far of it), so a body that falls, slides or flies as a whole
+   is not detected again for it.
 2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel; or :meth:`SelfContact.substep` inlined
    in the serialized frames' own kernel, physics/integrators/xpbd.py and frame.py ``advance_contact``, which run
    every step up to the next detection in one launch):
@@ -24,17 +27,21 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
       other pair's bound is still at least its reach, so the response, which would skip it, reads only the active
       lists; in a step where one has, it reads every pair and the gaps are measured again. The same pushes in the
       same order, about 3,900 of the 14,700 cached pairs read on the crushed can at rest;
-   b. bounds: each free vertex's displacement from its anchor (its position when the gaps were last measured) is
-      clamped to ``GAMMA`` times its gap (the smallest distance of a cached pair it is a corner of, then), and its
-      displacement from X0 + T to b_far (its velocity then follows the clamped motion);
+   b. bounds: each free vertex's displacement from its anchor (its position when the gaps were last measured,
+      moved by T's change since then: a common translation changes no distance) is clamped to ``GAMMA`` times its
+      gap (the smallest distance of a cached pair it is a corner of, then), and its displacement from X0 + T to
+      b_far (its velocity then follows the clamped motion). Measured from the anchor alone, the first bound held a
+      vertex with a near pair to 0.4 x its gap per step however the body moved: the thrown metal_ball (3 m/s) slowed
+      to 0.4 m/s in flight;
    c. once some vertex has used ``REFRESH`` of its GAMMA x gap, the gaps are measured again and the anchors move to
       the current positions (each pair's carried lower bound less its corners' displacement, or its exact distance
       when that bound nears the displacement; every step while things move fast, rarely at rest).
 Why nothing crosses (the conservative bound of Chen et al. 2025, "Offset Geometric Contact"): points of a
 primitive are convex combinations of its corners, so the distance of two primitives changes by at most the sum of
-their corners' displacements. A cached pair at distance >= delta when the gaps were measured has corners whose
-gaps were <= delta, each kept within GAMMA delta of its anchor (a ball: the straight motion of a step stays in it
-too), so it stays at least (1 - 2 GAMMA) delta > 0 apart until the next measurement. A pair that was not cached
+their corners' displacements relative to any translation common to both. A cached pair at distance >= delta when
+the gaps were measured has corners whose gaps were <= delta, each kept within GAMMA delta of its anchor moved by T's
+change (a ball: the straight motion of a step stays in it too, T's change taken linearly over the step), so it stays
+at least (1 - 2 GAMMA) delta > 0 apart until the next measurement. A pair that was not cached
 was farther than R at X0 and its corners' displacements since then are each within b_far of the same T, so the
 separation of any two of its points changed by at most 2 b_far: it is still farther than R - 2 b_far = d: not
 touching, and outside the thickness, so the response misses nothing. Two triangles can only begin to intersect
@@ -114,6 +121,8 @@ class SelfContact(Detection):
         self.shift = g.vector(3, real)  # m, the common translation T the b_far bound is measured from
         self.shift_sum = g.vector(3, real)  # m, scratch: the free vertices' summed drift, then the candidate T
         self.shift_n = g.scalar(ti.i32)
+        self.shift_anchor = g.vector(3, real)  # m, T when the anchors were last set
+        self.shift_step = g.vector(3, real)  # m, how far T moved at the start of this step
         self.shift_dev = g.scalar(real)  # m, scratch: the largest drift from x0 + candidate T
         self.gap = g.scalar(real, n)  # m, smallest distance of a cached pair the vertex is a corner of
         self.edge_ends = g.vector(2, ti.i32, ne)
@@ -280,6 +289,7 @@ class SelfContact(Detection):
         if on:
             self.n_vt_active[None] = 0
             self.n_ee_active[None] = 0
+            self.shift_anchor[None] = self.shift[None]
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None] * on):
             self.gap[i] = r
@@ -414,7 +424,8 @@ class SelfContact(Detection):
                 self.walls.collide(state, i, t)
             b = GAMMA * self.gap[i]
             if not state.particle_pinned[i]:
-                x_prev, anchor = state.particle_x_prev[i], self.anchor[i]
+                # the anchor moved by T's change since the gaps were measured (a common translation keeps distances)
+                x_prev, anchor = state.particle_x_prev[i], self.anchor[i] + self.shift[None] - self.shift_anchor[None]
                 move = state.particle_x[i] - anchor
                 length = move.norm()
                 clamped = length > b
@@ -428,9 +439,11 @@ class SelfContact(Detection):
                     clamped = True
                 if clamped:
                     state.particle_v[i] = (state.particle_x[i] - x_prev) * ih
-                if length > REDETECT * far:
+                # detect again before the next step at this step's speed (less T's) could pass b_far (1. above)
+                if length + (state.particle_x[i] - x_prev - self.shift_step[None]).norm() > REDETECT * far:
                     self.redetect[None] = 1
-            self.stepped[i] = (state.particle_x[i] - self.anchor[i]).norm()  # pinned ones move too
+            shifted = self.anchor[i] + self.shift[None] - self.shift_anchor[None]
+            self.stepped[i] = (state.particle_x[i] - shifted).norm()  # pinned ones move too
             if ti.static(not walls):  # before the response: past the allowance it reads every pair
                 self.moved[i] = self.stepped[i]
                 if self.stepped[i] > self.allow[i]:
@@ -440,25 +453,30 @@ class SelfContact(Detection):
 
     @ti.func
     def _follow(self, model: ti.template(), state: ti.template(), far):
-        """At the start of a step, move T (the translation the b_far bound is measured from) to the free vertices'
-        mean drift since x0, if every vertex's anchor and start of step are then within FOLLOW x b_far of x0 + T:
-        a body that translates (falls, slides) as a whole then needs no detection. Sound for any common T: two
-        points' separation changes by (their drift - T) - (the other's drift - T), at most 2 b_far."""
+        """After the integrator's step, before the bounds: move T (the translation both bounds are measured from)
+        to the free vertices' mean drift since x0 at the end of this step, if every vertex is then within FOLLOW x
+        b_far of x0 + T (and its anchor was of x0 + T then); ``shift_step`` is T's move. A body that translates
+        (falls, slides, flies) as a whole then needs no detection and keeps its speed (following the start of the
+        step instead, T lagged one step behind a thrown ball, whose every vertex was then clamped at b_far). Sound for
+        any common T: two points' separation changes by (their drift - T) - (the other's drift - T), at most
+        2 b_far."""
         self.shift_sum[None] = ti.Vector.zero(model.real, 3)
         self.shift_n[None] = 0
         self.shift_dev[None] = 0.0
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
             if not state.particle_pinned[i]:
-                self.shift_sum[None] += state.particle_x_prev[i] - self.x0[i]
+                self.shift_sum[None] += state.particle_x[i] - self.x0[i]
                 self.shift_n[None] += 1
         self.shift_sum[None] /= ti.max(self.shift_n[None], 1)
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
             centre = self.x0[i] + self.shift_sum[None]
-            ti.atomic_max(self.shift_dev[None], ti.max((self.anchor[i] - centre).norm(),
-                                                       (state.particle_x_prev[i] - centre).norm()))
+            ti.atomic_max(self.shift_dev[None], ti.max((self.anchor[i] - self.x0[i] - self.shift_anchor[None]).norm(),
+                                                       (state.particle_x[i] - centre).norm()))
+        self.shift_step[None] = ti.Vector.zero(model.real, 3)
         if self.shift_dev[None] <= FOLLOW * far:
+            self.shift_step[None] = self.shift_sum[None] - self.shift[None]
             self.shift[None] = self.shift_sum[None]
 
     @ti.func
