@@ -455,11 +455,11 @@ class SelfContact(Detection):
     def _follow(self, model: ti.template(), state: ti.template(), far):
         """After the integrator's step, before the bounds: move T (the translation both bounds are measured from)
         to the free vertices' mean drift since x0 at the end of this step, if every vertex is then within FOLLOW x
-        b_far of x0 + T (and its anchor was of x0 + T then); ``shift_step`` is T's move. A body that translates
-        (falls, slides, flies) as a whole then needs no detection and keeps its speed (following the start of the
-        step instead, T lagged one step behind a thrown ball, whose every vertex was then clamped at b_far). Sound for
-        any common T: two points' separation changes by (their drift - T) - (the other's drift - T), at most
-        2 b_far."""
+        b_far of x0 + T (and its anchor was within that of x0 + T when the gaps were measured); ``shift_step`` is T's
+        move. A body that translates (falls, slides, flies) as a whole then needs no detection and keeps its speed
+        (following the start of the step instead, T lagged one step behind a thrown ball, whose every vertex was
+        then clamped at b_far). Sound for any common T: two points' separation changes by (their drift - T) - (the
+        other's drift - T), at most 2 b_far."""
         self.shift_sum[None] = ti.Vector.zero(model.real, 3)
         self.shift_n[None] = 0
         self.shift_dev[None] = 0.0
