@@ -12,9 +12,10 @@ import importlib
 import sys
 
 from crushfx.bench.accuracy import ACCURACY_SCENES, bench_accuracy
-from crushfx.bench.common import INTEGRATORS, Parser
+from crushfx.bench.common import INTEGRATORS
 from crushfx.bench.stability import bench_stability
 from crushfx.bench.throughput import _throughput_child, bench_throughput
+from crushfx.errors import OneLineParser
 
 # Subcommands with their own argument parsers: ``python -m crushfx.bench NAME [its options]`` runs MODULE.main(rest).
 STANDALONE = {
@@ -31,7 +32,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in STANDALONE:
         return importlib.import_module(STANDALONE[argv[0]]).main(argv[1:]) or 0
-    p = Parser(prog="python -m crushfx.bench", description=__doc__.splitlines()[0],
+    p = OneLineParser(prog="python -m crushfx.bench", description=__doc__.splitlines()[0],
                epilog="also: " + ", ".join(STANDALONE) + " (each with its own --help)")
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("accuracy", "stability", "throughput", "all", "_child"):

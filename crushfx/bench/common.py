@@ -6,14 +6,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from crushfx.errors import OneLineParser
 from crushfx.export.base import into_place
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 OUT = Path("recordings/bench")
-
-
-Parser = OneLineParser  # every bench's argument parser: a bad option or value is one line on stderr and exit 2
 
 
 def sim_from_mesh(cfg: dict, vertices, edges=None, triangles=None):

@@ -17,7 +17,8 @@ import time
 import numpy as np
 
 import crushfx
-from crushfx.bench.common import Parser, save, table
+from crushfx.bench.common import save, table
+from crushfx.errors import OneLineParser
 
 
 def folded_sheet(n: int, width: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -82,7 +83,7 @@ def _time_sheet(contact: bool, n: int, steps: int) -> tuple[float, dict]:
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m crushfx.bench contact", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m crushfx.bench contact", description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=100, help="can frames from the start (the crush is 0-80)")
     p.add_argument("--sheet", type=int, default=100, help="folded sheet side in vertices (316: 100k vertices)")
     p.add_argument("--steps", type=int, default=200, help="sheet steps timed")

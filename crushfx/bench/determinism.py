@@ -12,7 +12,7 @@ import hashlib
 import time
 
 import crushfx
-from crushfx.bench.common import Parser
+from crushfx.errors import OneLineParser
 
 CASES = {
     "implicit_euler can (f64)": ("configs/can_crush.toml", [
@@ -38,7 +38,7 @@ def run(scene: str, overrides: list[str], steps: int) -> tuple[float, str, dict]
 
 
 def main(argv=None) -> None:
-    p = Parser(prog="python -m crushfx.bench determinism")
+    p = OneLineParser(prog="python -m crushfx.bench determinism")
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)

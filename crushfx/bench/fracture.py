@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 import crushfx
-from crushfx.bench.common import OUT, Parser, pyplot, save, save_figure
+from crushfx.bench.common import OUT, pyplot, save, save_figure
+from crushfx.errors import OneLineParser
 
 
 def _time_steps(overrides: list[str], steps: int) -> tuple[float, dict]:
@@ -110,7 +111,7 @@ def scenes(repeats: int, frames: int) -> None:
 
 
 def main(argv=None) -> None:
-    p = Parser(prog="python -m crushfx.bench fracture")
+    p = OneLineParser(prog="python -m crushfx.bench fracture")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--scenes", action="store_true", help="sheet_tear and glass_pane, fracture on vs off, per frame")

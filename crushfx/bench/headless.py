@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import Parser, save, table
+from crushfx.bench.common import save, table
+from crushfx.errors import OneLineParser
 
 STAGES = ("simulate", "update", "draw", "wait", "convert", "encode", "render")
 
@@ -72,7 +73,7 @@ def run_scene(path: str, frames: int, warmup: int, width: int, height: int) -> d
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m crushfx.bench headless", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m crushfx.bench headless", description=__doc__.splitlines()[0])
     p.add_argument("--scenes", default="configs/can_crush.toml,configs/metal_ball.toml", help="comma list of configs")
     p.add_argument("--frames", type=int, default=60, help="timed frames per run (after the warm-up)")
     p.add_argument("--warmup", type=int, default=10, help="frames left out (kernel compilation)")

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import OUT, Parser, pyplot, save, save_figure, table
+from crushfx.bench.common import OUT, pyplot, save, save_figure, table
+from crushfx.errors import OneLineParser
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 WINDOW_SCENES = ("metal_ball", "can_crush")
@@ -171,7 +172,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m crushfx.bench realtime", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m crushfx.bench realtime", description=__doc__.splitlines()[0])
     p.add_argument("--scenes", default="", help="comma list of configs/ stems (default: every spring scene)")
     p.add_argument("--integrators", default=",".join(INTEGRATORS))
     p.add_argument("--seconds", type=float, default=2.0, help="wall time per case, s")

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import OUT, Parser, pyplot, save, save_figure, table
+from crushfx.bench.common import OUT, pyplot, save, save_figure, table
+from crushfx.errors import OneLineParser
 
 SCENES = ("can_crush", "bouncy", "metal_ball", "sheet_tear", "glass_pane", "direct_barrel")
 PHASES = ("build", "first_frame", "stats", "view", "save", "load")
@@ -88,7 +89,7 @@ def run(scene: str, cache: str, cfg_passes: str = "off") -> dict:
 
 
 def main(argv=None) -> int:
-    p = Parser(prog="python -m crushfx.bench startup", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m crushfx.bench startup", description=__doc__.splitlines()[0])
     p.add_argument("--scenes", default=",".join(SCENES), help="comma list of configs/<name>.toml")
     p.add_argument("--repeats", type=int, default=3, help="processes per scene and cache state (medians)")
     p.add_argument("--cfg-passes", choices=("off", "on", "both"), default="off",

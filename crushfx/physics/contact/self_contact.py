@@ -65,7 +65,7 @@ from crushfx.physics.contact.proximity import point_triangle, segment_segment
 from crushfx.physics.fields import FieldGroup, write_fields
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
-REDETECT = 0.9  # detect again once a vertex has moved this fraction of b_far from X0
+REDETECT = 0.9  # detect again once a vertex's drift from X0 + T plus its last step's motion passes this of b_far
 EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is under this many of its own step
 # motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
 GAMMA = 0.4  # a vertex moves at most this fraction of its gap from its anchor (< 1/2: no cached pair closes)
@@ -423,9 +423,10 @@ class SelfContact(Detection):
             if ti.static(walls and self.has_walls):
                 self.walls.collide(state, i, t)
             b = GAMMA * self.gap[i]
+            # the anchor moved by T's change since the gaps were measured (a common translation keeps distances)
+            anchor = self.anchor[i] + self.shift[None] - self.shift_anchor[None]
             if not state.particle_pinned[i]:
-                # the anchor moved by T's change since the gaps were measured (a common translation keeps distances)
-                x_prev, anchor = state.particle_x_prev[i], self.anchor[i] + self.shift[None] - self.shift_anchor[None]
+                x_prev = state.particle_x_prev[i]
                 move = state.particle_x[i] - anchor
                 length = move.norm()
                 clamped = length > b
@@ -442,8 +443,7 @@ class SelfContact(Detection):
                 # detect again before the next step at this step's speed (less T's) could pass b_far (1. above)
                 if length + (state.particle_x[i] - x_prev - self.shift_step[None]).norm() > REDETECT * far:
                     self.redetect[None] = 1
-            shifted = self.anchor[i] + self.shift[None] - self.shift_anchor[None]
-            self.stepped[i] = (state.particle_x[i] - shifted).norm()  # pinned ones move too
+            self.stepped[i] = (state.particle_x[i] - anchor).norm()  # pinned ones move too
             if ti.static(not walls):  # before the response: past the allowance it reads every pair
                 self.moved[i] = self.stepped[i]
                 if self.stepped[i] > self.allow[i]:
