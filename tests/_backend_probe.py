@@ -159,9 +159,19 @@ def _sorted_rows(pairs: np.ndarray) -> np.ndarray:
     return pairs[np.lexsort(pairs.T[::-1])] if len(pairs) else pairs.reshape(0, 2)
 
 
+def _behind_walls(sim) -> float:
+    """How far (m) the particle deepest behind one of the scene's walls is behind it (0 without walls)."""
+    walls = getattr(getattr(sim, "solver", None), "walls", None)
+    if walls is None:
+        return 0.0
+    x = sim.positions()
+    return max(float(-((x - p) @ n).min()) for p, n in (walls.plane_at(k, sim.time) for k in range(walls.n_planes)))
+
+
 def scenes() -> dict:
-    """{"<scene>/<horizon>": positions (N, 3) m, ".../com": centre of mass (3,) m, ".../fractures": count} for
-    every config, horizon "early" (EARLY_STEPS steps), "1" and "3" (frames)."""
+    """{"<scene>/<horizon>": positions (N, 3) m, ".../com": centre of mass (3,) m, ".../fractures": count,
+    ".../behind": the deepest a particle is behind a wall (m)} for every config, horizon "early" (EARLY_STEPS
+    steps), "1" and "3" (frames); "<scene>/rest/travel": how far its fastest wall moves in a step (m)."""
     out = {}
     for path in sorted((ROOT / "configs").glob("*.toml")):
         cfg = crushfx.load_config(path, ["solver.precision=\"f32\""])
@@ -172,6 +182,8 @@ def scenes() -> dict:
             out[f"{path.stem}/rest"] = sim.positions()
             out[f"{path.stem}/rest/com"] = sim.center_of_mass()
             out[f"{path.stem}/rest/fractures"] = np.array(0)
+            out[f"{path.stem}/rest/travel"] = np.array(max((float(np.linalg.norm(w.velocity)) for w in cfg.walls),
+                                                      default=0.0) * sim.dt)
             contact = getattr(getattr(sim, "solver", None), "contact", None)
             if contact is not None:  # the first detection (what the first step would do), its pairs sorted
                 contact.detect()
@@ -184,6 +196,7 @@ def scenes() -> dict:
                 out[f"{path.stem}/{name}"] = sim.positions()
                 out[f"{path.stem}/{name}/com"] = sim.center_of_mass()
                 out[f"{path.stem}/{name}/fractures"] = np.array(sim.stats()["fractures"])
+                out[f"{path.stem}/{name}/behind"] = np.array(_behind_walls(sim))
     return out
 
 

@@ -188,6 +188,18 @@ def test_every_scene_agrees_with_the_cpu(vulkan, cpu_scenes):
             np.testing.assert_allclose(a, b, rtol=0, atol=tol, err_msg=f"{label}: {key}")
 
 
+def test_no_scene_leaves_a_particle_behind_a_wall(vulkan, cpu_scenes):
+    """At every horizon, on Vulkan and in both CPU forms, no particle of any scene is behind a wall by more than the
+    fastest wall's travel in one step (which the next step's raycast undoes). With xpbd at 88 substeps a frame the
+    can's top cap was 9.3 mm through the press after 150 steps, in both CPU forms."""
+    for label, out in (("vulkan", vulkan[1]), ("serial forms", cpu_scenes[0]), ("parallel forms", cpu_scenes[1])):
+        keys = [k for k in out if k.endswith("/behind")]
+        assert len(keys) >= 3 * 12, label  # three horizons of every scene
+        for key in keys:
+            travel = float(out[key.split("/")[0] + "/rest/travel"])
+            assert float(out[key]) <= travel + 1e-6, (label, key, float(out[key]), travel)
+
+
 def test_f64_refused_where_the_backend_lacks_it(make_sim, monkeypatch):
     """solver.precision = "f64" on a backend without 64-bit floats: one ConfigError naming the key."""
     monkeypatch.setattr(runtime, "f64_ok", lambda: False)

@@ -320,29 +320,42 @@ def test_friction_sticks_below_the_friction_angle_and_slides_above(make_sim, ang
         assert accel == pytest.approx(coulomb, rel=0.2)
 
 
+def _behind_walls(sim) -> float:
+    """How far (m) the particle deepest behind any wall (floor, press, at the current time) is behind it."""
+    x, walls = sim.positions(), sim.solver.walls
+    return max(float(-((x - p) @ n).min()) for p, n in (walls.plane_at(k, sim.time) for k in range(walls.n_planes)))
+
+
 def _crush(make_sim, scene: str, axis: int):
-    """Run a press scene to its end, auditing every 5th frame; (crushed, final, initial) extents along ``axis``."""
+    """Run a press scene to its end, auditing every 5th frame; (crushed, final, initial) extents along ``axis``, the
+    deepest any particle was behind a wall, and how far the fastest wall moves in a substep (m)."""
     cfg = crushfx.load_config(scene)
     sim = make_sim(cfg)
     x = sim.positions()
     initial = np.ptp(x[:, axis])
-    crushed = initial
-    chunk = max(1, sim.cfg.solver.substeps // 10)  # xpbd frames are 1/30 s: the press comes and goes in two
+    crushed, behind = initial, 0.0
+    chunk = max(1, sim.cfg.solver.substeps // 10)  # xpbd frames are 1/30 s: the press comes and goes in eight
     for frame in range(cfg.render.frames):
         for _ in range(sim.cfg.solver.substeps // chunk):
             sim.step(chunk)
             x = sim.positions()
             crushed = min(crushed, np.ptp(x[:, axis]))
+            behind = max(behind, _behind_walls(sim))
         if frame % 5 == 4:
             assert count_intersecting_pairs(*sim.mesh()) == 0, f"{scene}: frame {frame + 1}"
-    return crushed, np.ptp(x[:, axis]), initial
+    travel = max(np.linalg.norm(w.velocity) for w in cfg.walls) * sim.dt
+    return crushed, np.ptp(x[:, axis]), initial, behind, travel
 
 
 @pytest.mark.parametrize("scene, axis", [("configs/can_crush.toml", 1), ("configs/can_crush_left.toml", 0)])
-def test_the_crushed_can_stays_crushed_and_never_passes_through_itself(make_sim, scene, axis):
-    crushed, final, initial = _crush(make_sim, scene, axis)
+def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_press(make_sim, scene, axis):
+    """The press's step may leave a vertex behind it by one substep's travel, which the next substep's raycast
+    undoes; no more. (Under xpbd at 88 substeps a frame, where the press moved more per substep than the contact
+    bound lets a vertex of the can's top cap move, the cap went 11.6 mm through the press.)"""
+    crushed, final, initial, behind, travel = _crush(make_sim, scene, axis)
     assert crushed < 0.5 * initial, f"crushed to {crushed / initial:.0%} of its height"
     assert final - crushed <= 0.10 * crushed, f"springback {(final - crushed) / crushed:.1%}"
+    assert behind <= travel + 1e-6, f"{behind * 1e3:.2f} mm behind a wall (a substep's travel: {travel * 1e3:.2f})"
 
 
 def _thinnest_extent(x: np.ndarray) -> float:

@@ -140,9 +140,11 @@ def test_usd_points_equal_the_ply_export_at_every_frame(can_runs):
     press = UsdGeom.Mesh(stage.GetPrimAtPath("/can_crush/Walls/Press1"))
     assert not floor.GetPointsAttr().GetTimeSamples() and np.allclose(np.asarray(floor.GetPointsAttr().Get())[:, 1], 0)
     assert press.GetPointsAttr().GetTimeSamples() == list(range(FRAMES))
+    wall = crushfx.load_config("configs/can_crush.toml").walls[1]
+    assert wall.type == "press" and times[-1] * abs(wall.velocity[1]) < wall.travel  # still on its way down
     for k, t in enumerate(times):
         y = np.asarray(press.GetPointsAttr().Get(k))[:, 1]
-        assert np.allclose(y, 0.124 - 1.2 * t, atol=1e-6), (k, y, t)
+        assert np.allclose(y, wall.point[1] + wall.velocity[1] * t, atol=1e-6), (k, y, t)
     assert usd_errors(path) == []
 
 

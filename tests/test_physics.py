@@ -381,8 +381,13 @@ def test_a_build_writes_its_fields_in_one_launch_before_any_kernel_reads_them(ma
     monkeypatch.undo()
     assert Uploads.pending() == before
     upload = "_Layout._copy"  # the kernel of a FieldWriter (and of a FieldReader, which no build uses)
-    if sim.solver.fracture is None:
+    # xpbd with self-contact and a moving wall paces its substeps by the contact gaps at rest (solver.xpbd_substeps):
+    # its build then detects once, after the upload (the detection the first step would otherwise run)
+    paced = sim.solver.contact is not None and sim.solver.contact.detections == 1
+    if sim.solver.fracture is None and not paced:
         assert launches == [upload]
+    elif paced:
+        assert launches[:2] == [upload, "Detection._detect"] and sim.solver.contact.stale is False
     else:
         assert launches[0] == upload
 

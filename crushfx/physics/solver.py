@@ -62,19 +62,20 @@ def xpbd_edge(arrays: BodyArrays) -> float:
     return float(np.percentile(edges, XPBD_EDGE_PERCENTILE)) if len(edges) else 0.0
 
 
-def xpbd_substeps(cfg: Config, arrays: BodyArrays, thickness: float | None = None) -> int:
+def xpbd_substeps(cfg: Config, arrays: BodyArrays, contact_gap: float | None = None) -> int:
     """Substeps per rendered frame that dt = "auto" takes for xpbd (see XPBD_TRAVEL): dt = 1 / (fps n). With
-    self-contact of ``thickness`` (m), also enough that no wall moves more than CONTACT_WALL_TRAVEL of it in a
-    substep: walls win over the contact bounds, so a press must not drive one layer into the next within a step.
+    self-contact, also enough that no wall moves more than CONTACT_WALL_TRAVEL of ``contact_gap`` (m; SelfContact
+    .rest_gap) in a substep: a vertex moves at most GAMMA = 0.4 of its gap per substep, so a press faster than that
+    leaves the vertices it pushes behind it, farther every substep.
     With fracture, also enough for XPBD_MEMBRANE_CFL (and a step is cut finer while a crack may grow:
     xpbd_crack_dt, physics/fracture/xpbd_frame.py)."""
     edge = xpbd_edge(arrays)
     if edge <= 0:
         return cfg.solver.substeps
     need = math.ceil(xpbd_speed(cfg, arrays) / (cfg.render.fps * XPBD_TRAVEL * edge))
-    if thickness:
+    if contact_gap:
         wall = max((float(np.linalg.norm(w.velocity)) for w in cfg.walls), default=0.0)
-        need = max(need, math.ceil(wall / (cfg.render.fps * CONTACT_WALL_TRAVEL * thickness)))
+        need = max(need, math.ceil(wall / (cfg.render.fps * CONTACT_WALL_TRAVEL * contact_gap)))
     if cfg.fracture.enabled:
         need = max(need, math.ceil(membrane_wave_speed(cfg, arrays) / (cfg.render.fps * XPBD_MEMBRANE_CFL * edge)))
     return max(cfg.solver.substeps, need)
@@ -89,7 +90,13 @@ def xpbd_crack_dt(cfg: Config, arrays: BodyArrays) -> float:
     return XPBD_FRACTURE_CFL * edge / speed if edge > 0 and speed > 0 else math.inf
 
 
-CONTACT_WALL_TRAVEL = 0.4  # with self-contact, a wall moves at most this fraction of the thickness per substep
+# With self-contact, a wall moves at most this fraction of SelfContact.rest_gap per substep. The contact bound lets a
+# vertex move GAMMA = 0.4 of its gap per substep (after the walls had their say), so a press that moves more leaves
+# the vertices it pushes behind it. The default can: at 0.4 of the thickness (88 substeps; 10 % of its vertices have
+# gaps of 0.8 thickness at rest) its top cap went 11.6 mm through the press; at 0.4 of the gap (110) the pushed
+# vertices lag transiently in the serialized form and 2.4 mm in the parallel (GPU) form, whose Jacobi response
+# squeezes pairs a little more; at 0.3 (147) both stay within 0.05 mm of the press, less than one substep's travel.
+CONTACT_WALL_TRAVEL = 0.3
 # With fracture, a substep is at most this fraction of the time the membrane's fastest (pressure) wave takes to cross
 # the percentile edge while a crack may grow (the crack refinement, physics/fracture/xpbd_frame.py): a crack runs at
 # a good part of that speed, and the crack test runs once per substep, so a longer substep finds many over-toughness
@@ -240,8 +247,12 @@ class Solver:
         self.fracture_frame = self.xpbd_fracture
         self.launches = 0
         if cfg.solver.dt == "auto":
-            self.frame_substeps = xpbd_substeps(cfg, arrays, self.contact.thickness if self.contact else None)
+            self.frame_substeps = xpbd_substeps(cfg, arrays)
         self._init_common(cfg, arrays, uploads)
+        if cfg.solver.dt == "auto" and self.contact is not None and any(np.any(w.velocity) for w in cfg.walls):
+            # the gap needs a detection, which reads the fields the build has just written
+            self.frame_substeps = xpbd_substeps(cfg, arrays, self.contact.rest_gap())
+            self.dt = self._choose_dt(cfg.solver.dt)
 
     def _init_common(self, cfg: Config, arrays: BodyArrays, uploads: Uploads | None) -> None:
         if uploads is not None:

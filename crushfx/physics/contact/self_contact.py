@@ -50,7 +50,7 @@ not bounded; pairs inside the topological filter are not guarded (with ``filter_
 pairs sharing a vertex).
 
 On the CPU every loop is serialized (deterministic, Gauss-Seidel response); on GPU backends the loops are parallel
-and the response is Jacobi, each correction averaged over the pairs that touch a vertex.
+and the response is JACOBI_PASSES Jacobi passes, each correction averaged over the pairs that touch a vertex.
 """
 
 from types import SimpleNamespace
@@ -70,6 +70,12 @@ EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is u
 # motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
 GAMMA = 0.4  # a vertex moves at most this fraction of its gap from its anchor (< 1/2: no cached pair closes)
 FOLLOW = 0.5  # T follows the mean drift when that leaves every vertex within this fraction of b_far of x0 + T
+REST_GAP_PERCENTILE = 1.0  # rest_gap: the default can has 10 % of its vertices (its top cap) at 0.8 d
+REST_GAP_FLOOR = 0.25
+# GPU backends: Jacobi response passes per step. With one, the default can's folds under the press (0.6 m/s, 74
+# substeps) were squeezed closer than in the CPU's Gauss-Seidel form, their gaps held them back and the press went
+# 3.7 mm into them; with two, 0.02 mm, as on the CPU (3: the same)
+JACOBI_PASSES = 2
 REFRESH = 0.5  # the gaps are measured again (and the anchors moved) once a vertex has used this much of GAMMA x gap
 CALM = 0.05  # d: the least motion allowance of a vertex (2. a. above)
 
@@ -230,6 +236,17 @@ class SelfContact(Detection):
     def begin_step(self) -> None:
         if self.stale:
             self.detect()
+
+    def rest_gap(self) -> float:
+        """The gap (m) that bounds the vertices' steps at the current positions, for a wall's pace (solver
+        xpbd_substeps): the REST_GAP_PERCENTILE-th percentile of the vertices' gaps, at most d (layers pressed together
+        sit at d) and at least REST_GAP_FLOOR d (a few slivers closer than that do not set the pace). Detects if the
+        cache is stale; one read of the gaps (build time, not per step)."""
+        if self.stale:
+            self.detect()
+        gaps = self.gap.to_numpy()[:self.n_live[None]]
+        low = float(np.percentile(gaps, REST_GAP_PERCENTILE)) if len(gaps) else self.thickness
+        return min(max(low, REST_GAP_FLOOR * self.thickness), self.thickness)
 
     def detect(self) -> None:
         """Cache the candidate pairs and bounds at the current positions."""
@@ -417,7 +434,8 @@ class SelfContact(Detection):
         """Each free vertex moves at most GAMMA x its gap from its anchor and b_far from x0 (bounds b. above), after
         the walls (``walls``) had their say. Both bounds pull toward points in front of a static wall, so it stays
         in front; a moving press can be left behind by at most its own motion since x_prev, which the next step's
-        walls undo (with xpbd, dt = "auto" keeps a press under 0.4 thicknesses per substep for this)."""
+        walls undo (with xpbd, dt = "auto" keeps a press under 0.3 of rest_gap per substep for this, solver.py
+        CONTACT_WALL_TRAVEL: a vertex it pushes can follow it)."""
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
             if ti.static(walls and self.has_walls):
@@ -489,7 +507,8 @@ class SelfContact(Detection):
         # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
         # the response back (the second bound, after it, then only limits the push itself)
         self._clamp(model, state, ih, far, t, False)
-        self._respond(model, state, m, ih)
+        for _ in ti.static(range(1 if self.serial else JACOBI_PASSES)):
+            self._respond(model, state, m, ih)
         self._clamp(model, state, ih, far, t, True)
         self._gaps(model, state, 2.0 * far + d)
 
