@@ -114,6 +114,30 @@ def test_carry_state_continues_where_the_old_simulation_was(make_sim):
     assert new.time == old.time
 
 
+def test_carried_state_is_detected_again_before_self_contact_steps(make_sim):
+    """A rebuild that carries the state on continues the motion: an xpbd build with a moving press detects at build
+    time (to pace its substeps by the contact gaps), and stepping on with the pairs and bounds of that rest pose
+    would clamp every vertex back to within b_far of it (the falling ball moves centimetres in these 3 frames)."""
+    cfg = load_config({"body": {"mesh": "icosphere", "params": {"subdivisions": 2, "radius": 0.05},
+                                "position": [0.0, 0.08, 0.0]},
+                       "solver": {"integrator": "xpbd", "dt": "auto", "substeps": 4}, "contact": {"self": True},
+                       "walls": [{"type": "plane"}, {"type": "press", "point": [0.0, 0.15, 0.0],
+                                                      "normal": [0.0, -1.0, 0.0], "velocity": [0.0, -0.5, 0.0],
+                                                      "travel": 0.05}]})
+    old = make_sim(cfg)
+    rest = old.positions()
+    old.step(3 * old.cfg.solver.substeps)
+    new = make_sim(cfg)
+    assert new.solver.contact.detections == 1 and not new.solver.contact.stale  # detected at the rest pose
+    _carry_state(old, new)
+    assert new.solver.contact.stale
+    old.step(1)
+    new.step(1)
+    assert np.abs(old.positions() - rest).max() > 0.01
+    # measured: the same to 1e-9 m; with the rest pose's cache 43 mm off
+    np.testing.assert_allclose(new.positions(), old.positions(), rtol=0, atol=1e-6)
+
+
 def test_pick_spring_stays_inside_the_explicit_limits():
     for hz in (0.5, 4.0, 20.0):
         for m_i, dt in ((1e-5, 1e-5), (1e-3, 1e-3), (1e-2, 1e-4)):

@@ -524,3 +524,5 @@ def _carry_state(old, new) -> None:
             dst.from_numpy(src.to_numpy())
     new.solver.time = old.solver.time
     new.solver.n_steps = old.solver.n_steps
+    if new.solver.contact is not None:  # its build may have detected at the rest pose (solver.xpbd_substeps)
+        new.solver.contact.invalidate()
