@@ -409,6 +409,8 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(f"{key}.normal: must be a non-zero vector")
         if w.type is WallType.BOX and any(lo >= hi for lo, hi in zip(w.min, w.max, strict=True)):
             raise ConfigError(f"{key}: box min must be below max on every axis, got {w.min} and {w.max}")
+        if w.type is not WallType.PRESS and math.hypot(*w.velocity) > 0:
+            raise ConfigError(f"{key}.velocity: only a press moves (type = \"press\"); a {w.type.value} stands still")
         if w.type is WallType.PRESS and w.travel > 0 and math.hypot(*w.velocity) == 0:
             raise ConfigError(f"{key}.velocity: a press with travel needs a non-zero velocity")
     for i, p in enumerate(cfg.pins):

@@ -36,6 +36,8 @@ def test_defaults_fill_missing_keys():
     ({"walls": [{"type": "wall"}]}, "walls[0].type"),
     ({"walls": [{"type": "box", "min": [0, 0, 0], "max": [1, -1, 1]}]}, "walls[0]"),
     ({"walls": [{"type": "plane", "normal": [0, 0, 0]}]}, "walls[0].normal"),
+    ({"walls": [{"type": "plane"}, {"type": "plane", "velocity": [0, -1, 0]}]}, "walls[1].velocity"),  # presses move
+    ({"walls": [{"type": "box", "velocity": [1, 0, 0]}]}, "walls[0].velocity"),
     ({"body": {"mass": float("nan")}}, "body.mass"),
     ({"body": {"mass": float("inf")}}, "body.mass"),  # inf only where a key says what it means (toughness)
     ({"fracture": {"toughness": float("nan")}}, "fracture.toughness"),

@@ -245,6 +245,7 @@ class SelfContact(Detection):
         if self.stale:
             self.detect()
         gaps = self.gap.to_numpy()[:self.n_live[None]]
+        gaps = gaps[np.isfinite(gaps)]  # a degenerate (zero-length) edge at rest has no defined distance
         low = float(np.percentile(gaps, REST_GAP_PERCENTILE)) if len(gaps) else self.thickness
         return min(max(low, REST_GAP_FLOOR * self.thickness), self.thickness)
 
