@@ -334,10 +334,11 @@ def _crush(make_sim, scene: str, axis: int):
     x = sim.positions()
     initial = np.ptp(x[:, axis])
     crushed, behind = initial, 0.0
-    chunk = max(1, sim.cfg.solver.substeps // 10)  # xpbd frames are 1/30 s: the press comes and goes in eight
+    n = sim.cfg.solver.substeps  # a whole frame (xpbd's dt = "auto" may have raised the config's count)
+    chunk = max(1, n // 10)  # xpbd frames are 1/30 s: the press comes and goes in eight
     for frame in range(cfg.render.frames):
-        for _ in range(sim.cfg.solver.substeps // chunk):
-            sim.step(chunk)
+        for done in range(0, n, chunk):
+            sim.step(min(chunk, n - done))
             x = sim.positions()
             crushed = min(crushed, np.ptp(x[:, axis]))
             behind = max(behind, _behind_walls(sim))
