@@ -364,14 +364,16 @@ class ElementForces:
         """eqs. 1-11 for triangle t: (F = [dx/du_1 dx/du_2] (3x2), sigma (2x2, N/m)). ``flow``: apply the plastic
         flow rule (once per step; evaluating the triangle again in the same step only subtracts eps_p)."""
         idx = model.tri_indices[t]
-        p = ti.Matrix.cols([state.particle_x[idx[0]], state.particle_x[idx[1]], state.particle_x[idx[2]]])  # eq. 1
-        vel = ti.Matrix.cols([state.particle_v[idx[0]], state.particle_v[idx[1]], state.particle_v[idx[2]]])  # eq. 2
-        beta = self.tri_beta[t]  # eq. 3, first two columns
-        f = p @ beta  # eq. 7: columns dx/du_1, dx/du_2
-        fd = vel @ beta  # eq. 8
+        beta = self.tri_beta[t]  # eq. 3, first two columns; its rows sum to 0 (shape functions sum to 1)
+        b = ti.Matrix([[beta[1, 0], beta[1, 1]], [beta[2, 0], beta[2, 1]]])
+        x0, v0 = state.particle_x[idx[0]], state.particle_v[idx[0]]
+        # eqs. 1, 2, 7, 8 on edge vectors: p beta = [x1 - x0, x2 - x0] (rows 1, 2 of beta)
+        f = ti.Matrix.cols([state.particle_x[idx[1]] - x0, state.particle_x[idx[2]] - x0]) @ b
+        fd = ti.Matrix.cols([state.particle_v[idx[1]] - v0, state.particle_v[idx[2]] - v0]) @ b
         eye = ti.Matrix.identity(self.real, 2)
         eps = f.transpose() @ f - eye  # eq. 4
-        nu = f.transpose() @ fd + fd.transpose() @ f  # eq. 5
+        ffd = f.transpose() @ fd
+        nu = ffd + ffd.transpose()  # eq. 5
         if ti.static(self.plastic):
             if ti.static(flow):
                 ee = eps - self.tri_plastic[t]
