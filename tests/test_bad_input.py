@@ -8,6 +8,7 @@ the named mesh defects, through ``from_mesh`` and through ``body.mesh`` files.""
 import contextlib
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -105,10 +106,12 @@ def fuzz_dir(tmp_path_factory):
 @SLOW
 @given(OPTIONS)
 def test_cli_argument_fuzz_exits_0_or_2_with_one_line(capsys, fuzz_dir, argv):
-    """Random argument vectors after a scene: every refusal is exit 2 with one stderr line; nothing raises. The
-    video goes under the test's own temporary folder."""
-    code = main(["configs/can_crush.toml", "--no-progress", "--frames", "1", "--out", str(fuzz_dir / "fuzz.mp4"),
-                 "--set", "render.width=64", "--set", "render.height=48", "--headless", *argv])
+    """Random argument vectors after a scene: every refusal is exit 2 with one stderr line; nothing raises. It runs
+    in the test's own temporary folder, so relative outputs (``--export 1e3``, ``--out x.mp4``) land there."""
+    scene = Path(__file__).resolve().parents[1] / "configs" / "can_crush.toml"
+    with contextlib.chdir(fuzz_dir):
+        code = main([str(scene), "--no-progress", "--frames", "1", "--out", "fuzz.mp4", "--set", "render.width=64",
+                     "--set", "render.height=48", "--headless", *argv])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
     assert code in (0, 2), err
     if code == 2:
