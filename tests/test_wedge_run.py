@@ -174,8 +174,27 @@ def ray_token(tmp_path_factory):
         os.environ["RAY_AUTH_TOKEN_PATH"] = before
 
 
+@pytest.fixture(scope="session", autouse=True)
+def ray_tmpdir():
+    """Every Ray process this module starts keeps its session files (logs, sockets, the current cluster's address)
+    in a temporary folder of its own, removed at the end, instead of /tmp/ray: ``RAY_TMPDIR``, inherited. A short
+    path, because Ray's socket paths under it must stay within the 107 bytes of a Unix socket name."""
+    import shutil
+    import tempfile
+
+    folder = tempfile.mkdtemp(prefix="cfxray")
+    before = os.environ.get("RAY_TMPDIR")
+    os.environ["RAY_TMPDIR"] = folder
+    yield folder
+    if before is None:
+        os.environ.pop("RAY_TMPDIR", None)
+    else:
+        os.environ["RAY_TMPDIR"] = before
+    shutil.rmtree(folder, ignore_errors=True)
+
+
 @pytest.fixture(scope="session")
-def ray_cluster(tmp_path_factory, ray_token):
+def ray_cluster(tmp_path_factory, ray_token, ray_tmpdir):
     """A one-node cluster, as a user starts it: ``ray start --head --num-cpus 2 --block``. Stopping that one process
     (by its id) stops every Ray process it started, so the cluster is gone whatever the tests did."""
     log = open(tmp_path_factory.mktemp("ray") / "head.log", "w+")
