@@ -48,15 +48,16 @@ def render_strip(scene: Path, out_dir: Path, frames: int | None, gif: bool, widt
 
 
 def render_closeup(scene: Path, out_dir: Path, frames: tuple[int, ...], camera, lookat, width: int,
-                   height: int) -> Path:
-    """Frames ``frames`` of ``scene`` side by side, seen from ``camera`` (m) looking at ``lookat``: a close look at
-    the folds of a crushed can (do they stack, or pass through each other?)."""
+                   height: int, name: str = "closeup", fov: float = 24.0) -> Path:
+    """Frames ``frames`` of ``scene`` side by side, seen from ``camera`` (m) looking at ``lookat`` through a
+    vertical field of view of ``fov`` degrees, into ``<scene>_<name>.png``: a close look at the folds of a crushed
+    can (do they stack, or pass through each other?) or at the press on it (does the can stay below the plate?)."""
     import crushfx
     from crushfx.render.recorder import Offscreen
 
     cfg = crushfx.load_config(scene, [f"render.width={width}", f"render.height={height}",
                                       f"render.camera_position={list(camera)}", f"render.camera_lookat={list(lookat)}",
-                                      "render.fov=24.0"])
+                                      f"render.fov={fov}"])
     sim = crushfx.Simulation(cfg)
     offscreen = Offscreen(sim, cfg.render)
     shots = []
@@ -68,7 +69,7 @@ def render_closeup(scene: Path, out_dir: Path, frames: tuple[int, ...], camera, 
     finally:
         offscreen.close()
         sim.close()
-    path = out_dir / f"{scene.stem}_closeup.png"
+    path = out_dir / f"{scene.stem}_{name}.png"
     with into_place(path) as tmp:
         imageio.imwrite(tmp, np.concatenate(shots, axis=1))
     return path
@@ -82,7 +83,8 @@ def main(argv=None) -> int:
     p.add_argument("--gif", action="store_true", help="also write an animated GIF per scene")
     p.add_argument("--width", type=int, default=480)
     p.add_argument("--height", type=int, default=270)
-    p.add_argument("--closeup", action="store_true", help="only the close-up of the crushed can's folds")
+    p.add_argument("--closeup", action="store_true",
+                   help="only the close-ups of the crushed can: its folds, and the press on it from the side")
     args = p.parse_args(argv)
     import crushfx
 
@@ -92,6 +94,10 @@ def main(argv=None) -> int:
     if args.closeup:  # the press has left by frame 100; the can rests until 150
         can = ROOT / "configs" / "can_crush.toml"
         print(render_closeup(can, out, (100, 149), (0.13, 0.06, 0.15), (0.0, 0.02, 0.0), 640, 480))
+        # the press (0.6 m/s, 80 mm of travel) reaches its lowest point at frame 4 and has left by frame 8
+        # from the side and far off through a narrow lens, so the plate's near edge hides little of the can
+        print(render_closeup(can, out, (2, 4, 6), (0.0, 0.055, 1.2), (0.0, 0.055, 0.0), 400, 360,
+                             name="press", fov=6.5))
         return 0
     scenes = [Path(s) for s in args.scenes] or sorted((ROOT / "configs").glob("*.toml"))
     for scene in scenes:
