@@ -15,6 +15,7 @@ import numpy as np
 
 import crushfx
 from crushfx import runtime
+from crushfx.physics.solver import press_speed
 
 ROOT = Path(__file__).resolve().parent.parent
 TWO = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
@@ -162,10 +163,7 @@ def _sorted_rows(pairs: np.ndarray) -> np.ndarray:
 def _behind_walls(sim) -> float:
     """How far (m) the particle deepest behind one of the scene's walls is behind it (0 without walls)."""
     walls = getattr(getattr(sim, "solver", None), "walls", None)
-    if walls is None:
-        return 0.0
-    x = sim.positions()
-    return max(float(-((x - p) @ n).min()) for p, n in (walls.plane_at(k, sim.time) for k in range(walls.n_planes)))
+    return walls.depth_behind(sim.positions(), sim.time) if walls is not None else 0.0
 
 
 def scenes() -> dict:
@@ -182,8 +180,7 @@ def scenes() -> dict:
             out[f"{path.stem}/rest"] = sim.positions()
             out[f"{path.stem}/rest/com"] = sim.center_of_mass()
             out[f"{path.stem}/rest/fractures"] = np.array(0)
-            out[f"{path.stem}/rest/travel"] = np.array(max((float(np.linalg.norm(w.velocity)) for w in cfg.walls),
-                                                      default=0.0) * sim.dt)
+            out[f"{path.stem}/rest/travel"] = np.array(press_speed(cfg) * sim.dt)
             contact = getattr(getattr(sim, "solver", None), "contact", None)
             if contact is not None:  # the first detection (what the first step would do), its pairs sorted
                 contact.detect()

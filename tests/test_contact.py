@@ -14,6 +14,7 @@ import crushfx
 from crushfx.geometry import sheet
 from crushfx.geometry.audit import count_intersecting_pairs
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
+from crushfx.physics.solver import press_speed
 
 
 def contact_cfg(**sections) -> dict:
@@ -320,12 +321,6 @@ def test_friction_sticks_below_the_friction_angle_and_slides_above(make_sim, ang
         assert accel == pytest.approx(coulomb, rel=0.2)
 
 
-def _behind_walls(sim) -> float:
-    """How far (m) the particle deepest behind any wall (floor, press, at the current time) is behind it."""
-    x, walls = sim.positions(), sim.solver.walls
-    return max(float(-((x - p) @ n).min()) for p, n in (walls.plane_at(k, sim.time) for k in range(walls.n_planes)))
-
-
 def _crush(make_sim, scene: str, axis: int):
     """Run a press scene to its end, auditing every 5th frame; (crushed, final, initial) extents along ``axis``, the
     deepest any particle was behind a wall, and how far the fastest wall moves in a substep (m)."""
@@ -341,10 +336,10 @@ def _crush(make_sim, scene: str, axis: int):
             sim.step(min(chunk, n - done))
             x = sim.positions()
             crushed = min(crushed, np.ptp(x[:, axis]))
-            behind = max(behind, _behind_walls(sim))
+            behind = max(behind, sim.solver.walls.depth_behind(x, sim.time))
         if frame % 5 == 4:
             assert count_intersecting_pairs(*sim.mesh()) == 0, f"{scene}: frame {frame + 1}"
-    travel = max(np.linalg.norm(w.velocity) for w in cfg.walls) * sim.dt
+    travel = press_speed(cfg) * sim.dt
     return crushed, np.ptp(x[:, axis]), initial, behind, travel
 
 

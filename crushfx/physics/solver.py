@@ -46,14 +46,19 @@ XPBD_TRAVEL = 0.5
 XPBD_EDGE_PERCENTILE = 10
 
 
+def press_speed(cfg: Config) -> float:
+    """The fastest press's speed (m/s), 0 without one (only presses move: config.py)."""
+    return max((float(np.linalg.norm(w.velocity)) for w in cfg.walls), default=0.0)
+
+
 def xpbd_speed(cfg: Config, arrays: BodyArrays) -> float:
     """The fastest motion (m/s) a scene is expected to make: its initial velocity, plus its fastest press or pin, plus
     a fall from rest over the body's size, sqrt(2 |g| size). WASD pushes are input and not foreseen."""
     x = arrays.positions
     size = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0))) if len(x) else 0.0
-    kinematic = [np.linalg.norm(w.velocity) for w in cfg.walls] + [np.linalg.norm(p.velocity) for p in cfg.pins]
+    kinematic = max([press_speed(cfg)] + [float(np.linalg.norm(p.velocity)) for p in cfg.pins])
     fall = math.sqrt(2 * float(np.linalg.norm(cfg.gravity)) * size)
-    return float(np.linalg.norm(cfg.body.velocity)) + max(kinematic, default=0.0) + fall
+    return float(np.linalg.norm(cfg.body.velocity)) + kinematic + fall
 
 
 def xpbd_edge(arrays: BodyArrays) -> float:
@@ -74,8 +79,7 @@ def xpbd_substeps(cfg: Config, arrays: BodyArrays, contact_gap: float | None = N
         return cfg.solver.substeps
     need = math.ceil(xpbd_speed(cfg, arrays) / (cfg.render.fps * XPBD_TRAVEL * edge))
     if contact_gap:
-        wall = max((float(np.linalg.norm(w.velocity)) for w in cfg.walls), default=0.0)
-        need = max(need, math.ceil(wall / (cfg.render.fps * CONTACT_WALL_TRAVEL * contact_gap)))
+        need = max(need, math.ceil(press_speed(cfg) / (cfg.render.fps * CONTACT_WALL_TRAVEL * contact_gap)))
     if cfg.fracture.enabled:
         need = max(need, math.ceil(membrane_wave_speed(cfg, arrays) / (cfg.render.fps * XPBD_MEMBRANE_CFL * edge)))
     return max(cfg.solver.substeps, need)
@@ -249,7 +253,7 @@ class Solver:
         if cfg.solver.dt == "auto":
             self.frame_substeps = xpbd_substeps(cfg, arrays)
         self._init_common(cfg, arrays, uploads)
-        if cfg.solver.dt == "auto" and self.contact is not None and any(np.any(w.velocity) for w in cfg.walls):
+        if cfg.solver.dt == "auto" and self.contact is not None and press_speed(cfg) > 0:
             # the gap needs a detection, which reads the fields the build has just written
             self.frame_substeps = xpbd_substeps(cfg, arrays, self.contact.rest_gap())
             self.dt = self._choose_dt(cfg.solver.dt)

@@ -242,8 +242,7 @@ class SelfContact(Detection):
         xpbd_substeps): the REST_GAP_PERCENTILE-th percentile of the vertices' gaps, at most d (layers pressed together
         sit at d) and at least REST_GAP_FLOOR d (a few slivers closer than that do not set the pace). Detects if the
         cache is stale; one read of the gaps (build time, not per step)."""
-        if self.stale:
-            self.detect()
+        self.begin_step()
         gaps = self.gap.to_numpy()[:self.n_live[None]]
         gaps = gaps[np.isfinite(gaps)]  # a degenerate (zero-length) edge at rest has no defined distance
         low = float(np.percentile(gaps, REST_GAP_PERCENTILE)) if len(gaps) else self.thickness

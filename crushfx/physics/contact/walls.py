@@ -140,6 +140,11 @@ class WallSet:
         h = self.planes[k]
         return h.point + press_displacement(h.velocity, h.travel, h.retract, t)[0], h.normal
 
+    def depth_behind(self, x: np.ndarray, t: float) -> float:
+        """How far (m) the deepest of the points x (N, 3) is behind any wall at time t (<= 0: all in front; host)."""
+        return max((float(-((x - p) @ n).min()) for p, n in (self.plane_at(k, t) for k in range(self.n_planes))),
+                   default=0.0)
+
     def apply(self, model, state, t: float) -> None:
         """Raycast every particle's step x_prev -> x (ending at time t) against every wall."""
         if self.n_planes:
