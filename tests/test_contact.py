@@ -11,6 +11,7 @@ import pytest
 import taichi as ti
 
 import crushfx
+from crushfx import runtime
 from crushfx.geometry import sheet
 from crushfx.geometry.audit import count_intersecting_pairs
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
@@ -352,6 +353,23 @@ def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_pr
     assert crushed < 0.5 * initial, f"crushed to {crushed / initial:.0%} of its height"
     assert final - crushed <= 0.10 * crushed, f"springback {(final - crushed) / crushed:.1%}"
     assert behind <= travel + 1e-6, f"{behind * 1e3:.2f} mm behind a wall (a substep's travel: {travel * 1e3:.2f})"
+
+
+def test_the_press_stays_on_the_can_in_the_parallel_form(make_sim, monkeypatch):
+    """The GPU backends' form on the CPU (parallel loops, a Jacobi contact response): as the press comes down and
+    back (frames 1-6), no particle is behind it by more than one substep's travel. With one Jacobi pass a step the
+    folds under it were squeezed closer than in the serial form and it went 3.7 mm into them (two: 0.02 mm)."""
+    monkeypatch.setattr(runtime, "serial_ok", lambda: False)
+    cfg = crushfx.load_config("configs/can_crush.toml")
+    sim = make_sim(cfg)
+    assert not sim.solver.contact.serial
+    n = sim.cfg.solver.substeps
+    behind = 0.0
+    for _ in range(6 * 10):
+        sim.step(n // 10)
+        behind = max(behind, sim.solver.walls.depth_behind(sim.positions(), sim.time))
+    travel = press_speed(cfg) * sim.dt
+    assert behind <= travel + 1e-6, f"{behind * 1e3:.2f} mm behind the press (a substep's travel: {travel * 1e3:.2f})"
 
 
 def _thinnest_extent(x: np.ndarray) -> float:
