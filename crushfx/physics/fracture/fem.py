@@ -195,7 +195,6 @@ class ElementForces:
         self.node_plus_norm = g.scalar(real, crack_n)
         self.tri_fplus = g.vector(3, real, 3 * t_cap)  # without the crack test: f+ + f-
         self.tri_fminus = g.vector(3, real, crack_t)
-        self.tri_split = g.scalar(ti.i32, t_cap if self.cracks else 1)  # 1: split this substep (_element_warm)
         self.inc_start = g.scalar(ti.i32, n_cap + 1)
         self.inc_entry = g.scalar(ti.i32, 3 * t_cap)
         self.particle_force = g.vector(3, real, n_cap)
@@ -259,20 +258,12 @@ class ElementForces:
         return (-0.5 * self.tri_area[t] * f) @ sigma @ self.tri_beta[t].transpose()
 
     @ti.func
-    def _element_warm(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
+    def _element_bounded(self, model: ti.template(), state: ti.template(), t, lam, mu, phi, psi, ys, hard):
         """Triangle t's force f+ + f- (_total) and the crack bound b of its corners (crack_bound):
-        |f+_k| + |f-_k| <= b * tri_corner_scale[t][k]. When a corner of it was tested exactly in the last substep
-        (node_hot), also its split (eqs. 12-16) into tri_fplus / tri_fminus from the same F and sigma, with
-        tri_split[t] = 1: this substep's _bounded_test then reads them instead of evaluating the triangle again.
-        Near a growing crack the same nodes stay hot from one substep to the next (sheet_tear: about 120 in its
-        tear, whose 700 triangles were evaluated twice per substep)."""
+        |f+_k| + |f-_k| <= b * tri_corner_scale[t][k]. The split itself (eqs. 12-16) is left to _bounded_test, for
+        the few triangles around a node whose bound reaches the toughness: splitting them here too, for the next
+        substep's test to reuse, cost every triangle a look at its corners' flags, 9 % of a sheet_tear frame."""
         f, sigma = self._stress(model, state, t, lam, mu, phi, psi, ys, hard, True)
-        idx = model.tri_indices[t]
-        warm = 0
-        if self.node_hot[idx[0]] + self.node_hot[idx[1]] + self.node_hot[idx[2]] > 0:
-            warm = 1
-            self._store_split(t, *self._split(t, f, sigma))
-        self.tri_split[t] = warm
         return self._total(t, f, sigma), crack_bound(f, sigma)
 
     @ti.func
@@ -317,17 +308,15 @@ class ElementForces:
             self.node_bound[idx[k]] += bound * scale[k]
 
     @ti.func
-    def _bounded_test(self, model: ti.template(), state: ti.template(), mat: ti.template(), warm_at,
-                      reuse: ti.template()):
+    def _bounded_test(self, model: ti.template(), state: ti.template(), mat: ti.template(), warm_at):
         """The crack test (eq. 17) of the serialized frames, on the state the bounds were taken from: node_bound
         (zeroed, then every live triangle's _add_bound) flags the nodes that may crack (or whose Weyl bound may reach
         ``warm_at`` x the toughness, when that is lower: bound_peak); the triangles around them
         are split (eqs. 12-16, each once however many of its corners are flagged) into the per-corner f+, f- and
         the node sums that the per-substep kernel's _node gathers, and each flagged node is tested as there (Weyl
-        bound, separation tensor, candidate). ``reuse``: the element loop was _element_warm's, so a triangle
-        with tri_split set is already split (the same values) and is only read. ``mat``: (lambda, mu, phi, psi,
-        plastic yield, hardening, toughness). Most substeps flag no node (sheet_tear: 1-2 of 654 outside the tear,
-        about 120 in it)."""
+        bound, separation tensor, candidate). ``mat``: (lambda, mu, phi, psi, plastic yield, hardening,
+        toughness). Few nodes are flagged (sheet_tear: 12 of 654 per substep over its 89 frames, 1-2 outside the
+        tear), so their triangles are evaluated a second time here rather than split in every element loop."""
         la, mu_, ph, ps, ey, eh, tough = mat
         hot = 0
         for i in range(self.live_particles[None]):
@@ -345,11 +334,8 @@ class ElementForces:
             for e in range(self.live_triangles[None]):
                 idx = model.tri_indices[e]
                 if self.tri_area[e] > 0 and self.node_hot[idx[0]] + self.node_hot[idx[1]] + self.node_hot[idx[2]] > 0:
-                    done = False
-                    if ti.static(reuse):
-                        done = self.tri_split[e] != 0
-                    if not done:  # tri_fplus / tri_fminus are also read by _separation
-                        self._store_split(e, *self._element_forces(model, state, e, la, mu_, ph, ps, ey, eh, False))
+                    # into tri_fplus / tri_fminus: _separation reads them again
+                    self._store_split(e, *self._element_forces(model, state, e, la, mu_, ph, ps, ey, eh, False))
                     for k in ti.static(range(3)):
                         a, b = self.tri_fplus[3 * e + k], self.tri_fminus[3 * e + k]
                         self.node_plus[idx[k]] += a

@@ -13,9 +13,9 @@ detection (the host detects then).
 A serial loop needs no atomics, so forces are scattered, as the spring frame does: each triangle's f+ + f- once
 (one product, no tensile/compressive split) and each spring once, added to their corners. The split (eqs. 12-14)
 only matters for the crack test, and most nodes are far from cracking: each triangle also adds a bound on
-|f+| + |f-| per corner (fem.py ``_element_warm``) to its nodes, and only the triangles around a node whose
+|f+| + |f-| per corner (fem.py ``_element_bounded``) to its nodes, and only the triangles around a node whose
 bound reaches the toughness are split and the node tested (fem.py ``_bounded_test``: the per-substep kernel's
-values). sheet_tear: 1-2 of 654 nodes per substep outside the tear, about 120 in it. The sums run in another
+values). sheet_tear: 12 of 654 nodes per substep over its 89 frames, 1-2 outside the tear. The sums run in another
 order than the per-substep kernels' gathers: the two forms agree to round-off (1e-12 m in float64 through a tear,
 the same cracks; tests/test_fracture.py).
 
@@ -100,7 +100,7 @@ class FractureFrame:
               inv_h, ms, y, hard):
         """One substep ending at time t (``mat``: lambda, mu, phi, psi, the elements' plastic yield and hardening,
         toughness). Forces are scattered into particle_v_next (serial loop, plain adds): each triangle's f+ + f-
-        once, without the split (fem.py _element_warm), and its corners' crack bounds into node_bound; each spring
+        once, without the split (fem.py _element_bounded), and its corners' crack bounds into node_bound; each spring
         once, to both ends. Then the crack test (fem.py _bounded_test), the kick and drift, and the position phases.
         With toughness = inf (``elements.cracks`` False) no bound is taken and there is no crack test."""
         el, it = self.elements, self.integrator
@@ -112,7 +112,7 @@ class FractureFrame:
         for e in range(el.live_triangles[None]):  # physics/fracture/fem.py: eqs. 1-16
             if el.tri_area[e] > 0:
                 if ti.static(el.cracks):
-                    total, bound = el._element_warm(model, state, e, la, mu_, ph, ps, ey, eh)
+                    total, bound = el._element_bounded(model, state, e, la, mu_, ph, ps, ey, eh)
                     self._scatter(model, state, e, total)
                     el._add_bound(model, e, bound)
                 else:  # fracture.toughness = inf: no crack test
@@ -123,7 +123,7 @@ class FractureFrame:
             state.particle_v_next[ij[0]] += magnitude * u
             state.particle_v_next[ij[1]] += magnitude * -u
         if ti.static(el.cracks):
-            el._bounded_test(model, state, mat, BOUND_MARGIN, True)
+            el._bounded_test(model, state, mat, BOUND_MARGIN)
         for i in range(el.live_particles[None]):
             x0 = state.particle_x[i]
             x, v = it._move(model, state, i, x0, state.particle_v[i], state.particle_v_next[i], h, kick, t)

@@ -240,7 +240,7 @@ class XPBDFracture:
             for e in range(el.live_triangles[None]):  # stress and crack bound only (its forces are not applied)
                 if el.tri_area[e] > 0:
                     el._add_bound(model, e, el._element_bound(model, state, e, la, mu_, ph, ps, ey, eh))
-            el._bounded_test(model, state, (la, mu_, ph, ps, ey, eh, tough), warm_at, False)
+            el._bounded_test(model, state, (la, mu_, ph, ps, ey, eh, tough), warm_at)
         elif ti.static(el.plastic):  # toughness = inf: no crack test, but the elements still yield
             for e in range(el.live_triangles[None]):
                 if el.tri_area[e] > 0:
