@@ -1,5 +1,7 @@
 """Fracture (O'Brien & Hodgins 1999 on triangles): element forces, separation tensor, remeshing, scenes."""
 
+import re
+
 import numpy as np
 import pytest
 from conftest import tol
@@ -550,6 +552,40 @@ def test_fused_frame_matches_the_per_substep_kernels(make_sim):
             sim.step_frame()
         before.append(sim.positions())
     np.testing.assert_allclose(before[0], before[1], rtol=0, atol=1e-6)
+
+
+def test_fused_frame_checks_the_state_it_leaves(make_sim):
+    """The fused fracture frame returns the finiteness test with its steps (no extra launch): through a tear, the
+    health the solver keeps for check_finite equals the separate kernel's on the state the step left, bit for bit;
+    a step whose last remesh came after the kernel (new particles) keeps none and check_finite launches the kernel;
+    and a NaN is caught and named as by the separate kernel."""
+    import crushfx
+    from crushfx.physics import diagnostics
+
+    sim = make_sim(strip_cfg())
+    model, state = sim.solver.model, sim.solver.state
+    kept = fallback = 0
+    for _ in range(12 * sim.cfg.solver.substeps):  # one step per call: a crack in it is remeshed after the kernel
+        before = sim.stats()["fractures"]
+        sim.solver.step(1)
+        health = sim.solver._health
+        if health is None:
+            fallback += 1
+            assert sim.stats()["fractures"] > before  # only a remesh drops the kernel's test
+        else:
+            kept += 1
+            assert tuple(health) == tuple(diagnostics.health_check(model, state))
+        sim.solver.check_finite()
+    assert sim.stats()["fractures"] > 0 and fallback > 0 and kept > fallback
+    v = state.particle_v.to_numpy()
+    v[7, 1] = np.nan
+    state.particle_v.from_numpy(v)
+    launches = sim.solver.launches
+    sim.solver.step(2)
+    first = diagnostics.first_nonfinite(model, state)
+    assert first >= 0 and sim.solver._health[0] == first and sim.solver.launches == launches + 1
+    with pytest.raises(crushfx.UnstableError, match=re.escape(f"non-finite (particle {first})")):
+        sim.solver.check_finite()
 
 
 def test_fused_frame_with_self_contact_matches_the_per_substep_kernels(make_sim):

@@ -413,7 +413,7 @@ class Solver:
 
     def _step_fracture_frame(self, n: int) -> None:
         """n steps through the fused fracture frame: one launch per run of steps without a crack candidate."""
-        done = 0
+        done, changed = 0, False
         inline = getattr(self.fracture_frame, "has_contact", False)  # the explicit frame runs the contact phase
         while done < n:
             dt = self.dt
@@ -442,14 +442,17 @@ class Solver:
                     self.launches += 1
             self.n_steps += k
             done += k
-            self._remesh(subs)
+            changed = self._remesh(subs, getattr(self.fracture_frame, "candidates", None))
+        # the explicit frame's kernel checked the state it left; a remesh after it adds particles: check those too
+        self._health = None if changed else getattr(self.fracture_frame, "health", None)
 
-    def _remesh(self, steps: int) -> None:
-        """Crack this step's candidates (``steps`` solver steps since the last call); after a topology change,
-        re-derive the stable dt, and refuse a fixed dt that the new mesh makes unstable (UnstableError, naming the
-        event), rather than let it blow up later."""
-        if not self.fracture.remesh(steps):
-            return
+    def _remesh(self, steps: int, candidates: int | None = None) -> bool:
+        """Crack this step's candidates (``steps`` solver steps since the last call; ``candidates``: their count when
+        the caller has it, else read from the device); after a topology change (returns True), re-derive the stable
+        dt, and refuse a fixed dt that the new mesh makes unstable (UnstableError, naming the event), rather than
+        let it blow up later."""
+        if not self.fracture.remesh(steps, candidates):
+            return False
         before = self.dt_stable
         if self.xpbd_fracture is not None:  # the hinges of the new triangles, then every constraint list recoloured
             if self.bending is not None:
@@ -466,6 +469,7 @@ class Solver:
                 f"fractures so far) made the fixed dt = {self.dt:.3g} s unstable: the explicit stable dt is now about "
                 f"{self.dt_stable:.3g} s (it was {before:.3g} s); try --set solver.dt={0.5 * self.dt_stable:.3g} "
                 f"or solver.dt=\"auto\"")
+        return True
 
     # A particle that moves this many body sizes in one step is not being simulated, whatever walls keep it finite.
     DIVERGED_STEPS_PER_SIZE = 1000.0

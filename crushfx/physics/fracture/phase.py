@@ -180,11 +180,14 @@ class Fracture:
         self.elements.compute(self.model, self.state, fc.lam, fc.mu, fc.phi, fc.psi, fc.toughness,
                               pc.yield_strain, pc.hardening)
 
-    def remesh(self, steps: int = 1) -> bool:
-        """Crack the candidate nodes of the last step (``steps`` solver steps since the last call); True when the
+    def remesh(self, steps: int = 1, candidates: int | None = None) -> bool:
+        """Crack the candidate nodes of the last step (``steps`` solver steps since the last call; ``candidates``:
+        how many it found, when the caller has that count, else ``elements.event_count`` is read); True when the
         topology changed."""
         self.n_steps += steps
-        if not self.elements.cracks or self.elements.event_count[None] == 0:
+        if not self.elements.cracks:
+            return False
+        if (candidates if candidates is not None else self.elements.event_count[None]) == 0:
             return False
         _count, ev = self.elements.events()
         order = np.lexsort((ev["node"], -ev["value"]))
