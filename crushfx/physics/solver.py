@@ -223,6 +223,8 @@ class Solver:
             if self.fracture is not None and kind.explicit and runtime.serial_ok() and self.fracture.elements.serial \
             and arrays.n_springs < frame.GATHER_SERIAL_SPRINGS else None
         self._init_common(cfg, arrays, uploads)
+        if self.fracture_frame is not None:  # its kernel tests the state it leaves: check_finite's own kernel runs
+            diagnostics.health_check(self.model, self.state)  # only after a remesh then, compiled here, not mid-run
 
     def _init_xpbd(self, cfg: Config, arrays: BodyArrays, uploads: Uploads | None) -> None:
         """XPBD runs every phase itself (strain limit, plasticity, walls, pick) in one advance(n); advance(1) is
