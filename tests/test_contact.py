@@ -253,6 +253,50 @@ def test_a_thrown_body_keeps_its_speed(make_sim):
     assert sim.solver.contact.pairs() > 0
 
 
+def test_a_piece_flying_away_is_not_detected_again_for_it(make_sim):
+    """Each group of pieces has its own translation (physics/contact/pieces.py): a sheet flying away from a pinned one
+    at 5 m/s (zero gravity; 20 mm in 40 steps, five times b_far) keeps its first candidate pairs and its speed. With
+    one translation for the whole mesh (which the pinned sheet holds back) its vertices neared b_far from it every
+    10 steps: 4 detections."""
+    v, t = sheet(0.1, 0.1, 6, 6)
+    verts, tris = two_layers(v, v + [0.0, 0.02, 0.0], t)
+    sim = make_sim(contact_cfg(gravity=[0.0, 0.0, 0.0], springs={"stiffness": 50.0}), vertices=verts, triangles=tris)
+    sim.pin(np.arange(len(v)))
+    vel = np.zeros((len(verts), 3))
+    vel[len(v):, 1] = 5.0
+    sim.set_velocities(vel)
+    c = sim.solver.contact
+    sim.step(40)
+    assert sim.positions()[len(v):, 1].min() - 0.02 > 4.9 * c.far  # it did fly off
+    assert c.detections == 1
+    np.testing.assert_allclose(sim.velocities()[len(v):, 1], 5.0, rtol=1e-5)
+
+
+def test_pieces_flying_at_each_other_never_pass_through(make_sim):
+    """Two sheets 3 cm apart fly at each other at 2 x 8 m/s (1.6 mm a step, 0.4 of the thickness; zero gravity):
+    while their groups' boxes stay R apart each follows its own translation, and before they come closer the
+    pieces join one group (a detection) and collide: no two triangles ever intersect, and they end a thickness
+    apart. (Without the separation test in _follow no detection comes: they pass through each other.)"""
+    d = 0.004
+    v, t = sheet(0.1, 0.1, 6, 6)
+    verts, tris = two_layers(v, v + [0.0, 0.03, 0.0], t)
+    sim = make_sim(contact_cfg(gravity=[0.0, 0.0, 0.0], contact={"thickness": d}, springs={"stiffness": 50.0}),
+                   vertices=verts, triangles=tris)
+    vel = np.zeros((len(verts), 3))
+    vel[: len(v), 1], vel[len(v):, 1] = 8.0, -8.0
+    sim.set_velocities(vel)
+    c = sim.solver.contact
+    sim.step(2)
+    assert c.detections == 1 and int(c.slot_group[0]) != int(c.slot_group[1])  # apart: two groups
+    for _ in range(40):
+        sim.step(1)
+        x = sim.positions()
+        assert count_intersecting_pairs(x, tris) == 0
+        assert np.all(x[len(v):, 1] > x[: len(v), 1])  # the upper sheet stays above the lower one
+    gap = x[len(v):, 1] - x[: len(v), 1]
+    assert c.detections > 1 and gap.min() > 0.5 * d  # they met and the contact held them a thickness apart
+
+
 def test_the_crushed_can_does_not_depend_on_the_query_radius(make_sim):
     """The cache radius is a speed setting: detecting before a vertex's next step could pass b_far, the can crushes to
     the same height at query radius 3 (the default) and 5 (0.7 mm apart after 6 frames; converged: 39.4 mm).

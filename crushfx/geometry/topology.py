@@ -194,3 +194,34 @@ def lumped_masses(
         return np.full(n, float(total_mass) / n)
     lumped[~positive] = lumped[positive].mean()
     return lumped * (float(total_mass) / lumped.sum())
+
+
+def components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Label (n,) int64 of the connected component of each node over edges (a, b): the smallest member index."""
+    label = np.arange(n, dtype=np.int64)
+    while True:
+        m = np.minimum(label[a], label[b])
+        new = label.copy()
+        np.minimum.at(new, a, m)
+        np.minimum.at(new, b, m)
+        while True:  # pointer jumping: label[i] <- label[label[i]] until every label is a root
+            jumped = new[new]
+            if np.array_equal(jumped, new):
+                break
+            new = jumped
+        if np.array_equal(new, label):
+            return label
+        label = new
+
+
+def piece_slots(n: int, triangles: np.ndarray, slots: int) -> np.ndarray:
+    """(n,) int32: each vertex's slot among at most ``slots``: the connected pieces of the mesh (over its
+    triangles) by size, largest first, the smallest ones sharing the last slot (a vertex in no triangle is a piece
+    of its own)."""
+    tris = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    a = np.concatenate([tris[:, 0], tris[:, 1]])
+    b = np.concatenate([tris[:, 1], tris[:, 2]])
+    _, piece, counts = np.unique(components(n, a, b), return_inverse=True, return_counts=True)
+    rank = np.empty(len(counts), np.int64)
+    rank[np.argsort(-counts, kind="stable")] = np.arange(len(counts))
+    return np.minimum(rank, slots - 1)[piece.reshape(-1)].astype(np.int32)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from crushfx.errors import MeshError
+from crushfx.geometry.topology import components
 
 _MIN_ABS_TOL = 1e-12  # metres; the default tolerance never falls below this
 _MAX_CELLS_PER_AXIS = 1_000_000  # keeps the int64 cell key (cells per axis ^ 3) far from overflow
@@ -34,24 +35,6 @@ def _expand(starts: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndar
     first = np.cumsum(counts) - counts
     member = np.repeat(starts, counts) + (np.arange(len(owner), dtype=np.int64) - np.repeat(first, counts))
     return owner, member
-
-
-def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Label (n,) int64 of the connected component of each node over edges (a, b): the smallest member index."""
-    label = np.arange(n, dtype=np.int64)
-    while True:
-        m = np.minimum(label[a], label[b])
-        new = label.copy()
-        np.minimum.at(new, a, m)
-        np.minimum.at(new, b, m)
-        while True:  # pointer jumping: label[i] <- label[label[i]] until every label is a root
-            jumped = new[new]
-            if np.array_equal(jumped, new):
-                break
-            new = jumped
-        if np.array_equal(new, label):
-            return label
-        label = new
 
 
 def default_tolerance(vertices: np.ndarray) -> float:
@@ -115,7 +98,7 @@ def weld(vertices: np.ndarray, tol: float | None = None) -> tuple[np.ndarray, np
     diff = v[a] - v[b]
     d2 = np.einsum("ij,ij->i", diff, diff)
     close = d2 < tol * tol if tol > 0.0 else d2 == 0.0
-    label = _components(n, a[close], b[close])
+    label = components(n, a[close], b[close])
 
     roots = np.unique(label)  # ascending smallest member index == first-occurrence order
     vertex_to_point = np.searchsorted(roots, label).astype(np.int64)

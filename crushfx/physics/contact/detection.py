@@ -359,7 +359,7 @@ class Detection:
             self.x0[i] = state.particle_x[i]
             self.stepped[i] = 0
             self.moved[i] = 0
-        self.shift[None] = ti.Vector.zero(model.real, 3)
+        self._reset_groups(state)  # physics/contact/pieces.py: every slot its own group, T = 0, its box
         ti.loop_config(serialize=self.serial)
         for e in range(self.n_edges[None]):
             ends = self.edge_ends[e]
@@ -369,4 +369,5 @@ class Detection:
         self._query_vt(model, state, dr, rr, ih)
         self._build_grid(state, self.n_edges[None], ih, True, self.edge_items)
         self._query_ee(state, dr, rr, ih)
+        self._link_groups(model, rr + 0.5 * (rr - dr))  # slots closer than R + b_far, or linked by a pair: joined
         self._gaps(model, state, rr)

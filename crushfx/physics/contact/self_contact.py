@@ -10,10 +10,12 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    start while it is still guarded. The pairs are cached until a vertex's drift from X0 + T plus its motion in the
    step just done (less T's) passes ``REDETECT`` of b_far = (R - d) / 2, so that the next step at that speed would not
    take it past b_far, where it would be clamped and lose its speed (detecting only once the drift itself passed
-   0.9 b_far left the default can 8.6 mm taller: 48.0 against 39.4 mm). T is a translation common to all vertices
-   (0 at the detection; at each step it follows the free vertices' mean drift at the integrator's end of the step,
-   whenever that keeps every vertex within ``FOLLOW`` b_far of it), so a body that falls, slides or flies as a whole
-   is not detected again for it.
+   0.9 b_far left the default can 8.6 mm taller: 48.0 against 39.4 mm). T is a translation common to a group of
+   pieces (0 at the detection; at each step it follows the group's free vertices' mean drift at the integrator's
+   end of the step, whenever that keeps every vertex of the group within ``FOLLOW`` b_far of it), so a body that
+   falls, slides or flies as a whole is not detected again for it, nor a piece that a crack broke off and that
+   flies away from the rest. A mesh of one piece has one group; a group is the pieces that cached pairs or
+   nearness link at the detection, and groups stay R apart (physics/contact/pieces.py).
 2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel; or :meth:`SelfContact.substep` inlined
    in the serialized frames' own kernel, physics/integrators/xpbd.py and frame.py ``advance_contact``, which run
    every step up to the next detection in one launch):
@@ -41,10 +43,11 @@ primitive are convex combinations of its corners, so the distance of two primiti
 their corners' displacements relative to any translation common to both. A cached pair at distance >= delta when
 the gaps were measured has corners whose gaps were <= delta, each kept within GAMMA delta of its anchor moved by T's
 change (a ball: the straight motion of a step stays in it too, T's change taken linearly over the step), so it stays
-at least (1 - 2 GAMMA) delta > 0 apart until the next measurement. A pair that was not cached
-was farther than R at X0 and its corners' displacements since then are each within b_far of the same T, so the
-separation of any two of its points changed by at most 2 b_far: it is still farther than R - 2 b_far = d: not
-touching, and outside the thickness, so the response misses nothing. Two triangles can only begin to intersect
+at least (1 - 2 GAMMA) delta > 0 apart until the next measurement (a cached pair lies in one group). A pair that
+was not cached, in one group, was farther than R at X0 and its corners' displacements since then are each within
+b_far of the same T, so the separation of any two of its points changed by at most 2 b_far: it is still farther
+than R - 2 b_far = d: not touching, and outside the thickness, so the response misses nothing (a pair across
+groups: their boxes, moved by their T, stay R apart, pieces.py). Two triangles can only begin to intersect
 through a vertex-triangle or edge-edge contact, and none reaches distance 0. Pinned particles are kinematic and are
 not bounded; pairs inside the topological filter are not guarded (with ``filter_rings = 0``, the default, those are
 pairs sharing a vertex).
@@ -60,7 +63,9 @@ import taichi as ti
 
 from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
+from crushfx.geometry.topology import piece_slots
 from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, SPLIT_TRIANGLES, Detection
+from crushfx.physics.contact.pieces import MAX_SLOTS, Pieces
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
 from crushfx.physics.fields import FieldGroup, write_fields
 
@@ -96,7 +101,7 @@ def _near_entries(filter_rings: int, arrays, edge_capacity: int) -> int:
 
 
 @ti.data_oriented
-class SelfContact(Detection):
+class SelfContact(Detection, Pieces):
     """Owns the contact fields of one body. ``begin_step()`` before a step, ``apply(dt)`` after it."""
 
     def __init__(self, cfg, arrays, model, state, serial: bool, walls=None, uploads=None):
@@ -124,12 +129,7 @@ class SelfContact(Detection):
         self.rest_x = g.vector(3, real, n)  # m, positions at rest (the topological filter)
         self.rest_id = g.scalar(ti.i32, n)  # one id per distinct rest position: the filter's "same vertex"
         self.x0 = g.vector(3, real, n)  # m, positions at the last detection
-        self.shift = g.vector(3, real)  # m, the common translation T the b_far bound is measured from
-        self.shift_sum = g.vector(3, real)  # m, scratch: the free vertices' summed drift, then the candidate T
-        self.shift_n = g.scalar(ti.i32)
-        self.shift_anchor = g.vector(3, real)  # m, T when the anchors were last set
-        self.shift_step = g.vector(3, real)  # m, how far T moved at the start of this step
-        self.shift_dev = g.scalar(real)  # m, scratch: the largest drift from x0 + candidate T
+        self._piece_fields(g, real, n)  # the pieces, their groups and each group's T (physics/contact/pieces.py)
         self.gap = g.scalar(real, n)  # m, smallest distance of a cached pair the vertex is a corner of
         self.edge_ends = g.vector(2, ti.i32, ne)
         self.edge_lo = g.vector(3, real, ne)  # m, each edge's box at the last detection
@@ -222,11 +222,13 @@ class SelfContact(Detection):
         # duplicates a node at its rest position) start in contact at distance 0, and guarding such a pair would
         # hold its corners still (a gap of 0 allows no motion), so the crack could not open
         rest_id = np.unique(arrays.positions, axis=0, return_inverse=True)[1].reshape(-1)
+        slots = piece_slots(n, tris, MAX_SLOTS)  # the pieces a crack broke off get translations of their own
         self._writer = write_fields(
             [self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other, self.near_ring, self.n_live,
-             self.n_tris, self.n_edges, self.calm],
+             self.n_tris, self.n_edges, self.calm, self.piece, self.n_slots],
             [arrays.positions, rest_id, edges, (start, start[-1]), others, ring[pair] if len(pair) else np.zeros(0), n,
-             len(tris), len(edges), CALM * self.thickness], uploads, self._writer)
+             len(tris), len(edges), CALM * self.thickness, slots, int(slots.max(initial=0)) + 1], uploads,
+            self._writer)
         self.stale = True
 
     def invalidate(self) -> None:
@@ -306,7 +308,8 @@ class SelfContact(Detection):
         if on:
             self.n_vt_active[None] = 0
             self.n_ee_active[None] = 0
-            self.shift_anchor[None] = self.shift[None]
+            for g in range(MAX_SLOTS):
+                self.shift_anchor[g] = self.shift[g]
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None] * on):
             self.gap[i] = r
@@ -441,8 +444,9 @@ class SelfContact(Detection):
             if ti.static(walls and self.has_walls):
                 self.walls.collide(state, i, t)
             b = GAMMA * self.gap[i]
+            g = self._group_of(i)
             # the anchor moved by T's change since the gaps were measured (a common translation keeps distances)
-            anchor = self.anchor[i] + self.shift[None] - self.shift_anchor[None]
+            anchor = self.anchor[i] + self.shift[g] - self.shift_anchor[g]
             if not state.particle_pinned[i]:
                 x_prev = state.particle_x_prev[i]
                 move = state.particle_x[i] - anchor
@@ -450,7 +454,7 @@ class SelfContact(Detection):
                 clamped = length > b
                 if clamped:  # onto the ball of radius b around the anchor (x_prev is in it)
                     state.particle_x[i] = anchor + move * (b / length)
-                centre = self.x0[i] + self.shift[None]
+                centre = self.x0[i] + self.shift[g]
                 drift = state.particle_x[i] - centre
                 length = drift.norm()
                 if length > far:  # the projection onto the ball around x0 + T keeps the first bound (anchor is in it)
@@ -459,7 +463,7 @@ class SelfContact(Detection):
                 if clamped:
                     state.particle_v[i] = (state.particle_x[i] - x_prev) * ih
                 # detect again before the next step at this step's speed (less T's) could pass b_far (1. above)
-                if length + (state.particle_x[i] - x_prev - self.shift_step[None]).norm() > REDETECT * far:
+                if length + (state.particle_x[i] - x_prev - self.shift_step[g]).norm() > REDETECT * far:
                     self.redetect[None] = 1
             self.stepped[i] = (state.particle_x[i] - anchor).norm()  # pinned ones move too
             if ti.static(not walls):  # before the response: past the allowance it reads every pair
@@ -470,32 +474,49 @@ class SelfContact(Detection):
                 self.refresh[None] = 1
 
     @ti.func
-    def _follow(self, model: ti.template(), state: ti.template(), far):
-        """After the integrator's step, before the bounds: move T (the translation both bounds are measured from)
-        to the free vertices' mean drift since x0 at the end of this step, if every vertex is then within FOLLOW x
-        b_far of x0 + T (and its anchor was within that of x0 + T when the gaps were measured); ``shift_step`` is T's
-        move. A body that translates (falls, slides, flies) as a whole then needs no detection and keeps its speed
-        (following the start of the step instead, T lagged one step behind a thrown ball, whose every vertex was
-        then clamped at b_far). Sound for any common T: two points' separation changes by (their drift - T) - (the
-        other's drift - T), at most 2 b_far."""
-        self.shift_sum[None] = ti.Vector.zero(model.real, 3)
-        self.shift_n[None] = 0
-        self.shift_dev[None] = 0.0
+    def _follow(self, model: ti.template(), state: ti.template(), far, d):
+        """After the integrator's step, before the bounds: move each group's T (the translation both bounds are
+        measured from, physics/contact/pieces.py) to its free vertices' mean drift since x0 at the end of this step,
+        if every vertex of the group is then within FOLLOW x b_far of x0 + T (and its anchor was within that of x0 +
+        T when the gaps were measured), and no two slots of different groups would then be closer than R = 2 b_far +
+        d (else no T moves and the next step detects again); ``shift_step`` is T's move. A body that translates
+        (falls, slides, flies) as a whole then needs no detection and keeps its speed (following the start of the
+        step instead, T lagged one step behind a thrown ball, whose every vertex was then clamped at b_far); so does
+        a piece flying away from the rest. Sound for any T common to a group: two of its points' separation changes
+        by (their drift - T) - (the other's drift - T), at most 2 b_far."""
+        for _ in range(1):  # one thread: per group (at most MAX_SLOTS)
+            for g in range(MAX_SLOTS):
+                self.shift_sum[g] = ti.Vector.zero(model.real, 3)
+                self.shift_n[g] = 0
+                self.shift_dev[g] = 0.0
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
             if not state.particle_pinned[i]:
-                self.shift_sum[None] += state.particle_x[i] - self.x0[i]
-                self.shift_n[None] += 1
-        self.shift_sum[None] /= ti.max(self.shift_n[None], 1)
+                g = self._group_of(i)
+                self.shift_sum[g] += state.particle_x[i] - self.x0[i]
+                self.shift_n[g] += 1
+        for _ in range(1):
+            for g in range(MAX_SLOTS):
+                self.shift_sum[g] /= ti.max(self.shift_n[g], 1)
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
-            centre = self.x0[i] + self.shift_sum[None]
-            ti.atomic_max(self.shift_dev[None], ti.max((self.anchor[i] - self.x0[i] - self.shift_anchor[None]).norm(),
-                                                       (state.particle_x[i] - centre).norm()))
-        self.shift_step[None] = ti.Vector.zero(model.real, 3)
-        if self.shift_dev[None] <= FOLLOW * far:
-            self.shift_step[None] = self.shift_sum[None] - self.shift[None]
-            self.shift[None] = self.shift_sum[None]
+            g = self._group_of(i)
+            centre = self.x0[i] + self.shift_sum[g]
+            ti.atomic_max(self.shift_dev[g], ti.max((self.anchor[i] - self.x0[i] - self.shift_anchor[g]).norm(),
+                                                    (state.particle_x[i] - centre).norm()))
+        for _ in range(1):
+            for g in range(MAX_SLOTS):  # the candidate: the mean drift, or T where that leaves a vertex too far
+                if self.shift_dev[g] > FOLLOW * far:
+                    self.shift_sum[g] = self.shift[g]
+            least, ahead = self._apart(self.shift_sum)
+            keep = least < 2.0 * far + d
+            if keep or ahead < 2.0 * far + d:  # two groups' slots now, or at this pace a step ahead, closer than R
+                self.redetect[None] = 1
+            for g in range(MAX_SLOTS):
+                self.shift_step[g] = ti.Vector.zero(model.real, 3)
+                if not keep:
+                    self.shift_step[g] = self.shift_sum[g] - self.shift[g]
+                    self.shift[g] = self.shift_sum[g]
 
     @ti.func
     def substep(self, model: ti.template(), state: ti.template(), d, m, ih, far, t):
@@ -503,7 +524,7 @@ class SelfContact(Detection):
         Sets ``redetect`` when the cache must be rebuilt before the next step. The serialized frames inline it."""
         self.refresh[None] = 0
         self.wide[None] = 0
-        self._follow(model, state, far)
+        self._follow(model, state, far, d)
         # bound the integrator's motion first, so that a large step which drove layers into each other cannot hold
         # the response back (the second bound, after it, then only limits the push itself)
         self._clamp(model, state, ih, far, t, False)
