@@ -192,7 +192,7 @@ class Solver:
         # Self-contact is the last phase of every step (its bound must see every other phase's motion), so with it
         # the solver runs step by step: the serialized frame and the fused integrator advance one step per call.
         self.contact = SelfContact(cfg.contact, arrays, self.model, self.state, serial=runtime.serial_ok(),
-                                   walls=self.walls, uploads=uploads) \
+                                   walls=self.walls, uploads=uploads, cracks=cfg.fracture.enabled) \
             if cfg.contact.enabled and len(arrays.triangles) else None
         # Nothing moves positions between integrate and walls: the explicit drift runs the raycast itself (fused).
         # Any phase that does (strain limit, plasticity, fracture) must be listed here.

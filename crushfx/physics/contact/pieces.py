@@ -17,8 +17,8 @@ frame, 183 of its 218 detections). So the vertices are partitioned into groups, 
   least d while the boxes, moved by their groups' T, stay R apart. _follow checks that after every step, before it
   moves any T: a move that would bring two slots of different groups closer than R is not made (every vertex then
   stays within b_far of its group's old X0 + T, the clamp sees to that) and the next step detects again; so does
-  a move after which one more step at the same relative speed would. With one piece (most scenes) there is one
-  group and one T, as before.
+  a move after which one more step at the same relative speed would. A mesh of one piece that cannot crack (most
+  scenes) compiles none of this (``grouped``, a compile-time switch): one T, as before.
 """
 
 import taichi as ti
@@ -56,7 +56,19 @@ class Pieces:
 
     @ti.func
     def _group_of(self, i):
-        return self.slot_group[self.piece[i]]
+        """Vertex i's group (0 without ``grouped``: one piece, one T)."""
+        g = 0
+        if ti.static(self.grouped):
+            g = self.slot_group[self.piece[i]]
+        return g
+
+    @ti.func
+    def _n_groups(self):
+        """The group indices in use are below this (1 without ``grouped``)."""
+        n = 1
+        if ti.static(self.grouped):
+            n = self.n_slots[None]
+        return n
 
     @ti.func
     def _reset_groups(self, state: ti.template()):
@@ -67,16 +79,22 @@ class Pieces:
             self.slot_hi[s] = -self.slot_lo[s]
             self.slot_group[s] = s
             self.shift[s] = ti.Vector.zero(self.shift.dtype, 3)
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n_live[None]):
-            s = self.piece[i]
-            ti.atomic_min(self.slot_lo[s], state.particle_x[i])
-            ti.atomic_max(self.slot_hi[s], state.particle_x[i])
+        if ti.static(self.grouped):
+            ti.loop_config(serialize=self.serial)
+            for i in range(self.n_live[None]):
+                s = self.piece[i]
+                ti.atomic_min(self.slot_lo[s], state.particle_x[i])
+                ti.atomic_max(self.slot_hi[s], state.particle_x[i])
 
     @ti.func
     def _link_groups(self, model: ti.template(), near):
         """After the queries: join the slots that a cached pair links or whose boxes are closer than ``near`` (m),
-        transitively (each slot's group is then the lowest slot it is joined to)."""
+        transitively (each slot's group is then the lowest slot it is joined to). Nothing without ``grouped``."""
+        if ti.static(self.grouped):
+            self._join(model, near)
+
+    @ti.func
+    def _join(self, model: ti.template(), near):
         ti.loop_config(serialize=self.serial)
         for k in range(MAX_SLOTS * MAX_SLOTS):
             self.slot_link[k] = 0

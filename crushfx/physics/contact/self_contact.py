@@ -65,7 +65,7 @@ from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
 from crushfx.geometry.topology import piece_slots
 from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, SPLIT_TRIANGLES, Detection
-from crushfx.physics.contact.pieces import MAX_SLOTS, Pieces
+from crushfx.physics.contact.pieces import FAR_AWAY, MAX_SLOTS, Pieces
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
 from crushfx.physics.fields import FieldGroup, write_fields
 
@@ -104,12 +104,15 @@ def _near_entries(filter_rings: int, arrays, edge_capacity: int) -> int:
 class SelfContact(Detection, Pieces):
     """Owns the contact fields of one body. ``begin_step()`` before a step, ``apply(dt)`` after it."""
 
-    def __init__(self, cfg, arrays, model, state, serial: bool, walls=None, uploads=None):
+    def __init__(self, cfg, arrays, model, state, serial: bool, walls=None, uploads=None, cracks: bool = False):
         """``walls``: the scene's WallSet; each vertex's step is raycast against it again after the response, so a
         contact push never leaves a particle behind a wall, and before the bounds, so no wall undoes them.
 
         Fields are sized to the model's capacity (fracture's headroom): :meth:`rebuild` takes a cracked mesh."""
         self.model, self.state, self.serial, self.walls = model, state, serial, walls
+        # compile-time: a translation per group of pieces only where there can be more than one piece (a mesh of
+        # several, or one that may crack); a mesh of one piece keeps the one T and none of the group work
+        self.grouped = bool(cracks) or int(piece_slots(arrays.n_particles, arrays.triangles, 2).max(initial=0)) > 0
         self.has_walls = walls is not None and walls.n_planes > 0
         tris = arrays.triangles
         edges = unique_edges(tris)
@@ -308,7 +311,7 @@ class SelfContact(Detection, Pieces):
         if on:
             self.n_vt_active[None] = 0
             self.n_ee_active[None] = 0
-            for g in range(MAX_SLOTS):
+            for g in range(self._n_groups()):
                 self.shift_anchor[g] = self.shift[g]
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None] * on):
@@ -485,7 +488,7 @@ class SelfContact(Detection, Pieces):
         a piece flying away from the rest. Sound for any T common to a group: two of its points' separation changes
         by (their drift - T) - (the other's drift - T), at most 2 b_far."""
         for _ in range(1):  # one thread: per group (at most MAX_SLOTS)
-            for g in range(MAX_SLOTS):
+            for g in range(self._n_groups()):
                 self.shift_sum[g] = ti.Vector.zero(model.real, 3)
                 self.shift_n[g] = 0
                 self.shift_dev[g] = 0.0
@@ -496,7 +499,7 @@ class SelfContact(Detection, Pieces):
                 self.shift_sum[g] += state.particle_x[i] - self.x0[i]
                 self.shift_n[g] += 1
         for _ in range(1):
-            for g in range(MAX_SLOTS):
+            for g in range(self._n_groups()):
                 self.shift_sum[g] /= ti.max(self.shift_n[g], 1)
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
@@ -505,14 +508,16 @@ class SelfContact(Detection, Pieces):
             ti.atomic_max(self.shift_dev[g], ti.max((self.anchor[i] - self.x0[i] - self.shift_anchor[g]).norm(),
                                                     (state.particle_x[i] - centre).norm()))
         for _ in range(1):
-            for g in range(MAX_SLOTS):  # the candidate: the mean drift, or T where that leaves a vertex too far
+            for g in range(self._n_groups()):  # the candidate: the mean drift, or T where that leaves a vertex too far
                 if self.shift_dev[g] > FOLLOW * far:
                     self.shift_sum[g] = self.shift[g]
-            least, ahead = self._apart(self.shift_sum)
-            keep = least < 2.0 * far + d
+            keep, ahead = False, FAR_AWAY
+            if ti.static(self.grouped):
+                least, ahead = self._apart(self.shift_sum)
+                keep = least < 2.0 * far + d
             if keep or ahead < 2.0 * far + d:  # two groups' slots now, or at this pace a step ahead, closer than R
                 self.redetect[None] = 1
-            for g in range(MAX_SLOTS):
+            for g in range(self._n_groups()):
                 self.shift_step[g] = ti.Vector.zero(model.real, 3)
                 if not keep:
                     self.shift_step[g] = self.shift_sum[g] - self.shift[g]
