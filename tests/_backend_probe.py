@@ -150,10 +150,53 @@ def elastic_membrane(frames: int = 10) -> dict:
                 "positions": sim.positions().tolist()}
 
 
+def pieces() -> dict:
+    """tests/test_contact.py's two pieces (self-contact's translation per group of pieces): a sheet flying away from
+    a pinned one at 5 m/s (its detections and speed after 40 steps), and two sheets flying at each other at 2 x 8
+    m/s (apart in two groups at first; per step whether they crossed or intersected; their gap at the end)."""
+    from test_contact import contact_cfg, two_layers
+
+    from crushfx.geometry import sheet
+    from crushfx.geometry.audit import count_intersecting_pairs
+
+    v, t = sheet(0.1, 0.1, 6, 6)
+    n = len(v)
+    verts, tris = two_layers(v, v + [0.0, 0.02, 0.0], t)
+    cfg = contact_cfg(gravity=[0.0, 0.0, 0.0], springs={"stiffness": 50.0})
+    with crushfx.Simulation.from_mesh(config=cfg, vertices=verts, triangles=tris) as sim:
+        sim.pin(np.arange(n))
+        vel = np.zeros((len(verts), 3))
+        vel[n:, 1] = 5.0
+        sim.set_velocities(vel)
+        sim.step(40)
+        away = {"detections": sim.solver.contact.detections, "speed_min": float(sim.velocities()[n:, 1].min()),
+                "speed_max": float(sim.velocities()[n:, 1].max())}
+    verts, tris = two_layers(v, v + [0.0, 0.03, 0.0], t)
+    with crushfx.Simulation.from_mesh(config=contact_cfg(gravity=[0.0, 0.0, 0.0], contact={"thickness": 0.004},
+                                                         springs={"stiffness": 50.0}),
+                                      vertices=verts, triangles=tris) as sim:
+        vel = np.zeros((len(verts), 3))
+        vel[:n, 1], vel[n:, 1] = 8.0, -8.0
+        sim.set_velocities(vel)
+        c = sim.solver.contact
+        sim.step(2)
+        apart = int(c.slot_group[0]) != int(c.slot_group[1]) and c.detections == 1
+        crossed = intersecting = 0
+        for _ in range(40):
+            sim.step(1)
+            x = sim.positions()
+            crossed += int(not np.all(x[n:, 1] > x[:n, 1]))
+            intersecting += count_intersecting_pairs(x, tris)
+        meet = {"apart_at_first": bool(apart), "crossed": crossed, "intersecting": intersecting,
+                "detections": c.detections, "gap_min": float((x[n:, 1] - x[:n, 1]).min())}
+    return {"away": away, "meet": meet}
+
+
 def oracles() -> dict:
     return {"oscillator": oscillator(), "plasticity": plasticity(), "walls": walls(),
             "strain_limit": strain_limit(), "fracture": fracture(), "elastic_membrane": elastic_membrane(),
-            "atomics_in_loops": runtime._atomics_in_loops_ok(), "block_dim": runtime.gpu_block_dim()}
+            "atomics_in_loops": runtime._atomics_in_loops_ok(), "block_dim": runtime.gpu_block_dim(),
+            "pieces": pieces()}
 
 
 def _sorted_rows(pairs: np.ndarray) -> np.ndarray:

@@ -113,6 +113,17 @@ def test_uncrackable_membrane_is_the_same_on_cpu_and_vulkan(vulkan):
     np.testing.assert_allclose(np.array(el["positions"]), np.array(cpu["positions"]), rtol=0, atol=MEMBRANE_TOL)
 
 
+def test_pieces_keep_their_own_translations_on_vulkan(vulkan):
+    """Self-contact's translation per group of pieces in the GPU form (parallel loops, Jacobi response): a piece
+    flying away is detected once and keeps its speed; two pieces flying at each other start in two groups, never
+    cross or intersect, and end a thickness apart (tests/test_contact.py's oracles, on Vulkan)."""
+    away, meet = vulkan[0]["pieces"]["away"], vulkan[0]["pieces"]["meet"]
+    assert away["detections"] == 1
+    assert away["speed_min"] == pytest.approx(5.0, rel=1e-5) and away["speed_max"] == pytest.approx(5.0, rel=1e-5)
+    assert meet["apart_at_first"] and meet["crossed"] == 0 and meet["intersecting"] == 0
+    assert meet["detections"] > 1 and meet["gap_min"] > 0.5 * 0.004
+
+
 def test_atomics_in_divergent_loops_count_on_vulkan(vulkan):
     """Atomic adds inside loops whose trip counts differ between threads all count on the Vulkan backend as
     initialised (lavapipe loses about 4 % with 128-thread blocks; runtime.init narrows them when it does)."""
