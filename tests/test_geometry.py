@@ -187,6 +187,23 @@ def test_weld_straddling_cell_boundaries_and_order():
 # ---------------------------------------------------------------- topology
 
 
+def test_piece_slots_rank_the_pieces_by_size():
+    """geometry.piece_slots (self-contact's pieces): the connected parts over the triangles, the largest in slot 0,
+    the smallest sharing the last slot; a vertex in no triangle is a piece of its own."""
+    from crushfx.geometry.topology import piece_slots
+
+    v, t = sheet(0.1, 0.1, 4, 4)  # 16 vertices, 18 triangles
+    small = np.array([[0, 1, 2]])
+    tris = np.vstack([small + 16, t, small + 19])  # a triangle, the sheet, another triangle; vertex 22 alone
+    slots = piece_slots(23, tris, 8)
+    assert np.all(slots[:16] == 0) and slots.dtype == np.int32
+    assert sorted({int(slots[16]), int(slots[19]), int(slots[22])}) == [1, 2, 3]
+    assert len(set(slots[16:19])) == 1 and len(set(slots[19:22])) == 1
+    two = piece_slots(23, tris, 2)
+    assert np.all(two[:16] == 0) and np.all(two[16:] == 1)
+    assert np.all(piece_slots(16, t, 8) == 0)
+
+
 def test_drop_degenerate():
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [1, 1, 0]], dtype=float)
     t = np.array([[0, 1, 2], [0, 0, 1], [0, 1, 3], [2, 1, 0], [1, 4, 2], [1, 2, 0]])

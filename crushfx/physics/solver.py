@@ -444,9 +444,9 @@ class Solver:
                     self.launches += 1
             self.n_steps += k
             done += k
-            changed = self._remesh(subs, getattr(self.fracture_frame, "candidates", None))
+            changed = self._remesh(subs, self.fracture_frame.candidates)
         # the explicit frame's kernel checked the state it left; a remesh after it adds particles: check those too
-        self._health = None if changed else getattr(self.fracture_frame, "health", None)
+        self._health = None if changed else self.fracture_frame.health
 
     def _remesh(self, steps: int, candidates: int | None = None) -> bool:
         """Crack this step's candidates (``steps`` solver steps since the last call; ``candidates``: their count when

@@ -65,6 +65,9 @@ class XPBDFracture:
         self.has_bend = bending is not None
         self.iterations, self.serial = int(iterations), bool(serial)
         self.membrane = Membrane(self.el, iterations, self.model.real)
+        # what physics/fracture/frame.py's kernel returns with its steps and this one does not: the solver then reads
+        # the event counter and launches check_finite's own kernel
+        self.health, self.candidates = None, None
         self.has_lambda = self.it.has_lambda
         g = self.fields = FieldGroup()
         self.spring_order = g.scalar(ti.i32, self.model.n_springs)
