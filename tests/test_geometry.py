@@ -204,6 +204,23 @@ def test_piece_slots_rank_the_pieces_by_size():
     assert np.all(piece_slots(16, t, 8) == 0)
 
 
+def test_same_point_ids_match_equal_rows_exactly():
+    """geometry.same_point_ids (self-contact's "same vertex" filter, a crack's two faces): two rows get one id exactly
+    when they are equal, -0.0 and 0.0 alike: the same partition as np.unique over rows, whatever the order."""
+    from crushfx.geometry.topology import same_point_ids
+
+    rng = np.random.default_rng(3)
+    p = rng.standard_normal((60, 3))
+    p = np.vstack([p, p[[5, 7, 7]], p[:1] + np.array([0.0, 0.0, 1e-15])])  # copies, and a row 1e-15 off row 0
+    p[10], p[11] = [0.0, 1.0, 2.0], [-0.0, 1.0, 2.0]
+    ids = same_point_ids(p)
+    want = np.unique(p, axis=0, return_inverse=True)[1].reshape(-1)  # compares values: -0.0 == 0.0
+    assert ids.shape == (len(p),)
+    np.testing.assert_array_equal(ids[:, None] == ids[None, :], want[:, None] == want[None, :])
+    assert ids[10] == ids[11] and ids[5] == ids[60] and ids[7] == ids[61] == ids[62] and ids[0] != ids[63]
+    assert len(same_point_ids(np.zeros((0, 3)))) == 0
+
+
 def test_drop_degenerate():
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [1, 1, 0]], dtype=float)
     t = np.array([[0, 1, 2], [0, 0, 1], [0, 1, 3], [2, 1, 0], [1, 4, 2], [1, 2, 0]])

@@ -34,20 +34,48 @@ def _time_steps(overrides: list[str], steps: int) -> tuple[float, dict]:
         sim.close()
 
 
+def _timed(obj, name: str, spent: dict) -> None:
+    """Wrap the method obj.name (on the instance) so that each call adds its wall time (s) to spent[name] and, when
+    it returns True, one to spent[name + "_true"]."""
+    method = getattr(obj, name)
+    spent[name], spent[name + "_true"] = 0.0, 0
+
+    def timed(*args, **kwargs):
+        t0 = time.perf_counter()
+        result = method(*args, **kwargs)
+        spent[name] += time.perf_counter() - t0
+        spent[name + "_true"] += result is True
+        return result
+
+    setattr(obj, name, timed)
+
+
 def _time_frames(scene: str, overrides: list[str], frames: int) -> tuple[float, dict]:
-    """(s per frame over ``frames`` frames after a one-frame warm-up, stats with dt_stable0 and dt_stable_min)."""
+    """(s per frame over ``frames`` frames after a one-frame warm-up, stats with dt_stable0 and dt_stable_min, and
+    where the host time went: ms per frame in the remeshes (Solver._remesh: the crack, the uploads, self-contact's
+    rebuild, the new stable dt) and in self-contact's detections, with their counts)."""
     sim = crushfx.Simulation(crushfx.load_config(scene, overrides))
     try:
         dt0, dt_first, steps = sim.solver.dt_stable, sim.dt, sim.cfg.solver.substeps
         sim.step_frame()  # compile
+        spent: dict = {}
+        if sim.solver.fracture is not None:
+            _timed(sim.solver, "_remesh", spent)
+        if sim.solver.contact is not None:
+            _timed(sim.solver.contact, "detect", spent)
+        detections0 = sim.stats().get("contact_detections", 0)
         lowest = sim.solver.dt_stable
         t0 = time.perf_counter()
         for _ in range(frames):
             sim.step_frame()
             lowest = min(lowest, sim.solver.dt_stable)
         per_frame = (time.perf_counter() - t0) / frames
-        return per_frame, {**sim.stats(), "dt_stable0": dt0, "dt_stable_min": lowest, "dt0": dt_first,
-                           "steps_per_frame": steps}
+        st = sim.stats()
+        return per_frame, {**st, "dt_stable0": dt0, "dt_stable_min": lowest, "dt0": dt_first,
+                           "steps_per_frame": steps, "remesh_ms": 1e3 * spent.get("_remesh", 0.0) / frames,
+                           "remeshes": spent.get("_remesh_true", 0),
+                           "detect_ms": 1e3 * spent.get("detect", 0.0) / frames,
+                           "detections": st.get("contact_detections", 0) - detections0}
     finally:
         sim.close()
 
@@ -80,17 +108,20 @@ def scenes(repeats: int, frames: int) -> None:
     material never cracking at that dt. Writes recordings/bench/fracture_scenes.json and .png."""
     rows = []
     for scene in ("configs/sheet_tear.toml", "configs/glass_pane.toml"):
-        on, off, same, elastic, info, off_info = [], [], [], [], {}, {}
+        on, off, same, elastic, info, off_info, parts = [], [], [], [], {}, {}, []
         for _ in range(repeats):
             per_frame, off_info = _time_frames(scene, ["fracture.enabled=false"], frames)
             off.append(per_frame)
             per_frame, info = _time_frames(scene, [], frames)
             on.append(per_frame)
+            parts.append(info)
             same.append(_time_frames(scene, ["fracture.enabled=false", f"solver.dt={info['dt0']!r}"], frames)[0])
             elastic.append(_time_frames(scene, ["fracture.toughness=inf", f"solver.dt={info['dt0']!r}"], frames)[0])
         ratio = statistics.median(a / b for a, b in zip(on, off, strict=True))
         ratio_same = statistics.median(a / b for a, b in zip(on, same, strict=True))
         ratio_elastic = statistics.median(a / b for a, b in zip(on, elastic, strict=True))
+        remesh_ms = statistics.median(p["remesh_ms"] for p in parts)
+        detect_ms = statistics.median(p["detect_ms"] for p in parts)
         print(f"{scene}: {frames} frames of {info['steps_per_frame']} steps (on and off alike), fracture on "
               f"{statistics.median(on) * 1e3:.2f} ms/frame (dt {info['dt0']:.3g} s at the start); off "
               f"{statistics.median(off) * 1e3:.2f} ms/frame (dt {off_info['dt0']:.3g} s), on/off x{ratio:.2f}; off at "
@@ -99,13 +130,16 @@ def scenes(repeats: int, frames: int) -> None:
               f"on/uncrackable x{ratio_elastic:.2f} (per-run ratios, medians); fractures={info['fractures']} "
               f"triangles={info['triangles']}; stable dt "
               f"{info['dt_stable0']:.3g} s uncracked, lowest {info['dt_stable_min']:.3g} s "
-              f"(x{info['dt_stable_min'] / info['dt_stable0']:.2f}), end {info['dt_stable']:.3g} s")
+              f"(x{info['dt_stable_min'] / info['dt_stable0']:.2f}), end {info['dt_stable']:.3g} s; of the frame with "
+              f"fracture on, {remesh_ms:.2f} ms in {info['remeshes']} remeshes and {detect_ms:.2f} ms in "
+              f"{info['detections']} contact detections (host wall time, per frame, medians)")
         rows.append({"scene": scene, "frames": frames, "repeats": repeats, "steps_per_frame": info["steps_per_frame"],
                      "on_ms": 1e3 * statistics.median(on), "off_ms": 1e3 * statistics.median(off),
                      "off_same_dt_ms": 1e3 * statistics.median(same),
                      "uncrackable_ms": 1e3 * statistics.median(elastic), "on_over_off": ratio,
                      "on_over_off_same_dt": ratio_same, "on_over_uncrackable": ratio_elastic,
-                     "fractures": info["fractures"], "dt_stable0": info["dt_stable0"],
+                     "fractures": info["fractures"], "remeshes": info["remeshes"], "on_remesh_ms": remesh_ms,
+                     "detections": info["detections"], "on_detect_ms": detect_ms, "dt_stable0": info["dt_stable0"],
                      "dt_stable_min": info["dt_stable_min"]})
     print(f"wrote {save('fracture_scenes', rows)} and {plot(rows)}")
 

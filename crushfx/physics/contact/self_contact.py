@@ -63,7 +63,7 @@ import taichi as ti
 
 from crushfx.errors import ConfigError
 from crushfx.geometry import csr_adjacency, ring_springs, unique_edges
-from crushfx.geometry.topology import piece_slots
+from crushfx.geometry.topology import piece_slots, same_point_ids
 from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, SPLIT_TRIANGLES, Detection
 from crushfx.physics.contact.pieces import FAR_AWAY, MAX_SLOTS, Pieces
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
@@ -224,7 +224,7 @@ class SelfContact(Detection, Pieces):
         # vertices at the same rest position are one vertex to the filter: the two faces of a crack (fracture
         # duplicates a node at its rest position) start in contact at distance 0, and guarding such a pair would
         # hold its corners still (a gap of 0 allows no motion), so the crack could not open
-        rest_id = np.unique(arrays.positions, axis=0, return_inverse=True)[1].reshape(-1)
+        rest_id = same_point_ids(arrays.positions)
         slots = piece_slots(n, tris, MAX_SLOTS)  # the pieces a crack broke off get translations of their own
         self._writer = write_fields(
             [self.rest_x, self.rest_id, self.edge_ends, self.near_start, self.near_other, self.near_ring, self.n_live,
