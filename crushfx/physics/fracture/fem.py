@@ -217,9 +217,10 @@ class ElementForces:
         """Element forces into ``particle_force`` and crack candidates into the event buffer (one kernel)."""
         self._compute(model, state, lam, mu, phi, psi, toughness, yield_strain, hardening)
 
-    def events(self) -> tuple[int, dict]:
-        """(candidates found in the last compute, host copies of the first min(count, E) event rows)."""
-        count = int(self.event_count[None])
+    def events(self, count: int | None = None) -> tuple[int, dict]:
+        """(candidates found in the last compute, host copies of the first min(count, E) event rows). ``count``: the
+        candidates when the caller has them (the fused frames return them), else read from the device."""
+        count = int(self.event_count[None]) if count is None else int(count)
         k = min(count, self.max_events)
         node, value, normal, value2, normal2 = transfer.download([
             (self.event_node, k), (self.event_value, k), (self.event_normal, k), (self.event_value2, k),

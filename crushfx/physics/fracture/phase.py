@@ -187,9 +187,11 @@ class Fracture:
         self.n_steps += steps
         if not self.elements.cracks:
             return False
-        if (candidates if candidates is not None else self.elements.event_count[None]) == 0:
+        if candidates is None:
+            candidates = int(self.elements.event_count[None])
+        if candidates == 0:
             return False
-        _count, ev = self.elements.events()
+        _count, ev = self.elements.events(candidates)
         order = np.lexsort((ev["node"], -ev["value"]))
         candidates = [int(i) for i in order if self._cooldown.get(int(ev["node"][i]), -1) < self.n_steps]
         if not candidates:
