@@ -193,14 +193,14 @@ class Fracture:
             return False
         _count, ev = self.elements.events(candidates)
         order = np.lexsort((ev["node"], -ev["value"]))
-        candidates = [int(i) for i in order if self._cooldown.get(int(ev["node"][i]), -1) < self.n_steps]
-        if not candidates:
+        ready = [int(i) for i in order if self._cooldown.get(int(ev["node"][i]), -1) < self.n_steps]
+        if not ready:
             return False
         self._download()
         touched: set = set()
         cracked = 0
         split = self.fc.remesh is Remesh.SPLIT
-        for i in candidates:
+        for i in ready:
             if cracked >= self.fc.max_events_per_step:
                 break
             p = int(ev["node"][i])
