@@ -53,14 +53,15 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
         vertices, triangles = geo.make_primitive(body.mesh, body.params)
         vertices = geo.place(vertices, body.scale, body.position, body.rotation)
     else:
-        if body.params:
-            raise MeshError(f"body.params: only procedural meshes take parameters, {body.mesh} is a file")
         path = Path(body.mesh)
         if not path.suffix:
             raise MeshError(
                 f"body.mesh: {body.mesh!r} is neither a procedural mesh ({', '.join(sorted(geo.PRIMITIVES))}) "
                 "nor a mesh file path"
             )
+        if body.params:
+            raise MeshError(f"body.params: only procedural meshes take parameters; body.mesh = {body.mesh!r} names a "
+                            "file (remove body.params)")
         vertices, triangles = geo.load_mesh(path)
         if body.fit:
             vertices = geo.fit(vertices, body.size, body.position, body.rotation)
@@ -120,7 +121,7 @@ def build_from_surface(
         points, display_to_particle, particle_tris = vertices, np.arange(len(vertices), dtype=np.int64), tris
     keep_mask = _nondegenerate_mask(points, particle_tris)
     n_dropped = int((~keep_mask).sum())
-    if n_dropped:
+    if n_dropped and (keep_mask.any() or edges is not None):  # else the error below says it, in one line
         warn(f"dropped {n_dropped} degenerate triangle(s) (zero area, repeated or duplicate vertices)", stacklevel=2)
     particle_tris, tris = particle_tris[keep_mask], tris[keep_mask]
     if edges is not None:

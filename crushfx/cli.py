@@ -6,6 +6,8 @@ Exit codes: 0 done, 2 bad input (one line naming the file, key or option), 3 the
 import argparse
 import os
 import sys
+import tempfile
+import warnings
 from pathlib import Path
 
 from crushfx.errors import OneLineParser
@@ -42,10 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. --set springs.stiffness=2e4 (repeatable)")
     p.add_argument("--export", metavar="DIR", help="write the deformed surface of every frame to DIR")
-    p.add_argument("--export-format", type=_export_formats, default=("ply",), metavar="FMT[,FMT...]",
+    p.add_argument("--export-format", type=_export_formats, metavar="FMT[,FMT...]",
                    help="for --export: a mesh per frame (ply, obj, vtu), one time-sampled USD file (usd, usda, usdc) "
                    "or a point cache plus rest mesh (pc2, mdd); single files are DIR/<scene>.<ext>; several "
-                   "formats, comma-separated, are written in the same run (e.g. usdc,pc2)")
+                   "formats, comma-separated, are written in the same run (e.g. usdc,pc2); default ply")
     p.add_argument("--trace", metavar="FILE.jsonl", help="write one JSON line of state per frame")
     p.add_argument("--arch", choices=("cpu", "gpu", "vulkan", "cuda", "auto"), default="cpu",
                    help="Taichi backend: cpu, gpu (the best GPU backend there is), vulkan, cuda or auto (default cpu)")
@@ -60,11 +62,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        return _run(build_parser().parse_args(argv))
-    except BadInput as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings():  # restores Python's own display when main() returns
+        warnings.showwarning = _one_line_warning
+        try:
+            return _run(build_parser().parse_args(argv))
+        except BadInput as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning at the command line is one line on stderr (``warning: ...``), without Python's source line."""
+    print(f"warning: {message}", file=file or sys.stderr)
 
 
 def _run(args) -> int:
@@ -84,10 +93,13 @@ def _run(args) -> int:
         raise BadInput("--checkpoint-every: needs --save-state FILE.npz and K >= 1")
     if args.save_state and Path(args.save_state).suffix.lower() != ".npz":
         raise BadInput(f"--save-state {args.save_state}: must end in .npz")
+    if args.export_format and not args.export:
+        raise BadInput("--export-format: needs --export DIR (where the files go)")
     scene = Path(args.scene) if args.scene else DEFAULT_SCENE
     try:
         cfg = load_config(scene, args.overrides)
         headless = args.headless or not os.environ.get("DISPLAY")
+        _check_outputs(args, scene, headless, cfg)
         if not headless:
             from crushfx.render import window
 
@@ -104,10 +116,60 @@ def _run(args) -> int:
     except UnstableError as exc:
         print(f"unstable: {exc}", file=sys.stderr)
         return 3
+    except OSError as exc:  # an output that failed after the checks (the disk filled up, a folder went away)
+        if exc.filename is None:
+            raise
+        raise BadInput(f"{exc.filename}: cannot write ({exc.strerror or exc})") from None
     except KeyboardInterrupt as exc:  # crushfx.checkpoint.Interrupted: a headless run stopped after a whole frame
         print(getattr(exc, "message", "interrupted"), file=sys.stderr)
         return getattr(exc, "exit_code", 130)
     return 0
+
+
+def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
+    """Every output the run will write can be written there, before anything is built or simulated."""
+    from crushfx.render.recorder import odd_size_problem
+
+    video = (args.out or _default_out(scene)) if headless else args.record
+    if video and (problem := odd_size_problem(video, cfg.render)) is not None:
+        raise BadInput(problem)
+    if headless and args.record:
+        raise BadInput(f"--record {args.record}: records the interactive window; a headless run writes --out")
+    unused = [o for o, v in (("--out", args.out), ("--export", args.export), ("--save-state", args.save_state),
+                             ("--checkpoint-every", args.checkpoint_every)) if v] if not headless else []
+    if unused:
+        raise BadInput(f"{unused[0]}: a headless option (add --headless); the window records with --record")
+    files = [("--trace", args.trace), ("--save-state", args.save_state)]
+    files += [("--out", args.out or _default_out(scene))] if headless else [("--record", args.record)]
+    for option, value in files:
+        if value:
+            writable(option, Path(value))
+    if headless and args.export:
+        writable("--export", Path(args.export), folder=True)
+
+
+def _default_out(scene: Path) -> Path:
+    return ROOT / "recordings" / f"{scene.stem}.mp4"
+
+
+def writable(option: str, path: Path, folder: bool = False) -> None:
+    """BadInput naming ``option`` unless a file can be written at ``path`` (``folder``: into the folder ``path``):
+    not a folder where a file goes, nor a file where a folder goes, and the nearest existing folder on the way takes
+    a file (one is made there and removed). Nothing is created otherwise: missing folders are made by the writers."""
+    if folder and path.exists() and not path.is_dir():
+        raise BadInput(f"{option} {path}: is a file, not a folder")
+    if not folder and path.is_dir():
+        raise BadInput(f"{option} {path}: is a folder, not a file")
+    where = path if folder else path.parent
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    if not where.is_dir():
+        raise BadInput(f"{option} {path}: {where} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=where):
+            pass
+    except OSError as exc:
+        raise BadInput(f"{option} {path}: cannot write in {where} ({exc.strerror or exc})") from None
 
 
 def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
@@ -125,10 +187,11 @@ def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
 
         if not args.headless:
             print("no display: rendering headless (use --headless to say so)", file=sys.stderr)
-        out = Path(args.out) if args.out else ROOT / "recordings" / f"{scene.stem}.mp4"
-        render_headless(sim, out, frames=frames, export_dir=args.export, export_format=args.export_format,
-                        trace=args.trace, progress=not args.no_progress, start_frame=start,
-                        save_state=args.save_state, checkpoint_every=args.checkpoint_every)
+        out = Path(args.out) if args.out else _default_out(scene)
+        render_headless(sim, out, frames=frames, export_dir=args.export,
+                        export_format=args.export_format or ("ply",), trace=args.trace,
+                        progress=not args.no_progress, start_frame=start, save_state=args.save_state,
+                        checkpoint_every=args.checkpoint_every)
     else:
         from crushfx.render import window
 

@@ -422,8 +422,10 @@ def _validate(cfg: Config) -> None:
     if cfg.springs.dihedral_stiffness > 0 and cfg.solver.integrator is not Integrator.XPBD:
         raise ConfigError("springs.dihedral_stiffness: dihedral hinges are an xpbd constraint; set "
                           "solver.integrator = \"xpbd\" or leave it 0 (the n-ring springs bend the other integrators)")
-    if cfg.fracture.enabled and any(not 0.0 <= c <= 1.0 for c in cfg.fracture.crack_color):
-        raise ConfigError(f"fracture.crack_color: components in [0, 1], got {list(cfg.fracture.crack_color)}")
+    for key, rgb in (("render.color", cfg.render.color), ("render.background", cfg.render.background),
+                     ("fracture.crack_color", cfg.fracture.crack_color)):
+        if any(not 0.0 <= c <= 1.0 for c in rgb):
+            raise ConfigError(f"{key}: components in [0, 1], got {list(rgb)}")
     if cfg.fracture.notch_from != cfg.fracture.notch_to and math.hypot(*cfg.fracture.notch_normal) < 1e-12:
         raise ConfigError("fracture.notch_normal: must be a non-zero vector")
 
@@ -471,9 +473,12 @@ def load_config(source: str | Path | dict | Config | None = None, overrides: lis
             candidate = path.parent / mesh
             if candidate.exists():
                 data["body"]["mesh"] = str(candidate)
+    given = set()
     for text in overrides or []:
         key, value = parse_override(text)
         _set_dotted(data, key, value)
+        given.add(key)
+    _drop_replaced_params(data, given)
     try:
         cfg = _build(Config, data)
     except ConfigError as exc:
@@ -483,6 +488,14 @@ def load_config(source: str | Path | dict | Config | None = None, overrides: lis
     except ConfigError as exc:
         raise ConfigError(f"{name}: {exc}") from None
     return dataclasses.replace(cfg, source=name)
+
+
+def _drop_replaced_params(data: dict, given: set[str]) -> None:
+    """``--set body.mesh=...`` replaces the scene's mesh: the file's ``body.params`` belonged to the mesh it replaced
+    (a sphere's radius, a sheet's nx), so they go with it unless ``--set body.params`` gives new ones."""
+    body = data.get("body")
+    if "body.mesh" in given and "body.params" not in given and isinstance(body, dict):
+        body.pop("params", None)
 
 
 def _deep_copy(data):

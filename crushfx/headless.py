@@ -10,7 +10,7 @@ import numpy as np
 import taichi as ti
 from tqdm import tqdm
 
-from crushfx.errors import UnstableError
+from crushfx.errors import ConfigError, UnstableError
 from crushfx.export import open_exporter
 
 
@@ -36,8 +36,16 @@ class TraceWriter:
         self.file.flush()
 
     def finish(self) -> None:
+        """Close and rename into place; if that fails, nothing partial is left."""
+        try:
+            self.file.close()
+            os.replace(self.tmp, self.path)
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+    def abort(self) -> None:
         self.file.close()
-        os.replace(self.tmp, self.path)
+        self.tmp.unlink(missing_ok=True)
 
 
 def render_headless(sim, out: Path, frames: int, export_dir=None, export_format="ply", trace=None,
@@ -60,11 +68,13 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     update / draw / wait / render / convert (Offscreen), simulate (the next frame's steps) and encode (handing the
     frame to the encoder thread)."""
     from crushfx import checkpoint
-    from crushfx.render.recorder import Offscreen, VideoWriter
+    from crushfx.render.recorder import Offscreen, VideoWriter, odd_size_problem
 
     if save_state is not None or checkpoint_every:
         checkpoint.check_resumable(sim)
     cfg = sim.cfg
+    if (problem := odd_size_problem(out, cfg.render)) is not None:
+        raise ConfigError(problem)
     exporter = _Exporters(export_dir, export_format, sim, start_frame) if export_dir else None
     offscreen = Offscreen(sim, cfg.render, timer)
     writer = VideoWriter(out, cfg.render.fps)
@@ -98,28 +108,41 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     except (UnstableError, KeyboardInterrupt):
         if offscreen.pending:  # the frame drawn before the failed step
             _write(offscreen, writer, timer)
-        writer.finish()
-        if exporter is not None:
-            exporter.finish()
-        if tracer is not None:
-            tracer.finish()
+        _finish(writer, exporter, tracer)
         raise
     except BaseException:
-        writer.abort()
-        if exporter is not None:
-            exporter.abort()
+        _abort(writer, exporter, tracer)
         raise
     finally:
         bar.close()
         offscreen.close()
-    path = writer.finish()
-    if exporter is not None:
-        exporter.finish()
-    if tracer is not None:
-        tracer.finish()
+    path = _finish(writer, exporter, tracer)
     if save_state is not None:
         checkpoint.save_state(sim, save_state, shown)
     return path
+
+
+def _finish(writer, exporter, tracer) -> Path | None:
+    """Put the video, the exports and the trace in place; if one of them cannot be, the rest are removed."""
+    try:
+        path = writer.finish()
+        if exporter is not None:
+            exporter.finish()
+        if tracer is not None:
+            tracer.finish()
+    except BaseException:
+        _abort(writer, exporter, tracer)
+        raise
+    return path
+
+
+def _abort(writer, exporter, tracer) -> None:
+    """Nothing partial left behind (what is already in place stays)."""
+    writer.abort()
+    if exporter is not None:
+        exporter.abort()
+    if tracer is not None:
+        tracer.abort()
 
 
 class _Exporters:

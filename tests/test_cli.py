@@ -45,6 +45,7 @@ def test_headless_render_export_and_trace(tmp_path, capsys):
     assert {"frame", "time", "com", "accel", "kinetic_energy", "plastic_springs", "fractures"} <= set(rows[0])
     assert rows[-1]["time"] > rows[0]["time"]
     assert not [p for p in tmp_path.rglob(".*partial*")]  # nothing half-written left behind
+    assert "arning" not in capsys.readouterr().err  # PLY has no int64: the indices go as int32, meshio says nothing
 
 
 @pytest.mark.parametrize("fmt", ["obj", "vtu"])
@@ -74,6 +75,88 @@ def test_bad_input_is_one_line_and_exit_2(capsys, args, needle):
     assert main([*args, "--headless", "--no-progress"]) == 2
     line = one_error_line(capsys.readouterr().err)
     assert needle in line
+
+
+def _unwritable(tmp: Path) -> list:
+    """(args, needle) of outputs that cannot be written or options that do not apply, in the folder ``tmp``."""
+    (tmp / "folder.mp4").mkdir()
+    (tmp / "file.txt").write_text("x")
+    return [
+        (["--out", str(tmp / "folder.mp4")], "--out"),  # a folder where the video goes
+        (["--export", str(tmp / "file.txt")], "--export"),  # a file where the folder goes
+        (["--trace", str(tmp / "file.txt" / "t.jsonl")], "--trace"),  # a file on the way
+        (["--save-state", "/proc/crushfx/x.npz"], "--save-state"),  # nowhere to write
+        (["--export-format", "usd"], "--export-format"),  # without --export: nothing would be written
+        (["--record", str(tmp / "r.mp4")], "--record"),  # the window's option, headless
+        (["--set", "render.width=161"], "render.width"),  # H.264 needs even sizes
+        (["--set", "render.color=[2.0, 0.0, 0.0]"], "render.color"),
+    ]
+
+
+def test_outputs_that_cannot_be_written_are_refused_before_the_run(tmp_path, capsys, monkeypatch):
+    """Each is one line naming the option or key, exit 2, before Taichi is initialised (nothing simulated), and
+    nothing is written: the folder holds only what the test put there."""
+    from crushfx import runtime
+
+    cases = _unwritable(tmp_path)
+    before = sorted(tmp_path.rglob("*"))
+    monkeypatch.setattr(runtime, "init", lambda *a, **k: pytest.fail("initialised before the outputs were checked"))
+    for args, needle in cases:
+        code = main(["configs/bouncy.toml", "--headless", "--no-progress", "--frames", "1",
+                     *(["--out", str(tmp_path / "v.mp4")] if args[0] != "--out" else []), *args])
+        line = one_error_line(capsys.readouterr().err)
+        assert code == 2 and needle in line, (args, line)
+    assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_an_odd_frame_size_is_fine_for_a_gif(tmp_path, capsys):
+    code = main(["configs/bouncy.toml", "--headless", "--no-progress", "--frames", "1",
+                 "--out", str(tmp_path / "o.gif"), "--set", "render.width=161", "--set", "render.height=91"])
+    assert code == 0 and iio.imread(tmp_path / "o.gif", index=0).shape == (91, 161, 3)
+
+
+def test_a_failed_write_is_one_line_and_leaves_nothing_partial(tmp_path, capsys, monkeypatch):
+    """The disk fills up as the finished video is renamed into place: exit 2 with one line naming the file, and
+    neither the video nor the trace nor the USD export is left half-written (or at all: the run did not finish)."""
+    import errno
+
+    real = os.replace
+
+    def replace(src, dst):
+        if Path(dst).name == "v.mp4":
+            raise OSError(errno.ENOSPC, "No space left on device", str(dst))
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    code = main(["configs/bouncy.toml", "--headless", "--no-progress", "--frames", "2",
+                 "--out", str(tmp_path / "v.mp4"), "--trace", str(tmp_path / "t.jsonl"),
+                 "--export", str(tmp_path / "exp"), "--export-format", "usda",
+                 "--set", "render.width=160", "--set", "render.height=90"])
+    line = one_error_line(capsys.readouterr().err)
+    assert code == 2 and "v.mp4" in line and "No space left" in line
+    assert [p.name for p in tmp_path.rglob("*") if p.is_file()] == []
+
+
+def test_set_body_mesh_drops_the_params_of_the_mesh_it_replaces(tmp_path, capsys):
+    """``--set body.mesh=FILE`` on a sphere scene: the sphere's params go with it (README's --set example works on
+    every scene); new ones given with it stay; a scene file that gives a file mesh params is refused, naming them."""
+    from crushfx.config import load_config
+
+    assert load_config("configs/bouncy.toml").body.params  # the sphere's radius and resolution
+    assert load_config("configs/bouncy.toml", ["body.mesh=parts/can.obj"]).body.params == {}
+    assert load_config("configs/bouncy.toml", ["body.mesh=cube", "body.params={n = 3}"]).body.params == {"n": 3}
+    tet = tmp_path / "tet.obj"
+    tet.write_text("v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\nf 1 1 2\n")
+    small = ["--headless", "--no-progress", "--frames", "1", "--out", str(tmp_path / "t.gif"),
+             "--set", "render.width=64", "--set", "render.height=48"]
+    assert main(["configs/bouncy.toml", *small, "--set", f"body.mesh={tet}"]) == 0
+    # the degenerate fifth triangle: one warning line, without Python's source line
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    assert err == ["warning: dropped 1 degenerate triangle(s) (zero area, repeated or duplicate vertices)"], err
+    scene = tmp_path / "tet.toml"
+    scene.write_text(f'[body]\nmesh = "{tet}"\nparams = {{ n = 3 }}\n')
+    assert main([str(scene), *small]) == 2
+    assert "body.params" in one_error_line(capsys.readouterr().err)
 
 
 def test_bad_mesh_file_is_named(tmp_path, capsys):

@@ -143,7 +143,8 @@ def save_mesh(path, vertices: np.ndarray, triangles: np.ndarray) -> None:
         fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
         os.close(fd)
         os.chmod(tmp, 0o644)  # mkstemp makes it private; an exported mesh is an ordinary file
-        meshio.write(tmp, meshio.Mesh(v, [("triangle", t)]), file_format=SAVE_FORMATS[ext], **kwargs)
+        cells = t.astype(np.int32) if len(v) < 2**31 else t  # PLY has no 64-bit integers (meshio warns, then casts)
+        meshio.write(tmp, meshio.Mesh(v, [("triangle", cells)]), file_format=SAVE_FORMATS[ext], **kwargs)
         os.replace(tmp, path)
         tmp = None
     except Exception as exc:

@@ -23,6 +23,18 @@ from crushfx.render.camera import light_scene, make_camera
 from crushfx.render.view import SceneView
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
+
+
+def odd_size_problem(path, render) -> str | None:
+    """Why ``render``'s frame size cannot go into the video ``path``, or None: H.264 in yuv420p (the .mp4 written
+    here) halves the colour resolution, so both sides must be even (ffmpeg would otherwise resize the frames)."""
+    if Path(path).suffix.lower() != ".mp4":
+        return None
+    for key, side in (("render.width", render.width), ("render.height", render.height)):
+        if side % 2:
+            return (f"{key}: {side} is odd; an .mp4 (H.264) needs even frame sizes: use {side - 1} or {side + 1}, "
+                    "or write a .gif")
+    return None
 COVER_LEVELS = 8  # a pixel "covered" differs from the background by more than this many levels in some channel
 M_PERTURB = -6  # glibc mallopt parameter: fill freshly allocated and freed heap blocks with a byte pattern
 
@@ -318,11 +330,13 @@ class VideoWriter:
             self.abort()
             raise
         self.writer.close()
-        if self.frames == 0:
+        try:
+            if self.frames == 0:
+                return None
+            os.replace(self.tmp, self.path)
+            return self.path
+        finally:
             self.tmp.unlink(missing_ok=True)
-            return None
-        os.replace(self.tmp, self.path)
-        return self.path
 
     def abort(self) -> None:
         """Stop encoding, close and remove the temporary file (idempotent)."""
