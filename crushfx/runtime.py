@@ -49,7 +49,10 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         return _ARCH
     if arch not in ARCHS:
         raise ConfigError(f"--arch: must be one of {', '.join(ARCHS)}, got {arch!r}")
-    kwargs = {"default_fp": ti.f32, "random_seed": 0, "debug": debug, "log_level": ti.WARN}
+    # a GPU arch probes the backends it may use: Taichi warns about each one missing (libcuda.so on a machine without
+    # CUDA) and about falling back to the CPU, which is refused below in one line of its own; warnings after init show
+    quiet = ti.WARN if arch == "cpu" else ti.ERROR
+    kwargs = {"default_fp": ti.f32, "random_seed": 0, "debug": debug, "log_level": quiet}
     if threads is not None:
         kwargs["cpu_max_num_threads"] = int(threads)
     elif os.environ.get("CRUSHFX_THREADS"):
@@ -58,19 +61,22 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
     if cfg_env is None and arch == "cpu":
         kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION
     targets = {"cpu": ti.cpu, "vulkan": ti.vulkan, "cuda": ti.cuda, "gpu": ti.gpu, "auto": ti.gpu}
-    ti.init(arch=targets[arch], **kwargs)  # Taichi falls back to the CPU when the asked backend is missing
-    used = _current()
-    if arch != "auto" and arch != "cpu" and used in CPU_BACKENDS:
-        ti.reset()
-        what = "no GPU backend (CUDA, Vulkan, Metal)" if arch == "gpu" else f"the {arch} backend"
-        raise ConfigError(f"--arch {arch}: {what} is not available here; use --arch cpu")
-    if cfg_env is None and (used in CPU_BACKENDS) != (arch == "cpu"):  # "auto" landed on the CPU (or TI_ARCH
-        # moved "cpu" to a GPU): initialise again with the setting of the backend in use
-        kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION if used in CPU_BACKENDS else True
-        ti.reset()
-        ti.init(arch=targets[arch], **kwargs)
-    if used not in CPU_BACKENDS and not _atomics_in_loops_ok():
-        _reinit_narrow(targets[arch], used, kwargs)
+    try:
+        ti.init(arch=targets[arch], **kwargs)  # Taichi falls back to the CPU when the asked backend is missing
+        used = _current()
+        if arch != "auto" and arch != "cpu" and used in CPU_BACKENDS:
+            ti.reset()
+            what = "no GPU backend (CUDA, Vulkan, Metal)" if arch == "gpu" else f"the {arch} backend"
+            raise ConfigError(f"--arch {arch}: {what} is not available here; use --arch cpu")
+        if cfg_env is None and (used in CPU_BACKENDS) != (arch == "cpu"):  # "auto" landed on the CPU (or TI_ARCH
+            # moved "cpu" to a GPU): initialise again with the setting of the backend in use
+            kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION if used in CPU_BACKENDS else True
+            ti.reset()
+            ti.init(arch=targets[arch], **kwargs)
+        if used not in CPU_BACKENDS and not _atomics_in_loops_ok():
+            _reinit_narrow(targets[arch], used, kwargs)
+    finally:
+        ti.set_logging_level(ti.WARN)
     _ARCH, _THREADS = used, threads
     return _ARCH
 

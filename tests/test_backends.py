@@ -222,8 +222,9 @@ def test_cli_refuses_an_absent_backend():
     """--arch cuda on a machine without CUDA: one line naming --arch, exit 2."""
     res = subprocess.run([sys.executable, "main.py", "--headless", "--frames", "1", "--arch", "cuda"], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)
-    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("error")]
-    assert res.returncode == 2 and len(lines) == 1 and "--arch cuda" in lines[0], res.stderr[-2000:]
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    assert res.returncode == 2 and len(lines) == 1, res.stderr[-2000:]  # Taichi's own CUDA warnings are kept quiet
+    assert lines[0].startswith("error: --arch cuda"), lines
 
 
 @pytest.mark.skipif(runtime.cfg_passes_env() is not None, reason="TI_CFG_OPTIMIZATION is set")
