@@ -86,6 +86,10 @@ def main(argv=None) -> int:
     p.add_argument("--closeup", action="store_true",
                    help="only the close-ups of the crushed can: its folds, and the press on it from the side")
     args = p.parse_args(argv)
+    scenes = [Path(s) for s in args.scenes] or sorted((ROOT / "configs").glob("*.toml"))
+    missing = [s for s in scenes if not s.is_file()]
+    if missing:
+        p.error(f"{missing[0]}: no such scene file")
     import crushfx
 
     crushfx.init("cpu")
@@ -99,9 +103,13 @@ def main(argv=None) -> int:
         print(render_closeup(can, out, (2, 4, 6), (0.0, 0.055, 1.2), (0.0, 0.055, 0.0), 400, 360,
                              name="press", fov=6.5))
         return 0
-    scenes = [Path(s) for s in args.scenes] or sorted((ROOT / "configs").glob("*.toml"))
+    from crushfx.errors import ConfigError, MeshError
+
     for scene in scenes:
-        print(render_strip(scene, out, args.frames, args.gif, args.width, args.height))
+        try:
+            print(render_strip(scene, out, args.frames, args.gif, args.width, args.height))
+        except (ConfigError, MeshError) as exc:
+            p.error(str(exc))
     return 0
 
 

@@ -285,6 +285,7 @@ def test_cfg_passes_variable_is_read_and_handed_to_workers(monkeypatch, value, e
 
 @pytest.mark.parametrize("argv", [
     ["startup", "--cfg-passes", "sometimes"], ["startup", "--scenes", "no_such_scene"], ["startup", "--repeats", "0"],
+    ["headless", "--scenes", "no_such_scene"], ["realtime", "--scenes", "configs/no_such_scene.toml"],
     ["throughput", "--threads", "two"], ["accuracy", "--no-such-option"], ["no-such-bench"],
     *([name, "--no-such-option"] for name in ("fracture", "determinism", "contact", "headless", "realtime")),
 ])
@@ -298,3 +299,22 @@ def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 2 and len(err) == 1, err
     assert argv[-1] in err[0] or argv[-2] in err[0], err
+
+
+def test_bench_scenes_are_names_or_files(capsys):
+    """--scenes takes configs/ names and scene files alike (headless, realtime, startup); anything else is one line,
+    exit 2. The gallery's scene arguments the same."""
+    from crushfx.bench.common import CONFIGS, scene_files
+    from crushfx.errors import OneLineParser
+    from crushfx.gallery import main as gallery_main
+
+    p = OneLineParser(prog="bench")
+    got = scene_files(p, "can_crush, configs/bouncy.toml,")
+    assert got == [CONFIGS / "can_crush.toml", Path("configs/bouncy.toml")]
+    with pytest.raises(SystemExit) as exit_info:
+        scene_files(p, str(Path(__file__)), configs_only=True)  # a file, but not a scene of configs/
+    assert exit_info.value.code == 2
+    with pytest.raises(SystemExit) as exit_info:
+        gallery_main(["configs/no_such_scene.toml"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and len(err) == 2 and "no_such_scene" in err[1], err

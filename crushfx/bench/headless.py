@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import save, table
+from crushfx.bench.common import save, scene_files, table
 from crushfx.errors import OneLineParser
 
 STAGES = ("simulate", "update", "draw", "wait", "convert", "encode", "render")
@@ -74,18 +74,20 @@ def run_scene(path: str, frames: int, warmup: int, width: int, height: int) -> d
 
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m crushfx.bench headless", description=__doc__.splitlines()[0])
-    p.add_argument("--scenes", default="configs/can_crush.toml,configs/metal_ball.toml", help="comma list of configs")
+    p.add_argument("--scenes", default="can_crush,metal_ball",
+                   help="comma list of scenes: configs/ names or .toml files")
     p.add_argument("--frames", type=int, default=60, help="timed frames per run (after the warm-up)")
     p.add_argument("--warmup", type=int, default=10, help="frames left out (kernel compilation)")
     p.add_argument("--width", type=int, default=960)
     p.add_argument("--height", type=int, default=540)
     p.add_argument("--repeats", type=int, default=3, help="runs to take medians over")
     args = p.parse_args(argv)
+    scenes = scene_files(p, args.scenes)
     import crushfx
 
     crushfx.init("cpu")
     rows = []
-    for path in args.scenes.split(","):
+    for path in scenes:
         runs = [run_scene(path, args.frames, args.warmup, args.width, args.height) for _ in range(args.repeats)]
         row = dict(runs[0])
         for key in (*STAGES, "other", "redrawn", "frame", "x_sim", "sim_alone", "x_sim_alone"):

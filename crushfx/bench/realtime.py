@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import OUT, pyplot, save, save_figure, table
+from crushfx.bench.common import OUT, pyplot, save, save_figure, scene_files, table
 from crushfx.errors import OneLineParser
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
@@ -193,7 +193,7 @@ def main(argv=None) -> int:
         print(f"wrote {save('realtime_bending', rows)}")
         return 0
     known = spring_scenes()
-    scenes = [s for s in args.scenes.split(",") if s] or known
+    scenes = [path.stem for path in scene_files(p, args.scenes, configs_only=True)] or known
     integrators = [s for s in args.integrators.split(",") if s]
     for name, values, valid in (("--scenes", scenes, known), ("--integrators", integrators, INTEGRATORS)):
         bad = [v for v in values if v not in valid]

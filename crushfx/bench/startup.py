@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import OUT, pyplot, save, save_figure, table
+from crushfx.bench.common import OUT, pyplot, save, save_figure, scene_files, table
 from crushfx.errors import OneLineParser
 
 SCENES = ("can_crush", "bouncy", "metal_ball", "sheet_tear", "glass_pane", "direct_barrel")
@@ -37,14 +37,14 @@ CFG_VALUES = {"off": "0", "on": "1"}  # runtime.CFG_ENV in the scenes' processes
 
 
 def _child(scene: str) -> dict:
-    """One process: the CPU seconds of each phase of ``scene`` (configs/<scene>.toml)."""
+    """One process: the CPU seconds of each phase of the scene file ``scene``."""
     import crushfx
     from crushfx import checkpoint
     from crushfx.errors import ConfigError
     from crushfx.render.view import SceneView
 
     crushfx.init("cpu")
-    cfg = crushfx.load_config(f"configs/{scene}.toml")
+    cfg = crushfx.load_config(scene)
     out, clock = {}, time.process_time
 
     def timed(name, fn):
@@ -90,7 +90,7 @@ def run(scene: str, cache: str, cfg_passes: str = "off") -> dict:
 
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m crushfx.bench startup", description=__doc__.splitlines()[0])
-    p.add_argument("--scenes", default=",".join(SCENES), help="comma list of configs/<name>.toml")
+    p.add_argument("--scenes", default=",".join(SCENES), help="comma list of scenes: configs/ names or .toml files")
     p.add_argument("--repeats", type=int, default=3, help="processes per scene and cache state (medians)")
     p.add_argument("--cfg-passes", choices=("off", "on", "both"), default="off",
                    help="Taichi's control-flow-graph passes in the scenes' processes: off (as CrushFX ships on the "
@@ -100,10 +100,7 @@ def main(argv=None) -> int:
     if args.child:
         print(json.dumps(_child(args.child)))
         return 0
-    scenes = args.scenes.split(",")
-    missing = [s for s in scenes if not Path(f"configs/{s}.toml").is_file()]
-    if missing:
-        p.error(f"--scenes: no configs/{missing[0]}.toml")
+    scenes = [str(path) for path in scene_files(p, args.scenes)]
     if args.repeats < 1:
         p.error(f"--repeats must be at least 1, got {args.repeats}")
     settings = ("off", "on") if args.cfg_passes == "both" else (args.cfg_passes,)
@@ -117,7 +114,7 @@ def main(argv=None) -> int:
                     runs[cfg, "cold"].append(run(scene, cache, cfg))
                     runs[cfg, "warm"].append(run(scene, cache, cfg))
         for (cfg, state), got in runs.items():
-            row = {"scene": scene, "cache": state, "cfg": cfg}
+            row = {"scene": Path(scene).stem, "cache": state, "cfg": cfg}
             for phase in (*PHASES, "play_ms"):
                 values = [g[phase] for g in got if phase in g]
                 if values:
@@ -127,7 +124,7 @@ def main(argv=None) -> int:
             print(table([row], columns), flush=True)
     print(table(rows, columns))
     if len(settings) > 1:
-        for scene in scenes:
+        for scene in (Path(s).stem for s in scenes):
             got = {(r["cfg"], r["cache"]): r for r in rows if r["scene"] == scene}
             on, off = got["on", "cold"], got["off", "cold"]
             warm = got["on", "warm"]["play_ms"] / got["off", "warm"]["play_ms"]
