@@ -88,7 +88,7 @@ def body_field_bytes(*owners) -> dict:
             seen.add(id(f))
             if name.startswith("particle_") or name == "adj_start":
                 kind = "particle"
-            elif name.startswith("spring_") or name in ("adj_spring", "adj_other"):
+            elif name.startswith("spring_") or name in ("adj_spring", "adj_other", "adj_rest", "adj_stiffness"):
                 kind = "spring"
             elif name.startswith("tri_"):
                 kind = "triangle"

@@ -172,13 +172,13 @@ def test_spring_model_blow_up_names_step_spring_and_stable_dt(make_sim):
 def test_serial_frame_checks_the_state_it_leaves_like_the_separate_kernels(make_sim):
     """The serialized frame returns the finiteness test with its step (no extra launch): the lowest non-finite
     particle and the top speed equal diagnostics.first_nonfinite / max_speed on the same state, bit for bit, and the
-    error names that particle; a finite but runaway particle is caught as divergent the same way."""
+    error names that particle; a finite but runaway particle is caught as divergent and named the same way."""
     from crushfx.physics import diagnostics
 
     x = np.random.default_rng(3).uniform(-0.1, 0.1, (16, 3))
     edges = np.stack([np.arange(0, 16, 2), np.arange(1, 16, 2)], axis=1)
     cfg = {"gravity": [0, 0, 0], "solver": {"dt": 1e-3}, "springs": {"stiffness": 0.0, "damping": 0.0}}
-    for bad, value, needle in ((11, np.nan, "non-finite (particle 6)"), (11, 1e7, "divergent")):
+    for bad, value, needle in ((11, np.nan, "non-finite (particle 6)"), (11, 1e7, "divergent (particle {} moves")):
         sim = make_sim(cfg, vertices=x, edges=edges)
         assert sim.solver.frame is not None
         v = np.random.default_rng(4).normal(size=(16, 3))
@@ -192,6 +192,10 @@ def test_serial_frame_checks_the_state_it_leaves_like_the_separate_kernels(make_
         first = diagnostics.first_nonfinite(model, state)
         assert worst == (first if first >= 0 else model.n_particles) and top == diagnostics.max_speed(model, state)
         assert sim.solver.launches == launches + 1
+        if np.isfinite(value):  # named: the fastest, 11 or the other end of its spring (the strain limit shares it)
+            fastest = int(np.argmax(np.linalg.norm(state.particle_v.to_numpy(), axis=1)))
+            assert fastest in (10, 11)
+            needle = needle.format(fastest)
         with pytest.raises(crushfx.UnstableError, match=re.escape(needle)):
             sim.solver.check_finite()
 

@@ -45,7 +45,8 @@ def test_can_soak_100k_steps(make_sim):
 
 def test_million_triangle_sphere_builds_and_steps(make_sim):
     """A 998 000-triangle uv sphere: welded, ring-2 springs built, 3 steps finite; the field bytes per particle and
-    per spring are those of the field layout (physics/model.py: 17 reals + 8 bytes, 4 reals + 24 bytes)."""
+    per spring are those of the field layout (physics/model.py: 17 reals + 8 bytes; 4 reals + 24 bytes, and 4 reals
+    more for the force gather's copies of rest length and stiffness in adjacency order, without plasticity)."""
     sim = make_sim({"body": {"mesh": "sphere", "params": {"radius": 0.1, "n_lon": 1000, "n_lat": 500}},
                     "walls": [{"type": "plane", "point": [0, -0.2, 0]}], "solver": {"dt": "auto"}})
     s = sim.stats()
@@ -53,5 +54,6 @@ def test_million_triangle_sphere_builds_and_steps(make_sim):
     sim.step(3)
     assert sim.stats()["finite"] and np.all(np.isfinite(sim.positions()))
     # approx: adj_start has N + 1 entries, 4 bytes more than N x its share
-    assert s["bytes_per_particle"] == pytest.approx(17 * 4 + 8, abs=1e-4) and s["bytes_per_spring"] == 4 * 4 + 24
+    assert sim.solver.model.static_rest  # no plasticity, no fracture: the adjacency-ordered copies exist
+    assert s["bytes_per_particle"] == pytest.approx(17 * 4 + 8, abs=1e-4) and s["bytes_per_spring"] == 8 * 4 + 24
     assert s["field_bytes"] >= s["bytes_per_particle"] * s["particles"] + s["bytes_per_spring"] * s["springs"]

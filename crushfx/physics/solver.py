@@ -490,7 +490,9 @@ class Solver:
                 self._body_size = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0))) or 1.0
             if speed * self.dt <= self.DIVERGED_STEPS_PER_SIZE * self._body_size:
                 return
-            what = f"divergent (a particle moves {speed * self.dt:.3g} m per step, the body is {self._body_size:.3g} m)"
+            fastest = int(np.argmax(np.linalg.norm(self.state.particle_v.to_numpy()[: self.model.n_particles], axis=1)))
+            what = (f"divergent (particle {fastest} moves {speed * self.dt:.3g} m per step, the body is "
+                    f"{self._body_size:.3g} m)")
         raise UnstableError(
             f"simulation became {what} at t = {self.time:.6g} s (step {self.n_steps}{self._worst_spring()}) "
             f"with dt = {self.dt:.3g} s; the explicit stable dt for this scene is about {self.dt_stable:.3g} s "
