@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """A warning at the command line is one line on stderr (``warning: ...``), without Python's source line."""
-    print(f"warning: {message}", file=file or sys.stderr)
+    print("warning: " + " ".join(str(message).split()), file=file or sys.stderr)
 
 
 def _run(args) -> int:
@@ -117,9 +117,10 @@ def _run(args) -> int:
         print(f"unstable: {exc}", file=sys.stderr)
         return 3
     except OSError as exc:  # an output that failed after the checks (the disk filled up, a folder went away)
-        if exc.filename is None:
+        name = exc.filename2 or exc.filename  # a rename names its source (the temporary file) first
+        if name is None:
             raise
-        raise BadInput(f"{exc.filename}: cannot write ({exc.strerror or exc})") from None
+        raise BadInput(f"{name}: cannot write ({exc.strerror or exc})") from None
     except KeyboardInterrupt as exc:  # crushfx.checkpoint.Interrupted: a headless run stopped after a whole frame
         print(getattr(exc, "message", "interrupted"), file=sys.stderr)
         return getattr(exc, "exit_code", 130)
@@ -128,22 +129,26 @@ def _run(args) -> int:
 
 def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
     """Every output the run will write can be written there, before anything is built or simulated."""
-    from crushfx.render.recorder import odd_size_problem
+    from crushfx.config import odd_size_problem
 
     video = (args.out or _default_out(scene)) if headless else args.record
     if video and (problem := odd_size_problem(video, cfg.render)) is not None:
         raise BadInput(problem)
     if headless and args.record:
-        raise BadInput(f"--record {args.record}: records the interactive window; a headless run writes --out")
+        why = "" if args.headless else " (no DISPLAY: this run is headless)"
+        raise BadInput(f"--record {args.record}: records the interactive window; a headless run writes --out{why}")
     unused = [o for o, v in (("--out", args.out), ("--export", args.export), ("--save-state", args.save_state),
                              ("--checkpoint-every", args.checkpoint_every)) if v] if not headless else []
     if unused:
         raise BadInput(f"{unused[0]}: a headless option (add --headless); the window records with --record")
     files = [("--trace", args.trace), ("--save-state", args.save_state)]
     files += [("--out", args.out or _default_out(scene))] if headless else [("--record", args.record)]
-    for option, value in files:
-        if value:
-            writable(option, Path(value))
+    files = [(option, Path(value)) for option, value in files if value]
+    for k, (option, path) in enumerate(files):
+        writable(option, path)
+        same = [o for o, p in files[:k] if p.resolve() == path.resolve()]
+        if same:
+            raise BadInput(f"{option} {path}: the same file as {same[0]}")
     if headless and args.export:
         writable("--export", Path(args.export), folder=True)
 

@@ -492,10 +492,24 @@ def load_config(source: str | Path | dict | Config | None = None, overrides: lis
 
 def _drop_replaced_params(data: dict, given: set[str]) -> None:
     """``--set body.mesh=...`` replaces the scene's mesh: the file's ``body.params`` belonged to the mesh it replaced
-    (a sphere's radius, a sheet's nx), so they go with it unless ``--set body.params`` gives new ones."""
+    (a sphere's radius, a sheet's nx), so they go with it unless ``--set body.params`` (or ``body.params.KEY``)
+    gives new ones."""
     body = data.get("body")
-    if "body.mesh" in given and "body.params" not in given and isinstance(body, dict):
+    params_given = any(k == "body.params" or k.startswith("body.params.") for k in given)
+    if "body.mesh" in given and not params_given and isinstance(body, dict):
         body.pop("params", None)
+
+
+def odd_size_problem(path, render) -> str | None:
+    """Why ``render``'s frame size cannot go into the video ``path``, or None: H.264 in yuv420p (the .mp4 written
+    here) halves the colour resolution, so both sides must be even (ffmpeg would otherwise resize the frames)."""
+    if Path(path).suffix.lower() != ".mp4":
+        return None
+    for key, side in (("render.width", render.width), ("render.height", render.height)):
+        if side % 2:
+            return (f"{key}: {side} is odd; an .mp4 (H.264) needs even frame sizes: use {side - 1} or {side + 1}, "
+                    "or write a .gif")
+    return None
 
 
 def _deep_copy(data):

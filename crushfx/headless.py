@@ -32,8 +32,11 @@ class TraceWriter:
             "plastic_springs": s["plastic_springs"], "fractures": s["fractures"], "backend": s["backend"],
         }
         row.update(extra or {})
-        self.file.write(json.dumps(row) + "\n")
-        self.file.flush()
+        try:
+            self.file.write(json.dumps(row) + "\n")
+            self.file.flush()
+        except OSError as exc:  # a full disk: name the trace, not the hidden temporary file
+            raise OSError(exc.errno, exc.strerror or str(exc), str(self.path)) from exc
 
     def finish(self) -> None:
         """Close and rename into place; if that fails, nothing partial is left."""
@@ -44,8 +47,10 @@ class TraceWriter:
             self.tmp.unlink(missing_ok=True)
 
     def abort(self) -> None:
-        self.file.close()
-        self.tmp.unlink(missing_ok=True)
+        try:
+            self.file.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
 
 
 def render_headless(sim, out: Path, frames: int, export_dir=None, export_format="ply", trace=None,
@@ -68,7 +73,8 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     update / draw / wait / render / convert (Offscreen), simulate (the next frame's steps) and encode (handing the
     frame to the encoder thread)."""
     from crushfx import checkpoint
-    from crushfx.render.recorder import Offscreen, VideoWriter, odd_size_problem
+    from crushfx.config import odd_size_problem
+    from crushfx.render.recorder import Offscreen, VideoWriter
 
     if save_state is not None or checkpoint_every:
         checkpoint.check_resumable(sim)
@@ -106,24 +112,29 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
                 if stop.requested:
                     raise checkpoint.interrupted(sim, stop, shown, save_state, out)
     except (UnstableError, KeyboardInterrupt):
-        if offscreen.pending:  # the frame drawn before the failed step
-            _write(offscreen, writer, timer)
-        _finish(writer, exporter, tracer)
+        try:
+            if offscreen.pending:  # the frame drawn before the failed step
+                _write(offscreen, writer, timer)
+        except BaseException:
+            abort_outputs(writer, exporter, tracer)
+            raise
+        finish_outputs(writer, exporter, tracer)
         raise
     except BaseException:
-        _abort(writer, exporter, tracer)
+        abort_outputs(writer, exporter, tracer)
         raise
     finally:
         bar.close()
         offscreen.close()
-    path = _finish(writer, exporter, tracer)
+    path = finish_outputs(writer, exporter, tracer)
     if save_state is not None:
         checkpoint.save_state(sim, save_state, shown)
     return path
 
 
-def _finish(writer, exporter, tracer) -> Path | None:
-    """Put the video, the exports and the trace in place; if one of them cannot be, the rest are removed."""
+def finish_outputs(writer, exporter, tracer) -> Path | None:
+    """Put the video, the exports and the trace in place; if one of them cannot be, the ones not yet in place are
+    removed (nothing half-written; what is already in place, such as a per-frame mesh, is a whole file)."""
     try:
         path = writer.finish()
         if exporter is not None:
@@ -131,18 +142,22 @@ def _finish(writer, exporter, tracer) -> Path | None:
         if tracer is not None:
             tracer.finish()
     except BaseException:
-        _abort(writer, exporter, tracer)
+        abort_outputs(writer, exporter, tracer)
         raise
     return path
 
 
-def _abort(writer, exporter, tracer) -> None:
-    """Nothing partial left behind (what is already in place stays)."""
-    writer.abort()
-    if exporter is not None:
-        exporter.abort()
-    if tracer is not None:
-        tracer.abort()
+def abort_outputs(writer, exporter, tracer) -> None:
+    """Nothing partial left behind (what is already in place stays), even when one of the aborts fails."""
+    try:
+        writer.abort()
+    finally:
+        try:
+            if exporter is not None:
+                exporter.abort()
+        finally:
+            if tracer is not None:
+                tracer.abort()
 
 
 class _Exporters:

@@ -313,8 +313,8 @@ def test_bench_scenes_are_names_or_files(capsys):
     assert got == [CONFIGS / "can_crush.toml", Path("configs/bouncy.toml")]
     with pytest.raises(SystemExit) as exit_info:
         scene_files(p, str(Path(__file__)), configs_only=True)  # a file, but not a scene of configs/
-    assert exit_info.value.code == 2
+    assert exit_info.value.code == 2 and len(capsys.readouterr().err.strip().splitlines()) == 1
     with pytest.raises(SystemExit) as exit_info:
         gallery_main(["configs/no_such_scene.toml"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert exit_info.value.code == 2 and len(err) == 2 and "no_such_scene" in err[1], err
+    assert exit_info.value.code == 2 and len(err) == 1 and "no_such_scene" in err[0], err

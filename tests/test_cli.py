@@ -90,6 +90,7 @@ def _unwritable(tmp: Path) -> list:
         (["--record", str(tmp / "r.mp4")], "--record"),  # the window's option, headless
         (["--set", "render.width=161"], "render.width"),  # H.264 needs even sizes
         (["--set", "render.color=[2.0, 0.0, 0.0]"], "render.color"),
+        (["--trace", str(tmp / "v.mp4")], "the same file as --trace"),  # --out is v.mp4 too
     ]
 
 
@@ -115,26 +116,44 @@ def test_an_odd_frame_size_is_fine_for_a_gif(tmp_path, capsys):
     assert code == 0 and iio.imread(tmp_path / "o.gif", index=0).shape == (91, 161, 3)
 
 
-def test_a_failed_write_is_one_line_and_leaves_nothing_partial(tmp_path, capsys, monkeypatch):
-    """The disk fills up as the finished video is renamed into place: exit 2 with one line naming the file, and
-    neither the video nor the trace nor the USD export is left half-written (or at all: the run did not finish)."""
+@pytest.mark.parametrize("failing", ["v.mp4", "t.jsonl", "scene.usda"])
+def test_a_failed_write_is_one_line_and_leaves_nothing_partial(tmp_path, capsys, monkeypatch, failing):
+    """The disk fills up as one finished output is renamed into place (os.replace names its source, the hidden
+    temporary file, first): exit 2 with one line naming the output, and no temporary file left; what is in place is
+    whole (every per-frame PLY readable)."""
     import errno
 
     real = os.replace
 
     def replace(src, dst):
-        if Path(dst).name == "v.mp4":
-            raise OSError(errno.ENOSPC, "No space left on device", str(dst))
+        if Path(dst).name == failing:
+            raise OSError(errno.ENOSPC, "No space left on device", str(src), None, str(dst))
         return real(src, dst)
 
+    scene = tmp_path / "scene.toml"  # the USD export is named after it
+    scene.write_text((ROOT / "configs" / "bouncy.toml").read_text())
     monkeypatch.setattr(os, "replace", replace)
-    code = main(["configs/bouncy.toml", "--headless", "--no-progress", "--frames", "2",
-                 "--out", str(tmp_path / "v.mp4"), "--trace", str(tmp_path / "t.jsonl"),
-                 "--export", str(tmp_path / "exp"), "--export-format", "usda",
+    code = main([str(scene), "--headless", "--no-progress", "--frames", "2", "--out", str(tmp_path / "v.mp4"),
+                 "--trace", str(tmp_path / "t.jsonl"), "--export", str(tmp_path / "exp"), "--export-format", "ply,usda",
                  "--set", "render.width=160", "--set", "render.height=90"])
     line = one_error_line(capsys.readouterr().err)
-    assert code == 2 and "v.mp4" in line and "No space left" in line
-    assert [p.name for p in tmp_path.rglob("*") if p.is_file()] == []
+    assert code == 2 and line.startswith("error: ") and f"{failing}: cannot write (No space left" in line, line
+    assert "partial" not in line
+    left = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert not [p for p in left if "partial" in p.name or p.name == failing], left
+    for ply in (p for p in left if p.suffix == ".ply"):
+        assert len(meshio.read(ply).points) > 0
+
+
+def test_headless_options_are_refused_in_the_window(tmp_path, capsys, monkeypatch):
+    """With a display (the check comes before the window opens): --out, --export, --save-state name themselves."""
+    monkeypatch.setenv("DISPLAY", ":0")
+    for args in (["--out", str(tmp_path / "v.mp4")], ["--export", str(tmp_path / "e")],
+                 ["--save-state", str(tmp_path / "s.npz")]):
+        assert main(["configs/bouncy.toml", *args]) == 2
+        line = one_error_line(capsys.readouterr().err)
+        assert line.startswith(f"error: {args[0]}: a headless option"), line
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_set_body_mesh_drops_the_params_of_the_mesh_it_replaces(tmp_path, capsys):
@@ -145,6 +164,8 @@ def test_set_body_mesh_drops_the_params_of_the_mesh_it_replaces(tmp_path, capsys
     assert load_config("configs/bouncy.toml").body.params  # the sphere's radius and resolution
     assert load_config("configs/bouncy.toml", ["body.mesh=parts/can.obj"]).body.params == {}
     assert load_config("configs/bouncy.toml", ["body.mesh=cube", "body.params={n = 3}"]).body.params == {"n": 3}
+    dotted = load_config("configs/bouncy.toml", ["body.mesh=icosphere", "body.params.radius=0.05"]).body.params
+    assert dotted["radius"] == 0.05  # a dotted params key edits the params: they are kept
     tet = tmp_path / "tet.obj"
     tet.write_text("v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\nf 1 1 2\n")
     small = ["--headless", "--no-progress", "--frames", "1", "--out", str(tmp_path / "t.gif"),

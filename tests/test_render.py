@@ -121,10 +121,11 @@ def test_video_writer_thread_reports_encoder_errors(tmp_path):
         real(frame)
 
     writer.writer.append_data = failing
-    with pytest.raises(RuntimeError, match="bad.mp4: encoding failed: disk full"):  # noqa: PT012 - append or finish
+    with pytest.raises(OSError, match="encoding failed: disk full") as failed:  # noqa: PT012 - append or finish
         for frame in _gray_frames(10):
             writer.append(frame)
         writer.finish()
+    assert failed.value.filename == str(path)  # the CLI's one line names the video
     assert not path.exists() and not writer.tmp.exists()
 
 

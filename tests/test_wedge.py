@@ -105,6 +105,8 @@ def test_toml_writer_round_trips_every_scene():
     (["--param", "springs.stiffness=[1, 2]", "--workers", "0"], "--workers: must be >= 1"),
     (["--param", "springs.stiffness=[1, 2]", "--address", "auto"], "--address: only with --engine ray"),
     (["--param", "springs.stiffness=[1]", "--set", "render.width=3"], "render.width"),
+    (["--param", "springs.stiffness=[1]", "--set", "render.width=161"], "render.width: 161 is odd"),  # video.mp4
+    (["--param", "render.height=[90, 91]"], "the variant render.height=91: render.height: 91 is odd"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, words):
     out = tmp_path / "w"

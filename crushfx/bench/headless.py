@@ -83,6 +83,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3, help="runs to take medians over")
     args = p.parse_args(argv)
     scenes = scene_files(p, args.scenes)
+    if args.width % 2 or args.height % 2:
+        p.error(f"--width {args.width} --height {args.height}: the benchmark writes an .mp4, which needs even sizes")
     import crushfx
 
     crushfx.init("cpu")

@@ -7,6 +7,7 @@ complete, so a crash never leaves a truncated file under the final name. Encodin
 
 import ctypes
 import ctypes.util
+import errno
 import os
 import queue
 import threading
@@ -23,18 +24,6 @@ from crushfx.render.camera import light_scene, make_camera
 from crushfx.render.view import SceneView
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
-
-
-def odd_size_problem(path, render) -> str | None:
-    """Why ``render``'s frame size cannot go into the video ``path``, or None: H.264 in yuv420p (the .mp4 written
-    here) halves the colour resolution, so both sides must be even (ffmpeg would otherwise resize the frames)."""
-    if Path(path).suffix.lower() != ".mp4":
-        return None
-    for key, side in (("render.width", render.width), ("render.height", render.height)):
-        if side % 2:
-            return (f"{key}: {side} is odd; an .mp4 (H.264) needs even frame sizes: use {side - 1} or {side + 1}, "
-                    "or write a .gif")
-    return None
 COVER_LEVELS = 8  # a pixel "covered" differs from the background by more than this many levels in some channel
 M_PERTURB = -6  # glibc mallopt parameter: fill freshly allocated and freed heap blocks with a byte pattern
 
@@ -301,7 +290,8 @@ class VideoWriter:
 
     def _raise(self) -> None:
         if self._error is not None:
-            raise RuntimeError(f"{self.path}: encoding failed: {self._error}") from self._error
+            code = getattr(self._error, "errno", None) or errno.EIO  # a full disk breaks ffmpeg's pipe
+            raise OSError(code, f"encoding failed: {self._error}", str(self.path)) from self._error
 
     def append(self, frame: np.ndarray) -> None:
         """Queue one (H, W, 3) uint8 frame (not to be modified afterwards). After an encoder failure: abort and
@@ -329,8 +319,8 @@ class VideoWriter:
         except BaseException:
             self.abort()
             raise
-        self.writer.close()
         try:
+            self.writer.close()
             if self.frames == 0:
                 return None
             os.replace(self.tmp, self.path)

@@ -490,20 +490,28 @@ class Sandbox:
         self.message = f"rebuilt: {new.arrays.n_springs} springs, {new.cfg.solver.integrator.value}"
 
     def close(self) -> None:
-        if self.worker is not None:
-            self.worker.close()
-            self.worker = None
-        if self.writer is not None:
-            path = self.writer.finish()
-            if path is not None:
-                print(f"recorded {self.writer.frames} frames to {path}", file=sys.stderr)
-        if self.tracer is not None:
-            self.tracer.finish()
-        self.view.destroy()
-        self.fields.destroy()
-        self.window.destroy()
-        if self.owns_sim:  # a rebuilt simulation is ours; the one we were given is the caller's
-            self.sim.close()
+        """The recording and the trace put in place (or, if that fails, removed: nothing partial), then the worker,
+        the window and the fields freed whatever happened."""
+        from crushfx.headless import finish_outputs
+
+        try:
+            if self.worker is not None:
+                self.worker.close()
+                self.worker = None
+        finally:
+            try:
+                if self.writer is not None:
+                    path = finish_outputs(self.writer, None, self.tracer)
+                    if path is not None:
+                        print(f"recorded {self.writer.frames} frames to {path}", file=sys.stderr)
+                elif self.tracer is not None:
+                    self.tracer.finish()
+            finally:
+                self.view.destroy()
+                self.fields.destroy()
+                self.window.destroy()
+                if self.owns_sim:  # a rebuilt simulation is ours; the one we were given is the caller's
+                    self.sim.close()
 
     def summary(self) -> str:
         """One line: frames, fps over the frames after the first WARMUP (Taichi compiles kernels on first use),
