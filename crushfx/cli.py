@@ -137,8 +137,9 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
     if headless and args.record:
         why = "" if args.headless else " (no DISPLAY: this run is headless)"
         raise BadInput(f"--record {args.record}: records the interactive window; a headless run writes --out{why}")
-    unused = [o for o, v in (("--out", args.out), ("--export", args.export), ("--save-state", args.save_state),
-                             ("--checkpoint-every", args.checkpoint_every)) if v] if not headless else []
+    unused = [o for o, v in (("--frames", args.frames), ("--out", args.out), ("--export", args.export),
+                             ("--save-state", args.save_state), ("--checkpoint-every", args.checkpoint_every)) if v]
+    unused = unused if not headless else []
     if unused:
         raise BadInput(f"{unused[0]}: a headless option (add --headless); the window records with --record")
     files = [("--trace", args.trace), ("--save-state", args.save_state)]

@@ -146,9 +146,10 @@ def test_a_failed_write_is_one_line_and_leaves_nothing_partial(tmp_path, capsys,
 
 
 def test_headless_options_are_refused_in_the_window(tmp_path, capsys, monkeypatch):
-    """With a display (the check comes before the window opens): --out, --export, --save-state name themselves."""
+    """With a display (the check comes before the window opens): --frames, --out, --export, --save-state name
+    themselves (the window plays until Esc and records with --record)."""
     monkeypatch.setenv("DISPLAY", ":0")
-    for args in (["--out", str(tmp_path / "v.mp4")], ["--export", str(tmp_path / "e")],
+    for args in (["--frames", "10"], ["--out", str(tmp_path / "v.mp4")], ["--export", str(tmp_path / "e")],
                  ["--save-state", str(tmp_path / "s.npz")]):
         assert main(["configs/bouncy.toml", *args]) == 2
         line = one_error_line(capsys.readouterr().err)
