@@ -131,20 +131,19 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
     """Every output the run will write can be written there, before anything is built or simulated."""
     from crushfx.config import odd_size_problem
 
-    video = (args.out or _default_out(scene)) if headless else args.record
-    if video and (problem := odd_size_problem(video, cfg.render)) is not None:
-        raise BadInput(problem)
     if headless and args.record:
         why = "" if args.headless else " (no DISPLAY: this run is headless)"
         raise BadInput(f"--record {args.record}: records the interactive window; a headless run writes --out{why}")
-    unused = [o for o, v in (("--frames", args.frames), ("--out", args.out), ("--export", args.export),
-                             ("--save-state", args.save_state), ("--checkpoint-every", args.checkpoint_every)) if v]
-    unused = unused if not headless else []
-    if unused:
-        raise BadInput(f"{unused[0]}: a headless option (add --headless); the window records with --record")
-    files = [("--trace", args.trace), ("--save-state", args.save_state)]
-    files += [("--out", args.out or _default_out(scene))] if headless else [("--record", args.record)]
-    files = [(option, Path(value)) for option, value in files if value]
+    if not headless:
+        unused = [o for o, v in (("--frames", args.frames), ("--out", args.out), ("--export", args.export),
+                                 ("--save-state", args.save_state), ("--checkpoint-every", args.checkpoint_every)) if v]
+        if unused:
+            raise BadInput(f"{unused[0]}: a headless option (add --headless); the window records with --record")
+    video = ("--out", args.out or _default_out(scene)) if headless else ("--record", args.record)
+    if video[1] and (problem := odd_size_problem(video[1], cfg.render)) is not None:
+        raise BadInput(problem)
+    files = [(option, Path(value)) for option, value in (("--trace", args.trace), ("--save-state", args.save_state),
+                                                         video) if value]
     for k, (option, path) in enumerate(files):
         writable(option, path)
         same = [o for o, p in files[:k] if p.resolve() == path.resolve()]

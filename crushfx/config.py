@@ -507,8 +507,8 @@ def odd_size_problem(path, render) -> str | None:
         return None
     for key, side in (("render.width", render.width), ("render.height", render.height)):
         if side % 2:
-            return (f"{key}: {side} is odd; an .mp4 (H.264) needs even frame sizes: use {side - 1} or {side + 1}, "
-                    "or write a .gif")
+            return (f"{key}: {side} is odd; an .mp4 (H.264) needs even frame sizes: use {side - 1} or {side + 1} "
+                    "(a .gif takes any)")
     return None
 
 

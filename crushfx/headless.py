@@ -1,6 +1,7 @@
 """Headless runs: step a simulation frame by frame, render each frame offscreen to a video, and optionally
 export the surface and a JSON trace. Every output is written to a temporary name and renamed when complete."""
 
+import contextlib
 import json
 import os
 import time
@@ -133,31 +134,27 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
 
 
 def finish_outputs(writer, exporter, tracer) -> Path | None:
-    """Put the video, the exports and the trace in place; if one of them cannot be, the ones not yet in place are
-    removed (nothing half-written; what is already in place, such as a per-frame mesh, is a whole file)."""
+    """Put the video, the exports and the trace in place (each may be None) and return the video's path; if one of
+    them cannot be, the ones not yet in place are removed (nothing half-written; what is already in place, such as a
+    per-frame mesh, is a whole file)."""
     try:
-        path = writer.finish()
-        if exporter is not None:
-            exporter.finish()
-        if tracer is not None:
-            tracer.finish()
+        path = writer.finish() if writer is not None else None
+        for part in (exporter, tracer):
+            if part is not None:
+                part.finish()
     except BaseException:
         abort_outputs(writer, exporter, tracer)
         raise
     return path
 
 
-def abort_outputs(writer, exporter, tracer) -> None:
-    """Nothing partial left behind (what is already in place stays), even when one of the aborts fails."""
-    try:
-        writer.abort()
-    finally:
-        try:
-            if exporter is not None:
-                exporter.abort()
-        finally:
-            if tracer is not None:
-                tracer.abort()
+def abort_outputs(*parts) -> None:
+    """Nothing partial left behind (what is already in place stays): every part's abort runs, even after one
+    fails."""
+    with contextlib.ExitStack() as aborts:
+        for part in parts:
+            if part is not None:
+                aborts.callback(part.abort)
 
 
 class _Exporters:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from crushfx.bench.common import save, scene_files, table
+from crushfx.config import RenderConfig, odd_size_problem
 from crushfx.errors import OneLineParser
 
 STAGES = ("simulate", "update", "draw", "wait", "convert", "encode", "render")
@@ -83,8 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=3, help="runs to take medians over")
     args = p.parse_args(argv)
     scenes = scene_files(p, args.scenes)
-    if args.width % 2 or args.height % 2:
-        p.error(f"--width {args.width} --height {args.height}: the benchmark writes an .mp4, which needs even sizes")
+    if problem := odd_size_problem("bench.mp4", RenderConfig(width=args.width, height=args.height)):
+        p.error(f"--width / --height: {problem}")  # the benchmark writes an .mp4
     import crushfx
 
     crushfx.init("cpu")

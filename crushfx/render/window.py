@@ -500,12 +500,9 @@ class Sandbox:
                 self.worker = None
         finally:
             try:
-                if self.writer is not None:
-                    path = finish_outputs(self.writer, None, self.tracer)
-                    if path is not None:
-                        print(f"recorded {self.writer.frames} frames to {path}", file=sys.stderr)
-                elif self.tracer is not None:
-                    self.tracer.finish()
+                path = finish_outputs(self.writer, None, self.tracer)
+                if path is not None:
+                    print(f"recorded {self.writer.frames} frames to {path}", file=sys.stderr)
             finally:
                 self.view.destroy()
                 self.fields.destroy()

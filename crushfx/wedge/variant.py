@@ -50,12 +50,6 @@ def variant_id(resolved: dict, frames: int, export_format: str | None) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
-def _video_problem(cfg) -> str | None:
-    """Why a variant of ``cfg`` cannot write its video.mp4 (an odd frame size), or None."""
-    problem = odd_size_problem("video.mp4", cfg.render)
-    return problem.removesuffix(", or write a .gif") if problem else None
-
-
 def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, frames: int | None,
             export_format: str | None) -> tuple[list[Variant], int]:
     """Validate and resolve every row of parameters into a Variant (duplicates dropped, first kept).
@@ -67,7 +61,7 @@ def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, f
     except (ConfigError, MeshError) as exc:
         raise SpecError(str(exc)) from None
     frames = frames or base_cfg.render.frames
-    if (problem := _video_problem(base_cfg)) is not None:
+    if (problem := odd_size_problem("video.mp4", base_cfg.render)) is not None:
         raise SpecError(problem)
     if rows:
         for key, value in rows[0].items():  # each key alone first: a bad key names its --param
@@ -83,7 +77,7 @@ def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, f
         except ConfigError as exc:
             label = ", ".join(f"{k}={tomlw.value(v)}" for k, v in row.items())
             raise SpecError(f"--param: the variant {label}: {exc}") from None
-        if (problem := _video_problem(cfg)) is not None:
+        if (problem := odd_size_problem("video.mp4", cfg.render)) is not None:  # each variant writes one
             label = ", ".join(f"{k}={tomlw.value(v)}" for k, v in row.items())
             raise SpecError(f"--param: the variant {label}: {problem}")
         resolved = _resolved_dict(cfg)
