@@ -151,6 +151,12 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
             raise BadInput(f"{option} {path}: the same file as {same[0]}")
     if headless and args.export:
         writable("--export", Path(args.export), folder=True)
+        from crushfx.export import scene_name, written_by
+
+        for option, path in files:
+            fmt = written_by(path, args.export, args.export_format or ("ply",), scene_name(cfg))
+            if fmt is not None:
+                raise BadInput(f"{option} {path}: the --export-format {fmt} export writes that file")
 
 
 def _default_out(scene: Path) -> Path:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
@@ -62,7 +63,7 @@ Vec3 = tuple[float, float, float]
 @dataclass(frozen=True)
 class SolverConfig:
     integrator: Integrator = Integrator.SYMPLECTIC_EULER
-    dt: float | str = _f(1e-4)  # seconds, or "auto": safety * the explicit stability limit
+    dt: float | str = _f("auto")  # seconds, or "auto": safety * the explicit stability limit (README "solver.dt")
     substeps: int = _f(20, ge=1, le=100_000)  # solver steps per rendered frame
     safety: float = _f(0.5, gt=0.0, le=1.0)  # fraction of the stable dt that "auto" takes
     precision: str = _f("f32", choices=("f32", "f64"))
@@ -448,6 +449,13 @@ def load_config(source: str | Path | dict | Config | None = None, overrides: lis
 
     ``overrides`` are ``KEY=VALUE`` strings as given to ``--set``. Raises ConfigError naming the file or key.
     """
+    if not isinstance(source, Config | dict | str | os.PathLike | None):
+        raise ConfigError(f"load_config: expected a scene path, a dict of the TOML keys or None, got "
+                          f"{type(source).__name__}")
+    if isinstance(overrides, str) or not isinstance(overrides, list | tuple | None) or not all(
+            isinstance(o, str) for o in overrides or ()):
+        raise ConfigError("overrides: expected a list of 'KEY=VALUE' strings (as --set takes), got "
+                          f"{overrides!r}")
     if isinstance(source, Config):
         data, name = source.to_dict(), source.source
     elif source is None:

@@ -12,7 +12,7 @@ import taichi as ti
 from tqdm import tqdm
 
 from crushfx.errors import ConfigError, UnstableError
-from crushfx.export import open_exporter
+from crushfx.export import check_format, open_exporter
 
 
 class TraceWriter:
@@ -162,8 +162,11 @@ class _Exporters:
 
     def __init__(self, directory, formats, sim, start_frame: int):
         self.parts = []
+        formats = (formats,) if isinstance(formats, str) else formats
+        for fmt in formats:  # every format checked before any of them creates a file or the folder
+            check_format(fmt, sim)
         try:
-            for fmt in (formats,) if isinstance(formats, str) else formats:
+            for fmt in formats:
                 self.parts.append(open_exporter(directory, fmt, sim, start_frame))
         except BaseException:
             self.abort()

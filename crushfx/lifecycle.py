@@ -1,16 +1,36 @@
-"""What every simulation class shares: it owns a solver whose Taichi fields it frees on ``close()``."""
+"""What every simulation class shares: it owns a solver whose Taichi fields it frees on ``close()``, and the checks
+of the arguments its public methods take (bad input is one clear error naming the argument, never a silent
+coercion or a traceback from deep inside numpy or Taichi)."""
+
+import numbers
+
+import numpy as np
 
 
 class OwnsSolver:
-    """Mixin for the simulation classes: ``close()`` frees the solver's fields (also on leaving a ``with``)."""
+    """Mixin for the simulation classes: ``close()`` frees the solver's fields (also on leaving a ``with``); using
+    the simulation afterwards raises RuntimeError saying so."""
 
-    solver = None
+    _solver = None
+    _closed = False
+
+    @property
+    def solver(self):
+        if self._closed:
+            raise RuntimeError(f"this {type(self).__name__} is closed: close() (or the end of its with block) "
+                               "freed its fields; build a new one")
+        return self._solver
+
+    @solver.setter
+    def solver(self, solver) -> None:
+        self._solver = solver
 
     def close(self) -> None:
         """Free the Taichi fields of this simulation; it cannot be stepped afterwards."""
-        if getattr(self, "solver", None) is not None:
-            self.solver.destroy()
-            self.solver = None
+        if self._solver is not None:
+            self._solver.destroy()
+            self._solver = None
+        self._closed = True
 
     def __enter__(self):
         return self
@@ -21,3 +41,36 @@ class OwnsSolver:
     @property
     def n_particles(self) -> int:
         return self.arrays.n_particles
+
+
+def count(n, what: str) -> int:
+    """``n`` as a count (an integer >= 0; bools and floats are refused rather than truncated), else ValueError."""
+    if isinstance(n, bool | np.bool_) or not isinstance(n, numbers.Integral) or n < 0:
+        raise ValueError(f"{what}: expected an integer >= 0, got {n!r}")
+    return int(n)
+
+
+def vector3(a, what: str) -> np.ndarray:
+    """``a`` as a finite (3,) float64 vector, else ValueError naming ``what``."""
+    try:
+        v = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: expected 3 numbers, got {a!r}") from None
+    if v.shape != (3,):
+        raise ValueError(f"{what}: expected 3 numbers, got {a!r}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{what}: contains NaN or Inf: {v.tolist()}")
+    return v
+
+
+def particle_indices(idx, n: int) -> np.ndarray:
+    """``idx`` (an index or a sequence of them) as int64 particle indices in [0, n), else IndexError/ValueError."""
+    a = np.atleast_1d(np.asarray(idx))
+    if a.size == 0:
+        return a.astype(np.int64).reshape(0)
+    if a.ndim != 1 or a.dtype == np.bool_ or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"indices: expected integer particle indices (np.nonzero(mask)[0] for a mask), got "
+                         f"{a.dtype} of shape {a.shape}")
+    if a.min() < 0 or a.max() >= n:
+        raise IndexError(f"particle index out of range [0, {n})")
+    return a.astype(np.int64)

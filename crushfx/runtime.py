@@ -14,6 +14,7 @@ initialised again with ``SAFE_BLOCK_DIMS`` threads per block, the first that pas
 """
 
 import math
+import numbers
 import os
 
 import numpy as np
@@ -41,14 +42,19 @@ CPU_CFG_OPTIMIZATION = False
 
 
 def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> str:
-    """Initialise Taichi once on ``arch`` (one of :data:`ARCHS`). Returns the backend in use ("x64", "vulkan",
-    "cuda", "metal", ...). A second call is a no-op. A named GPU backend that is not available is refused
-    (ConfigError naming --arch) rather than silently run on the CPU."""
+    """Initialise Taichi once on ``arch`` (one of :data:`ARCHS`) with ``threads`` CPU threads (an integer >= 1;
+    None: Taichi's default). Returns the backend in use ("x64", "vulkan", "cuda", "metal", ...). A named GPU
+    backend that is not available is refused (ConfigError naming --arch) rather than silently run on the CPU.
+    A second call that asks for what the first set up returns it; one that asks for another backend or thread
+    count is refused (Taichi is set up once per process: the first Simulation sets up the CPU when nobody did)."""
     global _ARCH, _THREADS
-    if _ARCH is not None:
-        return _ARCH
     if arch not in ARCHS:
         raise ConfigError(f"--arch: must be one of {', '.join(ARCHS)}, got {arch!r}")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1):
+        raise ConfigError(f"--threads: must be an integer >= 1, got {threads!r}")
+    if _ARCH is not None:
+        _check_same_setup(arch, threads)
+        return _ARCH
     # a GPU arch probes the backends it may use: Taichi warns about each one missing (libcuda.so on a machine without
     # CUDA) and about falling back to the CPU, which is refused below in one line of its own; warnings after init show
     quiet = ti.WARN if arch == "cpu" else ti.ERROR
@@ -79,6 +85,18 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         ti.set_logging_level(ti.WARN)
     _ARCH, _THREADS = used, threads
     return _ARCH
+
+
+def _check_same_setup(arch: str, threads: int | None) -> None:
+    """ConfigError when a second init asks for a backend or a thread count other than the first one's."""
+    on_cpu = _ARCH in CPU_BACKENDS
+    fits = {"cpu": on_cpu, "gpu": not on_cpu, "auto": True}.get(arch, _ARCH == arch)
+    if not fits:
+        raise ConfigError(f"--arch {arch}: Taichi already runs on {_ARCH} in this process (it is set up once: call "
+                          "crushfx.init before the first Simulation)")
+    if threads is not None and threads != _THREADS:
+        raise ConfigError(f"--threads {threads}: Taichi already runs with {_THREADS or 'its default'} CPU threads "
+                          "in this process (set once: call crushfx.init before the first Simulation)")
 
 
 def cfg_passes_env() -> bool | None:

@@ -9,7 +9,7 @@ import numpy as np
 from crushfx import builder, memory, runtime
 from crushfx.config import Config, Model, load_config
 from crushfx.errors import MeshError
-from crushfx.lifecycle import OwnsSolver
+from crushfx.lifecycle import OwnsSolver, count, particle_indices, vector3
 from crushfx.physics import diagnostics
 from crushfx.physics.solver import Solver
 
@@ -20,7 +20,8 @@ class Simulation(OwnsSolver):
     Positions are metres, velocities m/s, time seconds. Arrays returned are float64 numpy copies."""
 
     def __new__(cls, cfg: Config | dict | str | None = None, *, _arrays: builder.BodyArrays | None = None):
-        """``model = "direct"`` gives a :class:`crushfx.direct.DirectSimulation` (same surface, seed 000 Approach 2)."""
+        """``model = "direct"`` gives a :class:`crushfx.direct.DirectSimulation` (seed 000 Approach 2: the
+        stepping, state and export surface, without pins, springs or set_positions)."""
         if cls is Simulation:
             cfg = cfg if isinstance(cfg, Config) else load_config(cfg)
             if cfg.model is Model.DIRECT:
@@ -45,7 +46,9 @@ class Simulation(OwnsSolver):
 
         ``edges`` given: exactly those springs. Triangles only: springs from the n-ring rule. Vertices become
         particles one to one unless ``weld`` merges coincident ones (then ``positions()`` has the welded count)."""
-        cfg = config if isinstance(config, Config) else load_config(config or {})
+        cfg = config if isinstance(config, Config) else load_config({} if config is None else config)
+        if not isinstance(weld, bool | np.bool_):
+            raise ValueError(f"from_mesh: weld must be True or False, got {weld!r}")
         if triangles is None and edges is None:
             raise MeshError("from_mesh: give triangles, edges, or both")
         arrays = builder.build_from_surface(cfg, vertices, triangles, edges, weld=weld)
@@ -68,7 +71,7 @@ class Simulation(OwnsSolver):
 
     def step(self, n: int = 1) -> None:
         """Advance n solver steps of ``dt``; raises UnstableError if the state became non-finite."""
-        self.solver.step(int(n))
+        self.solver.step(count(n, "step: n"))
         self.solver.check_finite()
 
     def step_frame(self) -> None:
@@ -77,7 +80,7 @@ class Simulation(OwnsSolver):
 
     def apply_acceleration(self, a) -> None:
         """A uniform acceleration (3,) m/s^2 on the whole body, on top of gravity, until changed (WASD)."""
-        self.solver.set_push(a)
+        self.solver.set_push(vector3(a, "apply_acceleration: a"))
 
     # -- state access -------------------------------------------------------------------------------
 
@@ -98,7 +101,10 @@ class Simulation(OwnsSolver):
         self.solver.state.particle_v.from_numpy(self._check_array(v, "velocities"))
 
     def _check_array(self, a, name: str) -> np.ndarray:
-        a = np.asarray(a, dtype=np.float64)
+        try:
+            a = np.asarray(a, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected an ({self.n_particles}, 3) array of numbers") from None
         if a.shape != (self.n_particles, 3):
             raise ValueError(f"{name}: expected shape ({self.n_particles}, 3), got {a.shape}")
         if not np.all(np.isfinite(a)):
@@ -109,20 +115,15 @@ class Simulation(OwnsSolver):
 
     def pin(self, indices, velocity=(0.0, 0.0, 0.0)) -> None:
         """Make particles kinematic: they move at ``velocity`` (3,) m/s whatever the forces."""
-        self.solver.state.set_pins(self._check_indices(indices), True, velocity)
+        idx = particle_indices(indices, self.n_particles)
+        self.solver.state.set_pins(idx, True, vector3(velocity, "pin: velocity"))
 
     def unpin(self, indices) -> None:
-        self.solver.state.set_pins(self._check_indices(indices), False)
+        self.solver.state.set_pins(particle_indices(indices, self.n_particles), False)
 
     def pinned(self) -> np.ndarray:
         """Indices of the pinned particles."""
         return np.nonzero(self.solver.state.particle_pinned.to_numpy()[: self.n_particles])[0]
-
-    def _check_indices(self, indices) -> np.ndarray:
-        idx = np.atleast_1d(np.asarray(indices, dtype=np.int64))
-        if idx.size and (idx.min() < 0 or idx.max() >= self.n_particles):
-            raise IndexError(f"particle index out of range [0, {self.n_particles})")
-        return idx
 
     def springs(self) -> np.ndarray:
         """(S, 2) int64 particle pairs."""

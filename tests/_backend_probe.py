@@ -113,8 +113,9 @@ def strain_limit() -> dict:
         x = sim.positions()
         one = float(np.linalg.norm(x[1] - x[0]))
     cfg = {"gravity": [0, 0, 0], "body": {"mesh": "sheet", "params": {"nx": 8, "nz": 8}},
-           "springs": {"stiffness": 0.0, "bending_rings": 2, "max_strain": 0.2, "strain_iterations": 60},
-           "solver": {"dt": 1e-3}}
+           "springs": {"stiffness": 0.0, "damping": 0.0, "bending_rings": 2, "max_strain": 0.2,
+                       "strain_iterations": 60},
+           "solver": {"dt": 1e-3}}  # no spring force at all: only the sweeps move it (and no explicit dt limit)
     with crushfx.Simulation(cfg) as sim:
         sim.set_positions(sim.positions() * [1.6, 1.0, 1.0])
         before = sim.stats()["max_strain"]
@@ -231,6 +232,7 @@ def scenes() -> dict:
                 out[f"{path.stem}/rest/ee_pairs"] = _sorted_rows(contact.ee_pairs.to_numpy()[:contact.n_ee[None]])
             done = 0
             for name, steps in (("early", EARLY_STEPS), *((f"{f}", f * cfg.solver.substeps) for f in FRAMES)):
+                steps = max(steps, done)  # a scene of fewer than EARLY_STEPS substeps: its frame 1 is at done
                 sim.step(steps - done)
                 done = steps
                 out[f"{path.stem}/{name}"] = sim.positions()

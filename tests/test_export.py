@@ -156,7 +156,10 @@ def test_point_caches_round_trip_in_the_rest_mesh_order(can_runs):
                       "samples": FRAMES}
     mdd_times, mdd = read_mdd(base / "can_crush.mdd")
     assert mdd.shape == (FRAMES, n, 3)
-    assert np.allclose(mdd_times, times, rtol=1e-6)
+    # playback seconds, frame / render.fps, as USD, PC2 and Blender's own MDD writer time frames (here also the
+    # simulated time: xpbd plays the can in real time; an explicit scene's slow motion is not in the cache's clock)
+    fps = crushfx.load_config("configs/can_crush.toml").render.fps
+    assert np.allclose(mdd_times, np.arange(FRAMES) / fps, rtol=1e-6)
     for k, ply in enumerate(plys):
         assert f32_close(pc2[k], ply.points, 0.2) and f32_close(mdd[k], ply.points, 0.2), k
     # the rest mesh both caches share: the same vertices in the same order, and the same triangles
@@ -194,13 +197,13 @@ def test_usd_fracture_topology_is_time_sampled_and_valid(tmp_path):
 
 
 def test_point_cache_of_a_fracture_scene_is_refused(tmp_path, capsys):
-    """Refused before the first frame; the USD export opened before it (usda,pc2) is removed too."""
+    """Refused before the first frame and before any file: the folder is not even made (usda, then pc2)."""
     code = main(["configs/glass_pane.toml", *SMALL, "--frames", "2", "--out", str(tmp_path / "g.gif"),
                  "--export", str(tmp_path / "pc"), "--export-format", "usda,pc2"])
     assert code == 2
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
     assert len(lines) == 1 and "--export-format usd" in lines[0] and "fracture" in lines[0], lines
-    assert not (tmp_path / "g.gif").exists() and not list((tmp_path / "pc").iterdir())  # hidden partials too
+    assert not (tmp_path / "g.gif").exists() and not (tmp_path / "pc").exists()
 
 
 def test_direct_model_exports_usd_and_point_caches(tmp_path):
@@ -292,3 +295,35 @@ def test_into_place_leaves_the_file_complete_or_untouched(tmp_path):
         tmp.write_bytes(b"new")
         assert path.read_bytes() == b"old"  # not in place before the block ends
     assert path.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == ["plot.png"]
+
+
+@pytest.mark.parametrize("option, name, fmt", [("--trace", "scene.usda", "usda"), ("--trace", "scene.obj", "pc2"),
+                                               ("--save-state", "frame_00001.ply", "ply")])
+def test_an_output_on_an_export_file_is_refused(tmp_path, capsys, option, name, fmt):
+    """Two outputs on one path are refused (exit 2, one line), the export's own files included: a trace written
+    over the USD file or a point cache's rest mesh used to leave JSON lines in their place."""
+    (tmp_path / "scene.toml").write_text((Path("configs/bouncy.toml")).read_text())
+    target = tmp_path / "out" / name
+    if option == "--save-state":
+        target = target.with_suffix(".npz")  # a state file is .npz: it cannot name a mesh, so this one is fine
+    code = main([str(tmp_path / "scene.toml"), *SMALL, "--frames", "1", "--out", str(tmp_path / "s.gif"),
+                 "--export", str(tmp_path / "out"), "--export-format", fmt, option, str(target)])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    if option == "--save-state":
+        assert code == 0 and target.exists()
+        return
+    assert code == 2 and len(err) == 1 and f"the --export-format {fmt} export writes that file" in err[0], err
+    assert not (tmp_path / "s.gif").exists() and not (tmp_path / "out").exists()
+
+
+def test_a_shorter_run_into_the_same_folder_leaves_none_of_the_longer_ones_frames(tmp_path):
+    """frame_$F5.ply read after a 2-frame run into a folder that held a 4-frame one shows 2 frames, not 2 of this
+    run and 2 of the other; files that are not this format's frames stay."""
+    out = tmp_path / "seq"
+    for frames in (4, 2):
+        assert main(["configs/bouncy.toml", *SMALL, "--frames", str(frames), "--out", str(tmp_path / "s.gif"),
+                     "--export", str(out)]) == 0
+        (out / "frame_00009.obj").write_text("")
+        (out / "frame_notes.ply").write_text("")
+    assert sorted(p.name for p in out.iterdir()) == ["frame_00000.ply", "frame_00001.ply", "frame_00009.obj",
+                                                      "frame_notes.ply"]

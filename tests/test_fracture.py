@@ -277,7 +277,8 @@ def test_auto_dt_stable_with_strong_viscosity(make_sim):
     assert sim.stats()["finite"]
     cfg = strip_cfg(psi=10.0, toughness=1e9, pull=1.0)
     cfg["solver"]["dt"] = 8.0 * sim.solver.dt_stable
-    fast = make_sim(cfg)
+    with pytest.warns(UserWarning, match="is 8x the explicit stable dt"):
+        fast = make_sim(cfg)
     with pytest.raises(crushfx.UnstableError):
         fast.step(3000)
 

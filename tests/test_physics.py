@@ -2,6 +2,7 @@
 plasticity, walls, pins, welding and n-ring springs, seamless normals."""
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -83,13 +84,17 @@ def test_spring_force_formula(make_sim):
 
 
 def test_stable_dt_is_the_oscillator_limit(make_sim):
-    """dt_stable = 2 / omega for one undamped spring; 0.95 of it stays bounded, 1.05 of it blows up."""
+    """dt_stable = 2 / omega for one undamped spring; 0.95 of it stays bounded, 1.05 of it blows up (and the build
+    warns of that one only)."""
     k = 100.0
     sim = two_body(make_sim, k=k)
     omega = math.sqrt(2 * k)
     assert sim.stats()["dt_stable"] == pytest.approx(2 / omega, rel=1e-12)
     for factor, bounded in ((0.95, True), (1.05, False)):
-        s = two_body(make_sim, k=k, dt=factor * 2 / omega)
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            s = two_body(make_sim, k=k, dt=factor * 2 / omega)
+        assert [f"{factor:.3g}x the explicit stable dt" in str(w.message) for w in said] == ([] if bounded else [True])
         stretch(s, 1.1)
         try:
             s.step(400)
@@ -106,7 +111,10 @@ def test_damped_stable_dt_accounts_for_damping(make_sim):
     c, m = 4.0, 1.0
     g = c * 2 / m
     for factor, decays in ((0.9, True), (1.1, False)):
-        sim = two_body(make_sim, k=0.0, c=c, mass=2 * m, dt=factor * 2 / g)
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            sim = two_body(make_sim, k=0.0, c=c, mass=2 * m, dt=factor * 2 / g)
+        assert len(said) == (0 if decays else 1)  # the damping limit is the one the build warns of
         assert sim.stats()["dt_stable"] == pytest.approx(2 / g, rel=1e-12)
         sim.set_velocities(np.array([[1.0, 0, 0], [-1.0, 0, 0]]))
         try:
@@ -118,7 +126,8 @@ def test_damped_stable_dt_accounts_for_damping(make_sim):
 
 
 def test_unstable_run_raises_with_stable_dt(make_sim):
-    sim = two_body(make_sim, k=1e4, dt=0.05)
+    with pytest.warns(UserWarning, match="explicit stable dt"):
+        sim = two_body(make_sim, k=1e4, dt=0.05)
     stretch(sim, 1.5)
     with pytest.raises(crushfx.UnstableError, match="stable dt"):
         sim.step(2000)
@@ -167,7 +176,8 @@ def test_strain_limit_single_spring_exact(make_sim):
 def test_strain_limit_on_a_stretched_sheet(make_sim):
     """A sheet stretched to 1.6x in one step ends with every spring within the limit (Gauss-Seidel sweeps)."""
     sim = make_sim({"gravity": [0, 0, 0], "body": {"mesh": "sheet", "params": {"nx": 8, "nz": 8}},
-                    "springs": {"stiffness": 0.0, "bending_rings": 2, "max_strain": 0.2, "strain_iterations": 60},
+                    "springs": {"stiffness": 0.0, "damping": 0.0, "bending_rings": 2, "max_strain": 0.2,
+                                "strain_iterations": 60},
                     "solver": {"dt": 1e-3, "precision": "f64"}})
     sim.set_positions(sim.positions() * [1.6, 1.0, 1.0])
     assert sim.stats()["max_strain"] > 0.5

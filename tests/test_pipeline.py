@@ -95,7 +95,7 @@ def test_scenes_it_does_not_take():
 
 def test_a_blow_up_on_the_worker_is_an_unstable_error_in_the_window(pair):
     mirror, _reference, worker = pair
-    worker.submit(10, (float("nan"), 0.0, 0.0), (-1, (0.0, 0.0, 0.0), 0.0, 0.0), {})  # a NaN push
+    worker.submit(10, (3e38, 0.0, 0.0), (-1, (0.0, 0.0, 0.0), 0.0, 0.0), {})  # a push that overflows float32
     with pytest.raises(crushfx.UnstableError, match="non-finite"):
         worker.collect(mirror)
     assert np.isfinite(mirror.positions()).all()  # the mirror keeps the last good frame

@@ -4,6 +4,7 @@ and compared with 2/omega_max."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -15,7 +16,9 @@ def _stable_cell(integrator: str, k: float, dt: float, v, t, e, mass: float, ste
     cfg = {"gravity": [0, 0, 0], "body": {"mass": mass},
            "springs": {"stiffness": float(k), "damping": 0.0, "strain_iterations": 0},
            "solver": {"integrator": integrator, "dt": float(dt), "cg_iterations": 100}}
-    sim = sim_from_mesh(cfg, v, edges=e, triangles=t)
+    with warnings.catch_warnings():  # the grid crosses the explicit limit on purpose: no warning per cell
+        warnings.filterwarnings("ignore", message="solver.dt = ")
+        sim = sim_from_mesh(cfg, v, edges=e, triangles=t)
     sim.set_positions(v + np.random.default_rng(0).normal(0, 0.005, v.shape))
     s = sim.stats()
     e0 = s["kinetic_energy"] + s["elastic_energy"]

@@ -5,7 +5,8 @@ The renderer, the recorder, the headless loop and the window use a simulation th
 ``step_frame()``, ``stats()``, ``mesh()`` and ``center_of_mass()``; this class has all of them, so the direct
 model shares geometry, rendering, window, recorder and CLI with the spring model. Controls for the window:
 ``set_direction`` (also reached by ``apply_acceleration``, what WASD calls), ``start`` / ``pause`` / ``toggle``,
-``reset``, and the plain attributes ``strength``, ``radius``, ``max_deviation``, ``c``, ``noise``, ``bulge``.
+``reset``, and the attributes ``strength``, ``radius``, ``max_deviation``, ``c``, ``noise``, ``bulge`` (checked when
+set).
 """
 
 import math
@@ -20,7 +21,7 @@ from crushfx.config import Config, DirectFilter, load_config
 from crushfx.direct import kernels
 from crushfx.direct.fields import DirectModel, DirectState, noise_vectors
 from crushfx.errors import ConfigError, MeshError, UnstableError
-from crushfx.lifecycle import OwnsSolver
+from crushfx.lifecycle import OwnsSolver, count, vector3
 from crushfx.physics.fields import FieldGroup
 
 
@@ -42,11 +43,35 @@ def direct_arrays(cfg: Config, vertices: np.ndarray, triangles: np.ndarray) -> B
 
 
 def _unit(vec, name: str) -> np.ndarray:
-    v = np.asarray(vec, dtype=np.float64).reshape(3)
+    v = vector3(vec, name)
     n = float(np.linalg.norm(v))
-    if not math.isfinite(n) or n < 1e-12:
+    if n < 1e-12:
         raise ValueError(f"{name}: must be a finite non-zero vector, got {v.tolist()}")
     return v / n
+
+
+class _Positive:
+    """A control attribute that must be a finite number > 0 (>= 0 with ``zero_ok``); ValueError naming it."""
+
+    def __init__(self, name: str, zero_ok: bool = False):
+        self.name, self.zero_ok = name, zero_ok
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else obj.__dict__[self.name]
+
+    def __set__(self, obj, value) -> None:
+        obj.__dict__[self.name] = _control(self.name, value, self.zero_ok)
+
+
+def _control(name: str, value, zero_ok: bool) -> float:
+    """``value`` as a finite float > 0 (>= 0 with ``zero_ok``), else ValueError naming ``direct.<name>``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not math.isfinite(v) or v < 0 or (v == 0 and not zero_ok):
+        raise ValueError(f"direct.{name}: must be a finite number {'>= 0' if zero_ok else '> 0'}, got {value!r}")
+    return v
 
 
 class DirectSolver:
@@ -124,13 +149,21 @@ class DirectSimulation(OwnsSolver):
         self.refresh()
 
     # -- controls (the window and the panel call these) -----------------------------------------------
+    # radius (m), max_deviation (m) and c (the clamp's parameter) must stay > 0, noise and bulge >= 0, as in
+    # [direct]: a bad value is refused when it is set, before any update uses it
+    radius = _Positive("radius")
+    max_deviation = _Positive("max_deviation")
+    c = _Positive("c")
+    noise = _Positive("noise", zero_ok=True)
+    bulge = _Positive("bulge", zero_ok=True)
+
     @property
     def strength(self) -> float:
         return self.solver.strength
 
     @strength.setter
     def strength(self, value: float) -> None:
-        self.solver.strength = float(value)
+        self.solver.strength = _control("strength", value, zero_ok=True)  # m/s
 
     @property
     def direction(self) -> np.ndarray:
@@ -143,7 +176,8 @@ class DirectSimulation(OwnsSolver):
 
     def apply_acceleration(self, a) -> None:
         """What WASD calls on a spring body: here a non-zero ``a`` (3,) turns the force direction; zero keeps it."""
-        if np.linalg.norm(np.asarray(a, dtype=np.float64)) > 1e-12:
+        a = vector3(a, "apply_acceleration: a")
+        if np.linalg.norm(a) > 1e-12:
             self.set_direction(a)
 
     def start(self) -> None:
@@ -176,11 +210,12 @@ class DirectSimulation(OwnsSolver):
 
     def step(self, n: int = 1) -> None:
         """``n`` updates of ``dt``; paused, nothing moves and time stands still."""
+        n = count(n, "step: n")
         if not self.running:
             self.refresh()
             return
         model, state = self.solver.model, self.solver.state
-        for _ in range(int(n)):
+        for _ in range(n):
             self._apply_timeline()
             self.solver.centroid()  # recomputed every frame: the crush front moves through the body
             kernels.push(model, state, ti.Vector(self.solver.direction), self.strength * self.dt, self.radius,
@@ -196,8 +231,6 @@ class DirectSimulation(OwnsSolver):
 
     def refresh(self) -> None:
         """Recompute the display buffer from the deformed one with the current clamp settings (read only)."""
-        if self.max_deviation <= 0 or self.c <= 0 or self.radius <= 0:
-            raise ValueError("direct: max_deviation, c and radius must stay > 0")
         d = self.cfg.direct
         kernels.display(self.solver.model, self.solver.state, d.clamp, float(self.c), float(self.max_deviation),
                         ti.Vector([float(a) for a in d.axes]), ti.Vector(self.solver.direction),

@@ -10,6 +10,7 @@ blow-up: the file holds the frames so far) or ``abort()`` (an unexpected error: 
   in the same vertex order (:mod:`crushfx.export.pointcache`); scenes whose vertex count can change are refused.
 """
 
+import re
 from pathlib import Path
 
 from crushfx.export.base import Exporter, ExportError, scene_name
@@ -20,9 +21,34 @@ POINT_CACHE_FORMATS = ("pc2", "mdd")
 EXPORT_FORMATS = SEQUENCE_FORMATS + USD_FORMATS + POINT_CACHE_FORMATS
 
 
+def check_format(fmt: str, sim) -> None:
+    """ExportError (one line) when ``fmt`` is unknown or cannot hold this scene; nothing is created."""
+    if fmt not in EXPORT_FORMATS:
+        raise ExportError(f"--export-format {fmt}: unknown; use one of {', '.join(EXPORT_FORMATS)}")
+    if fmt in POINT_CACHE_FORMATS:
+        from crushfx.export.pointcache import check_point_cache
+
+        check_point_cache(fmt, sim)
+
+
+def written_by(path, directory, formats, name: str) -> str | None:
+    """The format of ``formats`` that writes the file ``path`` when exporting into ``directory`` under the scene name
+    ``name`` (``frame_00012.ply``, ``<name>.usda``, a point cache's ``<name>.obj`` rest mesh ...), else None."""
+    path, directory = Path(path).resolve(), Path(directory).resolve()
+    if path.parent != directory:
+        return None
+    for fmt in formats:
+        if fmt in SEQUENCE_FORMATS and re.fullmatch(rf"frame_\d{{5,}}\.{fmt}", path.name):
+            return fmt
+        if path.name == f"{name}.{fmt}" or (fmt in POINT_CACHE_FORMATS and path.name == f"{name}.obj"):
+            return fmt
+    return None
+
+
 def open_exporter(directory, fmt: str, sim, start_frame: int = 0, name: str | None = None) -> Exporter:
     """The exporter of ``fmt`` writing under ``directory`` (created). ``name`` (default: the scene file's stem)
     names single-file exports. Raises ExportError (one line) when the format cannot hold this scene."""
+    check_format(fmt, sim)
     directory = Path(directory)
     name = name or scene_name(sim.cfg)
     if fmt in SEQUENCE_FORMATS:
@@ -37,9 +63,8 @@ def open_exporter(directory, fmt: str, sim, start_frame: int = 0, name: str | No
         from crushfx.export.pointcache import open_point_cache
 
         exporter = open_point_cache(directory / f"{name}.{fmt}", sim, start_frame)
-    else:
-        raise ExportError(f"--export-format {fmt}: unknown; use one of {', '.join(EXPORT_FORMATS)}")
     return exporter
 
 
-__all__ = ["EXPORT_FORMATS", "ExportError", "Exporter", "open_exporter", "scene_name"]
+__all__ = ["EXPORT_FORMATS", "ExportError", "Exporter", "check_format", "open_exporter", "scene_name",
+           "written_by"]

@@ -5,9 +5,9 @@ PC2 (little-endian): ``b"POINTCACHE2\\0"``, int32 version 1, int32 points, float
 (1: one sample per frame), int32 samples; then float32 x y z per point per sample. Streamed to a temporary file;
 the sample count is patched into the header when it is finished.
 
-MDD (big-endian): int32 frames, int32 points, float32 time of every frame (s); then float32 x y z per point per
-frame. The frame count comes first, so the points stream to a temporary data file and the cache is assembled
-when it is finished.
+MDD (big-endian): int32 frames, int32 points, float32 time of every frame (s of playback: frame / render.fps, as
+Blender's own MDD writer); then float32 x y z per point per frame. The frame count comes first, so the points stream
+to a temporary data file and the cache is assembled when it is finished.
 
 Both need a fixed vertex count and order: a scene whose topology can change (fracture) is refused.
 """
@@ -27,11 +27,16 @@ PC2_HEADER = struct.Struct("<12siiffi")  # 32 bytes
 MDD_HEADER = struct.Struct(">ii")
 
 
-def open_point_cache(path: Path, sim, start_frame: int = 0) -> "PointCache":
-    fmt = path.suffix.lstrip(".")
+def check_point_cache(fmt: str, sim) -> None:
+    """ExportError when the scene's vertex count can change (fracture): a point cache cannot hold it."""
     if getattr(sim.solver, "fracture", None) is not None:
         raise ExportError(f"--export-format {fmt}: a point cache needs a fixed vertex count and fracture changes it "
                           f"in {sim.cfg.source}; use --export-format usd (its topology is time-sampled)")
+
+
+def open_point_cache(path: Path, sim, start_frame: int = 0) -> "PointCache":
+    fmt = path.suffix.lstrip(".")
+    check_point_cache(fmt, sim)
     return (Pc2Cache if fmt == "pc2" else MddCache)(path, sim, start_frame)
 
 
@@ -47,6 +52,7 @@ class PointCache(Exporter):
         save_mesh(self.rest, arrays.positions, arrays.triangles)  # the particles in the cache's order
         self.tmp = partial_path(self.path)
         self.start, self.samples, self.times = start_frame, 0, []
+        self.fps = float(sim.cfg.render.fps)
         self.file = open(self.data_path, "wb")  # noqa: SIM115 - closed in finish() / abort()
         self._begin()
 
@@ -66,8 +72,8 @@ class PointCache(Exporter):
         if len(vertices) != self.n_points:
             raise ExportError(f"{self.path}: the body now has {len(vertices)} vertices, the cache {self.n_points}")
         self.file.write(self._block(vertices))
-        self.samples += 1
-        self.times.append(float(sim.time))
+        self.times.append((self.start + self.samples) / self.fps)  # playback seconds, as USD and PC2 (and
+        self.samples += 1  # Blender's own MDD writer) time frames, not the simulated time (often slow motion)
 
     def abort(self) -> None:
         self.file.close()

@@ -20,4 +20,12 @@ class SequenceExporter(Exporter):
         self.written.append(path)
 
     def finish(self) -> list[Path]:
+        """The files written; an earlier, longer run's frames past this run's last are removed, so that a reader of
+        ``frame_$F5.ply`` does not play the end of another run after this one."""
+        if self.written:
+            last = int(self.written[-1].stem.split("_")[1])
+            for old in self.directory.glob(f"frame_*.{self.fmt}"):
+                number = old.stem.split("_", 1)[1]
+                if number.isdigit() and len(number) >= 5 and int(number) > last:
+                    old.unlink(missing_ok=True)
         return list(self.written)

@@ -7,6 +7,7 @@ A phase the scene does not enable allocates no fields and launches no kernel (DE
 
 
 import math
+import warnings
 
 import numpy as np
 import taichi as ti
@@ -268,6 +269,10 @@ class Solver:
         self.push = np.zeros(3)
         self.dt_stable = stable_dt(arrays, self.stiffness, self.damping, self._element_terms())
         self.dt = self._choose_dt(cfg.solver.dt)
+        if self.integrator.explicit and self.dt > self.dt_stable:  # a fixed dt: said once, at the build
+            warnings.warn(f"solver.dt = {self.dt:.3g} s is {self.dt / self.dt_stable:.3g}x the explicit stable dt of "
+                          f"this scene ({self.dt_stable:.3g} s): expect it to ring or blow up; solver.dt = \"auto\" "
+                          f"takes {cfg.solver.safety:g}x of it", stacklevel=2)
         self.time = 0.0
         self.n_steps = 0
         self._health = None  # (first non-finite particle or N, top speed) from the last step's frame kernel, or None
