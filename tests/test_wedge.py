@@ -2,6 +2,7 @@
 files, and bad input (one line, exit 2, nothing written)."""
 
 import csv
+import importlib.util
 import tomllib
 from pathlib import Path
 
@@ -107,6 +108,15 @@ def test_toml_writer_round_trips_every_scene():
     (["--param", "springs.stiffness=[1]", "--set", "render.width=3"], "render.width"),
     (["--param", "springs.stiffness=[1]", "--set", "render.width=161"], "render.width: 161 is odd"),  # video.mp4
     (["--param", "render.height=[90, 91]"], "the variant render.height=91: render.height: 91 is odd"),
+    # what main.py refuses before it runs, refused before any variant runs (each used to fail twice, then exit 1)
+    (["--param", "body.mesh=['/nonexistent/can.obj']"], "/nonexistent/can.obj: mesh file not found"),
+    (["--param", "springs.stiffness=[1]", "--set", "body.params.segments=2"], "primitive 'can': unknown parameter"),
+    (["--param", "springs.stiffness=[1]", "--set", "fracture.enabled=true", "--export-format", "pc2"],
+     "a point cache needs a fixed vertex count"),
+    (["--param", "springs.stiffness=[1]", "--engine", "ray", "--address", "127.0.0.1:1"],
+     "nothing answers at 127.0.0.1:1"),
+    (["--param", "springs.stiffness=[1]", "--engine", "ray", "--address", "ray://127.0.0.1:1"],
+     "needs pip install 'ray[client]'" if importlib.util.find_spec("grpc") is None else "nothing answers at"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, words):
     out = tmp_path / "w"
@@ -114,6 +124,24 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, w
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("error: ") and words in err
     assert not out.exists()
+
+
+def test_an_out_that_cannot_be_a_folder_is_exit_2(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    assert main([str(CAN), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "file" / "w")]) == 2
+    assert "--out" in capsys.readouterr().err and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_ctrl_c_is_exit_130(tmp_path, capsys, monkeypatch):
+    """Ctrl-C and SIGTERM share the stop (tests/test_wedge_run.py sends SIGTERM, 143); Ctrl-C exits 130."""
+    from crushfx.wedge import __main__ as wedge_main
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(wedge_main, "run_variants", interrupted)
+    assert main([str(CAN), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "w"), "--frames", "1"]) == 130
+    assert "interrupted: 0 of 1 variants complete" in capsys.readouterr().err
 
 
 def test_missing_scene_is_exit_2(tmp_path, capsys):

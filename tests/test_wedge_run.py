@@ -110,7 +110,21 @@ def test_rerun_runs_nothing(local_wedge):
     check_complete_wedge(out)
 
 
+def _processes_naming(text: str) -> list[int]:
+    """The pids of live processes whose command line contains ``text``."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and text in (proc / "cmdline").read_bytes().decode(errors="replace"):
+                pids.append(int(proc.name))
+        except OSError:
+            pass
+    return pids
+
+
 def test_interrupted_wedge_rerun_completes_the_rest(tmp_path):
+    """SIGTERM (as Ctrl-C, which shares the path): exit 143, the workers stopped (none left running, as orphans
+    finishing into folders nobody renames), the unfinished folder removed; a rerun finishes the rest."""
     out = tmp_path / "w"
     cmd = [sys.executable, "-m", "crushfx.wedge", str(CAN), *PARAMS, "--out", str(out), *SMALL, "--workers", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
@@ -120,12 +134,13 @@ def test_interrupted_wedge_rerun_completes_the_rest(tmp_path):
             time.sleep(0.05)
         first = folders(out)
         assert len(first) == 1, "the first variant did not complete"
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, err
+    assert proc.returncode == 143, err
+    assert _processes_naming(str(out)) == []
     assert "interrupted: 1 of 4 variants complete" in err
     assert folders(out) == first and not list(out.glob(".tmp-*"))  # nothing half-written left behind
     stamp = (out / first[0] / "metrics.json").stat().st_mtime_ns

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crushfx.config import Model
 from crushfx.export.base import Exporter, ExportError, partial_path
 from crushfx.geometry import save_mesh
 
@@ -27,11 +28,18 @@ PC2_HEADER = struct.Struct("<12siiffi")  # 32 bytes
 MDD_HEADER = struct.Struct(">ii")
 
 
+def point_cache_problem(fmt: str, cfg) -> str | None:
+    """Why a point cache cannot hold the scene of ``cfg`` (fracture changes its vertex count), or None."""
+    if cfg.fracture.enabled and cfg.model is Model.SPRINGS:
+        return (f"--export-format {fmt}: a point cache needs a fixed vertex count and fracture changes it in "
+                f"{cfg.source}; use --export-format usd (its topology is time-sampled)")
+    return None
+
+
 def check_point_cache(fmt: str, sim) -> None:
     """ExportError when the scene's vertex count can change (fracture): a point cache cannot hold it."""
-    if getattr(sim.solver, "fracture", None) is not None:
-        raise ExportError(f"--export-format {fmt}: a point cache needs a fixed vertex count and fracture changes it "
-                          f"in {sim.cfg.source}; use --export-format usd (its topology is time-sampled)")
+    if (problem := point_cache_problem(fmt, sim.cfg)) is not None:
+        raise ExportError(problem)
 
 
 def open_point_cache(path: Path, sim, start_frame: int = 0) -> "PointCache":

@@ -1,7 +1,8 @@
 """``python -m crushfx.wedge SCENE.toml --param KEY=SPEC ... --out DIR [--engine local|ray] ...``: a parameter sweep.
 
 Exit codes: 0 every variant complete; 1 some variant failed (each named); 2 bad input (one line naming the option,
-key or spec; nothing written); 130 interrupted (Ctrl-C; a rerun finishes what is missing).
+key or spec; nothing written), a Ray cluster that cannot be joined included; 130 / 143 interrupted (Ctrl-C /
+SIGTERM: the workers are stopped, unfinished folders removed; a rerun finishes what is missing).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections import deque
 from pathlib import Path
 
 from crushfx import runtime
-from crushfx.cli import EXPORT_FORMATS
+from crushfx.cli import EXPORT_FORMATS, BadInput, writable
 from crushfx.errors import ConfigError, OneLineParser
 from crushfx.wedge import engines, report, tomlw
 from crushfx.wedge.engines import INTERRUPTED
@@ -62,10 +63,14 @@ def _check_options(args) -> None:
     if args.address and args.engine != "ray":
         raise SpecError("--address: only with --engine ray")
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise SpecError(f"--out {out}: exists and is not a folder")
+    try:
+        writable("--out", out, folder=True)
+    except BadInput as exc:
+        raise SpecError(str(exc)) from None
     if not Path(args.scene).is_file():
         raise SpecError(f"{args.scene}: no such scene file")
+    if args.address:
+        engines.check_address(args.address)
 
 
 def plan(args) -> tuple[list[Variant], int, list[str]]:
@@ -151,10 +156,19 @@ def write_reports(variants: list[Variant], out: Path, keys: list[str]) -> None:
     report.plots(out / "plots", rows, keys)
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is (exit 143 instead of 130)."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     # Ctrl-C is KeyboardInterrupt even when this process was started with SIGINT ignored (a background job of a
     # script, a test runner's worker): Python installs its handler only where SIGINT was not ignored at start.
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         args = build_parser().parse_args(argv)
         variants, frames, keys = plan(args)
@@ -163,25 +177,31 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for stale in out.glob(".tmp-*"):  # left by a driver that was killed
-        shutil.rmtree(stale, ignore_errors=True)
     todo = [v for v in variants if args.force or not is_complete(out, v.id)]
     print(f"wedge: {len(variants)} variants, {len(todo)} to run, {len(variants) - len(todo)} already complete",
           file=sys.stderr)
     failed: dict[str, str] = {}
+    engine = None
     if todo:
-        engine, threads = _make_engine(args, out, len(todo))
+        try:
+            engine, threads = _make_engine(args, out, len(todo))
+        except engines.EngineError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(".tmp-*"):  # left by a driver that was killed
+        shutil.rmtree(stale, ignore_errors=True)
+    if engine is not None:
         print(f"wedge: {engine.describe()}, {threads} thread(s) per variant", file=sys.stderr)
         jobs = [{"id": v.id, "scene_toml": v.scene_toml, "frames": frames, "export_format": args.export_format,
                  "threads": threads, "arch": args.arch, "compile_env": compile_env} for v in todo]
         try:
             failed = run_variants(engine, jobs, out, progress=not args.no_progress)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             complete = sum(is_complete(out, v.id) for v in variants)
             print(f"interrupted: {complete} of {len(variants)} variants complete; rerun the same command to finish "
                   "the rest", file=sys.stderr)
-            return 130
+            return 143 if isinstance(exc, _Terminated) else 130
         engine.close()
     write_reports(variants, out, keys)
     print(f"wedge: {out / 'wedge.csv'}, {out / 'contact_sheet.png'}, plots in {out / 'plots'}", file=sys.stderr)

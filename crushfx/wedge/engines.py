@@ -15,9 +15,11 @@ A job is a dict: id, scene_toml, frames, export_format, threads, arch.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import importlib.util
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -156,6 +158,33 @@ def _ray_task(job: dict) -> dict:
         shutil.rmtree(root, ignore_errors=True)
 
 
+class EngineError(Exception):
+    """The engine cannot start (a Ray cluster that cannot be joined): one line, exit 2."""
+
+
+RAY_CLIENT_HINT = "Ray Client (ray://) needs pip install 'ray[client]'"
+
+
+def check_address(address: str, timeout: float = 5.0) -> None:
+    """SpecError (one line) unless something answers at ``address`` ("auto", ``ray://host:port`` or
+    ``host:port``) within ``timeout`` s: Ray itself retries an address with nothing behind it for minutes."""
+    from crushfx.wedge.spec import SpecError
+
+    if address == "auto":
+        return
+    where = address.removeprefix("ray://")
+    host, _, port = where.rpartition(":")
+    if not host or not port.isdigit():
+        raise SpecError(f"--address {address}: expected auto, ray://HOST:PORT or HOST:PORT")
+    if address.startswith("ray://") and importlib.util.find_spec("grpc") is None:  # what ray[client] adds
+        raise SpecError(f"--address {address}: {RAY_CLIENT_HINT}, or join from the head with --address auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise SpecError(f"--address {address}: nothing answers at {host}:{port} ({exc.strerror or exc}); start the "
+                        "cluster with ray start --head, or check the address") from None
+
+
 class RayEngine:
     """One Ray task per variant with ``num_cpus = threads`` (and one GPU with ``--arch gpu``).
 
@@ -168,10 +197,15 @@ class RayEngine:
         import ray
 
         self.ray, self.out = ray, out
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(address="local", num_cpus=workers or cpu_count(), include_dashboard=False, log_to_driver=False)
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(address="local", num_cpus=workers or cpu_count(), include_dashboard=False,
+                         log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as exc:  # no cluster there, a client package missing
+            message = " ".join(str(exc).split())
+            raise EngineError(f"--address {address or 'local'}: Ray could not start: {message[:300]}") from None
         self.address = address or ray.get_runtime_context().gcs_address
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.capacity = workers or max(1, cpus // threads)

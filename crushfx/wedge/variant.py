@@ -69,7 +69,7 @@ def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, f
                 load_config(scene, [*base, f"{key}={tomlw.value(value)}"])
             except ConfigError as exc:
                 raise SpecError(f"--param {params_text[key]}: {exc}") from None
-    variants, seen = [], set()
+    variants, seen, meshes = [], set(), {}
     for row in rows:
         overrides = (*base, *(f"{k}={tomlw.value(v)}" for k, v in row.items()))
         try:
@@ -77,9 +77,10 @@ def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, f
         except ConfigError as exc:
             label = ", ".join(f"{k}={tomlw.value(v)}" for k, v in row.items())
             raise SpecError(f"--param: the variant {label}: {exc}") from None
-        if (problem := odd_size_problem("video.mp4", cfg.render)) is not None:  # each variant writes one
+        if (problem := odd_size_problem("video.mp4", cfg.render) or _body_problem(cfg, meshes)
+                or _export_problem(cfg, export_format)) is not None:  # what main.py refuses up front
             label = ", ".join(f"{k}={tomlw.value(v)}" for k, v in row.items())
-            raise SpecError(f"--param: the variant {label}: {problem}")
+            raise SpecError(f"--param: the variant {label}: {problem}" if row else problem)
         resolved = _resolved_dict(cfg)
         vid = variant_id(resolved, frames, export_format)
         if vid in seen:
@@ -88,6 +89,29 @@ def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, f
         header = f"# wedge variant {vid} of {scene}\n" + "".join(f"# --set {o}\n" for o in overrides)
         variants.append(Variant(vid, dict(row), overrides, header + tomlw.dumps(resolved)))
     return variants, frames
+
+
+def _body_problem(cfg, checked: dict) -> str | None:
+    """Why the body of ``cfg`` cannot be built (a mesh file missing, unreadable or not a mesh, bad procedural
+    params), or None; each distinct body section is read once (``checked`` remembers the answers)."""
+    key = repr(cfg.body)
+    if key not in checked:
+        from crushfx.builder import load_surface
+
+        try:
+            load_surface(cfg)
+            checked[key] = None
+        except MeshError as exc:
+            checked[key] = str(exc)
+    return checked[key]
+
+
+def _export_problem(cfg, export_format: str | None) -> str | None:
+    """Why ``export_format`` cannot hold this scene (a point cache of a fracture scene), or None."""
+    from crushfx.export import POINT_CACHE_FORMATS
+    from crushfx.export.pointcache import point_cache_problem
+
+    return point_cache_problem(export_format, cfg) if export_format in POINT_CACHE_FORMATS else None
 
 
 def is_complete(out: Path, vid: str) -> bool:
