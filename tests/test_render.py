@@ -1,6 +1,7 @@
 """Smoke render of every scene in configs/: a few frames offscreen, not blank, and the scene moves."""
 
 import sys
+import time
 from pathlib import Path
 
 import imageio.v3 as iio
@@ -103,6 +104,34 @@ def test_video_writer_thread_writes_every_frame_in_order(tmp_path):
     assert len(means) == 12
     assert np.allclose(means, [20 * i for i in range(12)], atol=3), means
     assert not writer.tmp.exists()
+
+
+def test_a_streamed_gif_is_on_disk_as_it_records_and_has_imageios_pixels(tmp_path):
+    """The window's --record .gif (VideoWriter(stream=True)): each frame reaches the file when it is encoded, not
+    at the end (imageio's writer held them all: 6.4 GB after a 37 s session), and the finished file has the frames,
+    their timing and their pixels exactly as imageio's optimised writer gives them."""
+    from crushfx.render.recorder import VideoWriter
+
+    rng = np.random.default_rng(1)
+    frames = [(rng.random((48, 64, 3)) * 255).astype(np.uint8) for _ in range(6)]
+    sizes = []
+    writer = VideoWriter(tmp_path / "s.gif", 10, stream=True)
+    for frame in frames:
+        writer.append(frame)
+        deadline = time.monotonic() + 10
+        while writer.encoded < writer.frames and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sizes.append(writer.tmp.stat().st_size)
+    assert all(b > a for a, b in zip(sizes, sizes[1:], strict=False)), sizes  # growing with every frame
+    assert writer.finish() == tmp_path / "s.gif"
+    reference = VideoWriter(tmp_path / "r.gif", 10)
+    for frame in frames:
+        reference.append(frame)
+    reference.finish()
+    streamed, held = iio.imread(tmp_path / "s.gif", index=None), iio.imread(tmp_path / "r.gif", index=None)
+    assert streamed.shape == held.shape == (6, 48, 64, 3) and np.array_equal(streamed, held)
+    assert iio.immeta(tmp_path / "s.gif")["duration"] == iio.immeta(tmp_path / "r.gif")["duration"] == 100
+    assert iio.immeta(tmp_path / "s.gif")["loop"] == 0
 
 
 def test_video_writer_thread_reports_encoder_errors(tmp_path):

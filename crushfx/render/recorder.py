@@ -238,8 +238,36 @@ class Offscreen:
         self.window.destroy()
 
 
+class GifStream:
+    """A .gif written frame by frame (imageio's GIF writer holds every frame until it closes, 1.6 MB each at
+    960x540: a window recording of a few minutes would fill the memory). Each frame gets its own adaptive palette
+    (a local colour table), as imageio's writer gives it, and the same pixels; the file is about 2x larger, as no
+    frame is cropped to what changed since the last one."""
+
+    def __init__(self, path: Path, fps: int):
+        self.file = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self.duration = 1000.0 / fps  # ms
+        self.frames = 0
+
+    def append_data(self, frame: np.ndarray) -> None:
+        from PIL import GifImagePlugin, Image
+
+        im = Image.fromarray(np.ascontiguousarray(frame)).convert("P", palette=Image.Palette.ADAPTIVE)
+        if self.frames == 0:  # the logical screen, a global palette and the NETSCAPE loop block
+            self.file.write(b"".join(GifImagePlugin.getheader(im, None, {"loop": 0})[0]))
+        self.file.write(b"".join(GifImagePlugin.getdata(im, duration=self.duration, include_color_table=True)))
+        self.frames += 1
+
+    def close(self) -> None:
+        if not self.file.closed:
+            self.file.write(b";")  # the trailer
+            self.file.close()
+
+
 class VideoWriter:
     """Append frames to ``path`` (.mp4 or .gif); ``finish()`` renames the complete file into place.
+    ``stream``: a .gif is written as the frames come (:class:`GifStream`: a recording of unknown length), not
+    held until the end and optimised.
 
     A worker thread encodes while the caller goes on (x264 runs in imageio's ffmpeg process; the pipe write
     releases the GIL). At most ``QUEUE`` frames wait; ``append`` blocks beyond that. An encoder error is raised by
@@ -248,14 +276,15 @@ class VideoWriter:
 
     QUEUE = 4
 
-    def __init__(self, path: str | Path, fps: int):
+    def __init__(self, path: str | Path, fps: int, stream: bool = False):
         self.path = Path(path)
         if self.path.suffix.lower() not in VIDEO_SUFFIXES:
             raise ValueError(f"{self.path}: output must end in .mp4 or .gif")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
         if self.path.suffix.lower() == ".gif":
-            self.writer = imageio.get_writer(self.tmp, mode="I", duration=1000.0 / fps, loop=0)
+            self.writer = GifStream(self.tmp, fps) if stream else imageio.get_writer(self.tmp, mode="I",
+                                                                                     duration=1000.0 / fps, loop=0)
         else:
             # x264's veryfast preset: 30 % less encoder CPU than the default (medium) on can_crush, same error
             # against the source frames, a slightly smaller file (BENCHMARKS.md "Headless rendering")

@@ -134,7 +134,7 @@ class Sandbox:
         g = self.fields = FieldGroup()
         self.pick_line = g.vector(3, ti.f32, 2)
         g.finalize()
-        self.writer = VideoWriter(record, render.fps) if record else None
+        self.writer = VideoWriter(record, render.fps, stream=True) if record else None  # a session has no end
         self.tracer = TraceWriter(trace) if trace else None
         self.paused = False
         self.step_once = False
