@@ -43,34 +43,46 @@ class OwnsSolver:
         return self.arrays.n_particles
 
 
+def describe(value) -> str:
+    """A short, one-line account of ``value`` for an error message (an array by its type, dtype and shape)."""
+    if isinstance(value, np.ndarray | list | tuple) and np.size(value) > 4:
+        a = np.asarray(value, dtype=object) if not isinstance(value, np.ndarray) else value
+        return f"{type(value).__name__} of shape {a.shape}" + (f", {a.dtype}" if isinstance(value, np.ndarray) else "")
+    return " ".join(repr(value).split())
+
+
 def count(n, what: str) -> int:
     """``n`` as a count (an integer >= 0; bools and floats are refused rather than truncated), else ValueError."""
     if isinstance(n, bool | np.bool_) or not isinstance(n, numbers.Integral) or n < 0:
-        raise ValueError(f"{what}: expected an integer >= 0, got {n!r}")
+        raise ValueError(f"{what}: expected an integer >= 0, got {describe(n)}")
     return int(n)
 
 
 def vector3(a, what: str) -> np.ndarray:
-    """``a`` as a finite (3,) float64 vector, else ValueError naming ``what``."""
+    """``a`` as a finite (3,) float64 vector of numbers (not strings or bools), else ValueError naming ``what``."""
     try:
-        v = np.asarray(a, dtype=np.float64)
+        raw = np.asarray(a)
+        v = raw.astype(np.float64) if raw.dtype.kind in "iuf" else None
     except (TypeError, ValueError):
-        raise ValueError(f"{what}: expected 3 numbers, got {a!r}") from None
-    if v.shape != (3,):
-        raise ValueError(f"{what}: expected 3 numbers, got {a!r}")
+        v = None
+    if v is None or v.shape != (3,):
+        raise ValueError(f"{what}: expected 3 numbers, got {describe(a)}")
     if not np.all(np.isfinite(v)):
         raise ValueError(f"{what}: contains NaN or Inf: {v.tolist()}")
     return v
 
 
 def particle_indices(idx, n: int) -> np.ndarray:
-    """``idx`` (an index or a sequence of them) as int64 particle indices in [0, n), else IndexError/ValueError."""
-    a = np.atleast_1d(np.asarray(idx))
+    """``idx`` (an index, a sequence or array of them, or np.nonzero's 1-tuple) as int64 particle indices in [0, n),
+    flattened, else IndexError/ValueError."""
+    if isinstance(idx, tuple) and len(idx) == 1 and isinstance(idx[0], np.ndarray):
+        idx = idx[0]  # np.nonzero(mask) / np.where(mask) of a 1-d mask
+    a = np.asarray(idx).reshape(-1)
     if a.size == 0:
-        return a.astype(np.int64).reshape(0)
-    if a.ndim != 1 or a.dtype == np.bool_ or not np.issubdtype(a.dtype, np.integer):
+        return a.astype(np.int64)
+    if a.dtype == np.bool_ or not np.issubdtype(a.dtype, np.integer):
         raise ValueError(f"indices: expected integer particle indices (np.nonzero(mask)[0] for a mask), got "
-                         f"{a.dtype} of shape {a.shape}")
+                         f"{a.dtype}")
     if a.min() < 0 or a.max() >= n:
         raise IndexError(f"particle index out of range [0, {n})")
     return a.astype(np.int64)

@@ -83,7 +83,7 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
             _reinit_narrow(targets[arch], used, kwargs)
     finally:
         ti.set_logging_level(ti.WARN)
-    _ARCH, _THREADS = used, threads
+    _ARCH, _THREADS = used, kwargs.get("cpu_max_num_threads")  # CRUSHFX_THREADS's, when it set them
     return _ARCH
 
 

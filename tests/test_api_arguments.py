@@ -56,6 +56,10 @@ def test_a_fixed_dt_past_the_explicit_limit_is_said_at_the_build(make_sim):
     (lambda s: s.apply_acceleration(3.0), ValueError, "apply_acceleration: a: expected 3 numbers"),
     (lambda s: s.apply_acceleration(["x", 0, 0]), ValueError, "apply_acceleration: a: expected 3 numbers"),
     (lambda s: s.set_positions("abc"), ValueError, "positions: expected"),
+    (lambda s: s.apply_acceleration(["1", "2", "3"]), ValueError, "apply_acceleration: a: expected 3 numbers"),
+    (lambda s: s.apply_acceleration([True, False, True]), ValueError, "apply_acceleration: a: expected 3 numbers"),
+    (lambda s: s.apply_acceleration(np.zeros(40)), ValueError, "got ndarray of shape (40,), float64"),
+    (lambda s: s.step(np.arange(40)), ValueError, "got ndarray of shape (40,)"),
 ])
 def test_bad_arguments_name_themselves_and_change_nothing(make_sim, call, error, needle):
     sim = make_sim({"gravity": [0, 0, 0]}, **TWO)
@@ -71,6 +75,10 @@ def test_good_index_forms_still_pin(make_sim):
     sim = make_sim({"gravity": [0, 0, 0]}, **TWO)
     sim.pin(np.int64(1), velocity=np.array([0.0, 1.0, 0.0]))
     sim.pin([])
+    assert sim.pinned().tolist() == [1]
+    sim.pin(np.nonzero(np.array([True, False])))  # np.nonzero / np.where of a mask: its 1-tuple
+    assert sim.pinned().tolist() == [0, 1]
+    sim.unpin(np.array([[0]]))  # any integer array, flattened as before
     assert sim.pinned().tolist() == [1]
     sim.step(np.int32(10))
     assert sim.velocities()[1].tolist() == [0.0, 1.0, 0.0] and sim.solver.n_steps == 10

@@ -298,6 +298,7 @@ def test_into_place_leaves_the_file_complete_or_untouched(tmp_path):
 
 
 @pytest.mark.parametrize("option, name, fmt", [("--trace", "scene.usda", "usda"), ("--trace", "scene.obj", "pc2"),
+                                               ("--trace", "frame_00001.ply", "ply"),
                                                ("--save-state", "frame_00001.ply", "ply")])
 def test_an_output_on_an_export_file_is_refused(tmp_path, capsys, option, name, fmt):
     """Two outputs on one path are refused (exit 2, one line), the export's own files included: a trace written

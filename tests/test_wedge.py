@@ -117,6 +117,8 @@ def test_toml_writer_round_trips_every_scene():
      "nothing answers at 127.0.0.1:1"),
     (["--param", "springs.stiffness=[1]", "--engine", "ray", "--address", "ray://127.0.0.1:1"],
      "needs pip install 'ray[client]'" if importlib.util.find_spec("grpc") is None else "nothing answers at"),
+    (["--param", "springs.stiffness=[1]", "--engine", "ray", "--address", "[::1]:1"], "nothing answers at ::1:1"),
+    (["--param", "springs.stiffness=[1]", "--engine", "ray", "--address", "nohost"], "expected auto, ray://"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, words):
     out = tmp_path / "w"
@@ -142,6 +144,23 @@ def test_ctrl_c_is_exit_130(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(wedge_main, "run_variants", interrupted)
     assert main([str(CAN), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "w"), "--frames", "1"]) == 130
     assert "interrupted: 0 of 1 variants complete" in capsys.readouterr().err
+
+
+def test_sigterm_before_the_variants_run_is_exit_143_and_the_handler_is_restored(tmp_path, capsys, monkeypatch):
+    """SIGTERM while the variants are planned (a mesh being read) or the engine starts: exit 143, one line, no
+    traceback; the process's own SIGTERM handler is back afterwards."""
+    import signal
+
+    from crushfx.wedge import __main__ as wedge_main
+
+    def terminated(args):
+        wedge_main._on_sigterm(signal.SIGTERM, None)
+
+    monkeypatch.setattr(wedge_main, "plan", terminated)
+    before = signal.getsignal(signal.SIGTERM)
+    assert main([str(CAN), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "w")]) == 143
+    assert capsys.readouterr().err.strip() == "interrupted" and signal.getsignal(signal.SIGTERM) is before
+    assert not (tmp_path / "w").exists()
 
 
 def test_missing_scene_is_exit_2(tmp_path, capsys):

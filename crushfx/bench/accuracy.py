@@ -57,7 +57,7 @@ def _run_to(sim, t_end: float) -> float:
 
 
 def _stable_dt(name: str) -> float:
-    sim, _ = _scene(name, "symplectic_euler", 1e-4, "f64")
+    sim, _ = _scene(name, "symplectic_euler", "auto", "f64")  # only its dt_stable is read
     try:
         return sim.solver.dt_stable
     finally:

@@ -57,7 +57,12 @@ class _Positive:
         self.name, self.zero_ok = name, zero_ok
 
     def __get__(self, obj, owner=None):
-        return self if obj is None else obj.__dict__[self.name]
+        if obj is None:
+            return self
+        try:
+            return obj.__dict__[self.name]
+        except KeyError:
+            raise AttributeError(self.name) from None
 
     def __set__(self, obj, value) -> None:
         obj.__dict__[self.name] = _control(self.name, value, self.zero_ok)

@@ -260,8 +260,10 @@ class GifStream:
 
     def close(self) -> None:
         if not self.file.closed:
-            self.file.write(b";")  # the trailer
-            self.file.close()
+            try:
+                self.file.write(b";")  # the trailer
+            finally:
+                self.file.close()
 
 
 class VideoWriter:

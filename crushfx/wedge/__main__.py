@@ -69,8 +69,7 @@ def _check_options(args) -> None:
         raise SpecError(str(exc)) from None
     if not Path(args.scene).is_file():
         raise SpecError(f"{args.scene}: no such scene file")
-    if args.address:
-        engines.check_address(args.address)
+
 
 
 def plan(args) -> tuple[list[Variant], int, list[str]]:
@@ -91,6 +90,8 @@ def _make_engine(args, out: Path, n_jobs: int):
         threads = args.threads or max(1, cores // workers)
         return engines.LocalEngine(out, workers), threads
     threads = args.threads or 1
+    if args.address:
+        engines.check_address(args.address)  # only when there is something to run: a finished wedge reruns offline
     return engines.RayEngine(out, args.address, args.workers, threads, args.arch), threads
 
 
@@ -168,26 +169,30 @@ def main(argv: list[str] | None = None) -> int:
     # Ctrl-C is KeyboardInterrupt even when this process was started with SIGINT ignored (a background job of a
     # script, a test runner's worker): Python installs its handler only where SIGINT was not ignored at start.
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        return _run(argv)
+    except KeyboardInterrupt as exc:  # before or after the variants ran (run_variants reports its own)
+        print("interrupted", file=sys.stderr)
+        return 143 if isinstance(exc, _Terminated) else 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(argv: list[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         variants, frames, keys = plan(args)
         compile_env = runtime.compile_env()  # the workers compile as this process would (a Ray task's node too)
-    except (SpecError, ConfigError) as exc:
+        out = Path(args.out)
+        todo = [v for v in variants if args.force or not is_complete(out, v.id)]
+        engine, threads = _make_engine(args, out, len(todo)) if todo else (None, 0)
+    except (SpecError, ConfigError, engines.EngineError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    todo = [v for v in variants if args.force or not is_complete(out, v.id)]
     print(f"wedge: {len(variants)} variants, {len(todo)} to run, {len(variants) - len(todo)} already complete",
           file=sys.stderr)
     failed: dict[str, str] = {}
-    engine = None
-    if todo:
-        try:
-            engine, threads = _make_engine(args, out, len(todo))
-        except engines.EngineError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
     out.mkdir(parents=True, exist_ok=True)
     for stale in out.glob(".tmp-*"):  # left by a driver that was killed
         shutil.rmtree(stale, ignore_errors=True)

@@ -166,23 +166,26 @@ RAY_CLIENT_HINT = "Ray Client (ray://) needs pip install 'ray[client]'"
 
 
 def check_address(address: str, timeout: float = 5.0) -> None:
-    """SpecError (one line) unless something answers at ``address`` ("auto", ``ray://host:port`` or
-    ``host:port``) within ``timeout`` s: Ray itself retries an address with nothing behind it for minutes."""
-    from crushfx.wedge.spec import SpecError
-
-    if address == "auto":
+    """EngineError (one line) unless something answers at ``address`` (``ray://HOST[:PORT]``, ``HOST:PORT``,
+    ``[IPv6]:PORT``; "auto" and "local" are Ray's own lookups) within ``timeout`` s: Ray itself retries an address
+    with nothing behind it for minutes."""
+    if address in ("auto", "local"):
         return
+    client = address.startswith("ray://")
+    if client and importlib.util.find_spec("grpc") is None:  # what ray[client] adds
+        raise EngineError(f"--address {address}: {RAY_CLIENT_HINT}, or join from the head with --address auto")
     where = address.removeprefix("ray://")
-    host, _, port = where.rpartition(":")
+    host, sep, port = where.rpartition(":")
+    if not sep or "]" in port:  # no port: Ray Client's default (a GCS address always names its port)
+        host, port = where, "10001" if client else ""
+    host = host.strip("[]")
     if not host or not port.isdigit():
-        raise SpecError(f"--address {address}: expected auto, ray://HOST:PORT or HOST:PORT")
-    if address.startswith("ray://") and importlib.util.find_spec("grpc") is None:  # what ray[client] adds
-        raise SpecError(f"--address {address}: {RAY_CLIENT_HINT}, or join from the head with --address auto")
+        raise EngineError(f"--address {address}: expected auto, ray://HOST[:PORT] or HOST:PORT")
     try:
         socket.create_connection((host, int(port)), timeout=timeout).close()
     except OSError as exc:
-        raise SpecError(f"--address {address}: nothing answers at {host}:{port} ({exc.strerror or exc}); start the "
-                        "cluster with ray start --head, or check the address") from None
+        raise EngineError(f"--address {address}: nothing answers at {host}:{port} ({exc.strerror or exc}); start "
+                          "the cluster with ray start --head, or check the address") from None
 
 
 class RayEngine:
@@ -205,7 +208,8 @@ class RayEngine:
                          log_to_driver=False)
         except (ConnectionError, RuntimeError, ValueError) as exc:  # no cluster there, a client package missing
             message = " ".join(str(exc).split())
-            raise EngineError(f"--address {address or 'local'}: Ray could not start: {message[:300]}") from None
+            what = f"--address {address}" if address else "--engine ray (a local instance)"
+            raise EngineError(f"{what}: Ray could not start: {message[:300]}") from None
         self.address = address or ray.get_runtime_context().gcs_address
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.capacity = workers or max(1, cpus // threads)
