@@ -98,6 +98,7 @@ class Readout:
     real_time: float = 1.0
     paused: bool = False
     message: str = ""
+    alert: bool = False  # the message is an error (red), else a notice
     backend: str = ""
 
 
@@ -141,10 +142,12 @@ class Panel:
                 w.text(f"cannot keep real time: {r.real_time:.3f}x", color=(1.0, 0.55, 0.2))
             else:
                 w.text(f"real time {r.real_time:.2f}x")
-            if r.paused:
-                w.text("PAUSED (Space resumes, N steps one frame)", color=(0.6, 0.8, 1.0))
+            # one status line that is always there, so the controls below never move under the mouse: the message
+            # (an error in red, a notice in green), else PAUSED
             if r.message:
-                w.text(r.message, color=(1.0, 0.4, 0.4))
+                w.text(r.message, color=(1.0, 0.4, 0.4) if r.alert else (0.6, 0.9, 0.6))
+            else:
+                w.text("PAUSED (Space resumes, N steps one frame)" if r.paused else "", color=(0.6, 0.8, 1.0))
             self._float(w, tuning, changed, "stiffness", "stiffness")
             self._float(w, tuning, changed, "damping", "damping")
             rings = w.slider_int("rings (on R)", tuning.bending_rings, 1, 6)

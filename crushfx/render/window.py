@@ -141,6 +141,7 @@ class Sandbox:
         self.quit = False
         self.screenshot = False
         self.message = ""
+        self.alert = False  # the message is an error
         self.pick = -1  # picked particle, -1 none
         self.pick_depth = 0.0  # m along the ray at the moment of the pick
         self.pick_ray = None  # (origin, direction) of the current mouse ray while picking
@@ -292,7 +293,7 @@ class Sandbox:
             self.sim.step(self.tuning.substeps)
         except UnstableError as exc:
             self.paused = True
-            self.message = "non-finite state: R resets (lower stiffness or dt)"
+            self.message, self.alert = "non-finite state: R resets (lower stiffness or dt)", True
             print(f"unstable: {exc}", file=sys.stderr)
             return None
         ti.sync()
@@ -317,7 +318,7 @@ class Sandbox:
             self._submit()
         except UnstableError as exc:
             self.paused = True
-            self.message = "non-finite state: R resets (lower stiffness or dt)"
+            self.message, self.alert = "non-finite state: R resets (lower stiffness or dt)", True
             print(f"unstable: {exc}", file=sys.stderr)
             return None
         except RuntimeError as exc:  # the worker died or could not start: go on in this process from the mirror
@@ -393,7 +394,7 @@ class Sandbox:
         path = RECORDINGS / f"{self.scene_path.stem}_{stamp}_{self.frames:05d}.png"
         with into_place(path) as tmp:
             imageio.imwrite(tmp, image)
-        self.message = f"saved {path.name}"
+        self.message, self.alert = f"saved {path.name}", False
 
     def _stats(self) -> dict:
         """What the panel and the trace show of ``sim.stats()``: two kernels instead of its one summary of four
@@ -444,7 +445,7 @@ class Sandbox:
         r.draw_ms = (1 - SMOOTH) * r.draw_ms + SMOOTH * draw_ms
         r.time, r.kinetic_energy = s["time"], s["kinetic_energy"]
         r.plastic_springs, r.fractures = s["plastic_springs"], s["fractures"]
-        r.paused, r.message = self.paused, self.message
+        r.paused, r.message, r.alert = self.paused, self.message, self.alert
 
     # -- reset and rebuild -----------------------------------------------------------------------------------
     def _reset(self) -> None:
@@ -469,7 +470,7 @@ class Sandbox:
         try:
             new = Simulation(self.tuning.config(self.base_cfg))
         except (ConfigError, MeshError) as exc:
-            self.message = f"cannot rebuild: {exc}"
+            self.message, self.alert = f"cannot rebuild: {exc}", True
             return
         if self.worker is not None:
             while carry_state and self.worker.pending:
@@ -487,7 +488,7 @@ class Sandbox:
         self.pick_args = (-1, (0.0, 0.0, 0.0), 0.0, 0.0)
         self.worker = pipeline.SimWorker(new) if pipeline.problem(new) is None else None
         self._measure_body()
-        self.message = f"rebuilt: {new.arrays.n_springs} springs, {new.cfg.solver.integrator.value}"
+        self.message, self.alert = f"rebuilt: {new.arrays.n_springs} springs, {new.cfg.solver.integrator.value}", False
 
     def close(self) -> None:
         """The recording and the trace put in place (or, if that fails, removed: nothing partial), then the worker,
