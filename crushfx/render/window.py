@@ -519,7 +519,7 @@ class Sandbox:
         t = self.frame_end
         fps = (len(t) - 1 - WARMUP) / (t[-1] - t[WARMUP]) if len(t) > WARMUP + 1 else 0.0
         return (f"interactive: {self.frames} frames, {fps:.1f} fps after the first {WARMUP}; per frame (median): "
-                f"sim {sim:.1f} ms ({self.tuning.substeps} steps), draw {draw:.1f} ms")
+                f"sim {sim:.1f} ms, draw {draw:.1f} ms; {self.tuning.substeps} steps a frame at the end")
 
 
 def _carry_state(old, new) -> None:
