@@ -151,13 +151,10 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
             raise BadInput(f"{option} {path}: the same file as {same[0]}")
     if headless and args.export:
         writable("--export", Path(args.export), folder=True)
-        from crushfx.export import POINT_CACHE_FORMATS, scene_name, written_by
-        from crushfx.export.pointcache import point_cache_problem
+        from crushfx.export import config_problem, scene_name, written_by
 
-        for fmt in args.export_format or ():
-            if fmt in POINT_CACHE_FORMATS and (problem := point_cache_problem(fmt, cfg)) is not None:
-                raise BadInput(problem)
-
+        if (problem := config_problem(args.export_format or (), cfg)) is not None:
+            raise BadInput(problem)
         for option, path in files:
             fmt = written_by(path, args.export, args.export_format or ("ply",), scene_name(cfg))
             if fmt is not None:

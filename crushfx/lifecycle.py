@@ -45,9 +45,11 @@ class OwnsSolver:
 
 def describe(value) -> str:
     """A short, one-line account of ``value`` for an error message (an array by its type, dtype and shape)."""
-    if isinstance(value, np.ndarray | list | tuple) and np.size(value) > 4:
-        a = np.asarray(value, dtype=object) if not isinstance(value, np.ndarray) else value
-        return f"{type(value).__name__} of shape {a.shape}" + (f", {a.dtype}" if isinstance(value, np.ndarray) else "")
+    if isinstance(value, np.ndarray):
+        if value.size > 4:
+            return f"ndarray of shape {value.shape}, {value.dtype}"
+    elif isinstance(value, list | tuple) and len(value) > 4:
+        return f"{type(value).__name__} of {len(value)} items"
     return " ".join(repr(value).split())
 
 

@@ -21,14 +21,23 @@ POINT_CACHE_FORMATS = ("pc2", "mdd")
 EXPORT_FORMATS = SEQUENCE_FORMATS + USD_FORMATS + POINT_CACHE_FORMATS
 
 
+def config_problem(formats, cfg) -> str | None:
+    """Why one of ``formats`` cannot hold the scene of ``cfg`` (known before it is built: a point cache of a
+    fracture scene), or None. The CLI and the wedge ask it up front; :func:`check_format` asks it of a built one."""
+    from crushfx.export.pointcache import point_cache_problem
+
+    for fmt in formats:
+        if fmt in POINT_CACHE_FORMATS and (problem := point_cache_problem(fmt, cfg)) is not None:
+            return problem
+    return None
+
+
 def check_format(fmt: str, sim) -> None:
     """ExportError (one line) when ``fmt`` is unknown or cannot hold this scene; nothing is created."""
     if fmt not in EXPORT_FORMATS:
         raise ExportError(f"--export-format {fmt}: unknown; use one of {', '.join(EXPORT_FORMATS)}")
-    if fmt in POINT_CACHE_FORMATS:
-        from crushfx.export.pointcache import check_point_cache
-
-        check_point_cache(fmt, sim)
+    if (problem := config_problem((fmt,), sim.cfg)) is not None:
+        raise ExportError(problem)
 
 
 def written_by(path, directory, formats, name: str) -> str | None:
@@ -66,5 +75,5 @@ def open_exporter(directory, fmt: str, sim, start_frame: int = 0, name: str | No
     return exporter
 
 
-__all__ = ["EXPORT_FORMATS", "ExportError", "Exporter", "check_format", "open_exporter", "scene_name",
-           "written_by"]
+__all__ = ["EXPORT_FORMATS", "ExportError", "Exporter", "check_format", "config_problem", "open_exporter",
+           "scene_name", "written_by"]

@@ -5,9 +5,9 @@ PC2 (little-endian): ``b"POINTCACHE2\\0"``, int32 version 1, int32 points, float
 (1: one sample per frame), int32 samples; then float32 x y z per point per sample. Streamed to a temporary file;
 the sample count is patched into the header when it is finished.
 
-MDD (big-endian): int32 frames, int32 points, float32 time of every frame (s of playback: frame / render.fps, as
-Blender's own MDD writer); then float32 x y z per point per frame. The frame count comes first, so the points stream
-to a temporary data file and the cache is assembled when it is finished.
+MDD (big-endian): int32 frames, int32 points, float32 time of every frame (s of playback: frame / render.fps,
+counted from the run's first frame like PC2's start frame); then float32 x y z per point per frame. The frame count
+comes first, so the points stream to a temporary data file and the cache is assembled when it is finished.
 
 Both need a fixed vertex count and order: a scene whose topology can change (fracture) is refused.
 """
@@ -36,15 +36,10 @@ def point_cache_problem(fmt: str, cfg) -> str | None:
     return None
 
 
-def check_point_cache(fmt: str, sim) -> None:
-    """ExportError when the scene's vertex count can change (fracture): a point cache cannot hold it."""
-    if (problem := point_cache_problem(fmt, sim.cfg)) is not None:
-        raise ExportError(problem)
-
-
 def open_point_cache(path: Path, sim, start_frame: int = 0) -> "PointCache":
     fmt = path.suffix.lstrip(".")
-    check_point_cache(fmt, sim)
+    if (problem := point_cache_problem(fmt, sim.cfg)) is not None:
+        raise ExportError(problem)
     return (Pc2Cache if fmt == "pc2" else MddCache)(path, sim, start_frame)
 
 
@@ -80,8 +75,9 @@ class PointCache(Exporter):
         if len(vertices) != self.n_points:
             raise ExportError(f"{self.path}: the body now has {len(vertices)} vertices, the cache {self.n_points}")
         self.file.write(self._block(vertices))
-        self.times.append((self.start + self.samples) / self.fps)  # playback seconds, as USD and PC2 (and
-        self.samples += 1  # Blender's own MDD writer) time frames, not the simulated time (often slow motion)
+        # playback seconds, as USD and PC2 time frames, not the simulated time (often slow motion)
+        self.times.append((self.start + self.samples) / self.fps)
+        self.samples += 1
 
     def abort(self) -> None:
         self.file.close()

@@ -13,19 +13,20 @@ class SequenceExporter(Exporter):
         self.directory, self.fmt = Path(directory), fmt
         self.directory.mkdir(parents=True, exist_ok=True)
         self.written: list[Path] = []
+        self.last = -1  # the last frame written
 
     def add_frame(self, frame: int, sim) -> None:
         path = self.directory / f"frame_{frame:05d}.{self.fmt}"
         save_mesh(path, *sim.mesh())  # save_mesh writes to a temporary name and renames
         self.written.append(path)
+        self.last = frame
 
     def finish(self) -> list[Path]:
         """The files written; an earlier, longer run's frames past this run's last are removed, so that a reader of
         ``frame_$F5.ply`` does not play the end of another run after this one."""
         if self.written:
-            last = int(self.written[-1].stem.split("_")[1])
             for old in self.directory.glob(f"frame_*.{self.fmt}"):
                 number = old.stem.split("_", 1)[1]
-                if number.isdigit() and len(number) >= 5 and int(number) > last:
+                if number.isdigit() and len(number) >= 5 and int(number) > self.last:
                     old.unlink(missing_ok=True)
         return list(self.written)

@@ -256,6 +256,7 @@ class GifStream:
         if self.frames == 0:  # the logical screen, a global palette and the NETSCAPE loop block
             self.file.write(b"".join(GifImagePlugin.getheader(im, None, {"loop": 0})[0]))
         self.file.write(b"".join(GifImagePlugin.getdata(im, duration=self.duration, include_color_table=True)))
+        self.file.flush()  # on disk frame by frame, whatever the frame's size
         self.frames += 1
 
     def close(self) -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from crushfx.config import load_config, odd_size_problem
 from crushfx.errors import ConfigError, MeshError
+from crushfx.export import config_problem
 from crushfx.wedge import tomlw
 from crushfx.wedge.spec import SpecError
 
@@ -78,7 +79,7 @@ def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, f
             label = ", ".join(f"{k}={tomlw.value(v)}" for k, v in row.items())
             raise SpecError(f"--param: the variant {label}: {exc}") from None
         if (problem := odd_size_problem("video.mp4", cfg.render) or _body_problem(cfg, meshes)
-                or _export_problem(cfg, export_format)) is not None:  # what main.py refuses up front
+                or config_problem((export_format,) if export_format else (), cfg)) is not None:  # as main.py
             label = ", ".join(f"{k}={tomlw.value(v)}" for k, v in row.items())
             raise SpecError(f"--param: the variant {label}: {problem}" if row else problem)
         resolved = _resolved_dict(cfg)
@@ -104,14 +105,6 @@ def _body_problem(cfg, checked: dict) -> str | None:
         except MeshError as exc:
             checked[key] = str(exc)
     return checked[key]
-
-
-def _export_problem(cfg, export_format: str | None) -> str | None:
-    """Why ``export_format`` cannot hold this scene (a point cache of a fracture scene), or None."""
-    from crushfx.export import POINT_CACHE_FORMATS
-    from crushfx.export.pointcache import point_cache_problem
-
-    return point_cache_problem(export_format, cfg) if export_format in POINT_CACHE_FORMATS else None
 
 
 def is_complete(out: Path, vid: str) -> bool:
