@@ -241,8 +241,8 @@ class Offscreen:
 class GifStream:
     """A .gif written frame by frame (imageio's GIF writer holds every frame until it closes, 1.6 MB each at
     960x540: a window recording of a few minutes would fill the memory). Each frame gets its own adaptive palette
-    (a local colour table), as imageio's writer gives it, and the same pixels; the file is about 2x larger, as no
-    frame is cropped to what changed since the last one."""
+    (a local colour table), as imageio's writer gives it, and the same pixels; the file is 2-3x larger, as no
+    frame is cropped to what changed since the last one (BENCHMARKS.md "Interactive window")."""
 
     def __init__(self, path: Path, fps: int):
         self.file = open(path, "wb")  # noqa: SIM115 - closed in close()
