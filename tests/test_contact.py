@@ -366,17 +366,21 @@ def test_friction_sticks_below_the_friction_angle_and_slides_above(make_sim, ang
         assert accel == pytest.approx(coulomb, rel=0.2)
 
 
-def _crush(make_sim, scene: str, axis: int):
+def _crush(make_sim, scene: str, axis: int, settle: int = 50):
     """Run a press scene to its end, auditing every 5th frame; (crushed, final, initial) extents along ``axis``, the
-    deepest any particle was behind a wall, and how far the fastest wall moves in a substep (m)."""
+    deepest any particle was behind a wall, how far the fastest wall moves in a substep (m), how far the centre of
+    mass moved in the last ``settle`` frames (m) and the kinetic energy at the end (J)."""
     cfg = crushfx.load_config(scene)
     sim = make_sim(cfg)
     x = sim.positions()
     initial = np.ptp(x[:, axis])
     crushed, behind = initial, 0.0
+    settled_from = None
     n = sim.cfg.solver.substeps  # a whole frame (xpbd's dt = "auto" may have raised the config's count)
     chunk = max(1, n // 10)  # xpbd frames are 1/30 s: the press comes and goes in eight
     for frame in range(cfg.render.frames):
+        if frame == cfg.render.frames - settle:
+            settled_from = sim.center_of_mass()
         for done in range(0, n, chunk):
             sim.step(min(chunk, n - done))
             x = sim.positions()
@@ -385,18 +389,28 @@ def _crush(make_sim, scene: str, axis: int):
         if frame % 5 == 4:
             assert count_intersecting_pairs(*sim.mesh()) == 0, f"{scene}: frame {frame + 1}"
     travel = press_speed(cfg) * sim.dt
-    return crushed, np.ptp(x[:, axis]), initial, behind, travel
+    drift = float(np.linalg.norm(sim.center_of_mass() - settled_from))
+    return crushed, np.ptp(x[:, axis]), initial, behind, travel, drift, sim.stats()["kinetic_energy"]
 
 
-@pytest.mark.parametrize("scene, axis", [("configs/can_crush.toml", 1), ("configs/can_crush_left.toml", 0)])
-def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_press(make_sim, scene, axis):
+@pytest.mark.parametrize("scene, axis, rests", [("configs/can_crush.toml", 1, True),
+                                                ("configs/can_crush_left.toml", 0, False)])
+def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_press(make_sim, scene, axis, rests):
     """The press's step may leave a vertex behind it by one substep's travel, which the next substep's raycast
     undoes; no more. (Under xpbd at 88 substeps a frame, where the press moved more per substep than the contact
-    bound lets a vertex of the can's top cap move, the cap went 11.6 mm through the press.)"""
-    crushed, final, initial, behind, travel = _crush(make_sim, scene, axis)
+    bound lets a vertex of the can's top cap move, the cap went 11.6 mm through the press.) The default can, its
+    press gone by frame 100, is at rest in the last 50 frames: its centre of mass moves under 1 mm (0.5 measured),
+    and its kinetic energy is under that of the whole can moving at 2 mm/s, 3e-8 J (8e-9 measured). When contact's
+    position corrections did not reach the velocities, 300 vertices kept 0.1-0.2 m/s they did not move at: 5.5e-6 J,
+    and the can crept 2.8 mm along the floor in those frames. (The side-pressed can is still tumbling to rest.)"""
+    crushed, final, initial, behind, travel, drift, energy = _crush(make_sim, scene, axis)
     assert crushed < 0.5 * initial, f"crushed to {crushed / initial:.0%} of its height"
     assert final - crushed <= 0.10 * crushed, f"springback {(final - crushed) / crushed:.1%}"
     assert behind <= travel + 1e-6, f"{behind * 1e3:.2f} mm behind a wall (a substep's travel: {travel * 1e3:.2f})"
+    if rests:
+        assert drift < 1e-3, f"the resting can moved {drift * 1e3:.2f} mm in 50 frames"
+        mass = crushfx.load_config(scene).body.mass
+        assert energy < 0.5 * mass * 0.002 ** 2, f"kinetic energy {energy:.2e} J at rest"
 
 
 def test_the_press_stays_on_the_can_in_the_parallel_form(make_sim, monkeypatch):

@@ -21,8 +21,12 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    every step up to the next detection in one launch):
    a. response: each cached pair closer than d is pushed apart to d, the correction shared among its corners by
       their weights and inverse masses (a position projection, PBD style: it needs no stiffness, so it leaves the
-      explicit stable dt alone); its approaching normal relative velocity is removed and Coulomb friction takes up
-      to ``friction`` times the normal impulse from its tangential relative velocity. Each gap measurement gives
+      explicit stable dt alone), and position-based Coulomb friction removes its closest points' tangential motion
+      relative to each other in the step, up to ``friction`` times the normal correction (Macklin et al. 2014,
+      "Unified particle physics", sec. 6.1). Every position change of the contact phase (push, friction, the bounds
+      of b.) reaches the velocity, v += dx / h, as in PBD's v = (x - x_prev) / h: a correction that moved x and left
+      v alone had left resting vertices with 0.1-0.2 m/s they did not move at, and the crushed can crept along the
+      floor at 1.7 mm/s with 5e-6 J of kinetic energy (now 0.3 mm/s and 8e-9 J). Each gap measurement gives
       every vertex a motion allowance A_i = max(CALM d, 2 x its motion before the response in the step just done)
       and lists the pairs whose lower bound is under their reach + the largest allowance of each primitive's
       corners (the active lists). In a step where no vertex has moved more than its allowance from its anchor, any
@@ -32,7 +36,7 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    b. bounds: each free vertex's displacement from its anchor (its position when the gaps were last measured,
       moved by T's change since then: a common translation changes no distance) is clamped to ``GAMMA`` times its
       gap (the smallest distance of a cached pair it is a corner of, then), and its displacement from X0 + T to
-      b_far (its velocity then follows the clamped motion). Measured from the anchor alone, the first bound held a
+      b_far (its velocity follows the clamp). Measured from the anchor alone, the first bound held a
       vertex with a near pair to 0.4 x its gap per step however the body moved: the thrown metal_ball (3 m/s) slowed
       to 0.4 m/s in flight;
    c. once some vertex has used ``REFRESH`` of its GAMMA x gap, the gaps are measured again and the anchors move to
@@ -186,7 +190,6 @@ class SelfContact(Detection, Pieces):
         self.done = g.scalar(ti.i32)  # substeps a fused frame kernel ran (integrators' advance_contact)
         self.clock = g.scalar(ti.f64) if serial else None  # s, a fused frame's time, summed in f64 like the solver's
         self.dx = g.vector(3, real, n) if not serial else None  # Jacobi accumulators (GPU backends)
-        self.dv = g.vector(3, real, n) if not serial else None
         self.hits = g.scalar(real, n) if not serial else None
         # the CPU's queries in chunks on a large mesh (detection.py QUERY_CHUNKS): records in pages, then compacted.
         # A namespace, not attributes: scratch of one detection, which a checkpoint does not keep
@@ -359,40 +362,36 @@ class SelfContact(Detection, Pieces):
         """One pair with corners ``ids`` (4,) and signed weights ``w`` (4,): gap g = sum w_k x_k, the closest points'
         separation. Its normal n is the same points' separation at the start of the step (x_prev, never crossed: a
         large step may carry the points through each other before the bound is applied, and then g points the wrong
-        way). Projects g . n up to d (correction w_k im_k lambda n per corner), removes the approaching normal
-        relative velocity (impulse j) and applies Coulomb friction of up to mu max(j, lambda / h) tangentially (the
-        normal impulse: what stops the approach, or what the projection implies in resting contact, not both)."""
+        way). Projects g . n up to d and removes g's tangential motion in the step up to mu times that projection
+        (static friction below it, sliding above): correction w_k im_k c / sum(w^2 im) per corner for a change c of
+        g, added to x and, divided by h (1 / ``inv_h``), to v."""
         x, v, xp = ti.static(state.particle_x, state.particle_v, state.particle_x_prev)
         gap = ti.Vector.zero(model.real, 3)
         gap0 = ti.Vector.zero(model.real, 3)
-        vrel = ti.Vector.zero(model.real, 3)
         im = ti.Vector.zero(model.real, 4)
         for k in ti.static(range(4)):
             gap += w[k] * x[ids[k]]
             gap0 += w[k] * xp[ids[k]]
-            vrel += w[k] * v[ids[k]]
             im[k] = model.particle_inv_mass[ids[k]] * (1 - state.particle_pinned[ids[k]])
         side = gap0.norm()
         n = gap0 / side if side > 0 else gap / ti.max(gap.norm(), 1e-30)
         dist = gap.dot(n)  # signed: negative when the step carried them through
         weight = (w * w * im).sum()
         if dist < d and weight > 0:
-            lam = (d - dist) / weight
-            vn = vrel.dot(n)
-            j = ti.max(-vn, 0.0) / weight
-            vt = vrel - vn * n
-            vt_norm = vt.norm()
-            jt = ti.min(mu * ti.max(j, lam * inv_h), vt_norm / weight)
-            t = vt / vt_norm if vt_norm > 0 else ti.Vector.zero(model.real, 3)
+            # the closest points' tangential motion relative to each other in this step, removed up to mu times the
+            # normal correction (position-based Coulomb friction, Macklin et al. 2014 sec. 6.1)
+            slide = gap - gap0
+            slide -= slide.dot(n) * n
+            slide_norm = slide.norm()
+            keep = ti.max(0.0, 1.0 - mu * (d - dist) / slide_norm) if slide_norm > 0 else 1.0
+            corr = (d - dist) * n - (1.0 - keep) * slide
             for k in ti.static(range(4)):
-                ddx = w[k] * im[k] * lam * n
-                ddv = w[k] * im[k] * (j * n - jt * t)
+                ddx = w[k] * im[k] / weight * corr
                 if ti.static(self.serial):
                     x[ids[k]] += ddx
-                    v[ids[k]] += ddv
+                    v[ids[k]] += ddx * inv_h  # v follows the correction (PBD: v = (x - x_prev) / h)
                 else:
                     self.dx[ids[k]] += ddx
-                    self.dv[ids[k]] += ddv
                     self.hits[ids[k]] += ti.cast(w[k] != 0, model.real)
 
     @ti.func
@@ -430,9 +429,8 @@ class SelfContact(Detection, Pieces):
             for i in range(self.n_live[None]):
                 if self.hits[i] > 0:
                     state.particle_x[i] += self.dx[i] / self.hits[i]
-                    state.particle_v[i] += self.dv[i] / self.hits[i]
+                    state.particle_v[i] += self.dx[i] * (ih / self.hits[i])
                 self.dx[i] = ti.Vector.zero(model.real, 3)
-                self.dv[i] = ti.Vector.zero(model.real, 3)
                 self.hits[i] = 0
 
     @ti.func
@@ -452,7 +450,8 @@ class SelfContact(Detection, Pieces):
             anchor = self.anchor[i] + self.shift[g] - self.shift_anchor[g]
             if not state.particle_pinned[i]:
                 x_prev = state.particle_x_prev[i]
-                move = state.particle_x[i] - anchor
+                x_in = state.particle_x[i]
+                move = x_in - anchor
                 length = move.norm()
                 clamped = length > b
                 if clamped:  # onto the ball of radius b around the anchor (x_prev is in it)
@@ -463,8 +462,8 @@ class SelfContact(Detection, Pieces):
                 if length > far:  # the projection onto the ball around x0 + T keeps the first bound (anchor is in it)
                     state.particle_x[i] = centre + drift * (far / length)
                     clamped = True
-                if clamped:
-                    state.particle_v[i] = (state.particle_x[i] - x_prev) * ih
+                if clamped:  # v follows the clamp, as every position change of the contact phase
+                    state.particle_v[i] += (state.particle_x[i] - x_in) * ih
                 # detect again before the next step at this step's speed (less T's) could pass b_far (1. above)
                 if length + (state.particle_x[i] - x_prev - self.shift_step[g]).norm() > REDETECT * far:
                     self.redetect[None] = 1
