@@ -399,24 +399,27 @@ def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_pr
     """The press's step may leave a vertex behind it by one substep's travel, which the next substep's raycast
     undoes; no more. (Under xpbd at 88 substeps a frame, where the press moved more per substep than the contact
     bound lets a vertex of the can's top cap move, the cap went 11.6 mm through the press.) The default can, its
-    press gone by frame 100, is at rest in the last 50 frames: its centre of mass moves under 1 mm (0.5 measured),
-    and its kinetic energy is under that of the whole can moving at 2 mm/s, 3e-8 J (8e-9 measured). When contact's
-    position corrections did not reach the velocities, 300 vertices kept 0.1-0.2 m/s they did not move at: 5.5e-6 J,
-    and the can crept 2.8 mm along the floor in those frames. (The side-pressed can is still tumbling to rest.)"""
+    press gone by frame 100, is at rest in the last 50 frames: its centre of mass moves under 0.1 mm (0.1 um
+    measured), and its kinetic energy is under that of the whole can moving at 0.2 mm/s, 3e-10 J (1.1e-11 measured,
+    as without self-contact). When contact's position corrections did not reach the velocities, 300 vertices kept
+    0.1-0.2 m/s they did not move at: 5.5e-6 J, and the can crept 2.8 mm along the floor in those frames; with them
+    reaching the velocities but the walls' friction acting on velocities alone, 8e-9 J and 0.5 mm. (The
+    side-pressed can is still tumbling to rest.)"""
     crushed, final, initial, behind, travel, drift, energy = _crush(make_sim, scene, axis)
     assert crushed < 0.5 * initial, f"crushed to {crushed / initial:.0%} of its height"
     assert final - crushed <= 0.10 * crushed, f"springback {(final - crushed) / crushed:.1%}"
     assert behind <= travel + 1e-6, f"{behind * 1e3:.2f} mm behind a wall (a substep's travel: {travel * 1e3:.2f})"
     if rests:
-        assert drift < 1e-3, f"the resting can moved {drift * 1e3:.2f} mm in 50 frames"
+        assert drift < 1e-4, f"the resting can moved {drift * 1e3:.3f} mm in 50 frames"
         mass = crushfx.load_config(scene).body.mass
-        assert energy < 0.5 * mass * 0.002 ** 2, f"kinetic energy {energy:.2e} J at rest"
+        assert energy < 0.5 * mass * 0.0002 ** 2, f"kinetic energy {energy:.2e} J at rest"
 
 
 def test_the_press_stays_on_the_can_in_the_parallel_form(make_sim, monkeypatch):
     """The GPU backends' form on the CPU (parallel loops, a Jacobi contact response): as the press comes down and
     back (frames 1-6), no particle is behind it by more than one substep's travel. With one Jacobi pass a step the
-    folds under it were squeezed closer than in the serial form and it went 3.7 mm into them (two: 0.02 mm)."""
+    folds under it were squeezed closer than in the serial form and it went 3.7 mm into them; with two, once the
+    walls' friction held the can's top under the press, 0.33-0.45 mm (three: 0.007 mm)."""
     monkeypatch.setattr(runtime, "serial_ok", lambda: False)
     cfg = crushfx.load_config("configs/can_crush.toml")
     sim = make_sim(cfg)

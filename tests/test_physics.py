@@ -300,6 +300,34 @@ def test_wall_restitution_and_friction(make_sim):
     assert v[1] == pytest.approx(e * vn, rel=1e-12)
     assert v[0] == pytest.approx(vt - mu * (1 + e) * vn, rel=1e-12)
     assert sim.positions()[0, 1] == pytest.approx(0.0, abs=1e-15)
+    assert sim.positions()[0, 0] == pytest.approx(dt * v[0], rel=1e-12)  # the slide lost what the velocity lost
+
+
+@pytest.mark.parametrize("integrator", ["symplectic_euler", "xpbd"])
+@pytest.mark.parametrize("angle, sticks", [(20.0, True), (40.0, False)])
+def test_a_particle_on_a_tilted_wall_sticks_below_the_friction_angle_and_slides_above(make_sim, integrator, angle,
+                                                                                      sticks):
+    """Static friction holds the position, not only the velocity: below the friction angle (atan 0.5 = 26.6 deg) a
+    particle resting on the wall stays where it is (when friction acted on the velocity alone, each step's slide
+    under gravity, g sin h^2, stayed: 1.34 mm in 0.4 s at 20 deg); above it, it slides at g (sin - mu cos)."""
+    mu, dt = 0.5, 1e-3
+    th = math.radians(angle)
+    normal = [-math.sin(th), math.cos(th), 0.0]  # downhill is -x
+    x = np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 5.0]])
+    sim = make_sim({"gravity": [0, -9.81, 0], "solver": {"dt": dt, "precision": "f64", "integrator": integrator},
+                    "springs": {"stiffness": 0.0, "damping": 0.0, "strain_iterations": 0},
+                    "walls": [{"type": "plane", "normal": normal, "friction": mu}]}, vertices=x, edges=EDGE)
+    sim.pin([1])
+    downhill = np.array([-math.cos(th), -math.sin(th), 0.0])
+    along = []
+    for _ in range(3):  # three positions 0.2 s apart
+        along.append(sim.positions()[0] @ downhill)
+        sim.step(200)
+    if sticks:
+        assert abs(along[2] - along[0]) < 1e-9, f"crept {(along[2] - along[0]) * 1e3:.3f} mm in 0.4 s"
+    else:
+        accel = (along[2] - 2 * along[1] + along[0]) / 0.2 ** 2
+        assert accel == pytest.approx(9.81 * (math.sin(th) - mu * math.cos(th)), rel=0.02)
 
 
 def test_revert_response_returns_to_previous_position(make_sim):

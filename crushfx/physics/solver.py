@@ -389,7 +389,7 @@ class Solver:
             if self.plasticity is not None:
                 self.plasticity.apply()
             if self.walls is not None:
-                self.walls.apply(self.model, self.state, self.time)
+                self.walls.apply(self.model, self.state, self.time, dt)
             if self.contact is not None:
                 self.launches += self._contact(dt)
             if self.fracture is not None:

@@ -83,8 +83,10 @@ REST_GAP_PERCENTILE = 1.0  # rest_gap: the default can has 10 % of its vertices 
 REST_GAP_FLOOR = 0.25
 # GPU backends: Jacobi response passes per step. With one, the default can's folds under the press (0.6 m/s, 74
 # substeps) were squeezed closer than in the CPU's Gauss-Seidel form, their gaps held them back and the press went
-# 3.7 mm into them; with two, 0.02 mm, as on the CPU (3: the same)
-JACOBI_PASSES = 2
+# 3.7 mm into them; with two, 0.02 mm, as on the CPU. Since the walls' friction holds the position too (the can's top
+# held under the press instead of sliding out), two passes left a vertex 0.33-0.45 mm behind the press at the bottom
+# of its stroke (a substep's travel: 0.27 mm; tests/test_contact.py), three 0.007 mm
+JACOBI_PASSES = 3
 REFRESH = 0.5  # the gaps are measured again (and the anchors moved) once a vertex has used this much of GAMMA x gap
 CALM = 0.05  # d: the least motion allowance of a vertex (2. a. above)
 
@@ -443,7 +445,7 @@ class SelfContact(Detection, Pieces):
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
             if ti.static(walls and self.has_walls):
-                self.walls.collide(state, i, t)
+                self.walls.collide(state, i, t, 1.0 / ih)
             b = GAMMA * self.gap[i]
             g = self._group_of(i)
             # the anchor moved by T's change since the gaps were measured (a common translation keeps distances)

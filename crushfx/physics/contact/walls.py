@@ -9,9 +9,12 @@ t = d0 / (d0 - d1) of its length). Because the test is on where the path *ends*,
 particle through: it is always put back on the body's side. Responses:
   project (default): x <- x - d1 n (the hit point plus the tangential part of the motion); the velocity
                      relative to the wall loses its inward normal part (times restitution it bounces) and
-                     Coulomb friction removes up to friction * |delta v_n| of its tangential part.
+                     Coulomb friction removes up to friction * |delta v_n| of its tangential part, and the
+                     position the same part of the step's slide (x -= h delta v_t): static friction holds the
+                     position, not only the velocity (acting on v alone, it let a particle at rest on a slope
+                     creep g sin(theta) h^2 a step, 1.3 mm in 0.4 s at 20 degrees and h = 1 ms).
   revert (seed 000): x <- x_prev when x_prev is on the body's side of the wall now, else projected; same
-                     velocity response.
+                     velocity response (the position has no slide left to take back).
 """
 
 
@@ -145,10 +148,10 @@ class WallSet:
         return max((float(-((x - p) @ n).min()) for p, n in (self.plane_at(k, t) for k in range(self.n_planes))),
                    default=0.0)
 
-    def apply(self, model, state, t: float) -> None:
-        """Raycast every particle's step x_prev -> x (ending at time t) against every wall."""
+    def apply(self, model, state, t: float, dt: float) -> None:
+        """Raycast every particle's step x_prev -> x of dt (s, ending at time t) against every wall."""
         if self.n_planes:
-            self._apply(model, state, t)
+            self._apply(model, state, t, dt)
 
     @ti.func
     def _motion(self, k, t):
@@ -169,23 +172,24 @@ class WallSet:
         return self.plane_point0[k] + disp, u
 
     @ti.kernel
-    def _apply(self, model: ti.template(), state: ti.template(), t: ti.f64):
-        tr = ti.cast(t, model.real)
+    def _apply(self, model: ti.template(), state: ti.template(), t: ti.f64, dt: ti.f64):
+        tr, h = ti.cast(t, model.real), ti.cast(dt, model.real)
         for i in range(model.n_particles):
-            self.collide(state, i, tr)
+            self.collide(state, i, tr, h)
 
     @ti.func
-    def collide(self, state: ti.template(), i, tr):
-        """Raycast particle i's step x_prev -> x (ending at time tr) against every wall, in place in ``state``."""
+    def collide(self, state: ti.template(), i, tr, h):
+        """Raycast particle i's step x_prev -> x of h (s, ending at time tr) against every wall, in place in
+        ``state``."""
         if not state.particle_pinned[i]:
-            x, v = self.raycast(state.particle_x[i], state.particle_v[i], state.particle_x_prev[i], tr)
+            x, v = self.raycast(state.particle_x[i], state.particle_v[i], state.particle_x_prev[i], tr, h)
             state.particle_x[i] = x
             state.particle_v[i] = v
 
     @ti.func
-    def raycast(self, x, v, x_prev, tr):
-        """The response of a free particle's step x_prev -> x with velocity v (ending at time tr) to every wall:
-        returns its new (x, v). The fused explicit step calls this right after the particle's own drift."""
+    def raycast(self, x, v, x_prev, tr, h):
+        """The response of a free particle's step x_prev -> x of h (s) with velocity v (ending at time tr) to every
+        wall: returns its new (x, v). The fused explicit step calls this right after the particle's own drift."""
         hit = True
         # one wall: a second pass finds the particle on it and its velocity no longer inward, so it is skipped
         for _pass in ti.static(range(self.PASSES if self.n_planes > 1 else 1)):
@@ -194,16 +198,17 @@ class WallSet:
                 if ti.static(self.static):  # no wall moves: each plane's data are constants of the kernel
                     for k in ti.static(range(self.n_planes)):
                         plane = ti.static(self.fixed[k])
-                        x, v, hit_k = self._respond(x, v, x_prev, self._const3(plane[0]), self._const3(plane[1]),
-                                                    ti.Vector.zero(self.real, 3), self.real(plane[2]),
-                                                    self.real(plane[3]), plane[4])
+                        x, v, hit_k = self._respond(x, v, x_prev, h, self._const3(plane[0]),
+                                                    self._const3(plane[1]), ti.Vector.zero(self.real, 3),
+                                                    self.real(plane[2]), self.real(plane[3]), plane[4])
                         if hit_k:
                             hit = True
                 else:
                     for k in range(self.n_planes):
                         p, u = self._motion(k, tr)
-                        x, v, hit_k = self._respond(x, v, x_prev, p, self.plane_normal[k], u, self.plane_friction[k],
-                                                    self.plane_restitution[k], self.plane_revert[k])
+                        x, v, hit_k = self._respond(x, v, x_prev, h, p, self.plane_normal[k], u,
+                                                    self.plane_friction[k], self.plane_restitution[k],
+                                                    self.plane_revert[k])
                         if hit_k:
                             hit = True
         return x, v
@@ -214,13 +219,14 @@ class WallSet:
         return ti.Vector([self.real(c[0]), self.real(c[1]), self.real(c[2])])
 
     @ti.func
-    def _respond(self, x, v, x_prev, p, n, u, mu, restitution, revert):
-        """One wall (point p, unit normal n, velocity u, friction mu): the step x_prev -> x with velocity v against
-        it; returns (x, v, whether the path ends behind it)."""
+    def _respond(self, x, v, x_prev, h, p, n, u, mu, restitution, revert):
+        """One wall (point p, unit normal n, velocity u, friction mu): the step x_prev -> x of h (s) with velocity v
+        against it; returns (x, v, whether the path ends behind it)."""
         d1 = (x - p).dot(n)
         hit = d1 < 0  # the path ends behind the wall: it hit it
         if hit:
-            if revert and (x_prev - p).dot(n) >= 0:
+            reverted = revert and (x_prev - p).dot(n) >= 0
+            if reverted:
                 x = x_prev
             else:
                 x -= d1 * n
@@ -232,6 +238,9 @@ class WallSet:
                 if mu > 0:
                     vt_len = vt.norm()
                     if vt_len > 0:
-                        vt *= ti.max(0.0, 1 - mu * dvn / vt_len)
+                        taken = ti.min(mu * dvn / vt_len, 1.0) * vt  # Coulomb: at most mu |delta v_n|
+                        vt -= taken
+                        if not reverted:  # the step's slide loses the same: x ends at x_prev + h v along the wall
+                            x -= h * taken
                 v = u + vt - restitution * vn * n
         return x, v, hit

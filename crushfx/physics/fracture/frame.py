@@ -156,4 +156,4 @@ class FractureFrame:
                 self.plasticity.yield_spring(model, state, s, y, hard)
         if ti.static(self.has_walls):
             for i in range(el.live_particles[None]):
-                self.walls.collide(state, i, t)
+                self.walls.collide(state, i, t, h)

@@ -171,7 +171,7 @@ class XPBDFracture:
         self._finish_k(m, s, e, h, y, hard)
         for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
             self._damp_k(m, s, lo, hi, self.widths[1], h, mat[2], mat[3])
-        self._walls_k(s, t_end)
+        self._walls_k(s, t_end, h)
 
     @ti.func
     def _update_warm(self, tough, on, off):
@@ -236,7 +236,7 @@ class XPBDFracture:
             self.membrane.damp(model, state, self.tri_order[q], h, ph, ps)
         if ti.static(self.it.has_walls):
             for i in range(el.live_particles[None]):
-                self.it.walls.collide(state, i, tr)
+                self.it.walls.collide(state, i, tr, h)
         if ti.static(el.cracks):  # the crack test on the substep's end state (fem.py), the plastic flow applied
             for i in range(el.live_particles[None]):
                 el.node_bound[i] = 0.0
@@ -337,7 +337,7 @@ class XPBDFracture:
                                    ti.cast(psi, r))
 
     @ti.kernel
-    def _walls_k(self, state: ti.template(), t: ti.f64):
+    def _walls_k(self, state: ti.template(), t: ti.f64, dt: ti.f64):
         if ti.static(self.it.has_walls):
             for i in range(self.el.live_particles[None]):
-                self.it.walls.collide(state, i, ti.cast(t, self.model.real))
+                self.it.walls.collide(state, i, ti.cast(t, self.model.real), ti.cast(dt, self.model.real))

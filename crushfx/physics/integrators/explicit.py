@@ -73,7 +73,7 @@ class SymplecticEuler:
         state.particle_v[i] = v
         state.particle_x[i] += h * v
         if ti.static(self.has_walls):
-            self.walls.collide(state, i, t)
+            self.walls.collide(state, i, t, h)
 
     @ti.func
     def _advance(self, model: ti.template(), state: ti.template(), ext: ti.template(), xs: ti.template(),
@@ -102,7 +102,7 @@ class SymplecticEuler:
         x = x0 + h * v
         if ti.static(self.has_walls):
             if not pinned:
-                x, v = self.walls.raycast(x, v, x0, t)
+                x, v = self.walls.raycast(x, v, x0, t, h)
         return x, v
 
     @ti.kernel

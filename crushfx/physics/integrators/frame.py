@@ -136,4 +136,4 @@ class SerialFrame:
                 self.plasticity.yield_spring(model, state, s, y, hard)
         if ti.static(self.has_walls):
             for i in range(model.n_particles):
-                self.walls.collide(state, i, t)
+                self.walls.collide(state, i, t, h)

@@ -217,12 +217,12 @@ class XPBD:
                     self.bending.yield_hinge(state, b, y, hard)
 
     @ti.func
-    def _velocity(self, state: ti.template(), i, inv_h, t):
+    def _velocity(self, state: ti.template(), i, h, inv_h, t):
         """v = (x - x_prev) / h (pins keep their velocity), then the wall raycast x_prev -> x."""
         if not state.particle_pinned[i]:
             state.particle_v[i] = (state.particle_x[i] - state.particle_x_prev[i]) * inv_h
         if ti.static(self.has_walls):
-            self.walls.collide(state, i, t)
+            self.walls.collide(state, i, t, h)
 
     # -- serial: a whole step(n) in one kernel ------------------------------------------------------------------
     @ti.func
@@ -243,7 +243,7 @@ class XPBD:
         self._pick(model, state, ext, h)
         self._yield(model, state, y, hard)
         for i in range(model.n_particles):
-            self._velocity(state, i, inv_h, t)
+            self._velocity(state, i, h, inv_h, t)
 
     @ti.kernel
     def _frame(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, damping: ti.f64,
@@ -324,4 +324,4 @@ class XPBD:
             self._pick(model, state, ext, h)
         self._yield(model, state, y, hard)  # top-level loops here: parallel
         for i in range(model.n_particles):
-            self._velocity(state, i, inv_h, ti.cast(t, model.real))
+            self._velocity(state, i, h, inv_h, ti.cast(t, model.real))
