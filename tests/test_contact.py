@@ -390,7 +390,7 @@ def _crush(make_sim, scene: str, axis: int, settle: int = 50):
             assert count_intersecting_pairs(*sim.mesh()) == 0, f"{scene}: frame {frame + 1}"
     travel = press_speed(cfg) * sim.dt
     drift = float(np.linalg.norm(sim.center_of_mass() - settled_from))
-    return crushed, np.ptp(x[:, axis]), initial, behind, travel, drift, sim.stats()["kinetic_energy"]
+    return crushed, np.ptp(x[:, axis]), initial, behind, travel, drift, sim.stats()["kinetic_energy"], sim
 
 
 @pytest.mark.parametrize("scene, axis, rests", [("configs/can_crush.toml", 1, True),
@@ -405,7 +405,7 @@ def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_pr
     0.1-0.2 m/s they did not move at: 5.5e-6 J, and the can crept 2.8 mm along the floor in those frames; with them
     reaching the velocities but the walls' friction acting on velocities alone, 8e-9 J and 0.5 mm. (The
     side-pressed can is still tumbling to rest.)"""
-    crushed, final, initial, behind, travel, drift, energy = _crush(make_sim, scene, axis)
+    crushed, final, initial, behind, travel, drift, energy, sim = _crush(make_sim, scene, axis)
     assert crushed < 0.5 * initial, f"crushed to {crushed / initial:.0%} of its height"
     assert final - crushed <= 0.10 * crushed, f"springback {(final - crushed) / crushed:.1%}"
     assert behind <= travel + 1e-6, f"{behind * 1e3:.2f} mm behind a wall (a substep's travel: {travel * 1e3:.2f})"
@@ -413,6 +413,18 @@ def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_pr
         assert drift < 1e-4, f"the resting can moved {drift * 1e3:.3f} mm in 50 frames"
         mass = crushfx.load_config(scene).body.mass
         assert energy < 0.5 * mass * 0.0002 ** 2, f"kinetic energy {energy:.2e} J at rest"
+        # then pushed along x at 20 m/s^2 (W A S D), it slides at 20 - 0.6 g by Coulomb (14.2 measured without
+        # self-contact; 14.3 with it): when the translation T stayed behind a body that both moved and deformed, the
+        # bounds clamped all of it to 0.4 gap a step, and after 1 s it went at 1.07 m/s
+        along = []
+        for frame in range(13):
+            if frame % 6 == 0:
+                along.append(sim.center_of_mass()[0])
+            if frame < 12:
+                sim.apply_acceleration([20.0, 0.0, 0.0])
+                sim.step_frame()
+        accel = (along[2] - 2 * along[1] + along[0]) / (6 * sim.frame_dt) ** 2
+        assert accel == pytest.approx(20.0 - 0.6 * 9.81, rel=0.05), f"pushed at {accel:.2f} m/s^2"
 
 
 def test_the_press_stays_on_the_can_in_the_parallel_form(make_sim, monkeypatch):

@@ -14,8 +14,12 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    pieces (0 at the detection; at each step it follows the group's free vertices' mean drift at the integrator's
    end of the step, whenever that keeps every vertex of the group within ``FOLLOW`` b_far of it), so a body that
    falls, slides or flies as a whole is not detected again for it, nor a piece that a crack broke off and that
-   flies away from the rest. A mesh of one piece has one group; a group is the pieces that cached pairs or
-   nearness link at the detection, and groups stay R apart (physics/contact/pieces.py).
+   flies away from the rest. A group that translates fast (its mean drift moving over ``FAST_STEP`` b_far a step)
+   is detected again once a vertex is ``FOLLOW_AHEAD`` of the way to that limit, before T has to stay behind: a T
+   left behind by a fast body clamps all of it, and the pushed can (20 m/s^2 on the floor's friction 0.6: 14.1 m/s^2
+   by Coulomb) reached 1.07 m/s after 1 s, 0.4 gap a step, against 14.2 m/s without self-contact (now 14.3). A mesh
+   of one piece has one group; a group is the pieces that cached pairs or nearness link at the detection, and
+   groups stay R apart (physics/contact/pieces.py).
 2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel; or :meth:`SelfContact.substep` inlined
    in the serialized frames' own kernel, physics/integrators/xpbd.py and frame.py ``advance_contact``, which run
    every step up to the next detection in one launch):
@@ -79,6 +83,11 @@ EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is u
 # motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
 GAMMA = 0.4  # a vertex moves at most this fraction of its gap from its anchor (< 1/2: no cached pair closes)
 FOLLOW = 0.5  # T follows the mean drift when that leaves every vertex within this fraction of b_far of x0 + T
+# a group whose mean drift moves FAST_STEP b_far in a step is detected again once a vertex is FOLLOW_AHEAD of FOLLOW x
+# b_far from it (1. above). Pushing the crushed can: 74 detections in 30 frames against 120, 14.3 m/s against 1.07;
+# the press's crush is not fast (its detections 147 against 146; at FAST_STEP 0.1, 270)
+FAST_STEP = 0.25
+FOLLOW_AHEAD = 0.8
 REST_GAP_PERCENTILE = 1.0  # rest_gap: the default can has 10 % of its vertices (its top cap) at 0.8 d
 REST_GAP_FLOOR = 0.25
 # GPU backends: Jacobi response passes per step. With one, the default can's folds under the press (0.6 m/s, 74
@@ -510,6 +519,10 @@ class SelfContact(Detection, Pieces):
                                                     (state.particle_x[i] - centre).norm()))
         for _ in range(1):
             for g in range(self._n_groups()):  # the candidate: the mean drift, or T where that leaves a vertex too far
+                # a group that translates fast: detect before T has to stay behind (below)
+                if self.shift_dev[g] > FOLLOW_AHEAD * FOLLOW * far and (
+                        self.shift_sum[g] - self.shift[g]).norm() > FAST_STEP * far:
+                    self.redetect[None] = 1
                 if self.shift_dev[g] > FOLLOW * far:
                     self.shift_sum[g] = self.shift[g]
             keep, ahead = False, FAR_AWAY
