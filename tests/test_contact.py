@@ -399,7 +399,7 @@ def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_pr
     """The press's step may leave a vertex behind it by one substep's travel, which the next substep's raycast
     undoes; no more. (Under xpbd at 88 substeps a frame, where the press moved more per substep than the contact
     bound lets a vertex of the can's top cap move, the cap went 11.6 mm through the press.) The default can, its
-    press gone by frame 100, is at rest in the last 50 frames: its centre of mass moves under 0.1 mm (0.1 um
+    press gone by frame 100, is at rest in the last 50 frames: its centre of mass moves under 10 um (0.1 um
     measured), and its kinetic energy is under that of the whole can moving at 0.2 mm/s, 3e-10 J (1.1e-11 measured,
     as without self-contact). When contact's position corrections did not reach the velocities, 300 vertices kept
     0.1-0.2 m/s they did not move at: 5.5e-6 J, and the can crept 2.8 mm along the floor in those frames; with them
@@ -410,12 +410,12 @@ def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_pr
     assert final - crushed <= 0.10 * crushed, f"springback {(final - crushed) / crushed:.1%}"
     assert behind <= travel + 1e-6, f"{behind * 1e3:.2f} mm behind a wall (a substep's travel: {travel * 1e3:.2f})"
     if rests:
-        assert drift < 1e-4, f"the resting can moved {drift * 1e3:.3f} mm in 50 frames"
+        assert drift < 1e-5, f"the resting can moved {drift * 1e3:.3f} mm in 50 frames"
         mass = crushfx.load_config(scene).body.mass
         assert energy < 0.5 * mass * 0.0002 ** 2, f"kinetic energy {energy:.2e} J at rest"
-        # then pushed along x at 20 m/s^2 (W A S D), it slides at 20 - 0.6 g by Coulomb (14.2 measured without
-        # self-contact; 14.3 with it): when the translation T stayed behind a body that both moved and deformed, the
-        # bounds clamped all of it to 0.4 gap a step, and after 1 s it went at 1.07 m/s
+        # then pushed along x at 20 m/s^2 (W A S D), it slides at 20 - 0.6 g by Coulomb (after 1 s: 14.2 m/s
+        # without self-contact, 14.3 with it): when the translation T stayed behind a body that both moved and
+        # deformed, the bounds clamped all of it to 0.4 gap a step, and after 1 s it went at 1.07 m/s
         along = []
         for frame in range(13):
             if frame % 6 == 0:

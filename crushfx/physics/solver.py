@@ -431,19 +431,19 @@ class Solver:
                                             self.cfg.plasticity)
             self.launches += 1
             # xpbd's crack refinement: a call may stop inside a refined step (k = 0) and the next go on with it; the
-            # contact phase then follows the part of the step each call ran (``subs`` substeps of dt / sub_n)
-            subs, seg, end = k, dt, 0.0
+            # contact phase then follows the last substep the call ran (x_prev and v are that substep's: its h is
+            # dt / sub_n; the pushes and clamps add dx / h to v, the walls' friction takes back h delta v_t)
+            subs, h, end = k, dt, 0.0
             if self.fracture_frame is self.xpbd_fracture:
                 xf = self.xpbd_fracture
                 subs, ns, left = int(xf.subs_done[None]), int(xf.sub_n[None]), int(xf.sub_left[None])
-                if not (k == 1 and subs == ns):
-                    seg = subs * (dt / ns)
+                h = dt / ns
                 end = (ns - left) * (dt / ns) if k == 0 else 0.0
             for _ in range(k):
                 self.time += dt
             if self.contact is not None:
                 if not inline:
-                    self.launches += self.contact.apply(seg, self.time + end)
+                    self.launches += self.contact.apply(h, self.time + end)
                 elif self.contact.redetect[None]:  # the frame stopped for a detection
                     self.contact.detect()
                     self.launches += 1

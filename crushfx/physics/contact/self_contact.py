@@ -14,8 +14,9 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    pieces (0 at the detection; at each step it follows the group's free vertices' mean drift at the integrator's
    end of the step, whenever that keeps every vertex of the group within ``FOLLOW`` b_far of it), so a body that
    falls, slides or flies as a whole is not detected again for it, nor a piece that a crack broke off and that
-   flies away from the rest. A group that translates fast (its mean drift moving over ``FAST_STEP`` b_far a step)
-   is detected again once a vertex is ``FOLLOW_AHEAD`` of the way to that limit, before T has to stay behind: a T
+   flies away from the rest. A group that translates fast (its mean drift over ``FAST_STEP`` b_far ahead of T: a
+   step's motion while T follows) is detected again once a vertex is ``FOLLOW_AHEAD`` of the way to that limit,
+   before T has to stay behind: a T
    left behind by a fast body clamps all of it, and the pushed can (20 m/s^2 on the floor's friction 0.6: 14.1 m/s^2
    by Coulomb) reached 1.07 m/s after 1 s, 0.4 gap a step, against 14.2 m/s without self-contact (now 14.3). A mesh
    of one piece has one group; a group is the pieces that cached pairs or nearness link at the detection, and
@@ -30,7 +31,8 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
       "Unified particle physics", sec. 6.1). Every position change of the contact phase (push, friction, the bounds
       of b.) reaches the velocity, v += dx / h, as in PBD's v = (x - x_prev) / h: a correction that moved x and left
       v alone had left resting vertices with 0.1-0.2 m/s they did not move at, and the crushed can crept along the
-      floor at 1.7 mm/s with 5e-6 J of kinetic energy (now 0.3 mm/s and 8e-9 J). Each gap measurement gives
+      floor at 1.7 mm/s with 5e-6 J of kinetic energy (with the walls' friction taking back the slide too,
+      walls.py, it rests: 1.1e-11 J, as without self-contact). Each gap measurement gives
       every vertex a motion allowance A_i = max(CALM d, 2 x its motion before the response in the step just done)
       and lists the pairs whose lower bound is under their reach + the largest allowance of each primitive's
       corners (the active lists). In a step where no vertex has moved more than its allowance from its anchor, any
@@ -83,9 +85,10 @@ EXACT_BELOW = 4.0 / 0.4  # a pair's exact distance is needed once its bound is u
 # motions: then GAMMA x gap still allows its corners 4 steps of that motion (larger gaps never limit them)
 GAMMA = 0.4  # a vertex moves at most this fraction of its gap from its anchor (< 1/2: no cached pair closes)
 FOLLOW = 0.5  # T follows the mean drift when that leaves every vertex within this fraction of b_far of x0 + T
-# a group whose mean drift moves FAST_STEP b_far in a step is detected again once a vertex is FOLLOW_AHEAD of FOLLOW x
-# b_far from it (1. above). Pushing the crushed can: 74 detections in 30 frames against 120, 14.3 m/s against 1.07;
-# the press's crush is not fast (its detections 147 against 146; at FAST_STEP 0.1, 270)
+# a group whose mean drift is FAST_STEP b_far ahead of T (a step's motion while T follows) is detected again once a
+# vertex is FOLLOW_AHEAD of FOLLOW x b_far from that drift (1. above). Pushing the crushed can: 74 detections in 30
+# frames against 127, 14.3 m/s after 1 s against 1.07; the press's crush is not fast (147 detections in 250 frames
+# against 152 before; at FAST_STEP 0.1, 270)
 FAST_STEP = 0.25
 FOLLOW_AHEAD = 0.8
 REST_GAP_PERCENTILE = 1.0  # rest_gap: the default can has 10 % of its vertices (its top cap) at 0.8 d
@@ -451,10 +454,11 @@ class SelfContact(Detection, Pieces):
         in front; a moving press can be left behind by at most its own motion since x_prev, which the next step's
         walls undo (with xpbd, dt = "auto" keeps a press under 0.3 of rest_gap per substep for this, solver.py
         CONTACT_WALL_TRAVEL: a vertex it pushes can follow it)."""
+        h = 1.0 / ih  # s, the step
         ti.loop_config(serialize=self.serial)
         for i in range(self.n_live[None]):
             if ti.static(walls and self.has_walls):
-                self.walls.collide(state, i, t, 1.0 / ih)
+                self.walls.collide(state, i, t, h)
             b = GAMMA * self.gap[i]
             g = self._group_of(i)
             # the anchor moved by T's change since the gaps were measured (a common translation keeps distances)
@@ -519,7 +523,7 @@ class SelfContact(Detection, Pieces):
                                                     (state.particle_x[i] - centre).norm()))
         for _ in range(1):
             for g in range(self._n_groups()):  # the candidate: the mean drift, or T where that leaves a vertex too far
-                # a group that translates fast: detect before T has to stay behind (below)
+                # a group that translates fast (its drift ahead of T): detect before T has to stay behind (below)
                 if self.shift_dev[g] > FOLLOW_AHEAD * FOLLOW * far and (
                         self.shift_sum[g] - self.shift[g]).norm() > FAST_STEP * far:
                     self.redetect[None] = 1
