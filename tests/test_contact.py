@@ -358,8 +358,8 @@ def test_friction_sticks_below_the_friction_angle_and_slides_above(make_sim, ang
     for _ in range(3):  # three positions 50 ms apart
         downhill.append(-sim.positions()[len(v):].mean(0) @ rot[:, 0])
         sim.step(500)
-    if sticks:
-        assert abs(downhill[2] - downhill[0]) < 2e-4
+    if sticks:  # held in place: 4e-11 m in 0.1 s (friction on the velocities alone let it creep 2.5e-5 m)
+        assert abs(downhill[2] - downhill[0]) < 1e-8
     else:
         accel = (downhill[2] - 2 * downhill[1] + downhill[0]) / 0.05 ** 2
         coulomb = 9.81 * (math.sin(th) - mu * math.cos(th))
