@@ -16,11 +16,10 @@ Contact distance d (``contact.thickness``), query radius R = ``contact.query_rad
    falls, slides or flies as a whole is not detected again for it, nor a piece that a crack broke off and that
    flies away from the rest. A group that translates fast (its mean drift over ``FAST_STEP`` b_far ahead of T: a
    step's motion while T follows) is detected again once a vertex is ``FOLLOW_AHEAD`` of the way to that limit,
-   before T has to stay behind: a T
-   left behind by a fast body clamps all of it, and the pushed can (20 m/s^2 on the floor's friction 0.6: 14.1 m/s^2
-   by Coulomb) reached 1.07 m/s after 1 s, 0.4 gap a step, against 14.2 m/s without self-contact (now 14.3). A mesh
-   of one piece has one group; a group is the pieces that cached pairs or nearness link at the detection, and
-   groups stay R apart (physics/contact/pieces.py).
+   before T has to stay behind: a T left behind by a fast body clamps all of it, and the pushed can (20 m/s^2 on
+   the floor's friction 0.6: 14.1 m/s^2 by Coulomb) reached 1.07 m/s after 1 s, 0.4 gap a step, against 14.2 m/s
+   without self-contact (now 14.3). A mesh of one piece has one group; a group is the pieces that cached pairs or
+   nearness link at the detection, and groups stay R apart (physics/contact/pieces.py).
 2. Every step, after the other phases (:meth:`SelfContact.apply`, one kernel; or :meth:`SelfContact.substep` inlined
    in the serialized frames' own kernel, physics/integrators/xpbd.py and frame.py ``advance_contact``, which run
    every step up to the next detection in one launch):
