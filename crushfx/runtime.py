@@ -20,6 +20,7 @@ import os
 import numpy as np
 import taichi as ti
 
+from crushfx import frontend_cache
 from crushfx.errors import ConfigError
 
 ARCHS = ("cpu", "gpu", "vulkan", "cuda", "auto")
@@ -55,6 +56,7 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
     if _ARCH is not None:
         _check_same_setup(arch, threads)
         return _ARCH
+    frontend_cache.install()  # Taichi's frontend memoised (frontend_cache.py): the same kernels, compiled faster
     # a GPU arch probes the backends it may use: Taichi warns about each one missing (libcuda.so on a machine without
     # CUDA) and about falling back to the CPU, which is refused below in one line of its own; warnings after init show
     quiet = ti.WARN if arch == "cpu" else ti.ERROR

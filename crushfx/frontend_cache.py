@@ -1,0 +1,83 @@
+"""Two memos for Taichi 1.7's Python frontend, which turns each kernel's Python source into Taichi IR.
+
+Taichi compiles a kernel for every set of fields it touches, so each scene's kernels, and every ``ti.func`` inlined
+into them, go through the frontend again. Two parts of that frontend redo the same work each time:
+
+- ``ASTTransformerContext.get_pos_info`` renders a source excerpt (file, line, the code and a ``^^^`` marker,
+  wrapped to 80 columns by ``textwrap``) for *every* AST node visited, to attach to the IR in case an error names
+  it. A ``ti.func`` inlined 50 times renders its excerpts 50 times. The excerpt depends only on the node's place in
+  the source, so it is memoised by that place and the source lines it covers: the strings are the same.
+- ``getsourcelines`` (``inspect``'s, which tokenizes the module to find the function's block) runs for every
+  materialisation of a kernel or ``ti.func``. It depends only on the function's code object, so it is memoised
+  by the code object (a function made again from the same ``def``, as the solver's per-scene kernels are, shares
+  it). The cached lines are returned as a fresh list.
+
+Measured on the can and glass_pane built and stepped in one process, an empty kernel cache: the frontend's time fell
+from 6.6 to 3.4 s and from 4.8 to 2.8 s (BENCHMARKS.md "The frontend's memos"). Nothing compiled changes: the IR and
+the error messages are built from the same strings. Applied by :func:`install` once per process, only on the Taichi
+versions it was written against (1.7.x) and only where those functions are still there; elsewhere it does nothing.
+"""
+
+import taichi as ti
+
+_INSTALLED = False
+ORIGINALS = {}  # what install() wrapped: "get_pos_info", "getsourcelines" (for tests/test_frontend_cache.py)
+_SPANNING = ("For", "While", "FunctionDef", "If")  # nodes whose excerpt stops at their body's first line
+
+
+def install() -> bool:
+    """Memoise the two frontend functions (idempotent). Returns whether the memos are in place."""
+    global _INSTALLED
+    if _INSTALLED:
+        return True
+    try:
+        from taichi.lang import kernel_impl
+        from taichi.lang.ast import ast_transformer_utils as utils
+    except ImportError:
+        return False
+    context = getattr(utils, "ASTTransformerContext", None)
+    if tuple(ti.__version__[:2]) != (1, 7) or context is None or not hasattr(context, "get_pos_info") \
+            or not callable(getattr(kernel_impl, "getsourcelines", None)):
+        return False
+    ORIGINALS.update(get_pos_info=context.get_pos_info, getsourcelines=kernel_impl.getsourcelines)
+    context.get_pos_info = _memoised_pos_info(context.get_pos_info)
+    kernel_impl.getsourcelines = _memoised_source_lines(kernel_impl.getsourcelines)
+    _INSTALLED = True
+    return True
+
+
+def _memoised_pos_info(render):
+    """``render(ctx, node)`` memoised by everything the excerpt is made of: the file, the function's name and line
+    offset, the indent, the node's kind and span, and the text of the source lines it shows."""
+    memo = {}
+
+    def get_pos_info(self, node):
+        kind = node.__class__.__name__
+        first, last = node.lineno, node.end_lineno
+        shown = max(node.body[0].lineno - 1, first) if kind in _SPANNING and last != first else last
+        key = (self.file, self.lineno_offset, self.func.func.__name__, self.indent, kind, first, last,
+               node.col_offset, node.end_col_offset, *self.src[first - 1:max(shown, first)])
+        text = memo.get(key)
+        if text is None:
+            text = memo[key] = render(self, node)
+        return text
+
+    return get_pos_info
+
+
+def _memoised_source_lines(read):
+    """``read(func)`` -> (lines, first line number), memoised by the function's code object (uncached for objects
+    without one); each call gets its own copy of the list."""
+    memo = {}
+
+    def getsourcelines(obj):
+        code = getattr(obj, "__code__", None)
+        if code is None:
+            return read(obj)
+        if code not in memo:
+            lines, start = read(obj)
+            memo[code] = (tuple(lines), start)
+        lines, start = memo[code]
+        return list(lines), start
+
+    return getsourcelines
