@@ -8,15 +8,21 @@ into them, go through the frontend again. Two parts of that frontend redo the sa
   it. A ``ti.func`` inlined 50 times renders its excerpts 50 times. The excerpt depends only on the node's place in
   the source, so it is memoised by that place and the source lines it covers: the strings are the same.
 - ``getsourcelines`` (``inspect``'s, which tokenizes the module to find the function's block) runs for every
-  materialisation of a kernel or ``ti.func``. It depends only on the function's code object, so it is memoised
-  by the code object (a function made again from the same ``def``, as the solver's per-scene kernels are, shares
-  it). The cached lines are returned as a fresh list.
+  materialisation of a kernel or ``ti.func``. It is memoised by the identity of the code object of the function
+  ``inspect`` would read (``inspect.unwrap``: a ``functools.wraps`` wrapper reads the function it wraps), so a
+  function made again from the same ``def``, as the solver's per-scene kernels are, reads its source once. The
+  cached lines are returned as a fresh list. Unlike Taichi's own path, which asks ``linecache`` whether the file
+  changed, a source file edited while the process runs keeps the text first read for its functions (Taichi would
+  pair the new text with the old line numbers); reloaded modules make new code objects and are read again.
 
-Measured on the can and glass_pane built and stepped in one process, an empty kernel cache: the frontend's time fell
-from 6.6 to 3.4 s and from 4.8 to 2.8 s (BENCHMARKS.md "The frontend's memos"). Nothing compiled changes: the IR and
-the error messages are built from the same strings. Applied by :func:`install` once per process, only on the Taichi
-versions it was written against (1.7.x) and only where those functions are still there; elsewhere it does nothing.
+Measured on can_crush, glass_pane and metal_ball built and stepped in one process, an empty kernel cache: the
+frontend's time fell from 4.3-4.8 to 2.0-2.3 s (BENCHMARKS.md "The frontend's memos"). Nothing compiled changes: the
+IR and the error messages are built from the same strings. Applied by :func:`install` once per process, only on
+the Taichi versions it was written against (1.7.x) and only where those functions are still there; elsewhere it
+does nothing.
 """
+
+import inspect
 
 import taichi as ti
 
@@ -36,7 +42,7 @@ def install() -> bool:
     except ImportError:
         return False
     context = getattr(utils, "ASTTransformerContext", None)
-    if tuple(ti.__version__[:2]) != (1, 7) or context is None or not hasattr(context, "get_pos_info") \
+    if ti.__version__[:2] != (1, 7) or context is None or not hasattr(context, "get_pos_info") \
             or not callable(getattr(kernel_impl, "getsourcelines", None)):
         return False
     ORIGINALS.update(get_pos_info=context.get_pos_info, getsourcelines=kernel_impl.getsourcelines)
@@ -66,18 +72,18 @@ def _memoised_pos_info(render):
 
 
 def _memoised_source_lines(read):
-    """``read(func)`` -> (lines, first line number), memoised by the function's code object (uncached for objects
-    without one); each call gets its own copy of the list."""
-    memo = {}
+    """``read(func)`` -> (lines, first line number), memoised by the identity of the code object of the function it
+    reads (after ``inspect.unwrap``; uncached for objects without one); each call gets its own copy of the list."""
+    memo = {}  # id(code) -> (code, lines, start): the code object kept, so its id is not reused while cached
 
     def getsourcelines(obj):
-        code = getattr(obj, "__code__", None)
+        code = getattr(inspect.unwrap(obj), "__code__", None)
         if code is None:
             return read(obj)
-        if code not in memo:
+        entry = memo.get(id(code))
+        if entry is None or entry[0] is not code:
             lines, start = read(obj)
-            memo[code] = (tuple(lines), start)
-        lines, start = memo[code]
-        return list(lines), start
+            entry = memo[id(code)] = (code, tuple(lines), start)
+        return list(entry[1]), entry[2]
 
     return getsourcelines
