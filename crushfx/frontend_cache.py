@@ -74,16 +74,16 @@ def _memoised_pos_info(render):
 def _memoised_source_lines(read):
     """``read(func)`` -> (lines, first line number), memoised by the identity of the code object of the function it
     reads (after ``inspect.unwrap``; uncached for objects without one); each call gets its own copy of the list."""
-    memo = {}  # id(code) -> (code, lines, start): the code object kept, so its id is not reused while cached
+    memo = {}  # id(code) -> (code, lines, start): the code object is kept, so no other one takes its id
 
     def getsourcelines(obj):
         code = getattr(inspect.unwrap(obj), "__code__", None)
         if code is None:
             return read(obj)
-        entry = memo.get(id(code))
-        if entry is None or entry[0] is not code:
+        if id(code) not in memo:
             lines, start = read(obj)
-            entry = memo[id(code)] = (code, tuple(lines), start)
-        return list(entry[1]), entry[2]
+            memo[id(code)] = (code, tuple(lines), start)
+        _, lines, start = memo[id(code)]
+        return list(lines), start
 
     return getsourcelines
