@@ -10,7 +10,11 @@ Taichi's 128 threads per block, atomic adds made inside a loop whose trip count 
 block are lost (4096 threads adding 0-12 times each counted 23625 of 24570; self-contact's detection, whose inner
 loops over hash cells take pair slots by atomic counter, found 2003 of the can's 2304 vertex-triangle pairs and let
 a press run 18 mm into it). Blocks no wider than its SIMD width (8) count right, so where the check fails Taichi is
-initialised again with ``SAFE_BLOCK_DIMS`` threads per block, the first that passes.
+initialised again with ``SAFE_BLOCK_DIMS`` threads per block, the first that passes. Atomic operations made in a
+branch, outside any inner loop, count right in Taichi's 128-thread blocks there (integer and float adds, float
+minima: 30 runs of 30); where a second check finds that, the loops that make no atomic operation inside an inner
+loop take 128-thread blocks back (:func:`gpu_wide_block`, physics/loops.py): a loop's cost on lavapipe goes with
+its blocks.
 """
 
 import math
@@ -30,6 +34,8 @@ F64_BACKENDS = ("x64", "arm64", "cuda")  # 64-bit floats with transcendentals; e
 _ARCH = None  # the backend Taichi was initialised with in this process ("x64", "vulkan", "cuda", ...), or None
 _F64 = None  # cached answer of _device_f64()
 _BLOCK_DIM = None  # threads per GPU block forced at init (a backend that failed _atomics_in_loops_ok), or None
+_WIDE_BLOCK = None  # threads per block for loops without atomics in inner loops, where _BLOCK_DIM is forced
+WIDE_BLOCK = 128  # Taichi's default threads per GPU block
 _THREADS = None  # the CPU thread count asked of init (None: Taichi's default), for a worker process to match
 SAFE_BLOCK_DIMS = (8, 1)  # tried in order; 8: lavapipe's SIMD width on 256-bit AVX
 # Taichi's control-flow-graph passes (store-to-load forwarding, dead stores over the whole kernel) take most of the
@@ -142,12 +148,13 @@ def init_threads() -> int | None:
 def _reinit_narrow(target, used: str, kwargs: dict) -> None:
     """Initialise Taichi again with the first of :data:`SAFE_BLOCK_DIMS` threads per block whose atomics count
     right; ConfigError naming --arch when none does."""
-    global _BLOCK_DIM
+    global _BLOCK_DIM, _WIDE_BLOCK
     for block_dim in SAFE_BLOCK_DIMS:
         ti.reset()
         ti.init(arch=target, default_gpu_block_dim=block_dim, **kwargs)
         if _atomics_in_loops_ok():
             _BLOCK_DIM = block_dim
+            _WIDE_BLOCK = WIDE_BLOCK if _atomics_in_branches_ok(WIDE_BLOCK) else None
             return
     ti.reset()
     raise ConfigError(f"--arch: the {used} backend here loses atomic adds made inside loops; use --arch cpu")
@@ -168,6 +175,43 @@ def _atomics_in_loops_ok(n: int = 4096) -> bool:
     total.fill(0)
     count(trips, total)
     return int(total.to_numpy()[0]) == int(trips_np.sum())
+
+
+def _atomics_in_branches_ok(block_dim: int, n: int = 4096) -> bool:
+    """Do atomic operations made in a branch that some threads of a block take (thread t when t % 13 is odd), outside
+    any inner loop, all count in ``block_dim``-thread blocks: an integer add, and a float add and minimum into 16
+    slots?"""
+    @ti.kernel
+    def count(trips: ti.types.ndarray(dtype=ti.i32, ndim=1), value: ti.types.ndarray(dtype=ti.f32, ndim=1),
+              total: ti.types.ndarray(dtype=ti.i32, ndim=1), least: ti.types.ndarray(dtype=ti.f32, ndim=1),
+              added: ti.types.ndarray(dtype=ti.f32, ndim=1)):
+        ti.loop_config(block_dim=block_dim)
+        for t in range(trips.shape[0]):
+            if trips[t] % 2 == 1:
+                ti.atomic_add(total[0], trips[t])
+                ti.atomic_min(least[t % 16], value[t])
+                ti.atomic_add(added[t % 16], 1.0)
+
+    trips_np = (np.arange(n) % 13).astype(np.int32)
+    value_np = np.random.default_rng(0).uniform(0.0, 1.0, n).astype(np.float32)
+    taken = trips_np % 2 == 1
+    slot = np.arange(n) % 16
+    arrays = [ti.ndarray(ti.i32, n), ti.ndarray(ti.f32, n), ti.ndarray(ti.i32, 1), ti.ndarray(ti.f32, 16),
+              ti.ndarray(ti.f32, 16)]
+    for a, v in zip(arrays, (trips_np, value_np, np.zeros(1, np.int32), np.full(16, 2.0, np.float32),
+                             np.zeros(16, np.float32)), strict=True):
+        a.from_numpy(v)
+    count(*arrays)
+    least = np.array([value_np[taken & (slot == k)].min() for k in range(16)], np.float32)
+    added = np.array([(taken & (slot == k)).sum() for k in range(16)], np.float32)
+    return (int(arrays[2].to_numpy()[0]) == int(trips_np[taken].sum()) and np.array_equal(arrays[3].to_numpy(), least)
+            and np.array_equal(arrays[4].to_numpy(), added))
+
+
+def gpu_wide_block() -> int | None:
+    """Threads per block for a GPU loop that makes no atomic operation inside an inner loop of run-time trip count,
+    where :func:`gpu_block_dim` is forced and atomics in branches passed their check at WIDE_BLOCK; else None."""
+    return _WIDE_BLOCK
 
 
 def gpu_block_dim() -> int | None:

@@ -197,6 +197,8 @@ def oracles() -> dict:
     return {"oscillator": oscillator(), "plasticity": plasticity(), "walls": walls(),
             "strain_limit": strain_limit(), "fracture": fracture(), "elastic_membrane": elastic_membrane(),
             "atomics_in_loops": runtime._atomics_in_loops_ok(), "block_dim": runtime.gpu_block_dim(),
+            "atomics_in_branches": runtime._atomics_in_branches_ok(runtime.WIDE_BLOCK),
+            "wide_block": runtime.gpu_wide_block(),
             "pieces": pieces()}
 
 
@@ -230,6 +232,12 @@ def scenes() -> dict:
                 contact.detect()
                 out[f"{path.stem}/rest/vt_pairs"] = _sorted_rows(contact.vt_pairs.to_numpy()[:contact.n_vt[None]])
                 out[f"{path.stem}/rest/ee_pairs"] = _sorted_rows(contact.ee_pairs.to_numpy()[:contact.n_ee[None]])
+                # the pairs the response reads until the gaps are measured again (taken by an atomic counter in a
+                # branch of a loop in wide blocks, physics/loops.py), as corner ids
+                for kind in ("vt", "ee"):
+                    active = getattr(contact, f"{kind}_active").to_numpy()
+                    out[f"{path.stem}/rest/{kind}_active"] = _sorted_rows(
+                        active[:getattr(contact, f"n_{kind}_active")[None]])
             done = 0
             for name, steps in (("early", EARLY_STEPS), *((f"{f}", f * cfg.solver.substeps) for f in FRAMES)):
                 steps = max(steps, done)  # a scene of fewer than EARLY_STEPS substeps: its frame 1 is at done

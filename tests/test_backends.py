@@ -131,15 +131,32 @@ def test_atomics_in_divergent_loops_count_on_vulkan(vulkan):
     assert vulkan[0]["block_dim"] in (None, *runtime.SAFE_BLOCK_DIMS)
 
 
+def test_wide_blocks_only_where_atomics_in_branches_count_on_vulkan(vulkan):
+    """Where the blocks were narrowed, the loops without atomics in inner loops (physics/loops.py wide_block) get
+    128-thread blocks back only if atomic adds and minima made in branches count in them (checked again here, in
+    128-thread blocks); where nothing was narrowed they keep Taichi's default."""
+    o = vulkan[0]
+    if o["block_dim"] is None:
+        assert o["wide_block"] is None
+    else:
+        assert o["wide_block"] == (runtime.WIDE_BLOCK if o["atomics_in_branches"] else None)
+    if o["wide_block"] is not None:
+        assert o["atomics_in_branches"] is True
+
+
 def test_contact_detection_finds_the_same_pairs_on_vulkan(vulkan, cpu_scenes):
     """Self-contact's first detection at the rest pose finds exactly the CPU's candidate pairs (serial and parallel
     forms). Before runtime.init checked the backend, lavapipe found 2003 of can_crush_left's 2304 vertex-triangle
-    pairs (the atomic slot counter inside the hash-cell loops lost adds) and the press ran into the can."""
+    pairs (the atomic slot counter inside the hash-cell loops lost adds) and the press ran into the can. The same
+    for the active lists the response reads (taken by an atomic counter in a branch, in 128-thread blocks where
+    runtime.init allows them)."""
     vk = vulkan[1]
-    keys = [k for k in vk if k.endswith("/rest/vt_pairs") or k.endswith("/rest/ee_pairs")]
-    assert len(keys) >= 4  # the contact scenes (both cans at least)
+    keys = [k for k in vk if k.split("/rest/")[-1] in ("vt_pairs", "ee_pairs", "vt_active", "ee_active")]
+    assert len(keys) >= 8  # the contact scenes (both cans at least)
     for label, ref in zip(("serial forms", "parallel forms"), cpu_scenes, strict=True):
         assert all(len(ref[f"{s}/rest/vt_pairs"]) > 1000 for s in ("can_crush", "can_crush_left")), label
+        assert all(len(ref[f"{s}/rest/{k}_active"]) > 100 for s in ("can_crush", "can_crush_left")
+                   for k in ("vt", "ee")), label
         for key in keys:
             np.testing.assert_array_equal(vk[key], ref[key], err_msg=f"{label}: {key}")
 

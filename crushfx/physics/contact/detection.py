@@ -11,6 +11,7 @@ a large mesh's queries run on both cores, with the pairs in the same fixed order
 import taichi as ti
 
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
+from crushfx.physics.loops import past, span, wide_block
 
 MAX_SPAN = 4  # cells per axis of one primitive's box (normal boxes span 1-3 cells of 1.5 mean edges)
 # On the CPU, for a mesh of SPLIT_TRIANGLES or more, the queries run in QUERY_CHUNKS chunks of consecutive
@@ -85,17 +86,19 @@ class Detection:
         return first
 
     @ti.func
-    def _build_grid(self, state: ti.template(), n, inv_h, edges: ti.template(), items: ti.template()):
-        """Counting sort of the n grid items (vertices, or edge boxes over every cell they overlap) into the hash
-        slots: ``items[slot_start[s]:slot_start[s+1]]``, with the items' data in the same order (a serial fill
-        leaves each slot's items in ascending order, which the edge query relies on); past ``items``' size,
-        overflow is set (and nothing lost is read: the host makes the cells larger and detects again). (Keeping
-        each entry's slot and rank from the count pass, so that the fill pass need not walk the cells again, saved
-        2-3 % of the can's detection time for 12 more bytes per entry of 8 per edge: not worth it.)"""
-        ti.loop_config(serialize=self.serial)
+    def _build_grid(self, state: ti.template(), n, cap: ti.template(), inv_h, edges: ti.template(),
+                    items: ti.template()):
+        """Counting sort of the n (of at most ``cap``) grid items (vertices, or edge boxes over every cell they
+        overlap) into the hash slots: ``items[slot_start[s]:slot_start[s+1]]``, with the items' data in the same
+        order (a serial fill leaves each slot's items in ascending order, which the edge query relies on); past
+        ``items``' size, overflow is set (and nothing lost is read: the host makes the cells larger and detects
+        again). (Keeping each entry's slot and rank from the count pass, so that the fill pass need not walk the
+        cells again, saved 2-3 % of the can's detection time for 12 more bytes per entry of 8 per edge: not worth
+        it.)"""
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
         for s in range(self.table):
             self.slot_count[s] = 0
-        self._walk_cells(state, n, inv_h, edges, items, False)  # count each slot's entries
+        self._walk_cells(state, n, cap, inv_h, edges, items, False)  # count each slot's entries
         for _ in range(1):  # exclusive prefix sum, one thread on every backend
             total = 0
             for s in range(self.table):
@@ -105,16 +108,18 @@ class Detection:
             self.slot_start[self.table] = total
             if total > items.shape[0]:
                 self.overflow[None] = 1
-        self._walk_cells(state, n, inv_h, edges, items, True)  # and fill them
+        self._walk_cells(state, n, cap, inv_h, edges, items, True)  # and fill them
 
     @ti.func
-    def _walk_cells(self, state: ti.template(), n, inv_h, edges: ti.template(), items: ti.template(),
-                    fill: ti.template()):
+    def _walk_cells(self, state: ti.template(), n, cap: ti.template(), inv_h, edges: ti.template(),
+                    items: ti.template(), fill: ti.template()):
         """Every grid item's cells, each slot once (_first_in_slot): count the slot's entries, or (``fill``) write
         the item and its data at the next place of its slot."""
         mask = self.table - 1
         ti.loop_config(serialize=self.serial)
-        for k in range(n):
+        for k in range(span(n, cap)):  # physics/loops.py
+            if past(k, n):
+                continue
             lo, hi = self._item_box(state, k, edges)
             clo, chi = self._cell_range(lo, hi, inv_h)
             for cx in range(clo[0], chi[0] + 1):
@@ -263,7 +268,9 @@ class Detection:
                     self._vt_of(model, state, t, ch, d, r, inv_h)
         else:
             ti.loop_config(serialize=self.serial)
-            for t in range(self.n_tris[None]):
+            for t in range(span(self.n_tris[None], model.n_triangles)):
+                if past(t, self.n_tris[None]):
+                    continue
                 self._vt_of(model, state, t, 0, d, r, inv_h)
         self._compact(self.vt_pairs, self.vt_reach, self.vt_lower, self.n_vt)
 
@@ -307,7 +314,9 @@ class Detection:
                     self._ee_of(state, f, ch, d, r, inv_h)
         else:
             ti.loop_config(serialize=self.serial)
-            for f in range(self.n_edges[None]):
+            for f in range(span(self.n_edges[None], self.edge_ends.shape[0])):
+                if past(f, self.n_edges[None]):
+                    continue
                 self._ee_of(state, f, 0, d, r, inv_h)
         self._compact(self.ee_pairs, self.ee_reach, self.ee_lower, self.n_ee)
 
@@ -354,20 +363,25 @@ class Detection:
         self.redetect[None] = 0
         self.overflow[None] = 0
         self.refresh[None] = 1
-        ti.loop_config(serialize=self.serial)  # a parallel loop's thread wake-up costs more than these on a CPU
-        for i in range(self.n_live[None]):
+        # serial on a CPU: a parallel loop's thread wake-up costs more than these
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for i in range(span(self.n_live[None], model.n_particles)):
+            if past(i, self.n_live[None]):
+                continue
             self.x0[i] = state.particle_x[i]
             self.stepped[i] = 0
             self.moved[i] = 0
         self._reset_groups(state)  # physics/contact/pieces.py: every slot its own group, T = 0, its box
-        ti.loop_config(serialize=self.serial)
-        for e in range(self.n_edges[None]):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for e in range(span(self.n_edges[None], self.edge_ends.shape[0])):
+            if past(e, self.n_edges[None]):
+                continue
             ends = self.edge_ends[e]
             self.edge_lo[e] = ti.min(state.particle_x[ends[0]], state.particle_x[ends[1]])
             self.edge_hi[e] = ti.max(state.particle_x[ends[0]], state.particle_x[ends[1]])
-        self._build_grid(state, self.n_live[None], ih, False, self.slot_items)
+        self._build_grid(state, self.n_live[None], model.n_particles, ih, False, self.slot_items)
         self._query_vt(model, state, dr, rr, ih)
-        self._build_grid(state, self.n_edges[None], ih, True, self.edge_items)
+        self._build_grid(state, self.n_edges[None], self.edge_ends.shape[0], ih, True, self.edge_items)
         self._query_ee(state, dr, rr, ih)
         self._link_groups(model, rr + 0.5 * (rr - dr))  # slots closer than R + b_far, or linked by a pair: joined
         self._gaps(model, state, rr)

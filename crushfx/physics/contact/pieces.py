@@ -23,6 +23,8 @@ frame, 183 of its 218 detections). So the vertices are partitioned into groups, 
 
 import taichi as ti
 
+from crushfx.physics.loops import past, span, wide_block
+
 MAX_SLOTS = 8  # pieces with a translation of their own (the largest; smaller ones share the last slot)
 FAR_AWAY = 1e30  # m: an empty box's corners
 
@@ -80,8 +82,10 @@ class Pieces:
             self.slot_group[s] = s
             self.shift[s] = ti.Vector.zero(self.shift.dtype, 3)
         if ti.static(self.grouped):
-            ti.loop_config(serialize=self.serial)
-            for i in range(self.n_live[None]):
+            ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+            for i in range(span(self.n_live[None], state.particle_x.shape[0])):  # physics/loops.py
+                if past(i, self.n_live[None]):
+                    continue
                 s = self.piece[i]
                 ti.atomic_min(self.slot_lo[s], state.particle_x[i])
                 ti.atomic_max(self.slot_hi[s], state.particle_x[i])
@@ -99,12 +103,16 @@ class Pieces:
         for k in range(MAX_SLOTS * MAX_SLOTS):
             self.slot_link[k] = 0
         some = ti.cast(self.n_slots[None] > 1, ti.i32)  # one slot: nothing to join (loops of no iterations)
-        ti.loop_config(serialize=self.serial)
-        for p in range(ti.min(self.n_vt[None], self.capacity) * some):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for p in range(span(ti.min(self.n_vt[None], self.capacity) * some, self.capacity)):
+            if past(p, ti.min(self.n_vt[None], self.capacity) * some):
+                continue
             vt = self.vt_pairs[p]
             self.slot_link[self.piece[vt[0]] * MAX_SLOTS + self.piece[model.tri_indices[vt[1]][0]]] = 1
-        ti.loop_config(serialize=self.serial)
-        for p in range(ti.min(self.n_ee[None], self.capacity) * some):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for p in range(span(ti.min(self.n_ee[None], self.capacity) * some, self.capacity)):
+            if past(p, ti.min(self.n_ee[None], self.capacity) * some):
+                continue
             ef = self.ee_pairs[p]
             self.slot_link[self.piece[self.edge_ends[ef[0]][0]] * MAX_SLOTS + self.piece[self.edge_ends[ef[1]][0]]] = 1
         for _ in range(1):  # one thread: at most MAX_SLOTS^2 pairs, MAX_SLOTS times over

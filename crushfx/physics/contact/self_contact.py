@@ -77,6 +77,7 @@ from crushfx.physics.contact.detection import PAGE, QUERY_CHUNKS, SPLIT_TRIANGLE
 from crushfx.physics.contact.pieces import FAR_AWAY, MAX_SLOTS, Pieces
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
 from crushfx.physics.fields import FieldGroup, write_fields
+from crushfx.physics.loops import past, span, wide_block
 
 AUTO_THICKNESS = 0.2  # "auto": this fraction of the median rest edge
 REDETECT = 0.9  # detect again once a vertex's drift from X0 + T plus its last step's motion passes this of b_far
@@ -329,13 +330,17 @@ class SelfContact(Detection, Pieces):
             self.n_ee_active[None] = 0
             for g in range(self._n_groups()):
                 self.shift_anchor[g] = self.shift[g]
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n_live[None] * on):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for i in range(span(self.n_live[None] * on, model.n_particles)):  # physics/loops.py
+            if past(i, self.n_live[None] * on):
+                continue
             self.gap[i] = r
             self.anchor[i] = state.particle_x[i]
             self.allow[i] = ti.max(self.calm[None], 2 * self.moved[i])
-        ti.loop_config(serialize=self.serial)
-        for p in range(ti.min(self.n_vt[None], self.capacity) * on):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for p in range(span(ti.min(self.n_vt[None], self.capacity) * on, self.capacity)):
+            if past(p, ti.min(self.n_vt[None], self.capacity) * on):
+                continue
             vt = self.vt_pairs[p]
             tri = model.tri_indices[vt[1]]
             a, b = self._vt_motion(model, p)
@@ -351,8 +356,10 @@ class SelfContact(Detection, Pieces):
             ti.atomic_min(self.gap[vt[0]], dist)
             for q in ti.static(range(3)):
                 ti.atomic_min(self.gap[tri[q]], dist)
-        ti.loop_config(serialize=self.serial)
-        for p in range(ti.min(self.n_ee[None], self.capacity) * on):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for p in range(span(ti.min(self.n_ee[None], self.capacity) * on, self.capacity)):
+            if past(p, ti.min(self.n_ee[None], self.capacity) * on):
+                continue
             ef = self.ee_pairs[p]
             a, b = self._ee_motion(p)
             dist = self.ee_lower[p] - a - b
@@ -414,8 +421,10 @@ class SelfContact(Detection, Pieces):
         n_vt = ti.min(self.n_vt[None], self.capacity) if wide else self.n_vt_active[None]
         n_ee = ti.min(self.n_ee[None], self.capacity) if wide else self.n_ee_active[None]
         x, moved = ti.static(state.particle_x, self.stepped)
-        ti.loop_config(serialize=self.serial)
-        for k in range(n_vt):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for k in range(span(n_vt, self.capacity)):
+            if past(k, n_vt):
+                continue
             ids, lower, reach = self.vt_active[k], self.vt_active_lower[k], self.vt_active_reach[k]
             if wide:
                 vt = self.vt_pairs[k]
@@ -427,8 +436,10 @@ class SelfContact(Detection, Pieces):
             if lower - moved[ids[0]] - ti.max(moved[ids[1]], moved[ids[2]], moved[ids[3]]) < reach:
                 b = point_triangle(x[ids[0]], x[ids[1]], x[ids[2]], x[ids[3]], model.real)
                 self._push(model, state, ids, ti.Vector([1.0, -b[0], -b[1], -b[2]], dt=model.real), reach, m, ih)
-        ti.loop_config(serialize=self.serial)
-        for k in range(n_ee):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for k in range(span(n_ee, self.capacity)):
+            if past(k, n_ee):
+                continue
             ids, lower, reach = self.ee_active[k], self.ee_active_lower[k], self.ee_active_reach[k]
             if wide:
                 ef = self.ee_pairs[k]
@@ -439,7 +450,10 @@ class SelfContact(Detection, Pieces):
                 self._push(model, state, ids, ti.Vector([1.0 - st[0], st[0], st[1] - 1.0, -st[1]], dt=model.real),
                            reach, m, ih)
         if ti.static(not self.serial):
-            for i in range(self.n_live[None]):
+            ti.loop_config(block_dim=ti.static(wide_block()))
+            for i in range(span(self.n_live[None], model.n_particles)):
+                if past(i, self.n_live[None]):
+                    continue
                 if self.hits[i] > 0:
                     state.particle_x[i] += self.dx[i] / self.hits[i]
                     state.particle_v[i] += self.dx[i] * (ih / self.hits[i])
@@ -454,8 +468,10 @@ class SelfContact(Detection, Pieces):
         walls undo (with xpbd, dt = "auto" keeps a press under 0.3 of rest_gap per substep for this, solver.py
         CONTACT_WALL_TRAVEL: a vertex it pushes can follow it)."""
         h = 1.0 / ih  # s, the step
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n_live[None]):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for i in range(span(self.n_live[None], model.n_particles)):
+            if past(i, self.n_live[None]):
+                continue
             if ti.static(walls and self.has_walls):
                 self.walls.collide(state, i, t, h)
             b = GAMMA * self.gap[i]
@@ -505,8 +521,10 @@ class SelfContact(Detection, Pieces):
                 self.shift_sum[g] = ti.Vector.zero(model.real, 3)
                 self.shift_n[g] = 0
                 self.shift_dev[g] = 0.0
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n_live[None]):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for i in range(span(self.n_live[None], model.n_particles)):
+            if past(i, self.n_live[None]):
+                continue
             if not state.particle_pinned[i]:
                 g = self._group_of(i)
                 self.shift_sum[g] += state.particle_x[i] - self.x0[i]
@@ -514,8 +532,10 @@ class SelfContact(Detection, Pieces):
         for _ in range(1):
             for g in range(self._n_groups()):
                 self.shift_sum[g] /= ti.max(self.shift_n[g], 1)
-        ti.loop_config(serialize=self.serial)
-        for i in range(self.n_live[None]):
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for i in range(span(self.n_live[None], model.n_particles)):
+            if past(i, self.n_live[None]):
+                continue
             g = self._group_of(i)
             centre = self.x0[i] + self.shift_sum[g]
             ti.atomic_max(self.shift_dev[g], ti.max((self.anchor[i] - self.x0[i] - self.shift_anchor[g]).norm(),
