@@ -287,7 +287,8 @@ def test_cfg_passes_variable_is_read_and_handed_to_workers(monkeypatch, value, e
     ["startup", "--cfg-passes", "sometimes"], ["startup", "--scenes", "no_such_scene"], ["startup", "--repeats", "0"],
     ["headless", "--scenes", "no_such_scene"], ["realtime", "--scenes", "configs/no_such_scene.toml"],
     ["throughput", "--threads", "two"], ["accuracy", "--no-such-option"], ["no-such-bench"],
-    *([name, "--no-such-option"] for name in ("fracture", "determinism", "contact", "headless", "realtime")),
+    ["backend", "--scenes", "no_such_scene"], ["backend", "--steps", "0"], ["backend", "--arch", "tpu"],
+    *([name, "--no-such-option"] for name in ("fracture", "determinism", "contact", "headless", "realtime", "backend")),
 ])
 def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
     """Every bench subcommand: a bad option or value prints one line naming it (no usage dump, no traceback) and

@@ -1,5 +1,5 @@
 """``python -m crushfx.bench {accuracy,stability,throughput,all}`` and the standalone ``fracture``, ``determinism``,
-``contact``, ``headless``, ``realtime``, ``startup``: the speed/accuracy trade, measured.
+``contact``, ``headless``, ``realtime``, ``startup``, ``backend``: the speed/accuracy trade, measured.
 
 Each subcommand prints its table, writes ``recordings/bench/<name>.json`` and a PNG plot next to it. Defaults run in
 a few minutes on 2 cores; flags make bigger sweeps (``--sizes``, ``--scenes``). Bodies are built with
@@ -25,6 +25,7 @@ STANDALONE = {
     "headless": "crushfx.bench.headless",  # ms per headless frame: simulate / draw / read back / encode
     "realtime": "crushfx.bench.realtime",  # real-time factor per scene and integrator, simulation and window
     "startup": "crushfx.bench.startup",  # CPU seconds before a scene plays: build, first frame, view, checkpoint
+    "backend": "crushfx.bench.backend",  # a step and a detection of the contact scenes on a GPU backend (Vulkan)
 }
 
 
