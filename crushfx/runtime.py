@@ -12,9 +12,9 @@ loops over hash cells take pair slots by atomic counter, found 2003 of the can's
 a press run 18 mm into it). Blocks no wider than its SIMD width (8) count right, so where the check fails Taichi is
 initialised again with ``SAFE_BLOCK_DIMS`` threads per block, the first that passes. Atomic operations made in a
 branch, outside any inner loop, count right in Taichi's 128-thread blocks there (integer and float adds, float
-minima: 30 runs of 30); where a second check finds that, the loops that make no atomic operation inside an inner
-loop take 128-thread blocks back (:func:`gpu_wide_block`, physics/loops.py): a loop's cost on lavapipe goes with
-its blocks.
+minima: lost in 0 of 30 runs); where a second check finds that (with float maxima too), self-contact's loops that
+make no atomic operation inside an inner loop take 128-thread blocks back (:func:`gpu_wide_block`,
+physics/loops.py): a loop's cost on lavapipe goes with its blocks.
 """
 
 import math
@@ -179,33 +179,44 @@ def _atomics_in_loops_ok(n: int = 4096) -> bool:
 
 def _atomics_in_branches_ok(block_dim: int, n: int = 4096) -> bool:
     """Do atomic operations made in a branch that some threads of a block take (thread t when t % 13 is odd), outside
-    any inner loop, all count in ``block_dim``-thread blocks: an integer add, and a float add and minimum into 16
-    slots?"""
+    any inner loop, all count in ``block_dim``-thread blocks: an integer add, and a float add, minimum and maximum
+    into 16 slots, in a loop whose bound is read at run time and in one whose bound is a constant of the kernel?"""
+    @ti.func
+    def one(t, form, trips: ti.template(), value: ti.template(), total: ti.template(), least: ti.template(),
+            most: ti.template(), added: ti.template()):
+        if trips[t] % 2 == 1:
+            ti.atomic_add(total[form], trips[t])
+            ti.atomic_min(least[form, t % 16], value[t])
+            ti.atomic_max(most[form, t % 16], value[t])
+            ti.atomic_add(added[form, t % 16], 1.0)
+
     @ti.kernel
     def count(trips: ti.types.ndarray(dtype=ti.i32, ndim=1), value: ti.types.ndarray(dtype=ti.f32, ndim=1),
-              total: ti.types.ndarray(dtype=ti.i32, ndim=1), least: ti.types.ndarray(dtype=ti.f32, ndim=1),
-              added: ti.types.ndarray(dtype=ti.f32, ndim=1)):
+              total: ti.types.ndarray(dtype=ti.i32, ndim=1), least: ti.types.ndarray(dtype=ti.f32, ndim=2),
+              most: ti.types.ndarray(dtype=ti.f32, ndim=2), added: ti.types.ndarray(dtype=ti.f32, ndim=2)):
         ti.loop_config(block_dim=block_dim)
-        for t in range(trips.shape[0]):
-            if trips[t] % 2 == 1:
-                ti.atomic_add(total[0], trips[t])
-                ti.atomic_min(least[t % 16], value[t])
-                ti.atomic_add(added[t % 16], 1.0)
+        for t in range(trips.shape[0]):  # a run-time bound
+            one(t, 0, trips, value, total, least, most, added)
+        ti.loop_config(block_dim=block_dim)
+        for t in range(n):  # a compile-time bound (physics/loops.py span)
+            one(t, 1, trips, value, total, least, most, added)
 
     trips_np = (np.arange(n) % 13).astype(np.int32)
     value_np = np.random.default_rng(0).uniform(0.0, 1.0, n).astype(np.float32)
-    taken = trips_np % 2 == 1
-    slot = np.arange(n) % 16
-    arrays = [ti.ndarray(ti.i32, n), ti.ndarray(ti.f32, n), ti.ndarray(ti.i32, 1), ti.ndarray(ti.f32, 16),
-              ti.ndarray(ti.f32, 16)]
-    for a, v in zip(arrays, (trips_np, value_np, np.zeros(1, np.int32), np.full(16, 2.0, np.float32),
-                             np.zeros(16, np.float32)), strict=True):
-        a.from_numpy(v)
+    start = (trips_np, value_np, np.zeros(2, np.int32), np.full((2, 16), 2.0, np.float32),
+             np.full((2, 16), -1.0, np.float32), np.zeros((2, 16), np.float32))
+    arrays = []
+    for a in start:
+        arrays.append(ti.ndarray(ti.i32 if a.dtype == np.int32 else ti.f32, a.shape))
+        arrays[-1].from_numpy(a)
     count(*arrays)
-    least = np.array([value_np[taken & (slot == k)].min() for k in range(16)], np.float32)
-    added = np.array([(taken & (slot == k)).sum() for k in range(16)], np.float32)
-    return (int(arrays[2].to_numpy()[0]) == int(trips_np[taken].sum()) and np.array_equal(arrays[3].to_numpy(), least)
-            and np.array_equal(arrays[4].to_numpy(), added))
+    taken = trips_np % 2 == 1
+    slots = [taken & (np.arange(n) % 16 == k) for k in range(16)]
+    expected = (np.full(2, trips_np[taken].sum(), np.int32),
+                np.tile(np.array([value_np[m].min() for m in slots], np.float32), (2, 1)),
+                np.tile(np.array([value_np[m].max() for m in slots], np.float32), (2, 1)),
+                np.tile(np.array([m.sum() for m in slots], np.float32), (2, 1)))
+    return all(np.array_equal(a.to_numpy(), e) for a, e in zip(arrays[2:], expected, strict=True))
 
 
 def gpu_wide_block() -> int | None:

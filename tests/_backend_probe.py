@@ -232,12 +232,16 @@ def scenes() -> dict:
                 contact.detect()
                 out[f"{path.stem}/rest/vt_pairs"] = _sorted_rows(contact.vt_pairs.to_numpy()[:contact.n_vt[None]])
                 out[f"{path.stem}/rest/ee_pairs"] = _sorted_rows(contact.ee_pairs.to_numpy()[:contact.n_ee[None]])
-                # the pairs the response reads until the gaps are measured again (taken by an atomic counter in a
-                # branch of a loop in wide blocks, physics/loops.py), as corner ids
+                # what the loops in wide blocks (physics/loops.py) made with atomics in branches: the pairs the
+                # response reads until the gaps are measured again (an atomic counter), as corner ids; each vertex's
+                # gap (float minima); the pieces' boxes (float minima and maxima, scenes that may crack)
                 for kind in ("vt", "ee"):
                     active = getattr(contact, f"{kind}_active").to_numpy()
                     out[f"{path.stem}/rest/{kind}_active"] = _sorted_rows(
                         active[:getattr(contact, f"n_{kind}_active")[None]])
+                out[f"{path.stem}/rest/gap"] = contact.gap.to_numpy()[:contact.n_live[None]]
+                if contact.grouped:
+                    out[f"{path.stem}/rest/boxes"] = np.stack([contact.slot_lo.to_numpy(), contact.slot_hi.to_numpy()])
             done = 0
             for name, steps in (("early", EARLY_STEPS), *((f"{f}", f * cfg.solver.substeps) for f in FRAMES)):
                 steps = max(steps, done)  # a scene of fewer than EARLY_STEPS substeps: its frame 1 is at done

@@ -140,8 +140,22 @@ def test_wide_blocks_only_where_atomics_in_branches_count_on_vulkan(vulkan):
         assert o["wide_block"] is None
     else:
         assert o["wide_block"] == (runtime.WIDE_BLOCK if o["atomics_in_branches"] else None)
-    if o["wide_block"] is not None:
-        assert o["atomics_in_branches"] is True
+
+
+def test_the_wide_block_loops_compute_what_the_cpu_does_on_vulkan(vulkan, cpu_scenes):
+    """What self-contact's loops in wide blocks made at the rest detection with atomics in branches: every vertex's
+    gap (float minima over its pairs' distances) to float32 rounding, and the pieces' boxes (float minima and maxima
+    of positions) exactly, against the CPU's serial and parallel forms."""
+    vk = vulkan[1]
+    gaps = [k for k in vk if k.endswith("/rest/gap")]
+    boxes = [k for k in vk if k.endswith("/rest/boxes")]
+    assert len(gaps) >= 4 and boxes  # the contact scenes; glass_pane may crack
+    for label, ref in zip(("serial forms", "parallel forms"), cpu_scenes, strict=True):
+        for key in gaps:
+            assert np.ptp(ref[key]) > 0, (label, key)  # minima taken, not only the fill value
+            np.testing.assert_allclose(vk[key], ref[key], rtol=0, atol=POS_TOL, err_msg=f"{label}: {key}")
+        for key in boxes:
+            np.testing.assert_array_equal(vk[key], ref[key], err_msg=f"{label}: {key}")
 
 
 def test_contact_detection_finds_the_same_pairs_on_vulkan(vulkan, cpu_scenes):

@@ -288,6 +288,7 @@ def test_cfg_passes_variable_is_read_and_handed_to_workers(monkeypatch, value, e
     ["headless", "--scenes", "no_such_scene"], ["realtime", "--scenes", "configs/no_such_scene.toml"],
     ["throughput", "--threads", "two"], ["accuracy", "--no-such-option"], ["no-such-bench"],
     ["backend", "--scenes", "no_such_scene"], ["backend", "--steps", "0"], ["backend", "--arch", "tpu"],
+    ["backend", "--scenes", "direct_barrel"],
     *([name, "--no-such-option"] for name in ("fracture", "determinism", "contact", "headless", "realtime", "backend")),
 ])
 def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):

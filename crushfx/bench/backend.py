@@ -57,11 +57,18 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.steps < 1 or args.detections < 1:
         p.error("--steps and --detections: must be at least 1")
-    paths = scene_files(p, args.scenes)
     import crushfx
     from crushfx import runtime
     from crushfx.errors import ConfigError
 
+    paths = scene_files(p, args.scenes)
+    for path in paths:
+        try:
+            direct = crushfx.load_config(path).model.value == "direct"
+        except ConfigError as e:  # a scene file that does not load: its own one line
+            p.error(str(e))
+        if direct:
+            p.error(f"--scenes: {path.stem} is a direct-model scene (no solver steps to time)")
     try:
         backend = crushfx.init(args.arch)
     except ConfigError as e:  # an unknown or absent backend: one line naming --arch
