@@ -17,7 +17,7 @@ only matters for the crack test, and most nodes are far from cracking: each tria
 bound reaches the toughness are split and the node tested (fem.py ``_bounded_test``: the per-substep kernel's
 values). sheet_tear: 12 of 654 nodes per substep over its 89 frames, 1-2 outside the tear. The sums run in another
 order than the per-substep kernels' gathers: the two forms agree to round-off (1e-12 m in float64 through a tear,
-the same cracks; tests/test_fracture.py).
+the same cracks; tests/test_fracture_frame.py).
 
 Serial loops are a CPU form (one thread, no atomics): the solver picks this only on a CPU arch and for small
 meshes (fem.SERIAL_TRIANGLES, frame.GATHER_SERIAL_SPRINGS); elsewhere the per-substep kernels stay in use.
