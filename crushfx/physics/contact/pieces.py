@@ -103,15 +103,16 @@ class Pieces:
         for k in range(MAX_SLOTS * MAX_SLOTS):
             self.slot_link[k] = 0
         some = ti.cast(self.n_slots[None] > 1, ti.i32)  # one slot: nothing to join (loops of no iterations)
+        n_vt, n_ee = ti.min(self.n_vt[None], self.capacity) * some, ti.min(self.n_ee[None], self.capacity) * some
         ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
-        for p in range(span(ti.min(self.n_vt[None], self.capacity) * some, self.capacity)):
-            if past(p, ti.min(self.n_vt[None], self.capacity) * some):
+        for p in range(span(n_vt, self.capacity)):
+            if past(p, n_vt):
                 continue
             vt = self.vt_pairs[p]
             self.slot_link[self.piece[vt[0]] * MAX_SLOTS + self.piece[model.tri_indices[vt[1]][0]]] = 1
         ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
-        for p in range(span(ti.min(self.n_ee[None], self.capacity) * some, self.capacity)):
-            if past(p, ti.min(self.n_ee[None], self.capacity) * some):
+        for p in range(span(n_ee, self.capacity)):
+            if past(p, n_ee):
                 continue
             ef = self.ee_pairs[p]
             self.slot_link[self.piece[self.edge_ends[ef[0]][0]] * MAX_SLOTS + self.piece[self.edge_ends[ef[1]][0]]] = 1

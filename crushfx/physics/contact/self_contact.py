@@ -325,6 +325,7 @@ class SelfContact(Detection, Pieces):
         on = self.refresh[None]
         self.refreshes[None] += on
         margin = self.active_margin[None]
+        n_vt, n_ee = ti.min(self.n_vt[None], self.capacity) * on, ti.min(self.n_ee[None], self.capacity) * on
         if on:
             self.n_vt_active[None] = 0
             self.n_ee_active[None] = 0
@@ -338,8 +339,8 @@ class SelfContact(Detection, Pieces):
             self.anchor[i] = state.particle_x[i]
             self.allow[i] = ti.max(self.calm[None], 2 * self.moved[i])
         ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
-        for p in range(span(ti.min(self.n_vt[None], self.capacity) * on, self.capacity)):
-            if past(p, ti.min(self.n_vt[None], self.capacity) * on):
+        for p in range(span(n_vt, self.capacity)):
+            if past(p, n_vt):
                 continue
             vt = self.vt_pairs[p]
             tri = model.tri_indices[vt[1]]
@@ -357,8 +358,8 @@ class SelfContact(Detection, Pieces):
             for q in ti.static(range(3)):
                 ti.atomic_min(self.gap[tri[q]], dist)
         ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
-        for p in range(span(ti.min(self.n_ee[None], self.capacity) * on, self.capacity)):
-            if past(p, ti.min(self.n_ee[None], self.capacity) * on):
+        for p in range(span(n_ee, self.capacity)):
+            if past(p, n_ee):
                 continue
             ef = self.ee_pairs[p]
             a, b = self._ee_motion(p)
