@@ -28,10 +28,20 @@ import taichi as ti
 from taichi.lang.field import Field
 from taichi.lang.util import to_numpy_type
 
+from crushfx.direct.simulation import DirectSimulation, unit_vector
 from crushfx.errors import ConfigError
 from crushfx.physics.fields import FieldReader, FieldWriter
 
 FORMAT = 1
+
+# The meta record's keys and their kinds (a hand-edited file is checked against these before anything is written)
+_NUMBER, _VEC3 = (int, float), "vec3"
+_META = {"frame": int, "config": str, "n_particles": int, "time": _NUMBER, "model": str, "steps": int}
+_META_MODEL = {
+    "springs": {"n_springs": int, "dt": _NUMBER, "damping": _NUMBER, "push": _VEC3, "gravity": _VEC3},
+    "direct": {"next_key": int, "running": bool, "direction": _VEC3, "params": dict},
+}
+_META_CONTACT = {"detections": int, "stale": bool, "cell": _NUMBER}
 
 
 def _fields(obj) -> dict:
@@ -93,8 +103,7 @@ def save_state(sim, path: str | Path, frame: int) -> Path:
     if _is_direct(sim):
         meta.update(model="direct", steps=int(sim.n_steps), next_key=int(sim._next_key), running=bool(sim.running),
                     direction=sim.solver.direction.tolist(),
-                    params={k: float(getattr(sim, k)) for k in ("strength", "radius", "max_deviation", "c",
-                                                                 "noise", "bulge")})
+                    params={k: float(getattr(sim, k)) for k in DirectSimulation.CONTROLS})
     else:
         s = sim.solver
         meta.update(model="springs", steps=int(s.n_steps), n_springs=int(sim.arrays.n_springs), dt=float(s.dt),
@@ -135,11 +144,43 @@ def _open(path):
 def _meta(path, data) -> dict:
     try:
         meta = json.loads(bytes(data["meta"]).decode())
-        if meta.get("format") != FORMAT:
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise ValueError
-        return meta
     except Exception:
         raise ConfigError(f"--resume {path}: not a CrushFX checkpoint (no readable meta record)") from None
+    _check_meta(path, meta, _META)
+    if meta["model"] not in _META_MODEL:
+        raise ConfigError(f"--resume {path}: meta record: model must be one of {sorted(_META_MODEL)}")
+    _check_meta(path, meta, _META_MODEL[meta["model"]])
+    if meta["frame"] < 0 or meta["steps"] < 0:
+        raise ConfigError(f"--resume {path}: meta record: frame and steps must be >= 0")
+    if "contact" in meta:
+        if not isinstance(meta["contact"], dict):
+            raise ConfigError(f"--resume {path}: meta record: contact must be a table")
+        _check_meta(path, meta["contact"], _META_CONTACT, "contact.")
+        if meta["contact"]["cell"] <= 0 or meta["contact"]["detections"] < 0:
+            raise ConfigError(f"--resume {path}: meta record: contact.cell must be > 0 and contact.detections >= 0")
+    return meta
+
+
+def _check_meta(path, record: dict, schema: dict, prefix: str = "") -> None:
+    """ConfigError naming the first key of ``schema`` that ``record`` (a hand-edited file, say) lacks or holds with
+    another type: a whole number, a finite number, a bool, a string, a table or three finite numbers."""
+    for key, kind in schema.items():
+        value = record.get(key)
+        if kind == _VEC3:
+            ok = isinstance(value, list) and len(value) == 3 and all(_finite(v) for v in value)
+        elif kind is _NUMBER:
+            ok = _finite(value)
+        else:
+            ok = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
+        if not ok:
+            what = "is missing" if key not in record else f"has a bad value {json.dumps(value)[:40]}"
+            raise ConfigError(f"--resume {path}: meta record: {prefix}{key} {what}")
+
+
+def _finite(value) -> bool:
+    return isinstance(value, _NUMBER) and not isinstance(value, bool) and bool(np.isfinite(value))
 
 
 def load_state(sim, path: str | Path) -> int:
@@ -161,6 +202,7 @@ def load_state(sim, path: str | Path) -> int:
             if arrays[name].dtype != to_numpy_type(field.dtype):
                 raise ConfigError(f"--resume {path}: field {name} was saved as {arrays[name].dtype} (another "
                                   "precision)")
+        host = _springs_host(sim, meta, data, path) if model == "springs" else _direct_host(meta, path)
         targets, values = list(fields.values()), list(arrays.values())
         contact = _saved_contact(sim, meta, data, path) if model == "springs" else None
         if contact is not None:
@@ -170,12 +212,12 @@ def load_state(sim, path: str | Path) -> int:
         if model == "direct":
             sim.time, sim.n_steps, sim._next_key = meta["time"], meta["steps"], meta["next_key"]
             sim.running = meta["running"]
-            sim.solver.direction = np.asarray(meta["direction"], np.float64)
-            for k, v in meta["params"].items():
+            sim.solver.direction = host["direction"]
+            for k, v in host["params"].items():
                 setattr(sim, k, v)
             sim.refresh()
         else:
-            _restore_springs(sim, meta, data)
+            _restore_springs(sim, meta, *host)
             if contact is not None:
                 c, cc = meta["contact"], sim.solver.contact
                 cc.detections, cc.stale, cc.cell = int(c["detections"]), bool(c["stale"]), float(c["cell"])
@@ -213,11 +255,35 @@ def _components(field) -> tuple:
     return ()
 
 
-def _restore_springs(sim, meta: dict, data) -> None:
-    s = sim.solver
+def _springs_host(sim, meta: dict, data, path) -> tuple[np.ndarray, np.ndarray]:
+    """The saved masses and stiffness, checked (with the meta's springs, dt and damping) before anything is written."""
+    what = f"--resume {path}:"
     if meta["n_springs"] != sim.arrays.n_springs:
-        raise ConfigError(f"--resume: saved with {meta['n_springs']} springs, the scene has {sim.arrays.n_springs}")
-    masses, stiffness = data["host/masses"], data["host/stiffness"]
+        raise ConfigError(f"{what} saved with {meta['n_springs']} springs, the scene has {sim.arrays.n_springs}")
+    host = []
+    for key, n, low in (("host/masses", sim.n_particles, "> 0"), ("host/stiffness", sim.arrays.n_springs, ">= 0")):
+        a = data[key] if key in data.files else None
+        if a is None or a.shape != (n,) or a.dtype.kind != "f":
+            raise ConfigError(f"{what} {key} is missing or is not ({n},) floats")
+        if not (np.all(np.isfinite(a)) and np.all(a > 0 if low == "> 0" else a >= 0)):
+            raise ConfigError(f"{what} {key} must be finite and {low}")
+        host.append(a)
+    if meta["dt"] <= 0 or meta["damping"] < 0:
+        raise ConfigError(f"{what} meta record: dt must be > 0 and damping >= 0")
+    return host[0], host[1]
+
+
+def _direct_host(meta: dict, path) -> dict:
+    """The direct model's saved direction and panel values, checked as its setters check them (ConfigError)."""
+    try:
+        return {"direction": unit_vector(meta["direction"], "direction"),
+                "params": DirectSimulation.checked_controls(meta["params"])}
+    except ValueError as exc:
+        raise ConfigError(f"--resume {path}: meta record: {exc}") from None
+
+
+def _restore_springs(sim, meta: dict, masses: np.ndarray, stiffness: np.ndarray) -> None:
+    s = sim.solver
     if not np.array_equal(masses, sim.arrays.masses):
         s.set_masses(masses)
     if not np.array_equal(stiffness, s.stiffness):

@@ -112,6 +112,83 @@ def checkpoint_dir(tmp_path_factory):
     return d
 
 
+def edited(src: Path, dst: Path, meta=None, arrays=None) -> Path:
+    """A copy of checkpoint ``src`` at ``dst`` as a hand edit would leave it: ``meta(record)`` and ``arrays(dict)``
+    change it in place (or return a replacement meta record)."""
+    with np.load(src) as data:
+        out = {k: data[k] for k in data.files}
+    record = json.loads(bytes(out["meta"]).decode())
+    if meta is not None:
+        record = meta(record) or record
+    if arrays is not None:
+        arrays(out)
+    out["meta"] = np.frombuffer(json.dumps(record).encode(), np.uint8)
+    np.savez(dst, **out)
+    return dst
+
+
+def _drop(key):
+    def drop(r):
+        del r[key]
+    return drop
+
+
+def _put(key, value):
+    def put(r):
+        *path, last = key.split(".")
+        for p in path:
+            r = r[p]
+        r[last] = value
+    return put
+
+
+@pytest.mark.parametrize("meta,arrays,needle", [
+    (_drop("dt"), None, "meta record: dt is missing"),
+    (_put("dt", "fast"), None, 'meta record: dt has a bad value "fast"'),
+    (_put("dt", -1e-4), None, "dt must be > 0"),
+    (_put("push", [0, 0]), None, "meta record: push has a bad value"),
+    (_put("gravity", [0, float("nan"), 0]), None, "meta record: gravity has a bad value"),
+    (_put("frame", 2.5), None, "meta record: frame has a bad value"),
+    (_put("steps", True), None, "meta record: steps has a bad value"),
+    (_put("model", "rigid"), None, "meta record: model must be one of"),
+    (_put("contact.cell", 0), None, "contact.cell must be > 0"),
+    (_put("contact", [1]), None, "contact must be a table"),
+    (lambda r: [r], None, "not a CrushFX checkpoint"),
+    (None, lambda a: a.update({"host/masses": -a["host/masses"]}), "host/masses must be finite and > 0"),
+    (None, lambda a: a.pop("host/stiffness"), "host/stiffness is missing"),
+    (None, lambda a: a.update({"host/stiffness": a["host/stiffness"][:5]}), "host/stiffness is missing or is not"),
+])
+def test_hand_edited_spring_checkpoint_is_one_line_and_exit_2(checkpoint_dir, tmp_path, capsys, meta, arrays, needle):
+    """A checkpoint whose meta record or host arrays were edited by hand is refused, naming the key, before any
+    field is written: never a traceback."""
+    bad = edited(checkpoint_dir / "b.npz", tmp_path / "bad.npz", meta, arrays)
+    capsys.readouterr()
+    code = main(["configs/can_crush.toml", "--resume", str(bad), "--headless", "--frames", "4", "--out",
+                 str(tmp_path / "o.mp4"), *SMALL])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 2 and len(err) == 1 and needle in err[0] and str(bad) in err[0], err
+
+
+def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
+    """The direct model's saved panel values and direction are checked as the panel's setters check them."""
+    base = ["configs/direct_bobbing.toml", "--headless", *SMALL]
+    good = tmp_path / "d.npz"
+    assert main([*base, "--frames", "1", "--out", str(tmp_path / "d.gif"), "--save-state", str(good)]) == 0
+    for meta, needle in [(_put("params.radius", -1), "direct.radius: must be a finite number > 0"),
+                         (_put("params.noise", "x"), "direct.noise: must be a finite number >= 0"),
+                         (lambda r: r["params"].clear(), "direct.strength: missing"),
+                         (_put("direction", [0, 0, 0]), "direction: must be a finite non-zero vector"),
+                         (_put("running", 1), "meta record: running has a bad value"),
+                         (_drop("next_key"), "meta record: next_key is missing")]:
+        bad = edited(good, tmp_path / "bad.npz", meta)
+        capsys.readouterr()
+        code = main([*base, "--frames", "3", "--resume", str(bad), "--out", str(tmp_path / "o.gif")])
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert code == 2 and len(err) == 1 and needle in err[0], (needle, err)
+    assert main([*base, "--frames", "3", "--resume", str(edited(good, tmp_path / "same.npz")), "--out",
+                 str(tmp_path / "o.gif")]) == 0  # the copy itself, unedited, resumes
+
+
 @pytest.mark.parametrize("args,needle", [
     (["configs/glass_pane.toml", "--save-state", "{d}/x.npz"], "fracture scenes cannot be checkpointed"),
     (["configs/can_crush.toml", "--resume", "{d}/missing.npz"], "no such checkpoint"),

@@ -42,7 +42,7 @@ def direct_arrays(cfg: Config, vertices: np.ndarray, triangles: np.ndarray) -> B
     )
 
 
-def _unit(vec, name: str) -> np.ndarray:
+def unit_vector(vec, name: str) -> np.ndarray:
     v = vector3(vec, name)
     n = float(np.linalg.norm(v))
     if n < 1e-12:
@@ -94,7 +94,7 @@ class DirectSolver:
         self.state = DirectState(arrays.n_particles, self.real)
         self.walls = None  # the direct model collides with nothing
         self.plasticity = self.strain_limit = None  # nor has springs: the window's spring panel sees no such phase
-        self.direction = _unit(d.force, "direct.force")
+        self.direction = unit_vector(d.force, "direct.force")
         self.strength = d.strength
         # a GPU backend sums the centroid in parallel blocks (runtime.serial_ok()); the CPU in one serial loop
         self.blocks = None if runtime.serial_ok() else FieldGroup()
@@ -153,6 +153,17 @@ class DirectSimulation(OwnsSolver):
         self._next_key = 0
         self.refresh()
 
+    CONTROLS = ("strength", "radius", "max_deviation", "c", "noise", "bulge")  # the panel's values
+
+    @classmethod
+    def checked_controls(cls, values: dict) -> dict:
+        """{control: float} of ``values`` (every name in CONTROLS), each checked as its setter checks it (ValueError
+        naming it), before any is set: what a checkpoint restores. strength, a property, may be 0."""
+        missing = [k for k in cls.CONTROLS if k not in values]
+        if missing:
+            raise ValueError(f"direct.{missing[0]}: missing")
+        return {k: _control(k, values[k], getattr(cls.__dict__[k], "zero_ok", True)) for k in cls.CONTROLS}
+
     # -- controls (the window and the panel call these) -----------------------------------------------
     # radius (m), max_deviation (m) and c (the clamp's parameter) must stay > 0, noise and bulge >= 0, as in
     # [direct]: a bad value is refused when it is set, before any update uses it
@@ -177,7 +188,7 @@ class DirectSimulation(OwnsSolver):
 
     def set_direction(self, vec) -> None:
         """Point the force along ``vec`` (3,) (normalised; ValueError when zero). Keeps until the next timeline key."""
-        self.solver.direction = _unit(vec, "direction")
+        self.solver.direction = unit_vector(vec, "direction")
 
     def apply_acceleration(self, a) -> None:
         """What WASD calls on a spring body: here a non-zero ``a`` (3,) turns the force direction; zero keeps it."""
@@ -200,7 +211,7 @@ class DirectSimulation(OwnsSolver):
         the panel's values (strength, radius, ...) and the running flag stay as they are."""
         kernels.reset(self.solver.model, self.solver.state)
         self.solver.centroid()
-        self.solver.direction = _unit(self.cfg.direct.force, "direct.force")
+        self.solver.direction = unit_vector(self.cfg.direct.force, "direct.force")
         self.time, self.n_steps, self._next_key = 0.0, 0, 0
         self.refresh()
 
@@ -244,7 +255,7 @@ class DirectSimulation(OwnsSolver):
     def _apply_timeline(self) -> None:
         keys = self.cfg.direct.timeline
         while self._next_key < len(keys) and self.time >= keys[self._next_key].time - 1e-9:
-            self.solver.direction = _unit(keys[self._next_key].direction, f"direct.timeline[{self._next_key}]")
+            self.solver.direction = unit_vector(keys[self._next_key].direction, f"direct.timeline[{self._next_key}]")
             self._next_key += 1
 
 
