@@ -193,7 +193,14 @@ def _clean_edges(edges: np.ndarray, n: int) -> np.ndarray:
         raise MeshError(f"edges: index out of range [0, {n})")
     if np.any(edges[:, 0] == edges[:, 1]):
         raise MeshError("edges: a spring joins a particle to itself")
-    return np.sort(edges.astype(np.int64), axis=1)
+    springs = np.sort(edges.astype(np.int64), axis=1)
+    pairs, counts = np.unique(springs, axis=0, return_counts=True)
+    if np.any(counts > 1):  # two springs on one pair would double its stiffness unnoticed
+        twice = int(np.flatnonzero(counts > 1)[0])
+        rows = np.flatnonzero((springs == pairs[twice]).all(axis=1))[:2].tolist()
+        raise MeshError(f"edges: the pair {pairs[twice].tolist()} is given twice (rows {rows[0]} and {rows[1]}); give "
+                        "each spring once, e.g. np.unique(np.sort(edges, axis=1), axis=0)")
+    return springs
 
 
 def _masses(cfg: Config, points: np.ndarray, tris: np.ndarray) -> np.ndarray:

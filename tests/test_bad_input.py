@@ -152,6 +152,13 @@ def test_from_mesh_bad_edges_are_mesh_errors(make_sim, edges):
         make_sim({}, vertices=np.eye(3), edges=edges)
 
 
+@pytest.mark.parametrize("edges", [[[0, 1], [1, 2], [1, 0]], [[2, 1], [0, 1], [2, 1]]])
+def test_from_mesh_duplicate_edges_are_refused_naming_the_pair(make_sim, edges):
+    """A pair given twice (in either order) would be two parallel springs, twice the stiffness, unnoticed."""
+    with pytest.raises(crushfx.MeshError, match=r"the pair \[\d, \d\] is given twice \(rows 0 and 2\)"):
+        make_sim({}, vertices=np.eye(3), edges=np.array(edges))
+
+
 @pytest.mark.parametrize("triangles", [[[0, 1, 2**70]], [[0.5, 1, 2]], [["a", "b", "c"]], [[0, 1]], [[[0, 1, 2]]]])
 def test_from_mesh_unconvertible_triangles_are_mesh_errors(make_sim, triangles):
     with pytest.raises(crushfx.MeshError):
