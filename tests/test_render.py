@@ -1,5 +1,6 @@
 """Smoke render of every scene in configs/: a few frames offscreen, not blank, and the scene moves."""
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -107,9 +108,10 @@ def test_video_writer_thread_writes_every_frame_in_order(tmp_path):
 
 
 def test_a_streamed_gif_is_on_disk_as_it_records_and_has_imageios_pixels(tmp_path):
-    """The window's --record .gif (VideoWriter(stream=True)): each frame reaches the file when it is encoded, not
-    at the end (imageio's writer held them all: 6.4 GB after a 37 s session), and the finished file has the frames,
-    their timing and their pixels exactly as imageio's optimised writer gives them."""
+    """The window's --record .gif (VideoWriter(stream=True)): each frame reaches the file when the next one comes
+    (its delay is known then), not at the end (imageio's writer held them all: 6.4 GB after a 37 s session), and
+    the finished file has the frames, their timing and their pixels exactly as the held, optimised writer (what
+    headless runs write) gives them."""
     from crushfx.render.recorder import VideoWriter
 
     rng = np.random.default_rng(1)
@@ -184,3 +186,76 @@ def test_failed_step_keeps_the_frames_drawn_before_it(tmp_path):
     assert frames.shape[0] == 3
     assert not any(frame_is_blank(f) for f in frames)
     assert not list(tmp_path.glob(".*partial*"))
+
+
+@pytest.mark.parametrize("fps,copies", [(30, [1] * 90), (60, [1] * 90), (24, [1, 3, 1, 2] * 20), (50, [1] * 40),
+                                        (7, [1] * 30), (240, [1] * 100)])
+def test_gif_delays_add_up_to_the_video_time_and_none_is_under_2_cs(fps, copies):
+    """GIF delays are whole centiseconds. Every kept frame starts at its video time rounded to the centisecond (so
+    the file lasts what the video does: Pillow's truncation made a 30 fps GIF 10 % fast), and no delay is under 2
+    cs (browsers show 0-1 cs frames for 10 cs): a frame that would start too soon after the kept one is dropped."""
+    from crushfx.render.gif import MIN_DELAY, GifClock
+
+    clock, starts, kept_at, frames = GifClock(fps), [], [], 0
+    for c in copies:
+        keep, delay = clock.add(c)
+        if keep:
+            kept_at.append(frames)
+            if delay is not None:
+                starts.append(delay)
+        frames += c
+    delays = [*starts, clock.last()]
+    assert min(delays) >= MIN_DELAY
+    assert sum(delays) == round(100 * frames / fps)  # the whole video's time, to the centisecond
+    exact = np.array(kept_at[1:]) * 100 / fps  # each later kept frame's video start, cs
+    assert np.all(np.abs(np.cumsum(delays[:-1]) - exact) <= 0.5 + 1e-9)
+    if fps <= 100 / MIN_DELAY and all(c == 1 for c in copies):
+        assert len(kept_at) == len(copies)  # at 50 fps or less no frame is dropped
+    assert kept_at[0] == 0 and max(delays) <= max(MIN_DELAY, math.ceil(100 * max(copies) / fps)) + 1  # no more dropped
+
+
+@pytest.mark.parametrize("stream", [False, True])
+@pytest.mark.parametrize("fps", [30, 60])
+def test_gif_files_last_as_long_as_the_video(tmp_path, stream, fps):
+    """Both GIF writers, 30 frames at 30 and 60 fps: the file's delays add up to 1 s and 0.5 s (they were 0.9 and
+    0.3 s), none under 20 ms, read back by Pillow."""
+    from PIL import Image
+
+    from crushfx.render.recorder import VideoWriter
+
+    writer = VideoWriter(tmp_path / "t.gif", fps, stream=stream)
+    for frame in _gray_frames(12) * 2 + _gray_frames(6):
+        writer.append(frame)
+    writer.finish()
+    with Image.open(tmp_path / "t.gif") as im:
+        durations = []
+        for k in range(im.n_frames):
+            im.seek(k)
+            durations.append(im.info["duration"])
+    assert sum(durations) == round(1000 * 30 / fps) and min(durations) >= 20, durations
+
+
+def test_appended_copies_are_video_frames(tmp_path):
+    """``append(frame, copies)``: an mp4 gets the frame that many times; a GIF one frame with their time."""
+    from crushfx.render.recorder import VideoWriter
+
+    frames = _gray_frames(3)
+    mp4, gif = VideoWriter(tmp_path / "c.mp4", 10), VideoWriter(tmp_path / "c.gif", 10)
+    for writer in (mp4, gif):
+        for frame, copies in zip(frames, (1, 3, 2), strict=True):
+            writer.append(frame, copies)
+        assert writer.frames == 6
+        writer.finish()
+    means = [float(f.mean()) for f in iio.imiter(tmp_path / "c.mp4")]
+    assert np.allclose(means, [0, 20, 20, 20, 40, 40], atol=3), means
+    assert len(iio.imread(tmp_path / "c.gif", index=None)) == 3
+
+
+def test_session_clock_follows_the_wall_clock():
+    """The window's recording: a frame drawn at wall time t covers the video frames up to t * fps (a slow window's
+    frames repeat, a fast window's extra frames are not recorded), so the video lasts as long as the session."""
+    from crushfx.render.recorder import SessionClock
+
+    clock = SessionClock(30)
+    assert [clock.copies(t) for t in (10.0, 10.1, 10.11, 10.5, 10.5, 13.0)] == [1, 3, 0, 12, 0, 75]
+    assert clock.frames == int(3.0 * 30) + 1

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 import pytest
 
@@ -83,16 +84,17 @@ def xdo(display, *args, timeout=60):
 class Session:
     """main.py running in a window on ``display``, writing a trace."""
 
-    def __init__(self, display, tmp_path: Path):
+    def __init__(self, display, tmp_path: Path, record: Path | None = None):
         self.display = display
         scene = tmp_path / "float.toml"
         scene.write_text(SCENE)
         self.trace = tmp_path / "T.jsonl"
         self.log = open(tmp_path / "log.txt", "w+")  # noqa: SIM115 - closed in finish()
         # --benchmark-frames caps the run so a lost Esc cannot hang the test.
+        extra = ["--record", str(record)] if record is not None else []
         self.proc = subprocess.Popen([sys.executable, "main.py", str(scene), "--trace", str(self.trace),
-                                      "--benchmark-frames", "100000"], cwd=ROOT, stdout=self.log, stderr=self.log,
-                                     env={**os.environ, "DISPLAY": display})
+                                      "--benchmark-frames", "100000", *extra], cwd=ROOT, stdout=self.log,
+                                     stderr=self.log, env={**os.environ, "DISPLAY": display})
         self.window = xdo(display, "search", "--sync", "--name", "CrushFX").split()[0]
         self._wait_for_frames(10)  # kernels compiled, frames flowing
         xdo(display, "windowfocus", "--sync", self.window)
@@ -249,7 +251,10 @@ def test_click_and_drag_pulls_the_picked_particle_toward_the_mouse(display, tmp_
 
 
 def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
-    s = Session(display, tmp_path)
+    """Also records the session (--record): the video lasts as long as the session did on the wall clock, the
+    pauses included, whatever the window's frame rate."""
+    video = tmp_path / "session.mp4"
+    s = Session(display, tmp_path, record=video)
     xdo(display, "mousemove", "--window", s.window, WIDTH - 20, 20)
     for key, wait in (("space", 0.6), ("n", 0.5), ("n", 0.5), ("space", 0.4), ("r", 0.4)):
         xdo(display, "key", key)
@@ -273,6 +278,13 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
     drops = np.nonzero(np.diff(t) < 0)[0]
     assert len(drops) == 1 and drops[0] > b
     assert math.isclose(t[drops[0] + 1], frame_dt, rel_tol=1e-9)
+    # The recording runs from the first simulated frame (the trace's first row) to the last drawn one (a few
+    # frames after the last row at most), at the wall clock's pace: before, a frame per drawn frame (2.6x too long
+    # when the window drew 78 frames a second, recorded at 30)
+    frames, fps = sum(1 for _ in iio.imiter(video)), 30  # render.fps: the scene leaves it at its default
+    print(f"recorded {frames} frames = {frames / fps:.2f} s; trace {wall[0]:.2f}-{wall[-1]:.2f} s; {len(rows)} rows;"
+          f" drawn at {len(rows) / (wall[-1] - wall[0]):.1f} fps")
+    assert wall[-1] - wall[0] - 1 / fps <= frames / fps <= wall[-1] - wall[0] + 0.25, (frames, wall[0], wall[-1])
 
 
 def test_no_x_server_exits_2_with_one_line(tmp_path):

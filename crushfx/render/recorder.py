@@ -1,4 +1,5 @@
-"""Headless rendering: an offscreen GGUI window whose frames go to an mp4 or gif through imageio.
+"""Headless rendering: an offscreen GGUI window whose frames go to an mp4 (imageio's ffmpeg) or a gif
+(:mod:`crushfx.render.gif`).
 
 Frames are written to a hidden temporary name beside the output and renamed into place when the file is
 complete, so a crash never leaves a truncated file under the final name. Encoding runs on a worker thread
@@ -21,6 +22,7 @@ import taichi as ti
 
 from crushfx.config import RenderConfig
 from crushfx.render.camera import light_scene, make_camera
+from crushfx.render.gif import GifFile, GifStream
 from crushfx.render.view import SceneView
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -238,33 +240,24 @@ class Offscreen:
         self.window.destroy()
 
 
-class GifStream:
-    """A .gif written frame by frame (imageio's GIF writer holds every frame until it closes, 1.6 MB each at
-    960x540: a window recording of a few minutes would fill the memory). Each frame gets its own adaptive palette
-    (a local colour table), as imageio's writer gives it, and the same pixels; the file is 2-3x larger, as no
-    frame is cropped to what changed since the last one (BENCHMARKS.md "Interactive window")."""
+class SessionClock:
+    """How many video frames at ``fps`` each frame a window draws stands for, so that its recording plays at the
+    pace the window showed it (a window drawing 24 frames a second, recorded at 30 fps, played 1.25x fast when
+    each drawn frame was one video frame): the frame drawn at wall time t covers the video frames up to t * fps
+    since the first. 0 when the window draws faster than ``fps``: that frame is not recorded (nor read back)."""
 
-    def __init__(self, path: Path, fps: int):
-        self.file = open(path, "wb")  # noqa: SIM115 - closed in close()
-        self.duration = 1000.0 / fps  # ms
-        self.frames = 0
+    def __init__(self, fps: int):
+        self.fps = fps
+        self.t0: float | None = None
+        self.frames = 0  # video frames covered so far
 
-    def append_data(self, frame: np.ndarray) -> None:
-        from PIL import GifImagePlugin, Image
-
-        im = Image.fromarray(np.ascontiguousarray(frame)).convert("P", palette=Image.Palette.ADAPTIVE)
-        if self.frames == 0:  # the logical screen, a global palette and the NETSCAPE loop block
-            self.file.write(b"".join(GifImagePlugin.getheader(im, None, {"loop": 0})[0]))
-        self.file.write(b"".join(GifImagePlugin.getdata(im, duration=self.duration, include_color_table=True)))
-        self.file.flush()  # on disk frame by frame, whatever the frame's size
-        self.frames += 1
-
-    def close(self) -> None:
-        if not self.file.closed:
-            try:
-                self.file.write(b";")  # the trailer
-            finally:
-                self.file.close()
+    def copies(self, now: float) -> int:
+        if self.t0 is None:
+            self.t0 = now
+        due = int((now - self.t0) * self.fps + 1e-6) + 1  # (1e-6: 0.1 s at 30 fps is 3 frames, not 2.9999)
+        n = max(0, due - self.frames)
+        self.frames += n
+        return n
 
 
 class VideoWriter:
@@ -286,8 +279,7 @@ class VideoWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
         if self.path.suffix.lower() == ".gif":
-            self.writer = GifStream(self.tmp, fps) if stream else imageio.get_writer(self.tmp, mode="I",
-                                                                                     duration=1000.0 / fps, loop=0)
+            self.writer = GifStream(self.tmp, fps) if stream else GifFile(self.tmp, fps)
         else:
             # x264's veryfast preset: 30 % less encoder CPU than the default (medium) on can_crush, same error
             # against the source frames, a slightly smaller file (BENCHMARKS.md "Headless rendering")
@@ -306,17 +298,23 @@ class VideoWriter:
         self._worker.start()
 
     def _work(self) -> None:
+        gif = isinstance(self.writer, GifFile | GifStream)
         while True:
-            frame = self._queue.get()
-            if frame is None:
+            item = self._queue.get()
+            if item is None:
                 return
             if self._error is not None or self._skip:
                 continue  # drain after a failure or an abort so a blocked put wakes up
+            frame, copies = item
             try:
                 t0 = time.perf_counter()
-                self.writer.append_data(frame)
+                if gif:  # one frame, its delay the copies' time
+                    self.writer.append_data(frame, copies)
+                else:
+                    for _ in range(copies):
+                        self.writer.append_data(frame)
                 self.encode_ms += 1e3 * (time.perf_counter() - t0)
-                self.encoded += 1
+                self.encoded += copies
             except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
                 self._error = exc
 
@@ -325,14 +323,14 @@ class VideoWriter:
             code = getattr(self._error, "errno", None) or errno.EIO  # a full disk breaks ffmpeg's pipe
             raise OSError(code, f"encoding failed: {self._error}", str(self.path)) from self._error
 
-    def append(self, frame: np.ndarray) -> None:
-        """Queue one (H, W, 3) uint8 frame (not to be modified afterwards). After an encoder failure: abort and
-        raise."""
+    def append(self, frame: np.ndarray, copies: int = 1) -> None:
+        """Queue one (H, W, 3) uint8 frame (not to be modified afterwards), shown for ``copies`` video frames (a
+        GIF keeps one frame with their time). After an encoder failure: abort and raise."""
         if self._error is not None:
             self.abort()
             self._raise()
-        self._queue.put(frame)
-        self.frames += 1
+        self._queue.put((frame, int(copies)))
+        self.frames += int(copies)
 
     def _stop_worker(self) -> None:
         if not self._closed:

@@ -38,7 +38,7 @@ from crushfx.render import input as inp
 from crushfx.render import pipeline
 from crushfx.render.camera import light_scene, make_camera
 from crushfx.render.panel import LIVE, REBUILD_NOW, REBUILD_ON_RESET, Panel, Readout, Tuning, pick_spring
-from crushfx.render.recorder import VideoWriter, frame_from_window, steady_heap
+from crushfx.render.recorder import SessionClock, VideoWriter, frame_from_window, steady_heap
 from crushfx.render.view import SceneView
 
 RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
@@ -135,6 +135,7 @@ class Sandbox:
         self.pick_line = g.vector(3, ti.f32, 2)
         g.finalize()
         self.writer = VideoWriter(record, render.fps, stream=True) if record else None  # a session has no end
+        self.session_clock = SessionClock(render.fps)  # the recording follows the wall clock, as the window did
         self.tracer = TraceWriter(trace) if trace else None
         self.paused = False
         self.step_once = False
@@ -362,10 +363,13 @@ class Sandbox:
         changed, clicked = self.panel.draw(self.gui, self.tuning, self.readout)
         self._apply(changed, clicked)
         t3 = time.perf_counter()
-        if self.writer is not None or self.screenshot:
+        # recorded from the first simulated frame on (not the seconds the kernels compile), at the wall clock's pace
+        recording = self.writer is not None and self.sim_frames > 0
+        copies = self.session_clock.copies(time.perf_counter()) if recording else 0
+        if copies or self.screenshot:
             image = frame_from_window(self.window)
-            if self.writer is not None:
-                self.writer.append(image)
+            if copies:
+                self.writer.append(image, copies)
             if self.screenshot:
                 self._save_png(image)
         t4 = time.perf_counter()
