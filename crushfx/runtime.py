@@ -36,6 +36,9 @@ _F64 = None  # cached answer of _device_f64()
 _BLOCK_DIM = None  # threads per GPU block forced at init (a backend that failed _atomics_in_loops_ok), or None
 _WIDE_BLOCK = None  # threads per block for loops without atomics in inner loops, where _BLOCK_DIM is forced
 WIDE_BLOCK = 128  # Taichi's default threads per GPU block
+# Taichi starts every CPU thread it is given at init: --threads 100000 exhausted the machine's threads (and another
+# process's init failed with "Resource temporarily unavailable") instead of being refused
+MAX_THREADS = 256
 _THREADS = None  # the CPU thread count asked of init (None: Taichi's default), for a worker process to match
 SAFE_BLOCK_DIMS = (8, 1)  # tried in order; 8: lavapipe's SIMD width on 256-bit AVX
 # Taichi's control-flow-graph passes (store-to-load forwarding, dead stores over the whole kernel) take most of the
@@ -57,8 +60,9 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
     global _ARCH, _THREADS
     if arch not in ARCHS:
         raise ConfigError(f"--arch: must be one of {', '.join(ARCHS)}, got {arch!r}")
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1):
-        raise ConfigError(f"--threads: must be an integer >= 1, got {threads!r}")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, numbers.Integral)
+                                or not 1 <= threads <= MAX_THREADS):
+        raise ConfigError(f"--threads: must be an integer from 1 to {MAX_THREADS}, got {threads!r}")
     if _ARCH is not None:
         _check_same_setup(arch, threads)
         return _ARCH
@@ -70,7 +74,7 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
     if threads is not None:
         kwargs["cpu_max_num_threads"] = int(threads)
     elif os.environ.get("CRUSHFX_THREADS"):
-        kwargs["cpu_max_num_threads"] = env_int("CRUSHFX_THREADS", 1)
+        kwargs["cpu_max_num_threads"] = env_int("CRUSHFX_THREADS", 1, maximum=MAX_THREADS)
     cfg_env = cfg_passes_env()
     if cfg_env is None and arch == "cpu":
         kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION
@@ -125,9 +129,9 @@ def compile_env() -> dict[str, str]:
     return {} if value is None else {CFG_ENV: "1" if value else "0"}
 
 
-def env_int(name: str, minimum: int, default: int | None = None) -> int | None:
+def env_int(name: str, minimum: int, default: int | None = None, maximum: int | None = None) -> int | None:
     """The integer in environment variable ``name`` (``default`` when unset or empty); ConfigError naming the
-    variable when it is not an integer >= ``minimum``."""
+    variable when it is not an integer >= ``minimum`` (and <= ``maximum``, when given)."""
     value = os.environ.get(name, "").strip()
     if not value:
         return default
@@ -135,8 +139,9 @@ def env_int(name: str, minimum: int, default: int | None = None) -> int | None:
         number = int(value)
     except ValueError:
         number = None
-    if number is None or number < minimum:
-        raise ConfigError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+    if number is None or number < minimum or (maximum is not None and number > maximum):
+        bounds = f">= {minimum}" if maximum is None else f"from {minimum} to {maximum}"
+        raise ConfigError(f"{name}: must be an integer {bounds}, got {value!r}")
     return number
 
 

@@ -117,8 +117,8 @@ def test_from_mesh_weld_is_a_bool(make_sim):
 @pytest.mark.parametrize("arch, threads, needle", [
     ("cuda", None, "--arch cuda: Taichi already runs on"), ("vulkan", None, "--arch vulkan: Taichi already runs"),
     ("gpu", None, "--arch gpu: Taichi already runs"), ("cpu", 7, "--threads 7: Taichi already runs with"),
-    ("tpu", None, "--arch: must be one of"), ("cpu", -1, "--threads: must be an integer >= 1, got -1"),
-    ("cpu", 1.5, "--threads: must be an integer >= 1")])
+    ("tpu", None, "--arch: must be one of"), ("cpu", -1, "--threads: must be an integer from 1 to 256, got -1"),
+    ("cpu", 1.5, "--threads: must be an integer from 1"), ("cpu", 100000, "from 1 to 256, got 100000")])
 def test_a_second_init_asking_for_another_setup_is_refused(arch, threads, needle):
     """Taichi is set up once per process (conftest: the CPU, default threads): asking for another backend or
     thread count afterwards is refused, not silently ignored; asking for the same returns it."""
