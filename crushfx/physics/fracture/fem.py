@@ -43,6 +43,7 @@ import taichi as ti
 from crushfx import runtime
 from crushfx.physics.fields import FieldGroup
 from crushfx.physics.fracture import transfer
+from crushfx.physics.loops import past, span, wide_block
 
 JACOBI_SWEEPS = 6  # cyclic sweeps of 3 rotations: converged to float32 round-off for any 3x3 symmetric matrix
 TINY = 1e-30
@@ -290,8 +291,9 @@ class ElementForces:
     def flow(self, model: ti.template(), state: ti.template(), yield_strain: ti.f64, hardening: ti.f64):
         """_flow for every live triangle (xpbd's parallel form without a crack test)."""
         if ti.static(self.plastic):
-            for t in range(self.live_triangles[None]):
-                if self.tri_area[t] > 0:
+            ti.loop_config(block_dim=ti.static(wide_block()))
+            for t in range(span(self.live_triangles[None], self.t_cap)):  # physics/loops.py
+                if not past(t, self.live_triangles[None]) and self.tri_area[t] > 0:
                     self._flow(model, state, t, ti.cast(yield_strain, self.real), ti.cast(hardening, self.real))
 
     @ti.func
@@ -438,13 +440,20 @@ class ElementForces:
         self.event_count[None] = 0
         self.bound_peak[None] = 0.0
         r = self.real
-        ti.loop_config(serialize=self.serial)
-        for t in range(self.live_triangles[None]):
+        # on GPU backends over the capacity, the headroom skipped (physics/loops.py); the element loop makes no
+        # atomic operation, so it takes wide blocks; the node loop's candidates take slots after divergent CSR loops
+        # (not what runtime's wide-block check covers), so it keeps the narrow ones
+        ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
+        for t in range(span(self.live_triangles[None], self.t_cap)):
+            if past(t, self.live_triangles[None]):
+                continue
             if self.tri_area[t] > 0:
                 self._element(model, state, t, ti.cast(lam, r), ti.cast(mu, r), ti.cast(phi, r), ti.cast(psi, r),
                               ti.cast(yield_strain, r), ti.cast(hardening, r))
         ti.loop_config(serialize=self.serial_nodes)
-        for i in range(self.live_particles[None]):
+        for i in range(span(self.live_particles[None], self.n_cap)):
+            if past(i, self.live_particles[None]):
+                continue
             self._node(state, i, ti.cast(toughness, r))
 
     @ti.kernel

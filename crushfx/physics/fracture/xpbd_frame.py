@@ -42,6 +42,7 @@ import taichi as ti
 from crushfx.physics.fields import FieldGroup
 from crushfx.physics.integrators.membrane import Membrane
 from crushfx.physics.integrators.xpbd import color_springs, launch_width
+from crushfx.physics.loops import past, span, wide_block
 from crushfx.physics.model import fill_rows
 
 # The crack refinement: a step is cut into ``refinement(dt)`` substeps (each at most crack_dt, the longest the crack
@@ -287,8 +288,10 @@ class XPBDFracture:
         if ti.static(self.has_lambda):
             for s in range(self.model.n_springs):
                 self.it.spring_lambda[s] = 0.0
-            for t in range(self.el.live_triangles[None]):
-                self.membrane.clear(t)
+            ti.loop_config(block_dim=ti.static(wide_block()))
+            for t in range(span(self.el.live_triangles[None], self.el.t_cap)):  # physics/loops.py
+                if not past(t, self.el.live_triangles[None]):
+                    self.membrane.clear(t)
 
     @ti.kernel
     def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
@@ -324,8 +327,10 @@ class XPBDFracture:
         for _ in range(1):  # a serial top-level loop: the single pick attachment
             self.it._pick(model, state, ext, h)
         self._yield(model, state, y, hard)
-        for i in range(self.el.live_particles[None]):
-            self._velocity(state, i, inv_h)
+        ti.loop_config(block_dim=ti.static(wide_block()))
+        for i in range(span(self.el.live_particles[None], self.el.n_cap)):
+            if not past(i, self.el.live_particles[None]):
+                self._velocity(state, i, inv_h)
 
     @ti.kernel
     def _damp_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
@@ -339,5 +344,7 @@ class XPBDFracture:
     @ti.kernel
     def _walls_k(self, state: ti.template(), t: ti.f64, dt: ti.f64):
         if ti.static(self.it.has_walls):
-            for i in range(self.el.live_particles[None]):
-                self.it.walls.collide(state, i, ti.cast(t, self.model.real), ti.cast(dt, self.model.real))
+            ti.loop_config(block_dim=ti.static(wide_block()))
+            for i in range(span(self.el.live_particles[None], self.el.n_cap)):
+                if not past(i, self.el.live_particles[None]):
+                    self.it.walls.collide(state, i, ti.cast(t, self.model.real), ti.cast(dt, self.model.real))
