@@ -259,3 +259,17 @@ def test_session_clock_follows_the_wall_clock():
     clock = SessionClock(30)
     assert [clock.copies(t) for t in (10.0, 10.1, 10.11, 10.5, 10.5, 13.0)] == [1, 3, 0, 12, 0, 75]
     assert clock.frames == int(3.0 * 30) + 1
+
+
+def test_a_one_frame_gif_is_written(tmp_path):
+    """A one-frame GIF (``--frames 1``): one frame of 1 / fps, rounded to the centisecond (the held writer's frame
+    list and its delays)."""
+    from PIL import Image
+
+    from crushfx.render.recorder import VideoWriter
+
+    writer = VideoWriter(tmp_path / "one.gif", 30)
+    writer.append(_gray_frames(2)[1])
+    assert writer.finish() == tmp_path / "one.gif"
+    with Image.open(tmp_path / "one.gif") as im:
+        assert im.n_frames == 1 and im.info["duration"] == 30

@@ -63,9 +63,10 @@ class GifFile:
         if not self.images:
             return
         first, *rest = self.images
-        first.save(self.path, format="GIF", save_all=bool(rest), append_images=rest,
-                   duration=[*self.delays, 10 * self.clock.last()], loop=0)
         self.images = []
+        delays = [*self.delays, 10 * self.clock.last()]
+        first.save(self.path, format="GIF", save_all=bool(rest), append_images=rest,
+                   duration=delays if rest else delays[0], loop=0)  # Pillow takes a list for several frames only
 
 
 class GifStream:
