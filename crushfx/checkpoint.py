@@ -343,14 +343,15 @@ class Interrupted(KeyboardInterrupt):
 
 
 def interrupted(sim, stop: StopRequest, frame: int, state_path, out: Path) -> Interrupted:
-    """Write the checkpoint of an interrupted run (to ``save_state``, else beside the video) and describe it."""
+    """Write the checkpoint of an interrupted run, the state of ``frame`` (the first it did not render), to
+    ``save_state`` (else beside the video) and describe it."""
     name = signal.Signals(stop.signum).name
     try:
         check_resumable(sim)
     except ConfigError:
-        return Interrupted(stop.exit_code, f"interrupted by {name} at frame {frame}; no checkpoint (fracture "
+        return Interrupted(stop.exit_code, f"interrupted by {name} before frame {frame}; no checkpoint (fracture "
                                            "scenes cannot be resumed)")
     path = save_state(sim, Path(state_path) if state_path is not None else Path(out).with_suffix(".interrupted.npz"),
                       frame)
-    return Interrupted(stop.exit_code, f"interrupted by {name} at frame {frame}; state saved to {path} "
+    return Interrupted(stop.exit_code, f"interrupted by {name} before frame {frame}; its state saved to {path} "
                                        f"(continue with --resume {path})")

@@ -193,8 +193,10 @@ def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
 
         start = load_state(sim, args.resume)
     frames = args.frames or cfg.render.frames
-    if start >= frames:
-        raise BadInput(f"--resume {args.resume}: the checkpoint is at frame {start}, past --frames {frames}")
+    if headless and start >= frames:  # a checkpoint at frame k renders from k; the window plays on regardless
+        given = f"--frames {frames}" if args.frames else f"the scene's render.frames {frames} (give --frames)"
+        raise BadInput(f"--resume {args.resume}: the checkpoint is at frame {start}, nothing to render before "
+                       f"{given}")
     if headless:
         from crushfx.headless import render_headless
 

@@ -64,10 +64,12 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     or one USD / PC2 / MDD file named after the scene, finished with the frames so far when the run stops early);
     a sequence of formats writes each of them.
 
-    ``save_state`` (.npz): a checkpoint of the last frame's state at the end, and every ``checkpoint_every``
-    frames. SIGINT / SIGTERM stop the run at the end of the current frame: video and trace are finished with the
-    frames so far, a checkpoint goes to ``save_state`` (or ``<out>.interrupted.npz``) and
-    :class:`crushfx.checkpoint.Interrupted` propagates.
+    ``save_state`` (.npz): a checkpoint at the end, and every ``checkpoint_every`` frames. A checkpoint at frame k
+    holds the state of frame k, which this run has not rendered (at the end: the frame after the last, one more
+    frame simulated), so a run resumed from it renders k first: its video, trace and exports continue the ones
+    before, without a frame twice. SIGINT / SIGTERM stop the run at the end of the current frame: video and trace
+    are finished with the frames so far, a checkpoint of the next frame goes to ``save_state`` (or
+    ``<out>.interrupted.npz``) and :class:`crushfx.checkpoint.Interrupted` propagates.
 
     Each frame is submitted to GGUI, the next one simulates while a worker thread renders it, then it is converted
     and queued to the encoder thread. ``timer`` (:class:`crushfx.render.recorder.StageTimer`): per frame, ms spent in
@@ -111,6 +113,9 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
                 if timer is not None:
                     timer.next_frame()
                 if stop.requested:
+                    if shown == frame:  # the signal came before this frame's step: the checkpoint is the next one
+                        sim.step_frame()
+                        shown = frame + 1
                     raise checkpoint.interrupted(sim, stop, shown, save_state, out)
     except (UnstableError, KeyboardInterrupt):
         try:
@@ -128,8 +133,9 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
         bar.close()
         offscreen.close()
     path = finish_outputs(writer, exporter, tracer)
-    if save_state is not None:
-        checkpoint.save_state(sim, save_state, shown)
+    if save_state is not None:  # the frame after the last rendered one: a run resumed from it renders that first
+        sim.step_frame()
+        checkpoint.save_state(sim, save_state, frames)
     return path
 
 

@@ -40,10 +40,10 @@ def test_resume_is_bit_identical_to_the_uninterrupted_run(tmp_path, capsys):
                  "--save-state", str(a), *SMALL]) == 0
     assert main(["configs/can_crush.toml", "--headless", "--frames", "4", "--out", str(tmp_path / "b.mp4"),
                  "--save-state", str(b), "--checkpoint-every", "2", *SMALL]) == 0
-    assert checkpoint.read_meta(b)["frame"] == 3  # the state of the last frame shown
+    assert checkpoint.read_meta(b)["frame"] == 4  # the state of the frame after the last one rendered
     assert main(["configs/can_crush.toml", "--headless", "--frames", "8", "--resume", str(b), "--out",
                  str(tmp_path / "c.mp4"), "--save-state", str(c), *SMALL]) == 0
-    assert len(list(iio.imiter(tmp_path / "c.mp4"))) == 5  # frames 3..7
+    assert len(list(iio.imiter(tmp_path / "c.mp4"))) == 4  # frames 4..7: b.mp4's 0..3 continued, none twice
     ra, rc = state_arrays(a), state_arrays(c)
     assert ra.keys() == rc.keys() and "state/particle_x" in ra
     for k in ra:
@@ -53,7 +53,7 @@ def test_resume_is_bit_identical_to_the_uninterrupted_run(tmp_path, capsys):
     substeps = sim.cfg.solver.substeps  # xpbd's "auto" chooses them (with contact: a press under 0.4 thicknesses)
     sim.close()
     assert (ma["time"], ma["steps"], ma["frame"]) == (mc["time"], mc["steps"], mc["frame"]) == (ma["time"],
-                                                                                               7 * substeps, 7)
+                                                                                               8 * substeps, 8)
     assert not list(tmp_path.glob(".*partial*"))
 
 
@@ -90,8 +90,9 @@ def test_sigterm_finishes_video_trace_and_checkpoint_then_resume_matches(tmp_pat
     rows = [json.loads(r) for r in trace.read_text().splitlines()]
     ck = out.with_suffix(".interrupted.npz")
     assert shown >= 5 and [r["frame"] for r in rows] == list(range(shown))
-    # the state of the last frame drawn, or of the next one when the signal came after that frame's step began
-    assert checkpoint.read_meta(ck)["frame"] in (shown - 1, shown)
+    # the state of the next frame, whenever the signal came: a resumed run renders it first, none twice
+    assert checkpoint.read_meta(ck)["frame"] == shown
+    assert f"before frame {shown};" in lines[0]
     assert not list(tmp_path.glob(".*partial*"))
     r, u = tmp_path / "r.npz", tmp_path / "u.npz"
     assert main(["configs/can_crush.toml", "--headless", "--frames", str(shown + 2), "--resume", str(ck), "--out",
@@ -195,7 +196,10 @@ def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
     (["configs/can_crush.toml", "--resume", "{d}/junk.npz"], "not a CrushFX checkpoint"),
     (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--set", "springs.stiffness=61"], "another scene or config"),
     (["configs/bouncy.toml", "--resume", "{d}/b.npz"], "another scene or config"),
-    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--frames", "2"], "past --frames"),
+    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--frames", "3"], "at frame 3, nothing to render before "
+                                                                             "--frames 3"),
+    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--set", "render.frames=2"], "render.frames 2 (give "
+                                                                                        "--frames)"),
     (["configs/can_crush.toml", "--checkpoint-every", "2"], "needs --save-state"),
     (["configs/can_crush.toml", "--save-state", "{d}/x.txt"], "must end in .npz"),
 ])
