@@ -44,10 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. --set springs.stiffness=2e4 (repeatable)")
     p.add_argument("--export", metavar="DIR", help="write the deformed surface of every frame to DIR")
-    p.add_argument("--export-format", type=_export_formats, metavar="FMT[,FMT...]",
+    p.add_argument("--export-format", type=_export_formats, action="append", metavar="FMT[,FMT...]",
                    help="for --export: a mesh per frame (ply, obj, vtu), one time-sampled USD file (usd, usda, usdc) "
                    "or a point cache plus rest mesh (pc2, mdd); single files are DIR/<scene>.<ext>; several "
-                   "formats, comma-separated, are written in the same run (e.g. usdc,pc2); default ply")
+                   "formats, comma-separated or repeated, are written in the same run (e.g. usdc,pc2); default ply")
     p.add_argument("--trace", metavar="FILE.jsonl", help="write one JSON line of state per frame")
     p.add_argument("--arch", choices=("cpu", "gpu", "vulkan", "cuda", "auto"), default="cpu",
                    help="Taichi backend: cpu, gpu (the best GPU backend there is), vulkan, cuda or auto (default cpu)")
@@ -82,6 +82,15 @@ def _run(args) -> int:
     from crushfx.errors import ConfigError, MeshError, UnstableError
     from crushfx.export import ExportError
 
+    for option in ("--out", "--trace", "--export", "--save-state", "--resume", "--record"):
+        value = getattr(args, option[2:].replace("-", "_"))
+        if value is not None and not value.strip():  # "" would fall back to a default or write nothing
+            raise BadInput(f"{option}: an empty path")
+    if args.export_format:  # repeated: the formats of every --export-format, each once
+        formats = [f for group in args.export_format for f in group]
+        if len(set(formats)) != len(formats):
+            raise BadInput(f"--export-format: a format named twice in {','.join(formats)}")
+        args.export_format = tuple(formats)
     if args.frames is not None and args.frames < 1:
         raise BadInput(f"--frames: must be >= 1, got {args.frames}")
     if args.threads is not None and not 1 <= args.threads <= runtime.MAX_THREADS:
@@ -149,8 +158,10 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
         same = [o for o, p in files[:k] if p.resolve() == path.resolve()]
         if same:
             raise BadInput(f"{option} {path}: the same file as {same[0]}")
+        _not_on_a_file(option, path, files[:k] + files[k + 1:], same=False)  # the same file: said above
     if headless and args.export:
         writable("--export", Path(args.export), folder=True)
+        _not_on_a_file("--export", Path(args.export), files)
         from crushfx.export import config_problem, scene_name, written_by
 
         if (problem := config_problem(args.export_format or (), cfg)) is not None:
@@ -159,6 +170,18 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
             fmt = written_by(path, args.export, args.export_format or ("ply",), scene_name(cfg))
             if fmt is not None:
                 raise BadInput(f"{option} {path}: the --export-format {fmt} export writes that file")
+
+
+def _not_on_a_file(option: str, path: Path, files: list, same: bool = True) -> None:
+    """BadInput when ``path`` is (``same``), or lies inside, the path of one of the other file outputs ``files``:
+    the run would end, after every frame, unable to write one of them (the export folder made where the video
+    goes)."""
+    where = path.resolve()
+    for other, file in files:
+        if same and file.resolve() == where:
+            raise BadInput(f"{option} {path}: the same path as {other}, a file")
+        if file.resolve() in where.parents:
+            raise BadInput(f"{option} {path}: inside {other} {file}, which is a file")
 
 
 def _default_out(scene: Path) -> Path:

@@ -92,6 +92,18 @@ def _unwritable(tmp: Path) -> list:
         (["--set", "render.width=161"], "render.width"),  # H.264 needs even sizes
         (["--set", "render.color=[2.0, 0.0, 0.0]"], "render.color"),
         (["--trace", str(tmp / "v.mp4")], "the same file as --trace"),  # --out is v.mp4 too
+        # the export folder, or an output, where another output's file goes: found at the end of the run before
+        (["--export", str(tmp / "v.mp4")], "--export " + str(tmp / "v.mp4") + ": the same path as --out, a file"),
+        (["--export", str(tmp / "e"), "--trace", str(tmp / "e")], "--export " + str(tmp / "e") + ": the same path"),
+        (["--export", str(tmp / "x.npz"), "--save-state", str(tmp / "x.npz")], "the same path as --save-state"),
+        (["--trace", str(tmp / "t3"), "--out", str(tmp / "t3" / "v.mp4")], "inside --trace"),
+        (["--export", str(tmp / "v.mp4" / "frames")], "inside --out"),
+        # an empty path fell back to the default video, or wrote nothing
+        (["--out", ""], "--out: an empty path"), (["--trace", ""], "--trace: an empty path"),
+        (["--export", ""], "--export: an empty path"), (["--save-state", " "], "--save-state: an empty path"),
+        (["--resume", ""], "--resume: an empty path"),
+        # repeated, the formats add up (below); a format in two of them is refused
+        (["--export", str(tmp / "e"), "--export-format", "usd", "--export-format", "ply,usd"], "named twice"),
     ]
 
 
@@ -109,6 +121,15 @@ def test_outputs_that_cannot_be_written_are_refused_before_the_run(tmp_path, cap
         line = one_error_line(capsys.readouterr().err)
         assert code == 2 and needle in line, (args, line)
     assert sorted(tmp_path.rglob("*")) == before
+
+
+def test_repeated_export_formats_are_all_written(tmp_path, capsys):
+    """``--export-format usd --export-format pc2`` writes both (the first was dropped without a word)."""
+    out = tmp_path / "e"
+    assert main(["configs/bouncy.toml", "--headless", "--no-progress", "--frames", "2", "--out",
+                 str(tmp_path / "v.gif"), "--set", "render.width=64", "--set", "render.height=48", "--export", str(out),
+                 "--export-format", "usda", "--export-format", "pc2"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["bouncy.obj", "bouncy.pc2", "bouncy.usda"]
 
 
 def test_an_odd_frame_size_is_fine_for_a_gif(tmp_path, capsys):
