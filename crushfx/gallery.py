@@ -90,11 +90,21 @@ def main(argv=None) -> int:
     missing = [s for s in scenes if not s.is_file()]
     if missing:
         p.error(f"{missing[0]}: no such scene file")
+    if args.frames is not None and args.frames < 1:  # 0 fell back to render.frames, -3 failed in numpy
+        p.error(f"--frames: must be >= 1, got {args.frames}")
+    from crushfx.cli import BadInput, writable
+
+    out = Path(args.out)
+    try:
+        writable("--out", out, folder=True)  # a file there, or a place nothing can be written: one line, exit 2
+        out.mkdir(parents=True, exist_ok=True)
+    except BadInput as exc:
+        p.error(str(exc))
+    except OSError as exc:
+        p.error(f"--out {out}: {exc.strerror or exc}")
     import crushfx
 
     crushfx.init("cpu")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     if args.closeup:  # the press has left by frame 100; the can rests until 150
         can = ROOT / "configs" / "can_crush.toml"
         print(render_closeup(can, out, (100, 149), (0.13, 0.06, 0.15), (0.0, 0.02, 0.0), 640, 480))

@@ -327,3 +327,22 @@ def test_bench_scenes_are_names_or_files(capsys):
         gallery_main(["configs/no_such_scene.toml"])
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 2 and len(err) == 1 and "no_such_scene" in err[0], err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--frames", "0"], "--frames: must be >= 1, got 0"), (["--frames", "-3"], "--frames: must be >= 1, got -3"),
+    (["--out", "/proc/crushfx_gallery"], "--out /proc/crushfx_gallery"), (["--out", "{file}"], "is a file"),
+    (["--width", "3"], "render.width"),
+])
+def test_gallery_bad_arguments_are_one_line_and_exit_2(tmp_path, capsys, argv, needle):
+    """The gallery's options: a frame count under 1 (0 fell back to render.frames, -3 failed in numpy), an --out
+    that is a file or a place nothing can be written (tracebacks before), a bad size: one line, exit 2."""
+    from crushfx.gallery import main as gallery_main
+
+    (tmp_path / "f.toml").write_text("")
+    argv = [a.format(file=tmp_path / "f.toml") for a in argv]
+    with pytest.raises(SystemExit) as exit_info:
+        gallery_main(["configs/bouncy.toml", *argv] + ([] if "--out" in argv else ["--out", str(tmp_path / "g")]))
+    err = capsys.readouterr().err.strip().splitlines()
+    err = [ln for ln in err if not ln.startswith("[Taichi]")]
+    assert exit_info.value.code == 2 and len(err) == 1 and needle in err[0], err
