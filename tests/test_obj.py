@@ -140,8 +140,9 @@ def test_a_seamed_model_like_spot_runs_through_the_cli(tmp_path, capsys, make_si
     ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 x\n", r"line 4: face corner 'x' is not an index"),
     ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n", r"line 4: face index 0 \(OBJ indices count from 1\)"),
     ("v 0 0 0\nv 1 0 0\nv 0 1 0\n# c\nf 1/1 2/2\n", r"line 5: a face needs at least 3 corners"),
-    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", r"triangle indices must lie in \[0, 3\), found 0\.\.8"),
-    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -1 -2 -4\n", r"triangle indices must lie in \[0, 3\), found -1\.\.2"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\nf 1 2 3\n",
+     r"line 4: face index 9 is past the file's 3 vertices \(OBJ indices count from 1\)"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -1 -2 -4\n", r"line 4: face index -4 reaches before the first vertex \(3 defined"),
     ("vt 0 0\nvn 0 0 1\n", r"the file has no points"),
     ("v 0 0 0\nv 1 0 0\nl 1 2\n", r"no triangle, quad or polygon cells"),
 ])
@@ -150,6 +151,14 @@ def test_bad_obj_lines_are_named_with_the_reason(tmp_path, body, why):
     path.write_text(body)
     with pytest.raises(MeshError, match=rf"^{re.escape(str(path))}: .*{why}"):
         load_mesh(path)
+
+
+def test_a_face_may_name_a_vertex_defined_further_down(tmp_path):
+    """A positive index is absolute (OBJ): a face before its vertices is read, in range once the file is read."""
+    path = tmp_path / "late.obj"
+    path.write_text("f 1 2 3\nv 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    v, t = load_mesh(path)
+    assert v.shape == (3, 3) and t.tolist() == [[0, 1, 2]]
 
 
 def test_the_reason_is_never_empty(tmp_path):

@@ -38,12 +38,13 @@ def read_obj(path: str) -> tuple[np.ndarray, np.ndarray]:
 
     Faces take ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn`` corners; negative indices count back from the last
     vertex defined so far; quads and n-gons are fan-triangulated keeping their winding. Raises MeshError naming
-    the file and the line for a vertex or face that cannot be read, and for a file with no vertices or faces.
-    Index ranges and non-finite coordinates are left to the caller's checks."""
+    the file and the line for a vertex or face that cannot be read or names a vertex the file does not have, and
+    for a file with no vertices or faces. Non-finite coordinates are left to the caller's checks."""
     with open(path, "rb") as f:
         text = f.read().decode("utf-8", errors="replace")
     vertices: list[tuple[float, float, float]] = []
     triangles: list[tuple[int, int, int]] = []
+    highest = (0, 0)  # the largest positive face index and its line
     for number, line in _logical_lines(text):
         if not line or line[0] == "#":
             continue
@@ -67,10 +68,18 @@ def read_obj(path: str) -> tuple[np.ndarray, np.ndarray]:
                     raise MeshError(f"{path}: line {number}: face corner {token[:30]!r} is not an index") from None
                 if i == 0:
                     raise MeshError(f"{path}: line {number}: face index 0 (OBJ indices count from 1)")
+                if i < 0 and len(vertices) + i < 0:
+                    raise MeshError(f"{path}: line {number}: face index {i} reaches before the first vertex "
+                                    f"({len(vertices)} defined so far)")
+                if i > 0:
+                    highest = max(highest, (i, number), key=lambda pair: pair[0])
                 corners.append(i - 1 if i > 0 else len(vertices) + i)  # negative: relative to the vertices so far
             triangles.extend((corners[0], corners[j], corners[j + 1]) for j in range(1, len(corners) - 1))
     if not vertices:
         raise MeshError(f"{path}: the file has no points (no 'v' lines)")
     if not triangles:
         raise MeshError(f"{path}: no triangle, quad or polygon cells (no 'f' lines)")
+    if highest[0] > len(vertices):  # a positive index may name a vertex defined further down: checked at the end
+        raise MeshError(f"{path}: line {highest[1]}: face index {highest[0]} is past the file's {len(vertices)} "
+                        "vertices (OBJ indices count from 1)")
     return np.asarray(vertices, dtype=np.float64), np.asarray(triangles, dtype=np.int64)
