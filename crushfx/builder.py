@@ -62,6 +62,12 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
         if body.params:
             raise MeshError(f"body.params: only procedural meshes take parameters; body.mesh = {body.mesh!r} names a "
                             "file (remove body.params)")
+        if not path.is_file() and not path.is_absolute():  # say where it was looked for (config.load_config)
+            scene = Path(cfg.source)
+            places = [scene.parent / path] if scene.is_file() else []
+            places.append(Path.cwd() / path)
+            raise MeshError(f"{cfg.source}: body.mesh {body.mesh}: mesh file not found (looked for "
+                            f"{' and '.join(map(str, places))})")
         vertices, triangles = geo.load_mesh(path)
         if body.fit:
             vertices = geo.fit(vertices, body.size, body.position, body.rotation)

@@ -346,3 +346,18 @@ def test_gallery_bad_arguments_are_one_line_and_exit_2(tmp_path, capsys, argv, n
     err = capsys.readouterr().err.strip().splitlines()
     err = [ln for ln in err if not ln.startswith("[Taichi]")]
     assert exit_info.value.code == 2 and len(err) == 1 and needle in err[0], err
+
+
+def test_a_missing_relative_mesh_says_where_it_was_looked_for(tmp_path, capsys, monkeypatch):
+    """A scene's relative body.mesh is looked for beside the scene, then in the current folder: when it is in
+    neither, the one line names the scene, the key and both places."""
+    from crushfx.cli import main
+
+    (tmp_path / "scenes").mkdir()
+    scene = tmp_path / "scenes" / "s.toml"
+    scene.write_text('[body]\nmesh = "parts/x.obj"\n')
+    monkeypatch.chdir(tmp_path)
+    assert main([str(scene), "--headless", "--no-progress", "--frames", "1", "--out", str(tmp_path / "o.gif")]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and f"{scene}: body.mesh parts/x.obj: mesh file not found" in err[0], err
+    assert str(tmp_path / "scenes" / "parts" / "x.obj") in err[0] and str(tmp_path / "parts" / "x.obj") in err[0]
