@@ -273,3 +273,19 @@ def test_a_one_frame_gif_is_written(tmp_path):
     assert writer.finish() == tmp_path / "one.gif"
     with Image.open(tmp_path / "one.gif") as im:
         assert im.n_frames == 1 and im.info["duration"] == 30
+
+
+def test_a_headless_run_leaves_no_imgui_ini_behind(tmp_path, monkeypatch):
+    """Dear ImGui (inside GGUI) saves imgui.ini in the current folder even for the offscreen window: a headless run
+    removes the one it made, and puts back one that was there before."""
+    from crushfx.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    scene = Path(__file__).resolve().parent.parent / "configs" / "bouncy.toml"
+    args = [str(scene), "--headless", "--no-progress", "--frames", "1", "--set", "render.width=64", "--set",
+            "render.height=48", "--out", "o.gif"]
+    assert main(args) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.gif"]
+    (tmp_path / "imgui.ini").write_text("[Window][Mine]\nPos=1,2\n")
+    assert main(args) == 0
+    assert (tmp_path / "imgui.ini").read_text() == "[Window][Mine]\nPos=1,2\n"

@@ -144,6 +144,7 @@ class Offscreen:
         self.render = render
         self.timer = timer
         steady_heap()
+        self._imgui_ini = ImguiIni()
         self.window = ti.ui.Window("CrushFX", (render.width, render.height), show_window=False, vsync=False)
         self.canvas = self.window.get_canvas()
         self.scene = self.window.get_scene()
@@ -238,6 +239,29 @@ class Offscreen:
         self._pool.shutdown(wait=True)
         self.view.destroy()
         self.window.destroy()
+        self._imgui_ini.restore()
+
+
+class ImguiIni:
+    """GGUI's Dear ImGui saves its windows' layout to ``imgui.ini`` in the current folder, even for an offscreen
+    window that shows no panel: a headless run left that file wherever it was started. ``restore()`` puts back what
+    was there (the window's own layout, say) or removes the file it made."""
+
+    def __init__(self):
+        self.path = Path.cwd() / "imgui.ini"
+        try:
+            self.before = self.path.read_bytes()
+        except OSError:
+            self.before = None
+
+    def restore(self) -> None:
+        try:
+            if self.before is None:
+                self.path.unlink(missing_ok=True)
+            elif self.path.read_bytes() != self.before:
+                self.path.write_bytes(self.before)
+        except OSError:
+            pass  # a folder nothing can be written in: nothing was left there either
 
 
 class SessionClock:
