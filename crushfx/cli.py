@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", nargs="?", help="scene TOML file (default: configs/can_crush.toml)")
     p.add_argument("--headless", action="store_true", help="render to a video instead of opening a window")
     p.add_argument("--frames", type=int, help="frames to render headless (default: render.frames of the scene)")
-    p.add_argument("--out", help="output video, .mp4 or .gif (default: recordings/<scene>.mp4)")
+    p.add_argument("--out", help="output video, .mp4 or .gif (default: the project's recordings/<scene>.mp4)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. --set springs.stiffness=2e4 (repeatable)")
     p.add_argument("--export", metavar="DIR", help="write the deformed surface of every frame to DIR")
