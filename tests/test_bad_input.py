@@ -257,7 +257,8 @@ def test_environment_variables_are_checked_like_keys(monkeypatch, name, minimum,
 
 
 @pytest.mark.parametrize("name, value, message", [
-    ("CRUSHFX_THREADS", "many", "CRUSHFX_THREADS: must be an integer >= 1, got 'many'"),
+    ("CRUSHFX_THREADS", "many", "CRUSHFX_THREADS: must be an integer from 1 to 256, got 'many'"),
+    ("CRUSHFX_THREADS", "100000", "CRUSHFX_THREADS: must be an integer from 1 to 256, got '100000'"),
     ("TI_CFG_OPTIMIZATION", "yes", "TI_CFG_OPTIMIZATION: must be 0 or 1, got 'yes'"),
 ])
 def test_bad_variable_through_the_cli_is_one_line_and_exit_2(tmp_path, name, value, message):
