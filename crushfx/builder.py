@@ -62,12 +62,8 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
         if body.params:
             raise MeshError(f"body.params: only procedural meshes take parameters; body.mesh = {body.mesh!r} names a "
                             "file (remove body.params)")
-        if not path.is_file() and not path.is_absolute():  # say where it was looked for (config.load_config)
-            scene = Path(cfg.source)
-            places = [scene.parent / path] if scene.is_file() else []
-            places.append(Path.cwd() / path)
-            raise MeshError(f"{cfg.source}: body.mesh {body.mesh}: mesh file not found (looked for "
-                            f"{' and '.join(map(str, places))})")
+        if not path.is_file() and not path.is_absolute():
+            path = _beside_the_scene(cfg, path)
         vertices, triangles = geo.load_mesh(path)
         if body.fit:
             vertices = geo.fit(vertices, body.size, body.position, body.rotation)
@@ -188,6 +184,19 @@ def _index_array(a, name: str) -> np.ndarray:
     if raw.dtype == object and raw.size and not np.array_equal(out, _as_array(raw, np.float64, name)):
         raise MeshError(f"{name}: indices must be whole numbers")
     return out
+
+
+def _beside_the_scene(cfg: Config, path: Path) -> Path:
+    """A relative body.mesh not in the current folder: the one beside the scene file (config.load_config already
+    prefers it for the scene's own body.mesh; a --set body.mesh=... comes here), else MeshError naming both places."""
+    scene = Path(cfg.source)
+    places = [scene.parent / path] if scene.is_file() else []
+    for place in places:
+        if place.is_file():
+            return place
+    places.append(Path.cwd() / path)
+    raise MeshError(f"{cfg.source}: body.mesh {path}: mesh file not found (looked for "
+                    f"{' and '.join(map(str, places))})")
 
 
 def _clean_edges(edges: np.ndarray, n: int) -> np.ndarray:

@@ -76,6 +76,15 @@ def _physics_config(cfg) -> str:
     return json.dumps(data, sort_keys=True)
 
 
+def resumable(sim) -> bool:
+    """Can this simulation's state be checkpointed (check_resumable does not refuse it)?"""
+    try:
+        check_resumable(sim)
+    except ConfigError:
+        return False
+    return True
+
+
 def check_resumable(sim) -> None:
     """Raise ConfigError when this simulation's state cannot be checkpointed faithfully."""
     if getattr(getattr(sim, "solver", None), "bending", None) is not None:
@@ -202,7 +211,7 @@ def load_state(sim, path: str | Path) -> int:
             if arrays[name].dtype != to_numpy_type(field.dtype):
                 raise ConfigError(f"--resume {path}: field {name} was saved as {arrays[name].dtype} (another "
                                   "precision)")
-        host = _springs_host(sim, meta, data, path) if model == "springs" else _direct_host(meta, path)
+        host = _springs_host(sim, meta, data, path) if model == "springs" else _direct_host(sim, meta, path)
         targets, values = list(fields.values()), list(arrays.values())
         contact = _saved_contact(sim, meta, data, path) if model == "springs" else None
         if contact is not None:
@@ -273,8 +282,14 @@ def _springs_host(sim, meta: dict, data, path) -> tuple[np.ndarray, np.ndarray]:
     return host[0], host[1]
 
 
-def _direct_host(meta: dict, path) -> dict:
-    """The direct model's saved direction and panel values, checked as its setters check them (ConfigError)."""
+def _direct_host(sim, meta: dict, path) -> dict:
+    """The direct model's saved direction, panel values and timeline position, checked as its setters check them
+    (ConfigError)."""
+    _check_meta(path, meta["params"], dict.fromkeys(DirectSimulation.CONTROLS, _NUMBER), "params.")
+    keys = len(sim.cfg.direct.timeline)
+    if not 0 <= meta["next_key"] <= keys:  # the next timeline key to apply: -1 indexed from the end
+        raise ConfigError(f"--resume {path}: meta record: next_key must be from 0 to {keys} (the scene's timeline "
+                          f"keys), got {meta['next_key']}")
     try:
         return {"direction": unit_vector(meta["direction"], "direction"),
                 "params": DirectSimulation.checked_controls(meta["params"])}
@@ -298,8 +313,8 @@ def _restore_springs(sim, meta: dict, masses: np.ndarray, stiffness: np.ndarray)
 
 class StopRequest:
     """While active, SIGINT and SIGTERM ask the run to stop at the end of the current frame instead of killing it
-    mid-step (so the video, trace and checkpoint all end on the same whole frame); a second signal raises
-    KeyboardInterrupt at once. ``signum`` is the first signal received, or None."""
+    mid-step (so the video and trace end on a whole frame, and the checkpoint holds the next one); a second signal
+    raises KeyboardInterrupt at once. ``signum`` is the first signal received, or None."""
 
     def __init__(self):
         self.signum = None
@@ -346,9 +361,7 @@ def interrupted(sim, stop: StopRequest, frame: int, state_path, out: Path) -> In
     """Write the checkpoint of an interrupted run, the state of ``frame`` (the first it did not render), to
     ``save_state`` (else beside the video) and describe it."""
     name = signal.Signals(stop.signum).name
-    try:
-        check_resumable(sim)
-    except ConfigError:
+    if not resumable(sim):
         return Interrupted(stop.exit_code, f"interrupted by {name} before frame {frame}; no checkpoint (fracture "
                                            "scenes cannot be resumed)")
     path = save_state(sim, Path(state_path) if state_path is not None else Path(out).with_suffix(".interrupted.npz"),

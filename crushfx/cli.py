@@ -51,13 +51,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trace", metavar="FILE.jsonl", help="write one JSON line of state per frame")
     p.add_argument("--arch", choices=("cpu", "gpu", "vulkan", "cuda", "auto"), default="cpu",
                    help="Taichi backend: cpu, gpu (the best GPU backend there is), vulkan, cuda or auto (default cpu)")
-    p.add_argument("--threads", type=int, help="CPU threads for Taichi (default: all cores)")
+    p.add_argument("--threads", type=int, help="CPU threads for Taichi, 1 to 256 (default: all cores)")
     p.add_argument("--record", metavar="FILE.mp4", help="interactive: record the session as shown")
     p.add_argument("--benchmark-frames", type=int, help=argparse.SUPPRESS)  # interactive: quit after N frames
     p.add_argument("--no-progress", action="store_true", help="headless: no progress bar")
     p.add_argument("--save-state", metavar="FILE.npz", help="headless: write a state checkpoint at the end")
     p.add_argument("--checkpoint-every", type=int, metavar="K", help="headless: also every K frames (--save-state)")
-    p.add_argument("--resume", metavar="FILE.npz", help="headless: continue from a checkpoint of the same scene")
+    p.add_argument("--resume", metavar="FILE.npz", help="continue from a checkpoint of the same scene (headless: "
+                   "render from its frame on; the window: play on from it)")
     return p
 
 

@@ -79,6 +79,8 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     from crushfx.config import odd_size_problem
     from crushfx.render.recorder import Offscreen, VideoWriter
 
+    if not 0 <= start_frame < frames:
+        raise ConfigError(f"render_headless: start_frame {start_frame} must be from 0 to frames - 1 ({frames - 1})")
     if save_state is not None or checkpoint_every:
         checkpoint.check_resumable(sim)
     cfg = sim.cfg
@@ -113,8 +115,8 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
                 if timer is not None:
                     timer.next_frame()
                 if stop.requested:
-                    if shown == frame:  # the signal came before this frame's step: the checkpoint is the next one
-                        sim.step_frame()
+                    if shown == frame and checkpoint.resumable(sim):  # the signal came before this frame's step:
+                        sim.step_frame()  # the checkpoint holds the next frame, as at every other moment
                         shown = frame + 1
                     raise checkpoint.interrupted(sim, stop, shown, save_state, out)
     except (UnstableError, KeyboardInterrupt):
@@ -134,8 +136,9 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
         offscreen.close()
     path = finish_outputs(writer, exporter, tracer)
     if save_state is not None:  # the frame after the last rendered one: a run resumed from it renders that first
-        sim.step_frame()
-        checkpoint.save_state(sim, save_state, frames)
+        with checkpoint.StopRequest():  # a signal now waits for the checkpoint: every frame is already written
+            sim.step_frame()
+            checkpoint.save_state(sim, save_state, frames)
     return path
 
 

@@ -12,8 +12,8 @@ loops over hash cells take pair slots by atomic counter, found 2003 of the can's
 a press run 18 mm into it). Blocks no wider than its SIMD width (8) count right, so where the check fails Taichi is
 initialised again with ``SAFE_BLOCK_DIMS`` threads per block, the first that passes. Atomic operations made in a
 branch, outside any inner loop, count right in Taichi's 128-thread blocks there (integer and float adds, float
-minima: lost in 0 of 30 runs); where a second check finds that (with float maxima too), self-contact's loops that
-make no atomic operation inside an inner loop take 128-thread blocks back (:func:`gpu_wide_block`,
+minima: lost in 0 of 30 runs); where a second check finds that (with float maxima too), self-contact's and
+fracture's loops that make no atomic operation inside an inner loop take 128-thread blocks back (:func:`gpu_wide_block`,
 physics/loops.py): a loop's cost on lavapipe goes with its blocks.
 """
 

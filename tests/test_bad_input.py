@@ -362,3 +362,9 @@ def test_a_missing_relative_mesh_says_where_it_was_looked_for(tmp_path, capsys, 
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and f"{scene}: body.mesh parts/x.obj: mesh file not found" in err[0], err
     assert str(tmp_path / "scenes" / "parts" / "x.obj") in err[0] and str(tmp_path / "parts" / "x.obj") in err[0]
+    # a --set body.mesh=... is looked for in the current folder, then beside the scene: where it is, it loads
+    (tmp_path / "scenes" / "parts").mkdir()
+    (tmp_path / "scenes" / "parts" / "x.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    scene.write_text('[body]\nmesh = "cube"\n')
+    assert main([str(scene), "--set", "body.mesh=parts/x.obj", "--headless", "--no-progress", "--frames", "1",
+                 "--set", "render.width=64", "--set", "render.height=48", "--out", str(tmp_path / "o.gif")]) == 0

@@ -176,8 +176,11 @@ def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
     good = tmp_path / "d.npz"
     assert main([*base, "--frames", "1", "--out", str(tmp_path / "d.gif"), "--save-state", str(good)]) == 0
     for meta, needle in [(_put("params.radius", -1), "direct.radius: must be a finite number > 0"),
-                         (_put("params.noise", "x"), "direct.noise: must be a finite number >= 0"),
-                         (lambda r: r["params"].clear(), "direct.strength: missing"),
+                         (_put("params.noise", "x"), 'meta record: params.noise has a bad value "x"'),
+                         (_put("params.c", True), "meta record: params.c has a bad value true"),
+                         (lambda r: r["params"].clear(), "meta record: params.strength is missing"),
+                         (_put("next_key", -1), "next_key must be from 0 to 0 (the scene's timeline keys), got -1"),
+                         (_put("next_key", 5), "next_key must be from 0 to 0"),
                          (_put("direction", [0, 0, 0]), "direction: must be a finite non-zero vector"),
                          (_put("running", 1), "meta record: running has a bad value"),
                          (_drop("next_key"), "meta record: next_key is missing")]:

@@ -107,7 +107,7 @@ def test_video_writer_thread_writes_every_frame_in_order(tmp_path):
     assert not writer.tmp.exists()
 
 
-def test_a_streamed_gif_is_on_disk_as_it_records_and_has_imageios_pixels(tmp_path):
+def test_a_streamed_gif_is_on_disk_as_it_records_and_has_the_held_writers_pixels(tmp_path):
     """The window's --record .gif (VideoWriter(stream=True)): each frame reaches the file when the next one comes
     (its delay is known then), not at the end (imageio's writer held them all: 6.4 GB after a 37 s session), and
     the finished file has the frames, their timing and their pixels exactly as the held, optimised writer (what
@@ -188,30 +188,48 @@ def test_failed_step_keeps_the_frames_drawn_before_it(tmp_path):
     assert not list(tmp_path.glob(".*partial*"))
 
 
-@pytest.mark.parametrize("fps,copies", [(30, [1] * 90), (60, [1] * 90), (24, [1, 3, 1, 2] * 20), (50, [1] * 40),
-                                        (7, [1] * 30), (240, [1] * 100)])
-def test_gif_delays_add_up_to_the_video_time_and_none_is_under_2_cs(fps, copies):
-    """GIF delays are whole centiseconds. Every kept frame starts at its video time rounded to the centisecond (so
-    the file lasts what the video does: Pillow's truncation made a 30 fps GIF 10 % fast), and no delay is under 2
-    cs (browsers show 0-1 cs frames for 10 cs): a frame that would start too soon after the kept one is dropped."""
-    from crushfx.render.gif import MIN_DELAY, GifClock
+def _cs(frames: int, fps: int) -> int:
+    """100 * frames / fps rounded to the centisecond, halves up (what a GIF's delays should add up to)."""
+    return (200 * frames + fps) // (2 * fps)
 
-    clock, starts, kept_at, frames = GifClock(fps), [], [], 0
-    for c in copies:
-        keep, delay = clock.add(c)
-        if keep:
-            kept_at.append(frames)
-            if delay is not None:
-                starts.append(delay)
-        frames += c
-    delays = [*starts, clock.last()]
-    assert min(delays) >= MIN_DELAY
-    assert sum(delays) == round(100 * frames / fps)  # the whole video's time, to the centisecond
-    exact = np.array(kept_at[1:]) * 100 / fps  # each later kept frame's video start, cs
-    assert np.all(np.abs(np.cumsum(delays[:-1]) - exact) <= 0.5 + 1e-9)
-    if fps <= 100 / MIN_DELAY and all(c == 1 for c in copies):
-        assert len(kept_at) == len(copies)  # at 50 fps or less no frame is dropped
-    assert kept_at[0] == 0 and max(delays) <= max(MIN_DELAY, math.ceil(100 * max(copies) / fps)) + 1  # no more dropped
+
+@pytest.mark.parametrize("stream", [False, True])
+@pytest.mark.parametrize("fps,copies", [(30, [1] * 90), (60, [1] * 90), (60, [1] * 8), (60, [1] * 2),
+                                        (24, [1, 3, 1, 2] * 20), (50, [1] * 40), (7, [1] * 30), (240, [1] * 100),
+                                        (240, [1] * 7)])
+def test_gif_delays_add_up_to_the_video_time_and_none_is_under_2_cs(tmp_path, stream, fps, copies):
+    """GIF delays are whole centiseconds. Every kept frame starts at its video time rounded to the centisecond, so
+    the file lasts what the video does (Pillow's truncation made a 30 fps GIF 10 % fast): exactly for the held
+    writer, at most 1 cs more for the streamed one (its frames are on disk before the video ends). No delay is
+    under 2 cs (browsers show 0-1 cs frames for 10 cs): a frame that would start too soon after the kept one is
+    dropped, and none more than that. Each frame is its own grey level, so the file says which were kept."""
+    from PIL import Image
+
+    from crushfx.render.gif import MIN_DELAY, GifFile, GifStream
+
+    path = tmp_path / "t.gif"
+    writer = (GifStream if stream else GifFile)(path, fps)
+    for i, c in enumerate(copies):
+        writer.append_data(np.full((4, 4, 3), 2 * i, np.uint8), c)
+    writer.close()
+    starts = np.concatenate([[0], np.cumsum(copies)])  # each appended frame's first video frame
+    kept, delays = [], []
+    with Image.open(path) as im:
+        for k in range(im.n_frames):
+            im.seek(k)
+            kept.append(int(np.asarray(im.convert("RGB"))[0, 0, 0]) // 2)
+            delays.append(im.info["duration"] // 10)
+    total = _cs(int(starts[-1]), fps)
+    assert min(delays) >= MIN_DELAY, delays
+    assert total <= sum(delays) <= total + (1 if stream else 0), (sum(delays), total)
+    assert kept[0] == 0 and kept == sorted(kept)
+    begins = np.concatenate([[0], np.cumsum(delays[:-1])])  # cs at which each kept frame shows
+    exact = starts[kept] * 100 / fps
+    assert np.all(np.abs(begins - exact) <= 0.5 + 1e-9), (begins, exact)
+    if fps <= 100 // MIN_DELAY and all(c == 1 for c in copies):
+        assert len(kept) == len(copies)  # at 50 fps or less no frame is dropped
+    frame_cs = math.ceil(100 * max(copies) / fps)
+    assert max(delays[:-1] or [0]) <= max(MIN_DELAY, frame_cs) + 1  # no more dropped than needed
 
 
 @pytest.mark.parametrize("stream", [False, True])
@@ -232,7 +250,7 @@ def test_gif_files_last_as_long_as_the_video(tmp_path, stream, fps):
         for k in range(im.n_frames):
             im.seek(k)
             durations.append(im.info["duration"])
-    assert sum(durations) == round(1000 * 30 / fps) and min(durations) >= 20, durations
+    assert sum(durations) == 10 * _cs(30, fps) and min(durations) >= 20, durations
 
 
 def test_appended_copies_are_video_frames(tmp_path):
@@ -257,8 +275,11 @@ def test_session_clock_follows_the_wall_clock():
     from crushfx.render.recorder import SessionClock
 
     clock = SessionClock(30)
-    assert [clock.copies(t) for t in (10.0, 10.1, 10.11, 10.5, 10.5, 13.0)] == [1, 3, 0, 12, 0, 75]
-    assert clock.frames == int(3.0 * 30) + 1
+    assert [clock.copies(t) for t in (10.0, 10.1, 10.11, 10.5, 10.5, 11.3)] == [1, 3, 0, 12, 0, 24]
+    assert clock.frames == int(1.3 * 30) + 1
+    # a 5 s stall is one second of video, and the frames after it follow the wall clock from there on
+    assert [clock.copies(t) for t in (16.3, 16.4)] == [30, 3]
+    assert clock.frames == 40 + 30 + 3
 
 
 def test_a_one_frame_gif_is_written(tmp_path):
@@ -275,17 +296,40 @@ def test_a_one_frame_gif_is_written(tmp_path):
         assert im.n_frames == 1 and im.info["duration"] == 30
 
 
-def test_a_headless_run_leaves_no_imgui_ini_behind(tmp_path, monkeypatch):
-    """Dear ImGui (inside GGUI) saves imgui.ini in the current folder even for the offscreen window: a headless run
-    removes the one it made, and puts back one that was there before."""
-    from crushfx.cli import main
+def test_a_headless_run_leaves_no_imgui_ini_behind(tmp_path):
+    """Dear ImGui (inside GGUI) saves imgui.ini in the current folder even for the offscreen window. A headless run
+    (its own process, so a file written at exit would show) removes the one it made and one another offscreen run
+    left (runs side by side in one folder), and puts back a layout of its own that was there before."""
+    import subprocess
 
-    monkeypatch.chdir(tmp_path)
-    scene = Path(__file__).resolve().parent.parent / "configs" / "bouncy.toml"
-    args = [str(scene), "--headless", "--no-progress", "--frames", "1", "--set", "render.width=64", "--set",
-            "render.height=48", "--out", "o.gif"]
-    assert main(args) == 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["o.gif"]
-    (tmp_path / "imgui.ini").write_text("[Window][Mine]\nPos=1,2\n")
-    assert main(args) == 0
-    assert (tmp_path / "imgui.ini").read_text() == "[Window][Mine]\nPos=1,2\n"
+    root = Path(__file__).resolve().parent.parent
+    args = [sys.executable, str(root / "main.py"), str(root / "configs" / "bouncy.toml"), "--headless",
+            "--no-progress", "--frames", "1", "--set", "render.width=64", "--set", "render.height=48", "--out", "o.gif"]
+    ini = tmp_path / "imgui.ini"
+    for before, after in [(None, None), ("[Window][Debug##Default]\nPos=60,60\nSize=400,400\n", None),
+                          ("[Window][Mine]\nPos=1,2\n", "[Window][Mine]\nPos=1,2\n")]:
+        if before is not None:
+            ini.write_text(before)
+        done = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        assert (ini.read_text() if ini.exists() else None) == after, before
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["o.gif"] + (["imgui.ini"] if after else []))
+
+
+def test_the_held_gif_is_imageios_where_its_delays_were_exact(tmp_path):
+    """At 20 fps (the gallery's GIFs) 1000 / fps ms is a whole number of centiseconds, so Pillow's truncation lost
+    nothing: there GifFile writes the same bytes as imageio's GIF writer did (random frames, so none is merged)."""
+    import imageio.v2 as imageio
+
+    from crushfx.render.recorder import VideoWriter
+
+    rng = np.random.default_rng(3)
+    frames = [(rng.random((24, 32, 3)) * 255).astype(np.uint8) for _ in range(5)]
+    ours = VideoWriter(tmp_path / "ours.gif", 20)
+    theirs = imageio.get_writer(tmp_path / "theirs.gif", mode="I", duration=1000.0 / 20, loop=0)
+    for frame in frames:
+        ours.append(frame)
+        theirs.append_data(frame)
+    ours.finish()
+    theirs.close()
+    assert (tmp_path / "ours.gif").read_bytes() == (tmp_path / "theirs.gif").read_bytes()

@@ -284,7 +284,9 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
     frames, fps = sum(1 for _ in iio.imiter(video)), 30  # render.fps: the scene leaves it at its default
     print(f"recorded {frames} frames = {frames / fps:.2f} s; trace {wall[0]:.2f}-{wall[-1]:.2f} s; {len(rows)} rows;"
           f" drawn at {len(rows) / (wall[-1] - wall[0]):.1f} fps")
-    assert wall[-1] - wall[0] - 1 / fps <= frames / fps <= wall[-1] - wall[0] + 0.25, (frames, wall[0], wall[-1])
+    # (a stall of over a second, a loaded machine's, is recorded as one second: SessionClock.MAX_STALL)
+    shown = float(np.minimum(np.diff(wall), 1.0).sum())
+    assert shown - 1 / fps <= frames / fps <= wall[-1] - wall[0] + 0.25, (frames, wall[0], wall[-1])
 
 
 def test_no_x_server_exits_2_with_one_line(tmp_path):

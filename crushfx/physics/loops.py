@@ -11,12 +11,13 @@ over the capacity of the fields (when it is at most GRID_STRIDE_THREADS) and ski
         if past(i, self.n_live[None]):
             continue
 
-and self-contact's loops that make no atomic operation inside an inner loop take wider blocks back
-(``wide_block``). The detection's grid walks and queries, whose inner loops over hash cells take slots by atomic
-counter, keep the narrow ones. ``python -m crushfx.bench backend`` (Vulkan on lavapipe, float32), against cf3d90f,
-two alternated runs each: the can's step 128-142 -> 70-86 ms and its detection 230-233 -> 167-180 ms, metal_ball's
-step 109-111 -> 32-36 ms (BENCHMARKS.md "Self-contact's GPU loops sized at compile time"); fracture's element, node,
-flow, clear, velocity and wall loops: sheet_tear's step 11-16 -> 1.8-2.5 ms.
+and the loops that make no atomic operation inside an inner loop take wider blocks back (``wide_block``). The
+detection's grid walks and queries, whose inner loops over hash cells take slots by atomic counter, and fracture's
+node loop, whose crack candidates take slots after divergent CSR loops, keep the narrow ones.
+``python -m crushfx.bench backend`` (Vulkan on lavapipe, float32), against cf3d90f, two alternated runs each: the
+can's step 128-142 -> 70-86 ms and its detection 230-233 -> 167-180 ms, metal_ball's step 109-111 -> 32-36 ms
+(BENCHMARKS.md "Self-contact's GPU loops sized at compile time"); fracture's element, node, flow, clear, velocity
+and wall loops: sheet_tear's step 11-16 -> 1.8-2.5 ms.
 
 lavapipe runs a loop's body masked for every thread of its blocks, so a loop over the capacity pays for all of it:
 the gap measurement's two pair loops (61,536 threads each on the can) with nothing to do cost 5 ms each over the

@@ -3,8 +3,10 @@
 
 A GIF's frame delay is a whole number of centiseconds. Pillow truncates a duration in ms to it, so a 30 fps video
 (33.3 ms) got 3 cs frames and played 10 % fast, and a 60 fps one 1 cs frames, which browsers show for 10 cs
-(6x slow). GifClock rounds each frame's start instead, so the delays add up to the video's time within half a
-centisecond at every frame, and drops a frame that would start under MIN_DELAY cs after the one before.
+(6x slow). GifClock rounds each frame's start instead, so every frame starts within half a centisecond of its
+video time, and drops a frame that would start under MIN_DELAY cs after the one before. A held file (GifFile) lasts
+the video's time to the centisecond; a streamed one (GifStream), whose frames are on disk before the video ends,
+may last 1 cs longer (a last frame that came under 2 cs before the end is shown for 2).
 """
 
 from pathlib import Path
@@ -40,7 +42,9 @@ class GifClock:
         return True, delay
 
     def last(self) -> int:
-        return max(MIN_DELAY, self._cs() - (self.start or 0))
+        """The last kept frame's delay to the video's end, cs; under MIN_DELAY when the video ends that soon
+        after it starts (the writers fold it into the frame before, or show it for MIN_DELAY)."""
+        return self._cs() - (self.start or 0)
 
 
 class GifFile:
@@ -62,9 +66,14 @@ class GifFile:
     def close(self) -> None:
         if not self.images:
             return
+        last = self.clock.last()
+        if last < MIN_DELAY and len(self.images) > 1:  # too short to show: its time goes to the frame before
+            self.images.pop()
+            self.delays[-1] += 10 * last
+            last = None
         first, *rest = self.images
         self.images = []
-        delays = [*self.delays, 10 * self.clock.last()]
+        delays = self.delays if last is None else [*self.delays, 10 * max(MIN_DELAY, last)]
         first.save(self.path, format="GIF", save_all=bool(rest), append_images=rest,
                    duration=delays if rest else delays[0], loop=0)  # Pillow takes a list for several frames only
 
@@ -102,8 +111,8 @@ class GifStream:
         if self.file.closed:
             return
         try:
-            if self.pending is not None:
-                self._write(self.pending, self.clock.last())
+            if self.pending is not None:  # the frame before is written: a last frame too short is shown 2 cs
+                self._write(self.pending, max(MIN_DELAY, self.clock.last()))
                 self.pending = None
             self.file.write(b";")  # the trailer
         finally:

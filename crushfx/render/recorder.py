@@ -245,20 +245,34 @@ class Offscreen:
 class ImguiIni:
     """GGUI's Dear ImGui saves its windows' layout to ``imgui.ini`` in the current folder, even for an offscreen
     window that shows no panel: a headless run left that file wherever it was started. ``restore()`` puts back what
-    was there (the window's own layout, say) or removes the file it made."""
+    was there (the window's own layout, say) or removes the file an offscreen window made. A file that holds only
+    the offscreen window's default ``Debug##Default`` layout counts as made by one, so runs side by side in one
+    folder (a wedge's workers) leave none behind whichever ends last."""
+
+    OFFSCREEN = b"[Window][Debug##Default]"
 
     def __init__(self):
         self.path = Path.cwd() / "imgui.ini"
-        try:
-            self.before = self.path.read_bytes()
-        except OSError:
+        self.before = self._read()
+        if self._offscreen(self.before):
             self.before = None
 
+    def _read(self) -> bytes | None:
+        try:
+            return self.path.read_bytes()
+        except OSError:
+            return None
+
+    def _offscreen(self, content: bytes | None) -> bool:
+        return content is not None and content.lstrip().startswith(self.OFFSCREEN) and content.count(b"[Window]") == 1
+
     def restore(self) -> None:
+        now = self._read()
         try:
             if self.before is None:
-                self.path.unlink(missing_ok=True)
-            elif self.path.read_bytes() != self.before:
+                if self._offscreen(now):
+                    self.path.unlink(missing_ok=True)
+            elif now != self.before:
                 self.path.write_bytes(self.before)
         except OSError:
             pass  # a folder nothing can be written in: nothing was left there either
@@ -268,7 +282,11 @@ class SessionClock:
     """How many video frames at ``fps`` each frame a window draws stands for, so that its recording plays at the
     pace the window showed it (a window drawing 24 frames a second, recorded at 30 fps, played 1.25x fast when
     each drawn frame was one video frame): the frame drawn at wall time t covers the video frames up to t * fps
-    since the first. 0 when the window draws faster than ``fps``: that frame is not recorded (nor read back)."""
+    since the first. 0 when no video frame has come due since the last drawn one: that frame is not recorded (nor
+    read back). A stall longer than MAX_STALL seconds (a rebuild; an encoder slower than real time, whose waits
+    would otherwise grow the next frame's copies without end) is recorded as MAX_STALL seconds."""
+
+    MAX_STALL = 1.0  # s
 
     def __init__(self, fps: int):
         self.fps = fps
@@ -280,6 +298,10 @@ class SessionClock:
             self.t0 = now
         due = int((now - self.t0) * self.fps + 1e-6) + 1  # (1e-6: 0.1 s at 30 fps is 3 frames, not 2.9999)
         n = max(0, due - self.frames)
+        cap = max(1, int(self.MAX_STALL * self.fps))
+        if n > cap:  # the clock moves on: the rest of the stall is not in the video
+            self.t0 += (n - cap) / self.fps
+            n = cap
         self.frames += n
         return n
 

@@ -89,7 +89,7 @@ def _make_engine(args, out: Path, n_jobs: int):
     cores = engines.cpu_count()
     if args.engine == "local":
         workers = min(args.workers or cores, n_jobs)
-        threads = args.threads or max(1, cores // workers)
+        threads = args.threads or min(runtime.MAX_THREADS, max(1, cores // workers))
         return engines.LocalEngine(out, workers), threads
     threads = args.threads or 1
     if args.address:

@@ -441,8 +441,8 @@ class ElementForces:
         self.bound_peak[None] = 0.0
         r = self.real
         # on GPU backends over the capacity, the headroom skipped (physics/loops.py); the element loop makes no
-        # atomic operation, so it takes wide blocks; the node loop's candidates take slots after divergent CSR loops
-        # (not what runtime's wide-block check covers), so it keeps the narrow ones
+        # atomic operation (each thread writes its own triangle's rows), so it takes wide blocks; the node loop's
+        # candidates take slots after divergent CSR loops (not what runtime's wide-block check covers): narrow ones
         ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
         for t in range(span(self.live_triangles[None], self.t_cap)):
             if past(t, self.live_triangles[None]):
