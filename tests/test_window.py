@@ -9,6 +9,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -287,6 +288,27 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
     # (a stall of over a second, a loaded machine's, is recorded as one second: SessionClock.MAX_STALL)
     shown = float(np.minimum(np.diff(wall), 1.0).sum())
     assert shown - 1 / fps <= frames / fps <= wall[-1] - wall[0] + 0.25, (frames, wall[0], wall[-1])
+
+
+def test_sigterm_closes_the_window_with_its_recording_and_trace_in_place(display, tmp_path):
+    """SIGTERM (what `timeout` and `kill` send) closes the window after a whole frame as Ctrl-C does: exit 143,
+    one line saying so, the recording and the trace renamed into place, nothing partial left (the recording and
+    trace were lost as hidden .partial files)."""
+    video = tmp_path / "r.mp4"
+    s = Session(display, tmp_path, record=video)
+    time.sleep(1.0)
+    s.proc.send_signal(signal.SIGTERM)
+    try:
+        rc = s.proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        s.fail("main.py did not stop on SIGTERM")
+    out = s.output()
+    s.log.close()
+    assert rc == 128 + signal.SIGTERM, out
+    assert "interrupted by SIGTERM: the window closed after a whole frame" in out, out
+    rows = [json.loads(line) for line in s.trace.read_text().splitlines()]
+    assert len(rows) >= 10 and sum(1 for _ in iio.imiter(video)) > 0
+    assert not list(tmp_path.glob(".*partial*")), list(tmp_path.iterdir())
 
 
 def test_no_x_server_exits_2_with_one_line(tmp_path):

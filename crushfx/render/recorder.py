@@ -244,15 +244,17 @@ class Offscreen:
 
 class ImguiIni:
     """GGUI's Dear ImGui saves its windows' layout to ``imgui.ini`` in the current folder, even for an offscreen
-    window that shows no panel: a headless run left that file wherever it was started. ``restore()`` puts back what
-    was there (the window's own layout, say) or removes the file an offscreen window made. A file that holds only
+    window that shows no panel: a headless run left that file wherever it was started, and so did the window, whose
+    panel is placed every frame. ``restore()`` puts back what was there or removes the file an offscreen window
+    made (``window``: the file the interactive window made, whatever it holds). A file that holds only
     the offscreen window's default ``Debug##Default`` layout counts as made by one, so runs side by side in one
     folder (a wedge's workers) leave none behind whichever ends last."""
 
     OFFSCREEN = b"[Window][Debug##Default]"
 
-    def __init__(self):
+    def __init__(self, window: bool = False):
         self.path = Path.cwd() / "imgui.ini"
+        self.window = window  # the interactive window's: whatever it saved is removed (its panel is placed in code)
         self.before = self._read()
         if self._offscreen(self.before):
             self.before = None
@@ -270,7 +272,7 @@ class ImguiIni:
         now = self._read()
         try:
             if self.before is None:
-                if self._offscreen(now):
+                if self._offscreen(now) or (self.window and now is not None):
                     self.path.unlink(missing_ok=True)
             elif now != self.before:
                 self.path.write_bytes(self.before)

@@ -18,6 +18,7 @@ import ctypes
 import ctypes.util
 import math
 import os
+import signal
 import sys
 import time
 from datetime import datetime
@@ -38,7 +39,7 @@ from crushfx.render import input as inp
 from crushfx.render import pipeline
 from crushfx.render.camera import light_scene, make_camera
 from crushfx.render.panel import LIVE, REBUILD_NOW, REBUILD_ON_RESET, Panel, Readout, Tuning, pick_spring
-from crushfx.render.recorder import SessionClock, VideoWriter, frame_from_window, steady_heap
+from crushfx.render.recorder import ImguiIni, SessionClock, VideoWriter, frame_from_window, steady_heap
 from crushfx.render.view import SceneView
 
 RECORDINGS = Path(__file__).resolve().parents[2] / "recordings"
@@ -102,13 +103,22 @@ def _vulkan_problem() -> str | None:
 def run_interactive(sim, scene_path, record=None, trace=None, max_frames: int | None = None) -> None:
     """Open the window on ``sim`` and run until Esc, the window is closed, or ``max_frames`` frames are drawn.
     ``record``: an .mp4/.gif of what is shown; ``trace``: a JSON line per simulated frame. Prints one summary
-    line (fps, sim and draw ms per frame) to stderr at the end."""
+    line (fps, sim and draw ms per frame) to stderr at the end. SIGINT and SIGTERM close the window after the frame
+    being drawn, the recording and the trace put in place, and raise checkpoint.Interrupted (exit 130 / 143); a
+    second signal raises KeyboardInterrupt at once (the outputs are still put in place)."""
+    from crushfx.checkpoint import Interrupted, StopRequest
+
     app = Sandbox(sim, Path(scene_path), record=record, trace=trace)
+    stop = StopRequest()
     try:
-        app.run(max_frames)
+        with stop:
+            app.run(max_frames, stop)
     finally:
         app.close()
     print(app.summary(), file=sys.stderr)
+    if stop.requested:
+        raise Interrupted(stop.exit_code, f"interrupted by {signal.Signals(stop.signum).name}: the window closed "
+                                          "after a whole frame")
 
 
 class Sandbox:
@@ -122,6 +132,7 @@ class Sandbox:
         self.scene_path = scene_path
         render = sim.cfg.render
         steady_heap()  # GGUI's dropped meshes (see recorder.steady_heap)
+        self.imgui_ini = ImguiIni(window=True)  # the panel is placed every frame: its saved layout is not needed
         self.window = ti.ui.Window(f"CrushFX: {scene_path.stem}", (render.width, render.height), vsync=False)
         self.canvas = self.window.get_canvas()
         self.scene = self.window.get_scene()
@@ -184,9 +195,9 @@ class Sandbox:
         self.pick_radius = float(np.mean(edge)) if edge is not None and len(edge) else 0.03 * self.extent
 
     # -- the loop --------------------------------------------------------------------------------------------
-    def run(self, max_frames: int | None = None) -> None:
+    def run(self, max_frames: int | None = None, stop=None) -> None:
         last = None
-        while self.window.running and not self.quit:
+        while self.window.running and not self.quit and not (stop is not None and stop.requested):
             now = time.perf_counter()
             self.split = {}  # this frame's parts, s (the trace gives them in ms)
             wall_dt, last = (min(now - last, 0.1) if last is not None else 0.0), now
@@ -512,6 +523,7 @@ class Sandbox:
                 self.view.destroy()
                 self.fields.destroy()
                 self.window.destroy()
+                self.imgui_ini.restore()
                 if self.owns_sim:  # a rebuilt simulation is ours; the one we were given is the caller's
                     self.sim.close()
 
