@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=[m.value for m in Mode], default="product",
                    help="product (every combination, default), zip (i-th values together), random (--samples)")
     p.add_argument("--samples", type=int, help="--mode random: number of variants drawn")
-    p.add_argument("--seed", type=int, default=0, help="--mode random: seed (default 0)")
+    p.add_argument("--seed", type=int, help="--mode random: seed (default 0)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a key for every variant, as the CLI's --set (repeatable)")
     p.add_argument("--out", required=True, metavar="DIR", help="the wedge's folder")
@@ -147,12 +147,20 @@ def _rows(variants: list[Variant], out: Path) -> list[dict]:
     return rows
 
 
+def _label(value) -> str:
+    """A parameter's value for a contact-sheet tile: floats to 4 significant digits (a random draw printed
+    1480.787825754662), the rest as TOML writes them (the CSV keeps every digit)."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return tomlw.value(value)
+
+
 def write_reports(variants: list[Variant], out: Path, keys: list[str]) -> None:
     rows = _rows(variants, out)
     report.write_csv(out / "wedge.csv", rows, keys)
     tiles = []
     for row, v in zip(rows, variants, strict=True):
-        lines = [f"{k}={tomlw.value(val)}" for k, val in v.params.items()]
+        lines = [f"{k}={_label(val)}" for k, val in v.params.items()]
         lines.append(v.id if row["status"] == "ok" else f"{v.id} FAILED exit {row.get('exit_code')}")
         tiles.append((row["_folder"] / "last_frame.png", lines, row["status"] != "ok"))
     report.contact_sheet(out / "contact_sheet.png", tiles)
@@ -192,7 +200,8 @@ def _run(argv: list[str] | None) -> int:
     except (SpecError, ConfigError, engines.EngineError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"wedge: {len(variants)} variants, {len(todo)} to run, {len(variants) - len(todo)} already complete",
+    plural = "" if len(variants) == 1 else "s"
+    print(f"wedge: {len(variants)} variant{plural}, {len(todo)} to run, {len(variants) - len(todo)} already complete",
           file=sys.stderr)
     failed: dict[str, str] = {}
     out.mkdir(parents=True, exist_ok=True)

@@ -138,8 +138,9 @@ def _draw(p: Param, samples: int, seed: int) -> list:
     return [int(round(v)) for v in drawn] if p.integer else [float(v) for v in drawn]
 
 
-def expand(params: list[Param], mode: Mode, samples: int | None = None, seed: int = 0) -> list[dict]:
-    """The variants as ``{key: value}`` dicts, in a stable order. Raises SpecError."""
+def expand(params: list[Param], mode: Mode, samples: int | None = None, seed: int | None = None) -> list[dict]:
+    """The variants as ``{key: value}`` dicts, in a stable order (random: drawn with ``seed``, default 0). Raises
+    SpecError."""
     keys = [p.key for p in params]
     for k in keys:
         if keys.count(k) > 1:
@@ -147,10 +148,11 @@ def expand(params: list[Param], mode: Mode, samples: int | None = None, seed: in
     if mode is Mode.RANDOM:
         if samples is None or samples < 1:
             raise SpecError("--samples: --mode random needs --samples N >= 1")
-        columns = [_draw(p, samples, seed) for p in params]
+        columns = [_draw(p, samples, 0 if seed is None else seed) for p in params]
         return [dict(zip(keys, row, strict=True)) for row in zip(*columns, strict=True)]
-    if samples is not None:
-        raise SpecError(f"--samples: only with --mode random (the mode is {mode.value})")
+    for option, value in (("--samples", samples), ("--seed", seed)):  # either would be ignored: said, not dropped
+        if value is not None:
+            raise SpecError(f"{option}: only with --mode random (the mode is {mode.value})")
     if mode is Mode.ZIP:
         lengths = {p.key: len(p.values) for p in params}
         if len(set(lengths.values())) > 1:
