@@ -148,3 +148,27 @@ def test_pick_spring_stays_inside_the_explicit_limits():
     k, c = pick_spring(total_mass=0.1, particle_mass=1.0, dt=1e-5, hz=4.0)  # uncapped: the body rings at 4 Hz
     assert math.isclose(math.sqrt(k / 0.1) / (2 * math.pi), 4.0, rel_tol=1e-12)
     assert math.isclose(c / (2 * math.sqrt(k * 0.1)), 0.7, rel_tol=1e-12)
+
+
+def test_the_readout_averages_frame_intervals_not_rates():
+    """fps is the inverse of the average frame interval: frames of 17 and 500 ms in turn are 3.9 fps (an average of
+    1 / dt read 29); steps/s and the real-time factor follow it; a paused frame steps nothing and keeps the factor
+    (the panel then says paused, not a stale factor)."""
+    import types
+
+    from crushfx.render.panel import Readout
+    from crushfx.render.window import Sandbox
+
+    app = types.SimpleNamespace(readout=Readout(), sim_ms=[], draw_ms=[], avg_frame_s=None, avg_steps=0.0,
+                                tuning=types.SimpleNamespace(substeps=10), sim=types.SimpleNamespace(dt=1e-3),
+                                paused=False, message="", alert=False)
+    stats = {"time": 0.0, "kinetic_energy": 0.0, "plastic_springs": 0, "fractures": 0}
+    for k in range(400):
+        Sandbox._update_readout(app, 5.0, 1.0, (0.017, 0.5)[k % 2], stats)
+    r = app.readout
+    assert abs(r.fps - 1 / 0.2585) < 0.3, r.fps
+    assert abs(r.steps_per_s - 10 * r.fps) < 0.5 and abs(r.real_time - 10 * 1e-3 * r.fps) < 2e-3
+    factor = r.real_time
+    for _ in range(100):  # paused: no step ran
+        Sandbox._update_readout(app, None, 1.0, 0.016, stats)
+    assert r.steps_per_s < 0.1 and abs(r.real_time - factor) < 1e-12 and abs(r.fps - 62.5) < 1.0

@@ -138,7 +138,9 @@ class Panel:
             w.text(f"per frame: sim {r.sim_ms:.1f} ms, draw {r.draw_ms:.1f} ms")
             w.text(f"t = {r.time:.4f} s   KE = {r.kinetic_energy:.3e} J")
             w.text(f"yielded springs {r.plastic_springs}   fractures {r.fractures}")
-            if r.real_time < REAL_TIME_TOLERANCE:
+            if r.paused:  # no frame runs: the last factor would read as the present one
+                w.text("real time: paused")
+            elif r.real_time < REAL_TIME_TOLERANCE:
                 w.text(f"cannot keep real time: {r.real_time:.3f}x", color=(1.0, 0.55, 0.2))
             else:
                 w.text(f"real time {r.real_time:.2f}x")

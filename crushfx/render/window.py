@@ -162,6 +162,8 @@ class Sandbox:
         self.sim_frames = 0  # simulated (trace rows)
         self.readout = Readout(backend=runtime.backend())
         self.sim_ms: list[float] = []
+        self.avg_frame_s: float | None = None  # the panel's moving averages (_update_readout)
+        self.avg_steps = 0.0
         self.draw_ms: list[float] = []
         self.frame_end: list[float] = []  # perf_counter at the end of each drawn frame
         self.owns_sim = False
@@ -200,7 +202,8 @@ class Sandbox:
         while self.window.running and not self.quit and not (stop is not None and stop.requested):
             now = time.perf_counter()
             self.split = {}  # this frame's parts, s (the trace gives them in ms)
-            wall_dt, last = (min(now - last, 0.1) if last is not None else 0.0), now
+            frame_s = now - last if last is not None else 0.0  # this frame's wall interval (the readout's)
+            wall_dt, last = min(frame_s, 0.1), now  # the camera's step: a stalled frame moves it at most 0.1 s
             self._events()
             if self.quit:
                 break
@@ -219,7 +222,7 @@ class Sandbox:
             self.split.update(input_ms=t1 - now, step_ms=t2 - t1, stats_ms=time.perf_counter() - t3)
             if sim_ms is not None and self.tracer is not None:
                 self._trace(sim_ms, draw_ms, stats)
-            self._update_readout(sim_ms, draw_ms, wall_dt, stats)
+            self._update_readout(sim_ms, draw_ms, frame_s, stats)
             self.frames += 1
             self.frame_end.append(time.perf_counter())
             if max_frames is not None and self.frames >= max_frames:
@@ -444,16 +447,22 @@ class Sandbox:
                          ray_origin=origin.tolist(), ray_direction=d.tolist())
         self.tracer.write(self.sim_frames - 1, self.sim, extra, stats)
 
-    def _update_readout(self, sim_ms: float | None, draw_ms: float, wall_dt: float, s: dict) -> None:
+    def _update_readout(self, sim_ms: float | None, draw_ms: float, frame_s: float, s: dict) -> None:
+        """The panel's figures: moving averages of the frame interval (fps is its inverse: an average of 1 / dt
+        over frames of 17 and 500 ms read 29 fps where 4 were drawn), of the steps and of the simulated time a
+        frame ran (steps/s and the real-time factor divide them by it; a paused frame keeps the factor)."""
         r = self.readout
         if sim_ms is not None:
             self.sim_ms.append(sim_ms)
         self.draw_ms.append(draw_ms)
-        fps = 1.0 / wall_dt if wall_dt > 0 else 0.0
         ran = sim_ms is not None
-        r.fps = fps if self.frames <= 1 else (1 - SMOOTH) * r.fps + SMOOTH * fps  # frame 0: no interval yet
-        steps = self.tuning.substeps * fps if ran else 0.0
-        r.steps_per_s = (1 - SMOOTH) * r.steps_per_s + SMOOTH * steps
+        if frame_s > 0:  # frame 0 has no interval yet
+            old = self.avg_frame_s
+            self.avg_frame_s = frame_s if old is None else (1 - SMOOTH) * old + SMOOTH * frame_s
+        fps = 1.0 / self.avg_frame_s if self.avg_frame_s else 0.0
+        r.fps = fps
+        self.avg_steps = (1 - SMOOTH) * self.avg_steps + SMOOTH * (self.tuning.substeps if ran else 0)
+        r.steps_per_s = self.avg_steps * fps
         real = self.tuning.substeps * self.sim.dt * fps if ran else r.real_time
         r.real_time = (1 - SMOOTH) * r.real_time + SMOOTH * real
         r.sim_ms = (1 - SMOOTH) * r.sim_ms + SMOOTH * (sim_ms or 0.0) if ran else r.sim_ms
