@@ -8,11 +8,12 @@ import math
 
 import taichi as ti
 
-# (attribute of DirectSimulation, label, low, high as multiples of the scene's own value)
+# (attribute of DirectSimulation, label, low, high as multiples of the scene's own value); a label beside its slider
+# shows about 12 characters of the panel's width
 SLIDERS = (
-    ("strength", "force (strength) m/s", 0.0, 5.0),
-    ("radius", "radius of impact m", 0.1, 5.0),
-    ("max_deviation", "max deviation m", 0.05, 4.0),
+    ("strength", "force m/s", 0.0, 5.0),
+    ("radius", "radius m", 0.1, 5.0),
+    ("max_deviation", "max dev. m", 0.05, 4.0),
     ("c", "clamp c", 0.05, 10.0),
     ("noise", "noise", 0.0, 5.0),
     ("bulge", "bulge", 0.0, 5.0),

@@ -152,7 +152,7 @@ class Panel:
                 w.text("PAUSED (Space resumes, N steps one frame)" if r.paused else "", color=(0.6, 0.8, 1.0))
             self._float(w, tuning, changed, "stiffness", "stiffness")
             self._float(w, tuning, changed, "damping", "damping")
-            rings = w.slider_int("rings (on R)", tuning.bending_rings, 1, 6)
+            rings = w.slider_int("rings (R)", tuning.bending_rings, 1, 6)  # applied on R
             if rings != tuning.bending_rings:
                 tuning.bending_rings = rings
                 changed.add("bending_rings")
