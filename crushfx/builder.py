@@ -190,10 +190,11 @@ def _beside_the_scene(cfg: Config, path: Path) -> Path:
     """A relative body.mesh not in the current folder: the one beside the scene file (config.load_config already
     prefers it for the scene's own body.mesh; a --set body.mesh=... comes here), else MeshError naming both places."""
     scene = Path(cfg.source)
-    places = [scene.parent / path] if scene.is_file() else []
-    for place in places:
-        if place.is_file():
-            return place
+    places = []
+    if scene.is_file():  # cfg.source is "<dict>" for a config built in code
+        if (scene.parent / path).is_file():
+            return scene.parent / path
+        places.append(scene.parent / path)
     places.append(Path.cwd() / path)
     raise MeshError(f"{cfg.source}: body.mesh {path}: mesh file not found (looked for "
                     f"{' and '.join(map(str, places))})")

@@ -94,8 +94,11 @@ def _run(args) -> int:
         args.export_format = tuple(formats)
     if args.frames is not None and args.frames < 1:
         raise BadInput(f"--frames: must be >= 1, got {args.frames}")
-    if args.threads is not None and not 1 <= args.threads <= runtime.MAX_THREADS:
-        raise BadInput(f"--threads: must be from 1 to {runtime.MAX_THREADS}, got {args.threads}")
+    if args.threads is not None:
+        try:
+            runtime.check_threads(args.threads)
+        except ConfigError as exc:
+            raise BadInput(str(exc)) from None
     for option, value in (("--out", args.out), ("--record", args.record)):
         if value and Path(value).suffix.lower() not in (".mp4", ".gif"):
             raise BadInput(f"{option} {value}: must end in .mp4 or .gif")

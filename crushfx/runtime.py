@@ -129,6 +129,12 @@ def compile_env() -> dict[str, str]:
     return {} if value is None else {CFG_ENV: "1" if value else "0"}
 
 
+def check_threads(threads: int) -> None:
+    """ConfigError "--threads: must be from 1 to MAX_THREADS" for a thread count given on a command line."""
+    if not 1 <= threads <= MAX_THREADS:
+        raise ConfigError(f"--threads: must be from 1 to {MAX_THREADS}, got {threads}")
+
+
 def env_int(name: str, minimum: int, default: int | None = None, maximum: int | None = None) -> int | None:
     """The integer in environment variable ``name`` (``default`` when unset or empty); ConfigError naming the
     variable when it is not an integer >= ``minimum`` (and <= ``maximum``, when given)."""

@@ -19,6 +19,7 @@ from crushfx import geometry as geo
 from crushfx.builder import BodyArrays
 from crushfx.config import Config, DirectFilter, load_config
 from crushfx.direct import kernels
+from crushfx.direct.controls import SLIDERS
 from crushfx.direct.fields import DirectModel, DirectState, noise_vectors
 from crushfx.errors import ConfigError, MeshError, UnstableError
 from crushfx.lifecycle import OwnsSolver, count, vector3
@@ -153,15 +154,12 @@ class DirectSimulation(OwnsSolver):
         self._next_key = 0
         self.refresh()
 
-    CONTROLS = ("strength", "radius", "max_deviation", "c", "noise", "bulge")  # the panel's values
+    CONTROLS = tuple(name for name, *_ in SLIDERS)  # the panel's values
 
     @classmethod
     def checked_controls(cls, values: dict) -> dict:
-        """{control: float} of ``values`` (every name in CONTROLS), each checked as its setter checks it (ValueError
-        naming it), before any is set: what a checkpoint restores. strength, a property, may be 0."""
-        missing = [k for k in cls.CONTROLS if k not in values]
-        if missing:
-            raise ValueError(f"direct.{missing[0]}: missing")
+        """{control: float} of ``values`` (which holds every name in CONTROLS), each checked as its setter checks it
+        (ValueError naming it), before any is set: what a checkpoint restores. strength, a property, may be 0."""
         return {k: _control(k, values[k], getattr(cls.__dict__[k], "zero_ok", True)) for k in cls.CONTROLS}
 
     # -- controls (the window and the panel call these) -----------------------------------------------

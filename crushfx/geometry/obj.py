@@ -71,8 +71,8 @@ def read_obj(path: str) -> tuple[np.ndarray, np.ndarray]:
                 if i < 0 and len(vertices) + i < 0:
                     raise MeshError(f"{path}: line {number}: face index {i} reaches before the first vertex "
                                     f"({len(vertices)} defined so far)")
-                if i > 0:
-                    highest = max(highest, (i, number), key=lambda pair: pair[0])
+                if i > highest[0]:
+                    highest = (i, number)
                 corners.append(i - 1 if i > 0 else len(vertices) + i)  # negative: relative to the vertices so far
             triangles.extend((corners[0], corners[j], corners[j + 1]) for j in range(1, len(corners) - 1))
     if not vertices:

@@ -60,8 +60,8 @@ def _check_options(args) -> None:
         value = getattr(args, name)
         if value is not None and value < 1:
             raise SpecError(f"--{name}: must be >= 1, got {value}")
-    if args.threads is not None and args.threads > runtime.MAX_THREADS:  # each variant's Taichi would start them all
-        raise SpecError(f"--threads: must be from 1 to {runtime.MAX_THREADS}, got {args.threads}")
+    if args.threads is not None:  # each variant's Taichi would start them all
+        runtime.check_threads(args.threads)
     if args.address and args.engine != "ray":
         raise SpecError("--address: only with --engine ray")
     out = Path(args.out)

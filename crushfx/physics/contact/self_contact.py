@@ -332,8 +332,9 @@ class SelfContact(Detection, Pieces):
             for g in range(self._n_groups()):
                 self.shift_anchor[g] = self.shift[g]
         ti.loop_config(serialize=self.serial, block_dim=ti.static(wide_block()))
-        for i in range(span(self.n_live[None] * on, model.n_particles)):  # physics/loops.py
-            if past(i, self.n_live[None] * on):
+        n_live = self.n_live[None] * on
+        for i in range(span(n_live, model.n_particles)):  # physics/loops.py
+            if past(i, n_live):
                 continue
             self.gap[i] = r
             self.anchor[i] = state.particle_x[i]
