@@ -12,6 +12,7 @@ import taichi as ti
 
 import crushfx
 from crushfx import runtime
+from crushfx.checkpoint import load_state, save_state
 from crushfx.geometry import sheet
 from crushfx.geometry.audit import count_intersecting_pairs
 from crushfx.physics.contact.proximity import point_triangle, segment_segment
@@ -393,9 +394,38 @@ def _crush(make_sim, scene: str, axis: int, settle: int = 50):
     return crushed, np.ptp(x[:, axis]), initial, behind, travel, drift, sim.stats()["kinetic_energy"], sim
 
 
+def _drag_the_crushed_can(sim, frames: int = 16):
+    """The window's mouse drag at its default (panel.pick_spring, 4 Hz) on the crushed can's top vertex, toward a
+    target moving up and along x at 0.3 m/s: the can follows. The pick spring, k = M (2 pi 4 Hz)^2, holds the can's
+    weight g / (2 pi 4 Hz)^2 = 15.5 mm behind the target and its floor friction 9.3 mm more, and the picked region
+    yields. Measured: the can went 134 mm of the target's 160 toward it, the top vertex 33 mm behind the target and
+    from 40 to 67 mm from the centre of mass. When the pick was projected after the springs (tests/test_xpbd.py), the
+    top vertex was drawn out of the can, to 167 mm from its centre of mass, while the can went 6 mm away."""
+    from crushfx.render.panel import pick_spring
+
+    x0 = sim.positions()
+    top = int(np.argmax(x0[:, 1]))
+    k, damping = pick_spring(float(sim.arrays.masses.sum()), float(sim.arrays.masses[top]), sim.dt, 4.0)
+    direction = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
+    com0 = sim.center_of_mass()
+    for frame in range(frames):
+        target = x0[top] + direction * 0.3 * (frame + 1) * sim.frame_dt
+        sim.solver.set_pick(top, target, k, damping)
+        sim.step_frame()
+    x = sim.positions()
+    travel = 0.3 * frames * sim.frame_dt
+    along = float(np.dot(sim.center_of_mass() - com0, direction))
+    assert along > 0.5 * travel, f"the can moved {along * 1e3:.1f} mm toward a target that moved {travel * 1e3:.0f}"
+    assert np.linalg.norm(x[top] - target) < 0.04, "the picked vertex fell behind the mouse"
+    assert np.linalg.norm(x[top] - sim.center_of_mass()) < 2 * np.linalg.norm(x0[top] - com0), "drawn out"
+    assert count_intersecting_pairs(*sim.mesh()) == 0
+    sim.solver.set_pick(-1, (0.0, 0.0, 0.0))
+
+
 @pytest.mark.parametrize("scene, axis, rests", [("configs/can_crush.toml", 1, True),
                                                 ("configs/can_crush_left.toml", 0, False)])
-def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_press(make_sim, scene, axis, rests):
+def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_press(make_sim, scene, axis, rests,
+                                                                                     tmp_path):
     """The press's step may leave a vertex behind it by one substep's travel, which the next substep's raycast
     undoes; no more. (Under xpbd at 88 substeps a frame, where the press moved more per substep than the contact
     bound lets a vertex of the can's top cap move, the cap went 11.6 mm through the press.) The default can, its
@@ -413,6 +443,9 @@ def test_the_crushed_can_stays_crushed_and_never_passes_through_itself_or_the_pr
         assert drift < 1e-5, f"the resting can moved {drift * 1e3:.3f} mm in 50 frames"
         mass = crushfx.load_config(scene).body.mass
         assert energy < 0.5 * mass * 0.0002 ** 2, f"kinetic energy {energy:.2e} J at rest"
+        save_state(sim, tmp_path / "crushed.npz", 0)
+        _drag_the_crushed_can(sim)
+        load_state(sim, tmp_path / "crushed.npz")
         # then pushed along x at 20 m/s^2 (W A S D), it slides at 20 - 0.6 g by Coulomb (after 1 s: 14.2 m/s
         # without self-contact, 14.3 with it): when the translation T stayed behind a body that both moved and
         # deformed, the bounds clamped all of it to 0.4 gap a step, and after 1 s it went at 1.07 m/s

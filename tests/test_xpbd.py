@@ -219,10 +219,26 @@ def test_pick_attachment_pulls_to_the_target(make_sim):
     assert abs(np.linalg.norm(sim.positions()[1] - sim.positions()[0]) - 1.0) < 1e-3  # released: back to rest
 
 
+def test_the_pick_yields_to_the_strain_limit(make_sim):
+    """The pick attachment is one more constraint of the substep, projected before the springs: a stiff pick toward a
+    target 4 m away drags the pair along with the spring held at Lr (1 + max_strain) after every substep. Projected
+    after the springs (as it was), the pick had the last word and the spring ended substeps past its limit (1.2015 m
+    here). On the crushed can its jump each substep (up to 9.8 mm of the picked vertex, against a 0.46 mm bound) was
+    clamped by self-contact's bounds with its speed, and the dragged can slid away from the mouse
+    (tests/test_contact.py)."""
+    sim = two_body(make_sim, k=1.0, mass=2.0, springs={"max_strain": 0.2, "strain_iterations": 1})
+    sim.solver.set_pick(1, (5.0, 0.0, 0.0), stiffness=400.0, damping=0.0)
+    for _ in range(50):
+        sim.step(1)
+        x = sim.positions()
+        assert np.linalg.norm(x[1] - x[0]) <= 1.2 + 1e-9
+    assert x[0, 0] > 0.05  # the spring carried the pull to the other particle
+
+
 def test_serial_and_coloured_parallel_paths_agree(make_sim, monkeypatch):
     """The serialized frame and the per-colour parallel kernels visit the constraints in the same colour order: a
-    sheet with strain limit, plasticity, hinges and a floor ends in the same state (f64; bit-identical without hinges,
-    with them LLVM contracts the hinge arithmetic differently in the two kernels: 1e-16 m measured)."""
+    sheet with strain limit, plasticity, hinges, a floor and the pick ends in the same state (f64; bit-identical
+    without hinges, with them LLVM contracts the hinge arithmetic differently in the two kernels: 1e-16 m measured)."""
     v, t, e = cloth_grid(8, 0.05)
     cfg = {"solver": {"integrator": "xpbd", "dt": 1e-3, "precision": "f64"},
            "body": {"mass": 0.1, "velocity": [0, -2, 0]},
@@ -235,6 +251,7 @@ def test_serial_and_coloured_parallel_paths_agree(make_sim, monkeypatch):
         monkeypatch.setattr(xpbd, "SERIAL_SPRINGS", threshold)
         sim = make_sim(cfg, vertices=v, triangles=t, edges=e)
         sim.set_velocities(np.outer(-8.0 * v[:, 0] / v[:, 0].max(), [0, 1, 0]))
+        sim.solver.set_pick(5, v[5] + [0.0, 0.05, 0.02], stiffness=50.0, damping=0.1)
         sim.step(40)
         out.append((sim.positions(), sim.rest_lengths(), sim.solver.integrator.serial,
                     sim.solver.bending.angles()[0]))

@@ -2,8 +2,8 @@
 
 Per substep, in this order (physics/integrators/xpbd.py for the shared phases, whose ti.funcs run here):
 
-    predict -> ``iterations`` passes of: springs, membrane triangles (physics/integrators/membrane.py), hinges
-    -> pick -> plasticity (springs, hinges) -> v = (x - x_prev) / h -> the membrane's viscous stress on v
+    predict -> pick -> ``iterations`` passes of: springs, membrane triangles (physics/integrators/membrane.py),
+    hinges -> plasticity (springs, hinges) -> v = (x - x_prev) / h -> the membrane's viscous stress on v
     (membrane.py ``damp``) -> the wall raycasts
     -> the crack test: fem.py's element stress (eqs. 1-16, from the substep's end positions and velocities) and
        each node's separation tensor (eq. 17) against ``fracture.toughness``; the serial form splits the stress
@@ -169,7 +169,7 @@ class XPBDFracture:
                 self._tris_k(m, s, lo, hi, self.widths[1], h, *mat)
             for lo, hi in zip(self.starts[2][:-1], self.starts[2][1:], strict=True):
                 self._hinges_k(m, s, lo, hi, self.widths[2], h, kb, cb)
-        self._finish_k(m, s, e, h, y, hard)
+        self._finish_k(m, s, h, y, hard)
         for lo, hi in zip(self.starts[1][:-1], self.starts[1][1:], strict=True):
             self._damp_k(m, s, lo, hi, self.widths[1], h, mat[2], mat[3])
         self._walls_k(s, t_end, h)
@@ -227,9 +227,9 @@ class XPBDFracture:
                 self.it.spring_lambda[s] = 0.0
             for t in range(el.live_triangles[None]):
                 self.membrane.clear(t)
+        self.it._pick(model, state, ext, h)  # before the constraints, as physics/integrators/xpbd.py
         for _it in range(self.iterations):
             self._pass(model, state, h, c, ms, la, mu_, ph, ps, kb, cb)
-        self.it._pick(model, state, ext, h)
         self._yield(model, state, y, hard)
         for i in range(el.live_particles[None]):
             self._velocity(state, i, inv_h)
@@ -320,12 +320,10 @@ class XPBDFracture:
                     self.bending.solve(model, state, self.hinge_order[lo + q], h, k, c)
 
     @ti.kernel
-    def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64,
-                  yield_strain: ti.f64, hardening: ti.f64):
-        h, inv_h = ti.cast(dt, model.real), ti.cast(1.0 / dt, model.real)
+    def _finish_k(self, model: ti.template(), state: ti.template(), dt: ti.f64, yield_strain: ti.f64,
+                  hardening: ti.f64):
+        inv_h = ti.cast(1.0 / dt, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
-        for _ in range(1):  # a serial top-level loop: the single pick attachment
-            self.it._pick(model, state, ext, h)
         self._yield(model, state, y, hard)
         ti.loop_config(block_dim=ti.static(wide_block()))
         for i in range(span(self.el.live_particles[None], self.el.n_cap)):

@@ -4,7 +4,10 @@ speed/accuracy trade, unconditionally stable.
 
 One substep of h:
   predict      x_prev = x,  v += h a (gravity + push),  x += h v      (pins: v = their velocity)
-  constraints  ``iterations`` Gauss-Seidel passes over every spring, then once the pick attachment:
+  constraints  once the pick attachment (first, so that the springs and the strain limit answer its pull in the same
+               substep: projected last, its jump stretched the picked particle's springs past the strain limit and
+               self-contact's bounds then clamped the jump and its speed), then ``iterations`` Gauss-Seidel passes
+               over every spring:
                spring s, C = L - Lr, compliance alpha = 1 / k (so ``springs.stiffness`` is the same material as
                under the force-based integrators), alpha~ = alpha / h^2, damping gamma = alpha~ beta~ / h with
                beta~ = h^2 c, i.e. gamma = c / (k h) (XPBD eq. 26: the spring's dashpot c, velocity-level):
@@ -134,7 +137,7 @@ class XPBD:
                 for c in range(len(self.bend_starts) - 1):
                     self._bends_k(m, s, self.bend_starts[c], self.bend_starts[c + 1], self.bend_width, dt, kb, cb)
                 launches += len(self.color_starts) + len(self.bend_starts) - 2
-            self._finish_k(m, s, e, dt, t0 + (step + 1) * dt, y, hard)
+            self._finish_k(m, s, dt, t0 + (step + 1) * dt, y, hard)
             launches += 2
         return launches
 
@@ -234,13 +237,13 @@ class XPBD:
         if ti.static(self.has_lambda):
             for s in range(model.n_springs):
                 self.spring_lambda[s] = 0.0
+        self._pick(model, state, ext, h)
         for _it in range(self.iterations):
             for q in range(self.n_order):
                 self._spring(model, state, self.order[q], h, c, ms)
             if ti.static(self.has_bend):
                 for q in range(self.bending.n):
                     self.bending.solve(model, state, self.bend_order[q], h, kb, cb)
-        self._pick(model, state, ext, h)
         self._yield(model, state, y, hard)
         for i in range(model.n_particles):
             self._velocity(state, i, h, inv_h, t)
@@ -297,6 +300,8 @@ class XPBD:
         if ti.static(self.has_lambda):
             for s in range(model.n_springs):
                 self.spring_lambda[s] = 0.0
+        for _ in range(1):  # a serial top-level loop: the single pick attachment, before the constraints
+            self._pick(model, state, ext, h)
 
     @ti.kernel
     def _springs_k(self, model: ti.template(), state: ti.template(), lo: ti.i32, hi: ti.i32, width: ti.template(),
@@ -315,13 +320,11 @@ class XPBD:
                 self.bending.solve(model, state, self.bend_order[lo + q], h, k, c)
 
     @ti.kernel
-    def _finish_k(self, model: ti.template(), state: ti.template(), ext: ti.template(), dt: ti.f64, t: ti.f64,
-                  yield_strain: ti.f64, hardening: ti.f64):
+    def _finish_k(self, model: ti.template(), state: ti.template(), dt: ti.f64, t: ti.f64, yield_strain: ti.f64,
+                  hardening: ti.f64):
         h = ti.cast(dt, model.real)
         inv_h = ti.cast(1.0 / dt, model.real)
         y, hard = ti.cast(yield_strain, model.real), ti.cast(hardening, model.real)
-        for _ in range(1):  # a serial top-level loop: the single pick attachment
-            self._pick(model, state, ext, h)
         self._yield(model, state, y, hard)  # top-level loops here: parallel
         for i in range(model.n_particles):
             self._velocity(state, i, h, inv_h, ti.cast(t, model.real))
