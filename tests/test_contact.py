@@ -396,17 +396,18 @@ def _crush(make_sim, scene: str, axis: int, settle: int = 50):
 
 def _drag_the_crushed_can(sim, frames: int = 16):
     """The window's mouse drag at its default (panel.pick_spring, 4 Hz) on the crushed can's top vertex, toward a
-    target moving up and along x at 0.3 m/s: the can follows. The pick spring, k = M (2 pi 4 Hz)^2, holds the can's
-    weight g / (2 pi 4 Hz)^2 = 15.5 mm behind the target and its floor friction 9.3 mm more, and the picked region
-    yields. Measured: the can went 134 mm of the target's 160 toward it, the top vertex 33 mm behind the target and
-    from 40 to 67 mm from the centre of mass. When the pick was projected after the springs (tests/test_xpbd.py), the
-    top vertex was drawn out of the can, to 167 mm from its centre of mass, while the can went 6 mm away."""
+    target moving along x and a little up at 0.3 m/s: the can follows. The pick spring, k = M (2 pi 4 Hz)^2, lags at
+    most g (1 + mu) / (2 pi 4 Hz)^2 = 24.8 mm behind a target it drags at a steady pace (the can's whole weight
+    lifted, and its floor friction at mu = 0.6), and the picked region may yield. Measured: the can went 131 mm of
+    the target's 160, the top vertex 12.7 mm behind it and from 40 to 52 mm from the centre of mass. When the pick
+    was projected after the springs (tests/test_xpbd.py), the top vertex was drawn out of the can, to 172 mm from its
+    centre of mass, while the can went 2.2 mm (and, pulled by another vertex, 178 mm away from the target)."""
     from crushfx.render.panel import pick_spring
 
     x0 = sim.positions()
     top = int(np.argmax(x0[:, 1]))
     k, damping = pick_spring(float(sim.arrays.masses.sum()), float(sim.arrays.masses[top]), sim.dt, 4.0)
-    direction = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
+    direction = np.array([1.0, 0.2, 0.0]) / math.hypot(1.0, 0.2)
     com0 = sim.center_of_mass()
     for frame in range(frames):
         target = x0[top] + direction * 0.3 * (frame + 1) * sim.frame_dt
@@ -416,7 +417,7 @@ def _drag_the_crushed_can(sim, frames: int = 16):
     travel = 0.3 * frames * sim.frame_dt
     along = float(np.dot(sim.center_of_mass() - com0, direction))
     assert along > 0.5 * travel, f"the can moved {along * 1e3:.1f} mm toward a target that moved {travel * 1e3:.0f}"
-    assert np.linalg.norm(x[top] - target) < 0.04, "the picked vertex fell behind the mouse"
+    assert np.linalg.norm(x[top] - target) < 9.81 * 1.6 / (2 * math.pi * 4.0) ** 2, "the vertex fell behind the mouse"
     assert np.linalg.norm(x[top] - sim.center_of_mass()) < 2 * np.linalg.norm(x0[top] - com0), "drawn out"
     assert count_intersecting_pairs(*sim.mesh()) == 0
     sim.solver.set_pick(-1, (0.0, 0.0, 0.0))
