@@ -1,9 +1,12 @@
-"""``python -m crushfx.bench contact [--frames 100] [--sheet 316] [--repeats 3]``: the cost of self-contact.
+"""``python -m crushfx.bench contact [--frames 100] [--drag 30] [--sheet 316] [--repeats 3]``: the cost of self-contact.
 
 1. The default can over its crush (``--frames`` frames from the start, press down and back): ms per frame with
    ``contact.self`` on and off, same process, runs alternated; the ratio is the median of per-pair ratios. The same
    runs per solver step (``dt = "auto"`` takes more steps per frame with contact: both counts are printed), with
    the detections per timed frame and the cached pairs at the end.
+   Then the crushed can dragged as the window's mouse does (``--drag`` frames): its top vertex on the pick spring
+   (render/panel.py pick_spring, 4 Hz) toward a target moving along x and a little up at 0.3 m/s; ms per frame,
+   detections per frame, and how far the can went toward the target.
 2. A sheet of ``--sheet`` x ``--sheet`` vertices folded in two (a lower and an upper layer 1.5 thicknesses apart,
    joined by a half circle), falling onto the floor under gravity so its layers press together: ms per step on
    and off. Detections and cached pairs are reported with the "on" figures.
@@ -11,6 +14,7 @@
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 
@@ -19,6 +23,7 @@ import numpy as np
 import crushfx
 from crushfx.bench.common import save, table
 from crushfx.errors import OneLineParser
+from crushfx.render.panel import pick_spring
 
 
 def folded_sheet(n: int, width: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -43,9 +48,33 @@ def folded_sheet(n: int, width: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     return verts, np.array(tris)
 
 
-def _time_can(contact: bool, frames: int) -> tuple[float, dict]:
+DRAG_SPEED = 0.3  # m/s, the target's
+DRAG_DIRECTION = np.array([1.0, 0.2, 0.0]) / math.hypot(1.0, 0.2)  # along the floor, a little up
+
+
+def _drag(sim, frames: int) -> dict:
+    """The crushed can's top vertex pulled as the window's drag does, for ``frames`` frames: ms per frame (median),
+    detections per frame and how far (m) the centre of mass went toward the target (DRAG_SPEED, DRAG_DIRECTION)."""
+    x0, com0 = sim.positions(), sim.center_of_mass()
+    top = int(np.argmax(x0[:, 1]))
+    k, damping = pick_spring(float(sim.arrays.masses.sum()), float(sim.arrays.masses[top]), sim.dt, 4.0)
+    before = sim.stats().get("contact_detections", 0)
+    ms = []
+    for frame in range(frames):
+        sim.solver.set_pick(top, x0[top] + DRAG_DIRECTION * DRAG_SPEED * (frame + 1) * sim.frame_dt, k, damping)
+        t0 = time.perf_counter()
+        sim.step_frame()
+        ms.append((time.perf_counter() - t0) * 1e3)
+    sim.solver.set_pick(-1, (0.0, 0.0, 0.0))
+    return {"ms": statistics.median(ms), "detections_per_frame": (sim.stats().get("contact_detections", 0) - before)
+            / frames, "along_m": float(np.dot(sim.center_of_mass() - com0, DRAG_DIRECTION)),
+            "target_m": DRAG_SPEED * frames * sim.frame_dt}
+
+
+def _time_can(contact: bool, frames: int, drag: int) -> tuple[float, dict]:
     """ms per frame over frames 2..``frames`` of the default can (the first compiles), and what the frames took:
-    solver steps per frame (``dt = "auto"`` takes more with contact), detections in the timed frames, cached pairs."""
+    solver steps per frame (``dt = "auto"`` takes more with contact), detections in the timed frames, cached pairs;
+    then ``drag`` frames of the crushed can dragged (_drag, under "drag")."""
     cfg = crushfx.load_config("configs/can_crush.toml", overrides=[f"contact.self={str(contact).lower()}"])
     sim = crushfx.Simulation(cfg)
     try:
@@ -60,6 +89,8 @@ def _time_can(contact: bool, frames: int) -> tuple[float, dict]:
         if contact:
             info.update(contact_pairs=st["contact_pairs"],
                         detections_per_frame=(st["contact_detections"] - before) / (frames - 1))
+        if drag > 0:
+            info["drag"] = _drag(sim, drag)
         return ms, info
     finally:
         sim.close()
@@ -85,6 +116,7 @@ def _time_sheet(contact: bool, n: int, steps: int) -> tuple[float, dict]:
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m crushfx.bench contact", description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=100, help="can frames from the start (the crush is 0-80)")
+    p.add_argument("--drag", type=int, default=30, help="frames the crushed can is then dragged (0: none)")
     p.add_argument("--sheet", type=int, default=100, help="folded sheet side in vertices (316: 100k vertices)")
     p.add_argument("--steps", type=int, default=200, help="sheet steps timed")
     p.add_argument("--repeats", type=int, default=3)
@@ -92,13 +124,15 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)
     rows = []
-    can = {True: [], False: []}
+    can, drag = {True: [], False: []}, {True: [], False: []}
     sheet = {True: [], False: []}
     info, can_info = {}, {True: {}, False: {}}
     for _ in range(args.repeats):
         for on in (False, True):
-            ms, extra = _time_can(on, args.frames)
+            ms, extra = _time_can(on, args.frames, args.drag)
             can[on].append(ms)
+            if args.drag > 0:
+                drag[on].append(extra.pop("drag"))
             can_info[on].update(extra)
             ms, extra = _time_sheet(on, args.sheet, args.steps)
             sheet[on].append(ms)
@@ -117,8 +151,17 @@ def main(argv=None) -> int:
         row.update(steps_off=steps[False], steps_on=steps[True], contact_pairs=can_info[True]["contact_pairs"],
                    detections_per_frame=can_info[True]["detections_per_frame"])
     rows[-1].update(info)
+    if args.drag > 0:  # the crushed can dragged: on and off each crushed and dragged in its own run
+        runs = {on: [d["ms"] for d in drag[on]] for on in (False, True)}
+        rows.append({"case": f"can_crush dragged, {args.drag} frames (frame)", "unit": "ms_per_frame",
+                     "off": statistics.median(runs[False]), "on": statistics.median(runs[True]),
+                     "x_off": statistics.median(a / b for a, b in zip(runs[True], runs[False], strict=True)),
+                     "detections_per_frame": statistics.median(d["detections_per_frame"] for d in drag[True]),
+                     "along_mm_off": 1e3 * statistics.median(d["along_m"] for d in drag[False]),
+                     "along_mm_on": 1e3 * statistics.median(d["along_m"] for d in drag[True]),
+                     "target_mm": 1e3 * drag[True][0]["target_m"]})
     print(table(rows, ["case", "unit", "off", "on", "x_off", "steps_off", "steps_on", "detections_per_frame",
-                       "contact_pairs", "contact_detections"]))
+                       "contact_pairs", "contact_detections", "along_mm_off", "along_mm_on", "target_mm"]))
     print(f"medians of {args.repeats} run(s), {args.threads} thread(s); x_off = median of per-run on/off ratios")
     save("contact", rows)
     return 0
