@@ -238,4 +238,4 @@ def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
         from crushfx.render import window
 
         window.run_interactive(sim, scene, record=args.record, trace=args.trace,
-                               max_frames=args.benchmark_frames)
+                               max_frames=args.benchmark_frames, start_frame=start)

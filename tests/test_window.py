@@ -279,6 +279,9 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
     drops = np.nonzero(np.diff(t) < 0)[0]
     assert len(drops) == 1 and drops[0] > b
     assert math.isclose(t[drops[0] + 1], frame_dt, rel_tol=1e-9)
+    # Rows are numbered as the headless trace's: frame k holds the state after k frames (0 is the initial state),
+    # through the pause, the N frames and the reset (the window's rows started at 0 and did not restart on R)
+    assert [r["frame"] for r in rows] == [round(x / frame_dt) for x in t]
     # The recording runs from the first simulated frame (the trace's first row) to the last drawn one (a few
     # frames after the last row at most), at the wall clock's pace: before, a frame per drawn frame (2.6x too long
     # when the window drew 78 frames a second, recorded at 30)
@@ -309,6 +312,26 @@ def test_sigterm_closes_the_window_with_its_recording_and_trace_in_place(display
     rows = [json.loads(line) for line in s.trace.read_text().splitlines()]
     assert len(rows) >= 10 and sum(1 for _ in iio.imiter(video)) > 0
     assert not list(tmp_path.glob(".*partial*")), list(tmp_path.iterdir())
+
+
+def test_a_resumed_window_numbers_its_trace_on_from_the_checkpoint(display, tmp_path):
+    """A window resumed from a headless checkpoint numbers its trace as the headless run would have gone on: the
+    checkpoint of a 3-frame run holds frame 3, so the window's first row is frame 4 (it was 0), and frame k is the
+    state k frames of substeps from t = 0."""
+    scene = tmp_path / "float.toml"
+    scene.write_text(SCENE)
+    state, trace = tmp_path / "s.npz", tmp_path / "w.jsonl"
+    run = [sys.executable, "main.py", str(scene)]
+    out = subprocess.run([*run, "--headless", "--frames", "3", "--out", str(tmp_path / "v.mp4"), "--no-progress",
+                          "--save-state", str(state)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    out = subprocess.run([*run, "--resume", str(state), "--trace", str(trace), "--benchmark-frames", "8"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300, env={**os.environ, "DISPLAY": display})
+    assert out.returncode == 0, out.stderr
+    rows = [json.loads(line) for line in trace.read_text().splitlines()]
+    frames, t = np.array([r["frame"] for r in rows]), np.array([r["time"] for r in rows])
+    assert len(rows) >= 3 and frames[0] == 4 and np.all(np.diff(frames) == 1), frames
+    np.testing.assert_allclose(t, frames * (t[1] - t[0]), rtol=1e-9)  # frame k: k frames of substeps from t = 0
 
 
 def test_no_x_server_exits_2_with_one_line(tmp_path):

@@ -100,15 +100,17 @@ def _vulkan_problem() -> str | None:
     return None
 
 
-def run_interactive(sim, scene_path, record=None, trace=None, max_frames: int | None = None) -> None:
+def run_interactive(sim, scene_path, record=None, trace=None, max_frames: int | None = None,
+                    start_frame: int = 0) -> None:
     """Open the window on ``sim`` and run until Esc, the window is closed, or ``max_frames`` frames are drawn.
-    ``record``: an .mp4/.gif of what is shown; ``trace``: a JSON line per simulated frame. Prints one summary
+    ``record``: an .mp4/.gif of what is shown; ``trace``: a JSON line per simulated frame, numbered as the headless
+    trace is (``start_frame``: the frame ``sim`` holds, a resumed checkpoint's; R goes back to 0). Prints one summary
     line (fps, sim and draw ms per frame) to stderr at the end. SIGINT and SIGTERM close the window after the frame
     being drawn, the recording and the trace put in place, and raise checkpoint.Interrupted (exit 130 / 143); a
     second signal raises KeyboardInterrupt at once (the outputs are still put in place)."""
     from crushfx.checkpoint import Interrupted, StopRequest
 
-    app = Sandbox(sim, Path(scene_path), record=record, trace=trace)
+    app = Sandbox(sim, Path(scene_path), record=record, trace=trace, start_frame=start_frame)
     stop = StopRequest()
     try:
         with stop:
@@ -124,7 +126,7 @@ def run_interactive(sim, scene_path, record=None, trace=None, max_frames: int | 
 class Sandbox:
     """One interactive session: window, camera, panel, the simulation (replaced on rebuilds) and its view."""
 
-    def __init__(self, sim, scene_path: Path, record=None, trace=None):
+    def __init__(self, sim, scene_path: Path, record=None, trace=None, start_frame: int = 0):
         from crushfx.headless import TraceWriter
 
         self.sim = sim
@@ -159,7 +161,10 @@ class Sandbox:
         self.pick_ray = None  # (origin, direction) of the current mouse ray while picking
         self.orbit_from = None  # cursor where the current right-drag was last seen
         self.frames = 0  # drawn
-        self.sim_frames = 0  # simulated (trace rows)
+        self.sim_frames = 0  # simulated in this session
+        # the frame the shown state is at: frames simulated since t = 0 (the trace's "frame", as headless numbers it:
+        # frame k is the state after k frames; a resumed checkpoint's frame counts, R goes back to 0)
+        self.frame = start_frame
         self.readout = Readout(backend=runtime.backend())
         self.sim_ms: list[float] = []
         self.avg_frame_s: float | None = None  # the panel's moving averages (_update_readout)
@@ -313,6 +318,7 @@ class Sandbox:
             return None
         ti.sync()
         self.sim_frames += 1
+        self.frame += 1
         return 1e3 * (time.perf_counter() - t0)
 
     def _submit(self) -> None:
@@ -349,6 +355,7 @@ class Sandbox:
         self.shown = {**self.shown, "idle_ms": reply["idle_ms"], "extra_ms": reply["extra_ms"], "cpu": reply["cpu"]}
         pipeline.load(self.sim, reply["state"])
         self.sim_frames += 1
+        self.frame += 1
         return reply["ms"]
 
     def _collect(self) -> None:
@@ -445,7 +452,7 @@ class Sandbox:
             origin, d = ray
             extra.update(pick=pick, pick_x=self.sim.positions()[pick].tolist(),
                          ray_origin=origin.tolist(), ray_direction=d.tolist())
-        self.tracer.write(self.sim_frames - 1, self.sim, extra, stats)
+        self.tracer.write(self.frame, self.sim, extra, stats)
 
     def _update_readout(self, sim_ms: float | None, draw_ms: float, frame_s: float, s: dict) -> None:
         """The panel's figures: moving averages of the frame interval (fps is its inverse: an average of 1 / dt
@@ -475,6 +482,7 @@ class Sandbox:
     def _reset(self) -> None:
         self.pick, self.pick_ray = -1, None
         self.message = ""
+        self.frame = 0  # back to the scene's start (a rebuild without the state too)
         if self.worker is not None:
             self.worker.discard()  # the frame in flight started from the state being reset
         if any(getattr(self.tuning, n) != getattr(self.sim.cfg.springs, n) for n in REBUILD_ON_RESET):
