@@ -60,11 +60,14 @@ def _f(default, **limits):
 Vec3 = tuple[float, float, float]
 
 
+MAX_SUBSTEPS = 100_000  # solver steps per rendered frame, given (solver.substeps) or chosen (xpbd's dt = "auto")
+
+
 @dataclass(frozen=True)
 class SolverConfig:
     integrator: Integrator = Integrator.SYMPLECTIC_EULER
     dt: float | str = _f("auto")  # seconds, or "auto": safety * the explicit stability limit (README "solver.dt")
-    substeps: int = _f(20, ge=1, le=100_000)  # solver steps per rendered frame
+    substeps: int = _f(20, ge=1, le=MAX_SUBSTEPS)  # solver steps per rendered frame
     safety: float = _f(0.5, gt=0.0, le=1.0)  # fraction of the stable dt that "auto" takes
     precision: str = _f("f32", choices=("f32", "f64"))
     cg_iterations: int = _f(100, ge=1, le=10_000)  # implicit_euler: most conjugate-gradient iterations per step

@@ -71,6 +71,8 @@ def test_export_formats(tmp_path, fmt):
     (["configs/can_crush.toml", "--bogus"], "--bogus"),
     (["configs/can_crush.toml", "--export", "x", "--export-format", "ply,fbx"], "--export-format"),
     (["configs/can_crush.toml", "--export", "x", "--export-format", "ply,ply"], "--export-format"),
+    # xpbd's dt = "auto" for a fall at 1e20 m/s^2: 5e10 substeps a frame (a hang, or an overflow traceback)
+    (["configs/bouncy.toml", "--set", "gravity=[0,0,1e20]"], 'solver.dt = "auto": xpbd would cut a frame into 5.1e+10'),
 ])
 def test_bad_input_is_one_line_and_exit_2(capsys, args, needle):
     assert main([*args, "--headless", "--no-progress"]) == 2

@@ -14,7 +14,7 @@ import taichi as ti
 
 from crushfx import memory, runtime
 from crushfx.builder import BodyArrays, initial_motion
-from crushfx.config import Config, Integrator
+from crushfx.config import MAX_SUBSTEPS, Config, Integrator
 from crushfx.errors import ConfigError, UnstableError
 from crushfx.physics import diagnostics, fracture
 from crushfx.physics.constraints import Plasticity, StrainLimit
@@ -78,12 +78,20 @@ def xpbd_substeps(cfg: Config, arrays: BodyArrays, contact_gap: float | None = N
     edge = xpbd_edge(arrays)
     if edge <= 0:
         return cfg.solver.substeps
-    need = math.ceil(xpbd_speed(cfg, arrays) / (cfg.render.fps * XPBD_TRAVEL * edge))
+    speed = xpbd_speed(cfg, arrays)
+    needs = {f"its fastest expected motion, {speed:.3g} m/s (body.velocity, presses, pins and a fall under gravity), "
+             f"under {XPBD_TRAVEL} of a {edge:.3g} m edge a substep": speed / (cfg.render.fps * XPBD_TRAVEL * edge)}
     if contact_gap:
-        need = max(need, math.ceil(press_speed(cfg) / (cfg.render.fps * CONTACT_WALL_TRAVEL * contact_gap)))
+        needs[f"its press under {CONTACT_WALL_TRAVEL} of the {contact_gap:.3g} m contact gap a substep"] = \
+            press_speed(cfg) / (cfg.render.fps * CONTACT_WALL_TRAVEL * contact_gap)
     if cfg.fracture.enabled:
-        need = max(need, math.ceil(membrane_wave_speed(cfg, arrays) / (cfg.render.fps * XPBD_MEMBRANE_CFL * edge)))
-    return max(cfg.solver.substeps, need)
+        needs[f"the membrane's wave under {XPBD_MEMBRANE_CFL} of an edge a substep"] = \
+            membrane_wave_speed(cfg, arrays) / (cfg.render.fps * XPBD_MEMBRANE_CFL * edge)
+    why, need = max(needs.items(), key=lambda item: item[1])
+    if not need <= MAX_SUBSTEPS:  # also inf or NaN (a speed past float range)
+        raise ConfigError(f'solver.dt = "auto": xpbd would cut a frame into {need:.3g} substeps (at most '
+                          f"{MAX_SUBSTEPS}) to keep {why}; lower those speeds, or give solver.dt")
+    return max(cfg.solver.substeps, math.ceil(need))
 
 
 def xpbd_crack_dt(cfg: Config, arrays: BodyArrays) -> float:
