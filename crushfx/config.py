@@ -484,12 +484,10 @@ def load_config(source: str | Path | dict | Config | None = None, overrides: lis
             candidate = path.parent / mesh
             if candidate.exists():
                 data["body"]["mesh"] = str(candidate)
-    given = set()
-    for text in overrides or []:
-        key, value = parse_override(text)
+    parsed = [parse_override(text) for text in overrides or []]
+    _drop_replaced_params(data, {key for key, _ in parsed})
+    for key, value in parsed:
         _set_dotted(data, key, value)
-        given.add(key)
-    _drop_replaced_params(data, given)
     try:
         cfg = _build(Config, data)
     except ConfigError as exc:
@@ -503,11 +501,11 @@ def load_config(source: str | Path | dict | Config | None = None, overrides: lis
 
 def _drop_replaced_params(data: dict, given: set[str]) -> None:
     """``--set body.mesh=...`` replaces the scene's mesh: the file's ``body.params`` belonged to the mesh it replaced
-    (a sphere's radius, a sheet's nx), so they go with it unless ``--set body.params`` (or ``body.params.KEY``)
-    gives new ones."""
+    (a sphere's radius, a sheet's nx), so they go with it, before the overrides apply: a ``--set body.params`` or
+    ``body.params.KEY`` (before or after the mesh) gives the new mesh's. (Dropped after them, a ``body.params.KEY``
+    kept the replaced mesh's other keys: a barrel's n_around given to a sphere.)"""
     body = data.get("body")
-    params_given = any(k == "body.params" or k.startswith("body.params.") for k in given)
-    if "body.mesh" in given and not params_given and isinstance(body, dict):
+    if "body.mesh" in given and isinstance(body, dict):
         body.pop("params", None)
 
 

@@ -189,8 +189,14 @@ def test_set_body_mesh_drops_the_params_of_the_mesh_it_replaces(tmp_path, capsys
     assert load_config("configs/bouncy.toml").body.params  # the sphere's radius and resolution
     assert load_config("configs/bouncy.toml", ["body.mesh=parts/can.obj"]).body.params == {}
     assert load_config("configs/bouncy.toml", ["body.mesh=cube", "body.params={n = 3}"]).body.params == {"n": 3}
-    dotted = load_config("configs/bouncy.toml", ["body.mesh=icosphere", "body.params.radius=0.05"]).body.params
-    assert dotted["radius"] == 0.05  # a dotted params key edits the params: they are kept
+    mesh, radius = "body.mesh=icosphere", "body.params.radius=0.05"
+    for order in ([mesh, radius], [radius, mesh]):
+        # a dotted key gives the new mesh a param, in either order (the sphere's n_lon and n_lat were kept with it,
+        # and the icosphere refused them: "unknown parameter")
+        assert load_config("configs/bouncy.toml", order).body.params == {"radius": 0.05}
+    assert main(["configs/direct_barrel.toml", "--headless", "--no-progress", "--frames", "1", "--out",
+                 str(tmp_path / "s.gif"), "--set", "body.mesh=sphere", "--set", "body.params.radius=0.05",
+                 "--set", "render.width=64", "--set", "render.height=48"]) == 0
     tet = tmp_path / "tet.obj"
     tet.write_text("v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\nf 1 1 2\n")
     small = ["--headless", "--no-progress", "--frames", "1", "--out", str(tmp_path / "t.gif"),
