@@ -32,7 +32,7 @@ from crushfx.direct.simulation import DirectSimulation, unit_vector
 from crushfx.errors import ConfigError
 from crushfx.physics.fields import FieldReader, FieldWriter
 
-FORMAT = 1
+FORMAT = 2  # 2: the config compared on resume holds render.fps
 
 # The meta record's keys and their kinds (a hand-edited file is checked against these before anything is written)
 _NUMBER, _VEC3 = (int, float), "vec3"
@@ -70,10 +70,26 @@ def _is_direct(sim) -> bool:
 
 
 def _physics_config(cfg) -> str:
-    """The config as JSON without the render section (a resumed run may render differently)."""
+    """The config as JSON without the render section (a resumed run may render differently), but for render.fps:
+    it sets a frame's simulated time (xpbd's and the direct model's step, the exports' frame times)."""
     data = cfg.to_dict()
-    data.pop("render", None)
+    data["render"] = {"fps": data.get("render", {}).get("fps")}
     return json.dumps(data, sort_keys=True)
+
+
+def _differing_keys(saved: str, current: str, most: int = 3) -> str:
+    """The dotted keys (at most ``most``, then "...") whose values differ between two _physics_config JSONs."""
+    def flat(value, prefix=""):
+        if isinstance(value, dict):
+            return {k: v for key, item in value.items() for k, v in flat(item, f"{prefix}{key}.").items()}
+        return {prefix[:-1]: value}
+
+    try:
+        a, b = flat(json.loads(saved)), flat(json.loads(current))
+    except (TypeError, ValueError):
+        return "the config"
+    keys = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+    return ", ".join(keys[:most]) + (", ..." if len(keys) > most else "") if keys else "the config"
 
 
 def resumable(sim) -> bool:
@@ -153,10 +169,13 @@ def _open(path):
 def _meta(path, data) -> dict:
     try:
         meta = json.loads(bytes(data["meta"]).decode())
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        if not isinstance(meta, dict) or "format" not in meta:
             raise ValueError
     except Exception:
         raise ConfigError(f"--resume {path}: not a CrushFX checkpoint (no readable meta record)") from None
+    if meta["format"] != FORMAT:
+        raise ConfigError(f"--resume {path}: written by another CrushFX version (checkpoint format "
+                          f"{meta['format']!r}; this one reads {FORMAT}): run the scene again to make a new one")
     _check_meta(path, meta, _META)
     if meta["model"] not in _META_MODEL:
         raise ConfigError(f"--resume {path}: meta record: model must be one of {sorted(_META_MODEL)}")
@@ -199,9 +218,13 @@ def load_state(sim, path: str | Path) -> int:
     with _open(path) as data:
         meta = _meta(path, data)
         model = "direct" if _is_direct(sim) else "springs"
-        if meta["model"] != model or meta["config"] != _physics_config(sim.cfg):
-            raise ConfigError(f"--resume {path}: saved from another scene or config (resume with the same scene "
-                              "and --set options; only render.* may differ)")
+        if meta["model"] != model:
+            raise ConfigError(f"--resume {path}: saved from a {meta['model']} model scene, this one is {model}")
+        current = _physics_config(sim.cfg)
+        if meta["config"] != current:
+            keys = _differing_keys(meta["config"], current)
+            raise ConfigError(f"--resume {path}: saved from another scene or config ({keys} differ; resume with the "
+                              "same scene and --set options: only render.* but render.fps may differ)")
         if meta["n_particles"] != sim.n_particles:
             raise ConfigError(f"--resume {path}: saved with {meta['n_particles']} particles, the scene has "
                               f"{sim.n_particles}")

@@ -155,6 +155,8 @@ def _put(key, value):
     (_put("contact.cell", 0), None, "contact.cell must be > 0"),
     (_put("contact", [1]), None, "contact must be a table"),
     (lambda r: [r], None, "not a CrushFX checkpoint"),
+    (_put("format", 1), None, "written by another CrushFX version (checkpoint format 1; this one reads 2)"),
+    (_drop("format"), None, "not a CrushFX checkpoint"),
     (None, lambda a: a.update({"host/masses": -a["host/masses"]}), "host/masses must be finite and > 0"),
     (None, lambda a: a.pop("host/stiffness"), "host/stiffness is missing"),
     (None, lambda a: a.update({"host/stiffness": a["host/stiffness"][:5]}), "host/stiffness is missing or is not"),
@@ -197,7 +199,10 @@ def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
     (["configs/glass_pane.toml", "--save-state", "{d}/x.npz"], "fracture scenes cannot be checkpointed"),
     (["configs/can_crush.toml", "--resume", "{d}/missing.npz"], "no such checkpoint"),
     (["configs/can_crush.toml", "--resume", "{d}/junk.npz"], "not a CrushFX checkpoint"),
-    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--set", "springs.stiffness=61"], "another scene or config"),
+    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--set", "springs.stiffness=61"],
+     "another scene or config (springs.stiffness differ"),
+    # a frame's simulated time: resumed at 60 fps, the exports' frame times were the new fps's, the physics the old's
+    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--set", "render.fps=60"], "render.fps"),
     (["configs/bouncy.toml", "--resume", "{d}/b.npz"], "another scene or config"),
     (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--frames", "3"], "at frame 3, nothing to render before "
                                                                              "--frames 3"),
