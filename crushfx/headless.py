@@ -11,6 +11,7 @@ import numpy as np
 import taichi as ti
 from tqdm import tqdm
 
+from crushfx.config import Model
 from crushfx.errors import ConfigError, UnstableError
 from crushfx.export import check_format, open_exporter
 
@@ -86,6 +87,9 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     cfg = sim.cfg
     if (problem := odd_size_problem(out, cfg.render)) is not None:
         raise ConfigError(problem)
+    if cfg.model is Model.DIRECT and not cfg.direct.autostart and not sim.running:  # only the window's mouse starts it
+        raise ConfigError("direct.autostart = false: nothing starts the crush in a headless render (the window's left "
+                          "mouse button does), so every frame would be the rest mesh; set it true to render the crush")
     exporter = _Exporters(export_dir, export_format, sim, start_frame) if export_dir else None
     offscreen = Offscreen(sim, cfg.render, timer)
     writer = VideoWriter(out, cfg.render.fps)
