@@ -15,6 +15,27 @@ class UnstableError(RuntimeError):
     """The simulation state became non-finite. The message gives the time, where, and a stable dt."""
 
 
+def first_paragraph(doc: str) -> str:
+    """A module docstring's first paragraph as one line, for a --help description (its first line alone was cut off
+    mid-sentence)."""
+    return " ".join(doc.split("\n\n")[0].split())
+
+
+def at_least(minimum: float, kind=int):
+    """An argparse type: a number of ``kind`` that is >= ``minimum`` (a bench's --frames 0 printed a table of NaN)."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") \
+                from None
+        if not value >= minimum:  # NaN too
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {text}")
+        return value
+    parse.__name__ = kind.__name__  # argparse names the type in its message
+    return parse
+
+
 class OneLineParser(argparse.ArgumentParser):
     """A bad option or value is one line and exit code 2, without the usage dump: raised as ``failure`` (the
     command's own error, which its main prints and turns into exit 2) or, when that is None, printed to stderr and

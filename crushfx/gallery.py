@@ -10,7 +10,7 @@ from pathlib import Path
 import imageio.v2 as imageio
 import numpy as np
 
-from crushfx.errors import OneLineParser
+from crushfx.errors import OneLineParser, first_paragraph
 from crushfx.export.base import into_place
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -76,7 +76,7 @@ def render_closeup(scene: Path, out_dir: Path, frames: tuple[int, ...], camera, 
 
 
 def main(argv=None) -> int:
-    p = OneLineParser(prog="crushfx.gallery", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="crushfx.gallery", description=first_paragraph(__doc__))
     p.add_argument("scenes", nargs="*", help="scene files (default: configs/*.toml)")
     p.add_argument("--out", default=str(ROOT / "recordings" / "gallery"))
     p.add_argument("--frames", type=int, help="frames per scene (default: render.frames)")

@@ -297,6 +297,10 @@ def test_cfg_passes_variable_is_read_and_handed_to_workers(monkeypatch, value, e
     ["throughput", "--threads", "two"], ["accuracy", "--no-such-option"], ["no-such-bench"],
     ["backend", "--scenes", "no_such_scene"], ["backend", "--steps", "0"], ["backend", "--arch", "tpu"],
     ["backend", "--scenes", "direct_barrel"],
+    # found by a user audit: a traceback from the child processes, a table of NaN, a bad thread count accepted
+    ["throughput", "--sizes", "abc"], ["headless", "--frames", "0"], ["determinism", "--threads", "0"],
+    ["contact", "--repeats", "0"], ["realtime", "--seconds", "nan"], ["stability", "--steps", "-1"],
+    ["fracture", "--frames", "x"],
     *([name, "--no-such-option"] for name in ("fracture", "determinism", "contact", "headless", "realtime", "backend")),
 ])
 def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
@@ -309,6 +313,22 @@ def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 2 and len(err) == 1, err
     assert argv[-1] in err[0] or argv[-2] in err[0], err
+
+
+def test_bench_errors_of_the_run_are_one_line_and_exit_2(capsys, tmp_path, monkeypatch):
+    """A value the run itself refuses (an unknown accuracy scene, a thread count past 256) is one line, exit 2 (a
+    traceback and exit 1 before); the bench finds its scenes from any folder (configs/ paths were relative to the
+    current folder: 'no such scene file')."""
+    from crushfx.bench.__main__ import main as bench_main
+    from crushfx.bench.determinism import CASES
+
+    monkeypatch.chdir(tmp_path)
+    assert all(path.is_file() for path, _, _ in CASES.values())
+    for argv, needle in ((["accuracy", "--scenes", "foo"], "unknown scene 'foo'"),
+                         (["contact", "--threads", "100000"], "--threads: must be")):
+        assert bench_main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0], err
 
 
 def test_bench_scenes_are_names_or_files(capsys):

@@ -8,6 +8,7 @@ a few minutes on 2 cores; flags make bigger sweeps (``--sizes``, ``--scenes``). 
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import sys
 
@@ -15,7 +16,7 @@ from crushfx.bench.accuracy import ACCURACY_SCENES, bench_accuracy
 from crushfx.bench.common import INTEGRATORS
 from crushfx.bench.stability import bench_stability
 from crushfx.bench.throughput import _throughput_child, bench_throughput
-from crushfx.errors import OneLineParser
+from crushfx.errors import ConfigError, MeshError, OneLineParser, at_least, first_paragraph
 
 # Subcommands with their own argument parsers: ``python -m crushfx.bench NAME [its options]`` runs MODULE.main(rest).
 STANDALONE = {
@@ -30,32 +31,54 @@ STANDALONE = {
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    """Run one subcommand; bad input (a config, a mesh, a thread count that the run refuses) is one line, exit 2."""
+    try:
+        return _run(sys.argv[1:] if argv is None else list(argv))
+    except (ConfigError, MeshError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _sizes(text: str) -> str:
+    """--sizes: a comma list of grid sides >= 2 (checked here: the child processes would fail on it)."""
+    try:
+        sides = [int(s) for s in text.split(",")]
+    except ValueError:
+        sides = []
+    if not sides or min(sides) < 2:
+        raise argparse.ArgumentTypeError(f"a comma list of grid sides >= 2, got {text!r}")
+    return text
+
+
+def _run(argv: list) -> int:
     if argv and argv[0] in STANDALONE:
         return importlib.import_module(STANDALONE[argv[0]]).main(argv[1:]) or 0
-    p = OneLineParser(prog="python -m crushfx.bench", description=__doc__.splitlines()[0],
+    p = OneLineParser(prog="python -m crushfx.bench", description=first_paragraph(__doc__),
                epilog="also: " + ", ".join(STANDALONE) + " (each with its own --help)")
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("accuracy", "stability", "throughput", "all", "_child"):
         s = sub.add_parser(name)
         s.add_argument("--scenes", default=ACCURACY_SCENES, help="accuracy: comma list of oscillator,sheet,can")
-        s.add_argument("--steps", type=int, default=200, help="stability: steps per cell")
-        s.add_argument("--bisect", type=int, default=5, help="stability: bisections of each explicit boundary")
-        s.add_argument("--sizes", default="32,64,128",
+        s.add_argument("--steps", type=at_least(1), default=200, help="stability: steps per cell")
+        s.add_argument("--bisect", type=at_least(0), default=5, help="stability: bisections of each explicit boundary")
+        s.add_argument("--sizes", type=_sizes, default="32,64,128",
                        help="throughput: grid sides (32, 100, 316, 632: 1k-400k vertices)")
-        s.add_argument("--grid", type=int, default=0, help="throughput: only this grid side (Warp set-up: 128)")
-        s.add_argument("--seconds", type=float, default=1.0, help="throughput: timing per case, s")
-        s.add_argument("--threads", type=int, default=2)
-        s.add_argument("--repeats", type=int, default=3, help="throughput: runs to take medians over")
+        s.add_argument("--grid", type=at_least(0), default=0, help="throughput: only this grid side (Warp set-up: 128)")
+        s.add_argument("--seconds", type=at_least(0.01, float), default=1.0, help="throughput: timing per case, s")
+        s.add_argument("--threads", type=at_least(1), default=None,
+                       help="accuracy, stability: CPU threads (default: all cores; throughput always times 1 and 2)")
+        s.add_argument("--repeats", type=at_least(1), default=3, help="throughput: runs to take medians over")
         s.add_argument("--can", action="store_true")
         s.add_argument("--integrators", default=",".join(INTEGRATORS), help="throughput: comma list to time")
     args = p.parse_args(argv)
+    if args.grid and args.grid < 2:
+        p.error(f"--grid: a grid side >= 2, got {args.grid}")
     if args.cmd == "_child":
         _throughput_child(args)
         return 0
     import crushfx
 
-    crushfx.init("cpu")
+    crushfx.init("cpu", threads=args.threads)
     for name, fn in (("accuracy", bench_accuracy), ("stability", bench_stability), ("throughput", bench_throughput)):
         if args.cmd in (name, "all"):
             print(f"== bench {name}")

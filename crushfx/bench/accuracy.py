@@ -7,7 +7,8 @@ import time
 
 import numpy as np
 
-from crushfx.bench.common import INTEGRATORS, OUT, pyplot, save, save_figure, sim_from_mesh, table
+from crushfx.bench.common import CONFIGS, INTEGRATORS, OUT, pyplot, save, save_figure, sim_from_mesh, table
+from crushfx.errors import ConfigError
 
 ACCURACY_SCENES = "oscillator,sheet"  # the default set; the can (slow: a 2e-8 s reference) is asked for by name
 
@@ -37,10 +38,10 @@ def _scene(name: str, integrator: str, dt, precision: str):
     if name == "can":
         import crushfx
 
-        cfg = crushfx.load_config("configs/can_crush.toml", overrides=[
+        cfg = crushfx.load_config(CONFIGS / "can_crush.toml", overrides=[
             f"solver.integrator=\"{integrator}\"", f"solver.dt={dt}", f"solver.precision=\"{precision}\""])
         return crushfx.Simulation(cfg), 0.01  # the press reaches the can at 1.7 ms and crushes for the rest
-    raise SystemExit(f"bench: unknown scene {name!r}")
+    raise ConfigError(f"--scenes: unknown scene {name!r} (oscillator, sheet, can)")
 
 
 def _run_to(sim, t_end: float) -> float:

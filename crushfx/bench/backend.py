@@ -13,7 +13,7 @@ import statistics
 import time
 
 from crushfx.bench.common import OUT, pyplot, save, save_figure, scene_files, table
-from crushfx.errors import OneLineParser
+from crushfx.errors import OneLineParser, at_least, first_paragraph
 
 SCENES = "can_crush,can_crush_left,metal_ball,glass_pane"
 
@@ -49,14 +49,12 @@ def measure(path, steps: int, detections: int) -> dict:
 
 
 def main(argv=None) -> int:
-    p = OneLineParser(prog="python -m crushfx.bench backend", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m crushfx.bench backend", description=first_paragraph(__doc__))
     p.add_argument("--arch", default="vulkan", help="Taichi backend (as the CLI's --arch): vulkan, gpu, cuda, cpu")
     p.add_argument("--scenes", default=SCENES, help="comma list of configs/ names or scene files")
-    p.add_argument("--steps", type=int, default=20, help="single steps timed per scene")
-    p.add_argument("--detections", type=int, default=5, help="self-contact detections timed per scene")
+    p.add_argument("--steps", type=at_least(1), default=20, help="single steps timed per scene")
+    p.add_argument("--detections", type=at_least(1), default=5, help="self-contact detections timed per scene")
     args = p.parse_args(argv)
-    if args.steps < 1 or args.detections < 1:
-        p.error("--steps and --detections: must be at least 1")
     import crushfx
     from crushfx import runtime
     from crushfx.errors import ConfigError

@@ -21,8 +21,8 @@ import time
 import numpy as np
 
 import crushfx
-from crushfx.bench.common import save, table
-from crushfx.errors import OneLineParser
+from crushfx.bench.common import CONFIGS, save, table
+from crushfx.errors import OneLineParser, at_least, first_paragraph
 from crushfx.render.panel import pick_spring
 
 
@@ -75,7 +75,7 @@ def _time_can(contact: bool, frames: int, drag: int) -> tuple[float, dict]:
     """ms per frame over frames 2..``frames`` of the default can (the first compiles), and what the frames took:
     solver steps per frame (``dt = "auto"`` takes more with contact), detections in the timed frames, cached pairs;
     then ``drag`` frames of the crushed can dragged (_drag, under "drag")."""
-    cfg = crushfx.load_config("configs/can_crush.toml", overrides=[f"contact.self={str(contact).lower()}"])
+    cfg = crushfx.load_config(CONFIGS / "can_crush.toml", overrides=[f"contact.self={str(contact).lower()}"])
     sim = crushfx.Simulation(cfg)
     try:
         sim.step_frame()  # compile
@@ -114,13 +114,13 @@ def _time_sheet(contact: bool, n: int, steps: int) -> tuple[float, dict]:
 
 
 def main(argv=None) -> int:
-    p = OneLineParser(prog="python -m crushfx.bench contact", description=__doc__.splitlines()[0])
-    p.add_argument("--frames", type=int, default=100, help="can frames from the start (the crush is 0-80)")
-    p.add_argument("--drag", type=int, default=30, help="frames the crushed can is then dragged (0: none)")
-    p.add_argument("--sheet", type=int, default=100, help="folded sheet side in vertices (316: 100k vertices)")
-    p.add_argument("--steps", type=int, default=200, help="sheet steps timed")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=2)
+    p = OneLineParser(prog="python -m crushfx.bench contact", description=first_paragraph(__doc__))
+    p.add_argument("--frames", type=at_least(2), default=100, help="can frames from the start (the crush is 0-80)")
+    p.add_argument("--drag", type=at_least(0), default=30, help="frames the crushed can is then dragged (0: none)")
+    p.add_argument("--sheet", type=at_least(2), default=100, help="folded sheet side in vertices (316: 100k vertices)")
+    p.add_argument("--steps", type=at_least(1), default=200, help="sheet steps timed")
+    p.add_argument("--repeats", type=at_least(1), default=3)
+    p.add_argument("--threads", type=at_least(1), default=2)
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)
     rows = []

@@ -12,13 +12,14 @@ import hashlib
 import time
 
 import crushfx
-from crushfx.errors import OneLineParser
+from crushfx.bench.common import CONFIGS
+from crushfx.errors import OneLineParser, at_least, first_paragraph
 
 CASES = {
-    "implicit_euler can (f64)": ("configs/can_crush.toml", [
+    "implicit_euler can (f64)": (CONFIGS / "can_crush.toml", [
         "solver.integrator=\"implicit_euler\"", "solver.dt=2e-4", "solver.precision=\"f64\"",
         "walls.1.point=[0.0, 0.11, 0.0]", "walls.1.velocity=[0.0, -5.0, 0.0]"], 10),
-    "fracture pane": ("configs/glass_pane.toml", ["pins.0.velocity=[0.0, -30.0, 0.0]"], 100),
+    "fracture pane": (CONFIGS / "glass_pane.toml", ["pins.0.velocity=[0.0, -30.0, 0.0]"], 100),
 }
 SIZES = {"implicit_euler can (f64)": [("n_around = 96, n_height = 48", "body.params={n_around = 96, n_height = 48}"),
                                       ("n_around = 256, n_height = 128",
@@ -26,7 +27,7 @@ SIZES = {"implicit_euler can (f64)": [("n_around = 96, n_height = 48", "body.par
          "fracture pane": [("nx = nz = 150", "body.params={width = 0.2, depth = 0.2, nx = 150, nz = 150}")]}
 
 
-def run(scene: str, overrides: list[str], steps: int) -> tuple[float, str, dict]:
+def run(scene, overrides: list[str], steps: int) -> tuple[float, str, dict]:
     with crushfx.Simulation(crushfx.load_config(scene, overrides)) as sim:
         sim.step(2)
         best = float("inf")
@@ -38,8 +39,8 @@ def run(scene: str, overrides: list[str], steps: int) -> tuple[float, str, dict]
 
 
 def main(argv=None) -> None:
-    p = OneLineParser(prog="python -m crushfx.bench determinism")
-    p.add_argument("--threads", type=int, default=2)
+    p = OneLineParser(prog="python -m crushfx.bench determinism", description=first_paragraph(__doc__))
+    p.add_argument("--threads", type=at_least(1), default=2)
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)
     print(f"threads = {args.threads}")

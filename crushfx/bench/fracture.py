@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 import crushfx
-from crushfx.bench.common import OUT, pyplot, save, save_figure
-from crushfx.errors import OneLineParser
+from crushfx.bench.common import CONFIGS, OUT, pyplot, save, save_figure
+from crushfx.errors import OneLineParser, at_least, first_paragraph
 
 
 def _time_steps(overrides: list[str], steps: int) -> tuple[float, dict]:
-    sim = crushfx.Simulation(crushfx.load_config("configs/sheet_tear.toml", overrides))
+    sim = crushfx.Simulation(crushfx.load_config(CONFIGS / "sheet_tear.toml", overrides))
     try:
         sim.step(10)  # compile
         t0 = time.perf_counter()
@@ -107,7 +107,7 @@ def scenes(repeats: int, frames: int) -> None:
     of the same length, hence the same motion per step: self-contact re-detects about as often), and the same
     material never cracking at that dt. Writes recordings/bench/fracture_scenes.json and .png."""
     rows = []
-    for scene in ("configs/sheet_tear.toml", "configs/glass_pane.toml"):
+    for scene in (CONFIGS / "sheet_tear.toml", CONFIGS / "glass_pane.toml"):
         on, off, same, elastic, info, off_info, parts = [], [], [], [], {}, {}, []
         for _ in range(repeats):
             per_frame, off_info = _time_frames(scene, ["fracture.enabled=false"], frames)
@@ -145,11 +145,11 @@ def scenes(repeats: int, frames: int) -> None:
 
 
 def main(argv=None) -> None:
-    p = OneLineParser(prog="python -m crushfx.bench fracture")
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--steps", type=int, default=2000)
+    p = OneLineParser(prog="python -m crushfx.bench fracture", description=first_paragraph(__doc__))
+    p.add_argument("--repeats", type=at_least(1), default=5)
+    p.add_argument("--steps", type=at_least(1), default=2000)
     p.add_argument("--scenes", action="store_true", help="sheet_tear and glass_pane, fracture on vs off, per frame")
-    p.add_argument("--frames", type=int, default=90)
+    p.add_argument("--frames", type=at_least(2), default=90)
     args = p.parse_args(argv)
     crushfx.init("cpu")
     if args.scenes:

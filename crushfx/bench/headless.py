@@ -21,7 +21,7 @@ import numpy as np
 
 from crushfx.bench.common import save, scene_files, table
 from crushfx.config import RenderConfig, odd_size_problem
-from crushfx.errors import OneLineParser
+from crushfx.errors import OneLineParser, at_least, first_paragraph
 
 STAGES = ("simulate", "update", "draw", "wait", "convert", "encode", "render")
 
@@ -74,14 +74,14 @@ def run_scene(path: str, frames: int, warmup: int, width: int, height: int) -> d
 
 
 def main(argv=None) -> int:
-    p = OneLineParser(prog="python -m crushfx.bench headless", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m crushfx.bench headless", description=first_paragraph(__doc__))
     p.add_argument("--scenes", default="can_crush,metal_ball",
                    help="comma list of scenes: configs/ names or .toml files")
-    p.add_argument("--frames", type=int, default=60, help="timed frames per run (after the warm-up)")
-    p.add_argument("--warmup", type=int, default=10, help="frames left out (kernel compilation)")
-    p.add_argument("--width", type=int, default=960)
-    p.add_argument("--height", type=int, default=540)
-    p.add_argument("--repeats", type=int, default=3, help="runs to take medians over")
+    p.add_argument("--frames", type=at_least(1), default=60, help="timed frames per run (after the warm-up)")
+    p.add_argument("--warmup", type=at_least(0), default=10, help="frames left out (kernel compilation)")
+    p.add_argument("--width", type=at_least(16), default=960)
+    p.add_argument("--height", type=at_least(16), default=540)
+    p.add_argument("--repeats", type=at_least(1), default=3, help="runs to take medians over")
     args = p.parse_args(argv)
     scenes = scene_files(p, args.scenes)
     if problem := odd_size_problem("bench.mp4", RenderConfig(width=args.width, height=args.height)):

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from crushfx.bench.common import OUT, pyplot, save, save_figure, scene_files, table
-from crushfx.errors import OneLineParser
+from crushfx.errors import OneLineParser, at_least, first_paragraph
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
 WINDOW_SCENES = ("metal_ball", "can_crush")
@@ -172,13 +172,13 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    p = OneLineParser(prog="python -m crushfx.bench realtime", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m crushfx.bench realtime", description=first_paragraph(__doc__))
     p.add_argument("--scenes", default="", help="comma list of configs/ stems (default: every spring scene)")
     p.add_argument("--integrators", default=",".join(INTEGRATORS))
-    p.add_argument("--seconds", type=float, default=2.0, help="wall time per case, s")
-    p.add_argument("--frames", type=int, default=60, help="most frames per case")
+    p.add_argument("--seconds", type=at_least(0.01, float), default=2.0, help="wall time per case, s")
+    p.add_argument("--frames", type=at_least(1), default=60, help="most frames per case")
     p.add_argument("--window", default=",".join(WINDOW_SCENES), help="scenes run in the window (empty: none)")
-    p.add_argument("--window-frames", type=int, default=150)
+    p.add_argument("--window-frames", type=at_least(1), default=150)
     p.add_argument("--in-process", action="store_true",
                    help="also run each window scene with the simulation in the window's process, just before")
     p.add_argument("--bending", action="store_true", help="only: the can under n-ring springs vs dihedral hinges")

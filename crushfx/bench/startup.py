@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from crushfx.bench.common import OUT, pyplot, save, save_figure, scene_files, table
-from crushfx.errors import OneLineParser
+from crushfx.errors import OneLineParser, at_least, first_paragraph
 
 SCENES = ("can_crush", "bouncy", "metal_ball", "sheet_tear", "glass_pane", "direct_barrel")
 PHASES = ("build", "first_frame", "stats", "view", "save", "load")
@@ -89,9 +89,9 @@ def run(scene: str, cache: str, cfg_passes: str = "off") -> dict:
 
 
 def main(argv=None) -> int:
-    p = OneLineParser(prog="python -m crushfx.bench startup", description=__doc__.splitlines()[0])
+    p = OneLineParser(prog="python -m crushfx.bench startup", description=first_paragraph(__doc__))
     p.add_argument("--scenes", default=",".join(SCENES), help="comma list of scenes: configs/ names or .toml files")
-    p.add_argument("--repeats", type=int, default=3, help="processes per scene and cache state (medians)")
+    p.add_argument("--repeats", type=at_least(1), default=3, help="processes per scene and cache state (medians)")
     p.add_argument("--cfg-passes", choices=("off", "on", "both"), default="off",
                    help="Taichi's control-flow-graph passes in the scenes' processes: off (as CrushFX ships on the "
                    "CPU), on, or both side by side; this sets TI_CFG_OPTIMIZATION for them, whatever yours is")
@@ -101,8 +101,6 @@ def main(argv=None) -> int:
         print(json.dumps(_child(args.child)))
         return 0
     scenes = [str(path) for path in scene_files(p, args.scenes)]
-    if args.repeats < 1:
-        p.error(f"--repeats must be at least 1, got {args.repeats}")
     settings = ("off", "on") if args.cfg_passes == "both" else (args.cfg_passes,)
     columns = ["scene", "cache", *(["cfg"] if len(settings) > 1 else []), *PHASES, "total", "play_ms"]
     rows = []

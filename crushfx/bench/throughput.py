@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from crushfx.bench import reference
-from crushfx.bench.common import OUT, pyplot, save, save_figure, sim_from_mesh, table
+from crushfx.bench.common import CONFIGS, OUT, pyplot, save, save_figure, sim_from_mesh, table
 
 STEPS_PER_CALL = 20
 ROUNDS = 7  # interleaved timing rounds per size (_throughput_child)
@@ -108,7 +108,7 @@ def _throughput_child(args) -> list[dict]:
             obj.close()
     if args.can:
         for integrator in args.integrators.split(","):
-            cfg = crushfx.load_config("configs/can_crush.toml", overrides=[f"solver.integrator=\"{integrator}\""])
+            cfg = crushfx.load_config(CONFIGS / "can_crush.toml", overrides=[f"solver.integrator=\"{integrator}\""])
             sim = crushfx.Simulation(cfg)
             launches0 = sim.solver.launches
             per_step, steps = _time_steps(sim, cfg.solver.substeps, args.seconds)
