@@ -17,9 +17,12 @@ fracture's loops that make no atomic operation inside an inner loop take 128-thr
 physics/loops.py): a loop's cost on lavapipe goes with its blocks.
 """
 
+import contextlib
+import io
 import math
 import numbers
 import os
+import sys
 
 import numpy as np
 import taichi as ti
@@ -51,6 +54,13 @@ CFG_ENV = "TI_CFG_OPTIMIZATION"
 CPU_CFG_OPTIMIZATION = False
 
 
+def _ti_init(**kwargs) -> None:
+    """ti.init without the line it prints to stdout, "[Taichi] Starting on arch=x64" (the backend is in
+    ``stats()["backend"]`` and every trace line; crushfx/__init__.py leaves out Taichi's import banner the same way)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        ti.init(**kwargs)
+
+
 def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> str:
     """Initialise Taichi once on ``arch`` (one of :data:`ARCHS`) with ``threads`` CPU threads (an integer >= 1;
     None: Taichi's default). Returns the backend in use ("x64", "vulkan", "cuda", "metal", ...). A named GPU
@@ -80,7 +90,7 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
         kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION
     targets = {"cpu": ti.cpu, "vulkan": ti.vulkan, "cuda": ti.cuda, "gpu": ti.gpu, "auto": ti.gpu}
     try:
-        ti.init(arch=targets[arch], **kwargs)  # Taichi falls back to the CPU when the asked backend is missing
+        _ti_init(arch=targets[arch], **kwargs)  # Taichi falls back to the CPU when the asked backend is missing
         used = _current()
         if arch != "auto" and arch != "cpu" and used in CPU_BACKENDS:
             ti.reset()
@@ -90,7 +100,7 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
             # moved "cpu" to a GPU): initialise again with the setting of the backend in use
             kwargs["cfg_optimization"] = CPU_CFG_OPTIMIZATION if used in CPU_BACKENDS else True
             ti.reset()
-            ti.init(arch=targets[arch], **kwargs)
+            _ti_init(arch=targets[arch], **kwargs)
         if used not in CPU_BACKENDS and not _atomics_in_loops_ok():
             _reinit_narrow(targets[arch], used, kwargs)
     finally:
@@ -162,7 +172,7 @@ def _reinit_narrow(target, used: str, kwargs: dict) -> None:
     global _BLOCK_DIM, _WIDE_BLOCK
     for block_dim in SAFE_BLOCK_DIMS:
         ti.reset()
-        ti.init(arch=target, default_gpu_block_dim=block_dim, **kwargs)
+        _ti_init(arch=target, default_gpu_block_dim=block_dim, **kwargs)
         if _atomics_in_loops_ok():
             _BLOCK_DIM = block_dim
             _WIDE_BLOCK = WIDE_BLOCK if _atomics_in_branches_ok(WIDE_BLOCK) else None
@@ -273,6 +283,25 @@ def f64_ok() -> bool:
     return _F64
 
 
+@contextlib.contextmanager
+def _no_fd1():
+    """File descriptor 1 (what C++ code prints to) goes to /dev/null while this runs; nothing where it has none."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)
+
+
 def _device_f64() -> bool:
     @ti.kernel
     def probe(x: ti.f64) -> ti.f64:
@@ -280,7 +309,8 @@ def _device_f64() -> bool:
 
     ti.set_logging_level(ti.CRITICAL)  # the failed compile is an answer here, not an error to show the user
     try:
-        return abs(probe(1.0) - (1.0 / 3.0 + math.exp(1.0) + 1.0)) < 1e-14
+        with _no_fd1():  # nor the blank lines its SPIR-V compiler writes to stdout on the way
+            return abs(probe(1.0) - (1.0 / 3.0 + math.exp(1.0) + 1.0)) < 1e-14
     except Exception:  # noqa: BLE001 - Taichi raises assorted errors for an unsupported type
         return False
     finally:

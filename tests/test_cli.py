@@ -230,3 +230,6 @@ def test_process_exit_codes(tmp_path):
     assert "stable dt" in boom.stderr and "t =" in boom.stderr and "spring" in boom.stderr
     assert out.exists()  # the frames before the blow-up are kept as a complete, shorter video
     assert not out.with_name(".boom.partial.mp4").exists()
+    # nothing on stdout: Taichi's import banner and its "Starting on arch" line are left out (crushfx/__init__.py,
+    # runtime._ti_init); they were on stdout on every command
+    assert boom.stdout == "" and "[Taichi]" not in boom.stderr

@@ -343,4 +343,4 @@ def test_no_x_server_exits_2_with_one_line(tmp_path):
     lines = [line for line in out.stderr.splitlines() if line.strip()]
     assert len(lines) == 1, out.stderr
     assert "display" in lines[0] and "--headless" in lines[0]
-    assert "Traceback" not in out.stdout  # stdout holds only Taichi's import banner
+    assert out.stdout == ""  # Taichi's import banner is left out (crushfx/__init__.py)
