@@ -512,3 +512,14 @@ def test_can_crush_yields_and_stays_above_the_floor(make_sim):
     assert s["finite"] and s["plastic_springs"] > 0.2 * s["springs"]
     assert np.ptp(y) < 0.7 * h0
     assert y.min() >= -1e-6
+
+
+def test_a_body_starting_behind_a_wall_is_warned_of(make_sim):
+    """A body that starts behind a wall is put in front by the first steps, which gives it kinetic energy (bouncy
+    moved 0.25 m along x, 0.05 m through its box's side wall, from rest: 1.35 J after its first frame): one warning
+    at the build, naming the depth; the shipped scenes start in front of theirs."""
+    with pytest.warns(UserWarning, match=r"the body starts 0\.05 m behind a wall"):
+        make_sim(crushfx.load_config("configs/bouncy.toml", ["body.position=[0.25, 0.0, 0.0]"]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make_sim(crushfx.load_config("configs/bouncy.toml"))

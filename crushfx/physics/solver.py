@@ -43,6 +43,7 @@ IMPLICIT_DT_MAX = 2e-3  # s
 # within a substep. Stiff bodies need more than that (bouncy: at 28 substeps its 3.5 m/s, k = 3000 N/m ball
 # bouncing with restitution 0.9 tangled its 3.8 mm polar edges; at 60 it stays within 0.15 strain): their scenes
 # set solver.substeps.
+WALL_START_SLACK = 1e-6  # m: a body starting deeper than this behind a wall is warned of (walls push it out)
 XPBD_TRAVEL = 0.5
 XPBD_EDGE_PERCENTILE = 10
 
@@ -281,6 +282,9 @@ class Solver:
             warnings.warn(f"solver.dt = {self.dt:.3g} s is {self.dt / self.dt_stable:.3g}x the explicit stable dt of "
                           f"this scene ({self.dt_stable:.3g} s): expect it to ring or blow up; solver.dt = \"auto\" "
                           f"takes {cfg.solver.safety:g}x of it", stacklevel=2)
+        if self.walls is not None and (depth := self.walls.depth_behind(arrays.positions, 0.0)) > WALL_START_SLACK:
+            warnings.warn(f"the body starts {depth:.3g} m behind a wall (walls, body.position): the first steps put it "
+                          "in front, with the kinetic energy that takes", stacklevel=2)
         self.time = 0.0
         self.n_steps = 0
         self._health = None  # (first non-finite particle or N, top speed) from the last step's frame kernel, or None
