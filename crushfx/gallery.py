@@ -81,11 +81,18 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "recordings" / "gallery"))
     p.add_argument("--frames", type=int, help="frames per scene (default: render.frames)")
     p.add_argument("--gif", action="store_true", help="also write an animated GIF per scene")
-    p.add_argument("--width", type=int, default=480)
-    p.add_argument("--height", type=int, default=270)
+    p.add_argument("--width", type=int, default=None, help="strip frame width (default 480)")
+    p.add_argument("--height", type=int, default=None, help="strip frame height (default 270)")
     p.add_argument("--closeup", action="store_true",
                    help="only the close-ups of the crushed can: its folds, and the press on it from the side")
     args = p.parse_args(argv)
+    strip_options = {"scenes": args.scenes or None, "--gif": args.gif or None, "--width": args.width,
+                     "--height": args.height, "--frames": args.frames}
+    if args.closeup and (given := [name for name, value in strip_options.items() if value is not None]):
+        p.error(f"--closeup renders the crushed can's two close-ups at their own frames and sizes: it takes no "
+                f"{', '.join(given)}")  # they were ignored
+    args.width = 480 if args.width is None else args.width
+    args.height = 270 if args.height is None else args.height
     scenes = [Path(s) for s in args.scenes] or sorted((ROOT / "configs").glob("*.toml"))
     missing = [s for s in scenes if not s.is_file()]
     if missing:

@@ -354,6 +354,7 @@ def test_bench_scenes_are_names_or_files(capsys):
     (["--frames", "0"], "--frames: must be >= 1, got 0"), (["--frames", "-3"], "--frames: must be >= 1, got -3"),
     (["--out", "/proc/crushfx_gallery"], "--out /proc/crushfx_gallery"), (["--out", "{file}"], "is a file"),
     (["--width", "3"], "render.width"),
+    (["--closeup", "--gif", "--width", "200"], "it takes no scenes, --gif, --width"),  # they were ignored, exit 0
 ])
 def test_gallery_bad_arguments_are_one_line_and_exit_2(tmp_path, capsys, argv, needle):
     """The gallery's options: a frame count under 1 (0 fell back to render.frames, -3 failed in numpy), an --out

@@ -85,10 +85,11 @@ def xdo(display, *args, timeout=60):
 class Session:
     """main.py running in a window on ``display``, writing a trace."""
 
-    def __init__(self, display, tmp_path: Path, record: Path | None = None):
+    def __init__(self, display, tmp_path: Path, record: Path | None = None, scene: Path | None = None):
         self.display = display
-        scene = tmp_path / "float.toml"
-        scene.write_text(SCENE)
+        if scene is None:
+            scene = tmp_path / "float.toml"
+            scene.write_text(SCENE)
         self.trace = tmp_path / "T.jsonl"
         self.log = open(tmp_path / "log.txt", "w+")  # noqa: SIM115 - closed in finish()
         # --benchmark-frames caps the run so a lost Esc cannot hang the test.
@@ -291,6 +292,22 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
     # (a stall of over a second, a loaded machine's, is recorded as one second: SessionClock.MAX_STALL)
     shown = float(np.minimum(np.diff(wall), 1.0).sum())
     assert shown - 1 / fps <= frames / fps <= wall[-1] - wall[0] + 0.25, (frames, wall[0], wall[-1])
+
+
+def test_the_direct_models_right_button_restarts_the_traces_frames(display, tmp_path):
+    """In a direct scene the right button resets the crush (seed 000's mouse), as R does: time starts again from 0
+    and so do the trace's frame numbers (they kept counting: frame 276 at t = 0.033 s)."""
+    s = Session(display, tmp_path, scene=ROOT / "configs" / "direct_barrel.toml")
+    xdo(display, "mousemove", "--window", s.window, WIDTH // 2, HEIGHT // 2)  # the view, not the panel
+    time.sleep(0.2)
+    xdo(display, "click", "3")
+    s.wait_until(lambda rows: any(b["time"] < a["time"] for a, b in zip(rows, rows[1:], strict=False))
+                 and rows[-1]["time"] > 0.1, "frames after the right button's reset")
+    rows = s.finish()
+    t = np.array([r["time"] for r in rows])
+    frame_dt = t[0]  # the first row is one frame in
+    assert np.any(np.diff(t) < 0)
+    assert [r["frame"] for r in rows] == [round(x / frame_dt) for x in t]
 
 
 def test_sigterm_closes_the_window_with_its_recording_and_trace_in_place(display, tmp_path):

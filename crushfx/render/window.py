@@ -251,6 +251,8 @@ class Sandbox:
                     from crushfx.direct.controls import on_mouse_press
 
                     on_mouse_press(self.sim, key)  # left: start/pause the crush, right: reset (seed 000)
+                    if key == ti.ui.RMB:
+                        self.frame = 0  # back to the start, as R: the trace's rows start again at 1
             elif key == ti.ui.LMB:
                 self._start_pick()
 
@@ -327,7 +329,7 @@ class Sandbox:
             return
         self.step_once = False
         meta = {"push": self.sim.solver.push.copy(), "pick": self.pick, "pick_ray": self.pick_ray,
-                "paused": self.paused}
+                "paused": self.paused, "substeps": self.tuning.substeps}
         self.worker.submit(self.tuning.substeps, meta["push"], self.pick_args, meta)
 
     def _exchange(self) -> float | None:
@@ -441,6 +443,7 @@ class Sandbox:
         if self.worker is not None:  # the frame in the mirror was stepped with what it was submitted with
             pick, ray, paused = self.shown["pick"], self.shown["pick_ray"], self.shown["paused"]
             extra.update(accel=self.shown["push"].tolist(), wait_ms=round(self.worker.wait_ms, 3),
+                         substeps=self.shown["substeps"],  # the slider's value then, not now (frames in flight)
                          worker_cpu=round(self.shown["cpu"], 4),
                          worker_idle_ms=round(self.shown["idle_ms"], 3),
                          worker_extra_ms=round(self.shown["extra_ms"], 3))
