@@ -1,6 +1,7 @@
 """The three error classes of the public API, and the argument parser every command line shares."""
 
 import argparse
+import math
 
 
 class ConfigError(ValueError):
@@ -29,8 +30,8 @@ def at_least(minimum: float, kind=int):
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") \
                 from None
-        if not value >= minimum:  # NaN too
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {text}")
+        if not minimum <= value < math.inf:  # NaN and inf too (--seconds inf never ended)
+            raise argparse.ArgumentTypeError(f"must be >= {minimum} and finite, got {text}")
         return value
     parse.__name__ = kind.__name__  # argparse names the type in its message
     return parse

@@ -118,11 +118,15 @@ def test_pulled_strip_cracks_perpendicular_to_the_pull(make_sim):
 
 
 def test_serial_and_parallel_forms_agree_and_runs_repeat(make_sim):
-    """The serialized frame and the per-colour kernels run the same arithmetic in the same order: the same cracks
-    and the same positions (f64, to round-off) over substeps that crack; two serial runs are bit-identical."""
+    """The serialized frame and the per-colour kernels run the same arithmetic in the same order, the pick included:
+    the same cracks and the same positions (f64, to round-off) over substeps that crack; two serial runs are
+    bit-identical."""
     sims = [make_sim(xpbd_strip(solver={"precision": "f64"})) for _ in range(3)]
     sims[1].solver.xpbd_fracture.serial = False
+    x = sims[0].positions()
+    k = int(np.argmin(np.linalg.norm(x - x.mean(axis=0), axis=1)))  # a middle particle, dragged off the strip
     for sim in sims:
+        sim.solver.set_pick(k, x[k] + [0.0, 0.0, 0.02], stiffness=5.0, damping=0.01)
         for _ in range(60):
             sim.step(1)
     a, b, c = sims

@@ -50,7 +50,7 @@ def _timed(obj, name: str, spent: dict) -> None:
     setattr(obj, name, timed)
 
 
-def _time_frames(scene: str, overrides: list[str], frames: int) -> tuple[float, dict]:
+def _time_frames(scene, overrides: list[str], frames: int) -> tuple[float, dict]:
     """(s per frame over ``frames`` frames after a one-frame warm-up, stats with dt_stable0 and dt_stable_min, and
     where the host time went: ms per frame in the remeshes (Solver._remesh: the crack, the uploads, self-contact's
     rebuild, the new stable dt) and in self-contact's detections, with their counts)."""
@@ -107,16 +107,17 @@ def scenes(repeats: int, frames: int) -> None:
     of the same length, hence the same motion per step: self-contact re-detects about as often), and the same
     material never cracking at that dt. Writes recordings/bench/fracture_scenes.json and .png."""
     rows = []
-    for scene in (CONFIGS / "sheet_tear.toml", CONFIGS / "glass_pane.toml"):
+    for path in (CONFIGS / "sheet_tear.toml", CONFIGS / "glass_pane.toml"):
+        scene = f"configs/{path.name}"  # as printed and saved (the JSON takes no Path)
         on, off, same, elastic, info, off_info, parts = [], [], [], [], {}, {}, []
         for _ in range(repeats):
-            per_frame, off_info = _time_frames(scene, ["fracture.enabled=false"], frames)
+            per_frame, off_info = _time_frames(path, ["fracture.enabled=false"], frames)
             off.append(per_frame)
-            per_frame, info = _time_frames(scene, [], frames)
+            per_frame, info = _time_frames(path, [], frames)
             on.append(per_frame)
             parts.append(info)
-            same.append(_time_frames(scene, ["fracture.enabled=false", f"solver.dt={info['dt0']!r}"], frames)[0])
-            elastic.append(_time_frames(scene, ["fracture.toughness=inf", f"solver.dt={info['dt0']!r}"], frames)[0])
+            same.append(_time_frames(path, ["fracture.enabled=false", f"solver.dt={info['dt0']!r}"], frames)[0])
+            elastic.append(_time_frames(path, ["fracture.toughness=inf", f"solver.dt={info['dt0']!r}"], frames)[0])
         ratio = statistics.median(a / b for a, b in zip(on, off, strict=True))
         ratio_same = statistics.median(a / b for a, b in zip(on, same, strict=True))
         ratio_elastic = statistics.median(a / b for a, b in zip(on, elastic, strict=True))

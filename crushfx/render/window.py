@@ -361,9 +361,11 @@ class Sandbox:
         return reply["ms"]
 
     def _collect(self) -> None:
-        """The worker's frame in flight into the mirror (before a rebuild carries the mirror's state on)."""
+        """The worker's frame in flight into the mirror (before a rebuild carries the mirror's state on): one more
+        frame of the state, though not drawn (no trace row)."""
         try:
-            self.worker.collect(self.sim)
+            if self.worker.collect(self.sim) is not None:
+                self.frame += 1
         except (UnstableError, RuntimeError):  # a dead worker is replaced by the rebuild anyway
             pass
 
@@ -485,13 +487,13 @@ class Sandbox:
     def _reset(self) -> None:
         self.pick, self.pick_ray = -1, None
         self.message = ""
-        self.frame = 0  # back to the scene's start (a rebuild without the state too)
         if self.worker is not None:
             self.worker.discard()  # the frame in flight started from the state being reset
         if any(getattr(self.tuning, n) != getattr(self.sim.cfg.springs, n) for n in REBUILD_ON_RESET):
             self._rebuild(carry_state=False)
             return
         self.sim.reset()
+        self.frame = 0  # back to the scene's start (a rebuild without the state: _rebuild)
         self._set_pick(self.sim.solver, -1, (0.0, 0.0, 0.0))
         if self.worker is not None:
             self.worker.call("reset")
@@ -514,6 +516,8 @@ class Sandbox:
             self.worker = None
         if carry_state and new.n_particles == old.n_particles:
             _carry_state(old, new)
+        else:  # the new simulation starts from the scene's start
+            self.frame = 0
         self.view.destroy()
         old.close()  # close() is idempotent, so the caller closing the original again is harmless
         self.sim, self.owns_sim = new, True
