@@ -225,8 +225,10 @@ def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
         raise BadInput(f"--resume {args.resume}: the checkpoint is at frame {start}, nothing to render before "
                        f"{given}")
     if headless:
-        from crushfx.headless import render_headless
+        from crushfx.headless import nothing_starts, render_headless
 
+        if (problem := nothing_starts(sim)) is not None:  # before the note below: a refusal is one line
+            raise BadInput(problem)
         if not args.headless:
             print("no display: rendering headless (use --headless to say so)", file=sys.stderr)
         out = Path(args.out) if args.out else _default_out(scene)

@@ -55,6 +55,16 @@ class TraceWriter:
             self.tmp.unlink(missing_ok=True)
 
 
+def nothing_starts(sim) -> str | None:
+    """Why a headless render of ``sim`` would show its rest mesh in every frame, or None: a direct scene with
+    direct.autostart = false waits for the window's left mouse button."""
+    cfg = sim.cfg
+    if cfg.model is Model.DIRECT and not cfg.direct.autostart and not sim.running:
+        return ("direct.autostart = false: nothing starts the crush in a headless render (the window's left mouse "
+                "button does), so every frame would be the rest mesh; set it true to render the crush")
+    return None
+
+
 def render_headless(sim, out: Path, frames: int, export_dir=None, export_format="ply", trace=None,
                     progress: bool = True, start_frame: int = 0, save_state=None,
                     checkpoint_every: int | None = None, timer=None) -> Path | None:
@@ -87,9 +97,8 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     cfg = sim.cfg
     if (problem := odd_size_problem(out, cfg.render)) is not None:
         raise ConfigError(problem)
-    if cfg.model is Model.DIRECT and not cfg.direct.autostart and not sim.running:  # only the window's mouse starts it
-        raise ConfigError("direct.autostart = false: nothing starts the crush in a headless render (the window's left "
-                          "mouse button does), so every frame would be the rest mesh; set it true to render the crush")
+    if (problem := nothing_starts(sim)) is not None:
+        raise ConfigError(problem)
     exporter = _Exporters(export_dir, export_format, sim, start_frame) if export_dir else None
     offscreen = Offscreen(sim, cfg.render, timer)
     writer = VideoWriter(out, cfg.render.fps)

@@ -249,15 +249,17 @@ def test_panel_and_mouse_controls(make_sim):
     assert on_mouse_press(sim, ti.ui.RMB) and np.array_equal(sim.positions(), sim.original())
 
 
-def test_a_headless_render_that_nothing_starts_is_refused(tmp_path, capsys):
+def test_a_headless_render_that_nothing_starts_is_refused(tmp_path, capsys, monkeypatch):
     """direct.autostart = false waits for the window's left mouse button: headless, nothing would start the crush and
     every frame was the rest mesh, silently (time 0 and the same positions in every trace row). One line, exit 2,
-    nothing written."""
+    nothing written; without a display and --headless too (the "no display: rendering headless" note came first)."""
     from crushfx.cli import main
 
     out = tmp_path / "a.mp4"
-    assert main(["configs/direct_barrel.toml", "--headless", "--no-progress", "--frames", "2", "--out", str(out),
-                 "--set", "direct.autostart=false"]) == 2
-    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
-    assert len(err) == 1 and "direct.autostart = false" in err[0], err
-    assert not list(tmp_path.iterdir())
+    monkeypatch.delenv("DISPLAY", raising=False)
+    for headless in (["--headless"], []):
+        assert main(["configs/direct_barrel.toml", *headless, "--no-progress", "--frames", "2", "--out", str(out),
+                     "--set", "direct.autostart=false"]) == 2
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(err) == 1 and "direct.autostart = false" in err[0], err
+        assert not list(tmp_path.iterdir())
