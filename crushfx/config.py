@@ -485,7 +485,7 @@ def load_config(source: str | Path | dict | Config | None = None, overrides: lis
             if candidate.exists():
                 data["body"]["mesh"] = str(candidate)
     parsed = [parse_override(text) for text in overrides or []]
-    _drop_replaced_params(data, {key for key, _ in parsed})
+    _drop_replaced_params(data, any(key == "body.mesh" for key, _ in parsed))
     for key, value in parsed:
         _set_dotted(data, key, value)
     try:
@@ -499,13 +499,13 @@ def load_config(source: str | Path | dict | Config | None = None, overrides: lis
     return dataclasses.replace(cfg, source=name)
 
 
-def _drop_replaced_params(data: dict, given: set[str]) -> None:
+def _drop_replaced_params(data: dict, mesh_replaced: bool) -> None:
     """``--set body.mesh=...`` replaces the scene's mesh: the file's ``body.params`` belonged to the mesh it replaced
     (a sphere's radius, a sheet's nx), so they go with it, before the overrides apply: a ``--set body.params`` or
     ``body.params.KEY`` (before or after the mesh) gives the new mesh's. (Dropped after them, a ``body.params.KEY``
     kept the replaced mesh's other keys: a barrel's n_around given to a sphere.)"""
     body = data.get("body")
-    if "body.mesh" in given and isinstance(body, dict):
+    if mesh_replaced and isinstance(body, dict):
         body.pop("params", None)
 
 

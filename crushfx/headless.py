@@ -11,7 +11,7 @@ import numpy as np
 import taichi as ti
 from tqdm import tqdm
 
-from crushfx.config import Model
+from crushfx.config import Model, odd_size_problem
 from crushfx.errors import ConfigError, UnstableError
 from crushfx.export import check_format, open_exporter
 
@@ -87,7 +87,6 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     update / draw / wait / render / convert (Offscreen), simulate (the next frame's steps) and encode (handing the
     frame to the encoder thread)."""
     from crushfx import checkpoint
-    from crushfx.config import odd_size_problem
     from crushfx.render.recorder import Offscreen, VideoWriter
 
     if not 0 <= start_frame < frames:

@@ -13,7 +13,7 @@ import statistics
 import time
 
 from crushfx.bench.common import OUT, pyplot, save, save_figure, scene_files, table
-from crushfx.errors import OneLineParser, at_least, first_paragraph
+from crushfx.errors import ConfigError, OneLineParser, at_least, first_paragraph
 
 SCENES = "can_crush,can_crush_left,metal_ball,glass_pane"
 
@@ -57,7 +57,6 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     import crushfx
     from crushfx import runtime
-    from crushfx.errors import ConfigError
 
     paths = scene_files(p, args.scenes)
     for path in paths:

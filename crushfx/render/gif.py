@@ -70,12 +70,12 @@ class GifFile:
         if last < MIN_DELAY and len(self.images) > 1:  # too short to show: its time goes to the frame before
             self.images.pop()
             self.delays[-1] += 10 * last
-            last = None
+        else:
+            self.delays.append(10 * max(MIN_DELAY, last))
         first, *rest = self.images
         self.images = []
-        delays = self.delays if last is None else [*self.delays, 10 * max(MIN_DELAY, last)]
         first.save(self.path, format="GIF", save_all=bool(rest), append_images=rest,
-                   duration=delays if rest else delays[0], loop=0)  # Pillow takes a list for several frames only
+                   duration=self.delays if rest else self.delays[0], loop=0)  # a list for several frames only
 
 
 class GifStream:

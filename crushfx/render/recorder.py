@@ -292,6 +292,7 @@ class SessionClock:
 
     def __init__(self, fps: int):
         self.fps = fps
+        self.cap = max(1, int(self.MAX_STALL * fps))  # the most video frames one drawn frame stands for
         self.t0: float | None = None
         self.frames = 0  # video frames covered so far
 
@@ -300,10 +301,9 @@ class SessionClock:
             self.t0 = now
         due = int((now - self.t0) * self.fps + 1e-6) + 1  # (1e-6: 0.1 s at 30 fps is 3 frames, not 2.9999)
         n = max(0, due - self.frames)
-        cap = max(1, int(self.MAX_STALL * self.fps))
-        if n > cap:  # the clock moves on: the rest of the stall is not in the video
-            self.t0 += (n - cap) / self.fps
-            n = cap
+        if n > self.cap:  # the clock moves on: the rest of the stall is not in the video
+            self.t0 += (n - self.cap) / self.fps
+            n = self.cap
         self.frames += n
         return n
 

@@ -285,9 +285,8 @@ class XPBDFracture:
     # -- parallel: per substep, one kernel per colour -----------------------------------------------------------
     @ti.kernel
     def _clear_k(self):
+        """The membrane constraints' multipliers (the springs' are zeroed by XPBD._predict_k, run just before)."""
         if ti.static(self.has_lambda):
-            for s in range(self.model.n_springs):
-                self.it.spring_lambda[s] = 0.0
             ti.loop_config(block_dim=ti.static(wide_block()))
             for t in range(span(self.el.live_triangles[None], self.el.t_cap)):  # physics/loops.py
                 if not past(t, self.el.live_triangles[None]):
