@@ -77,6 +77,16 @@ def _physics_config(cfg) -> str:
     return json.dumps(data, sort_keys=True)
 
 
+def _without_substeps(config: str) -> str:
+    """A _physics_config JSON without solver.substeps (unchanged when it is not one)."""
+    try:
+        data = json.loads(config)
+        data["solver"].pop("substeps", None)
+    except (TypeError, ValueError, KeyError, AttributeError):
+        return config
+    return json.dumps(data, sort_keys=True)
+
+
 def _differing_keys(saved: str, current: str, most: int = 3) -> str:
     """The dotted keys (at most ``most``, then "...") whose values differ between two _physics_config JSONs."""
     def flat(value, prefix=""):
@@ -211,6 +221,34 @@ def _finite(value) -> bool:
     return isinstance(value, _NUMBER) and not isinstance(value, bool) and bool(np.isfinite(value))
 
 
+def check_file(path: str | Path, cfg) -> dict:
+    """What ``--resume`` checks with the scene's config alone, before the scene is built (a hand-edited or foreign
+    checkpoint is refused at once, not after the scene's kernels compiled): the meta record, the model and config
+    it was saved from and, for the spring model, its host arrays against the meta record's own counts. ConfigError
+    naming the file; returns the meta record. :func:`load_state` checks it again, then against the built scene."""
+    with _open(path) as data:
+        meta = _meta(path, data)
+        _same_scene(path, meta, cfg, built=False)
+        if meta["model"] == "springs":
+            _springs_host(meta, data, path)
+    return meta
+
+
+def _same_scene(path, meta: dict, cfg, built: bool = True) -> None:
+    """ConfigError unless ``meta`` was saved from ``cfg``'s model and physics config. Before the scene is built
+    (``built`` false) solver.substeps is left out: xpbd's dt = "auto" sets it when the solver is made."""
+    model = str(cfg.model)
+    if meta["model"] != model:
+        raise ConfigError(f"--resume {path}: saved from a {meta['model']} model scene, this one is {model}")
+    saved, current = meta["config"], _physics_config(cfg)
+    if not built:
+        saved, current = _without_substeps(saved), _without_substeps(current)
+    if saved != current:
+        keys = _differing_keys(saved, current)
+        raise ConfigError(f"--resume {path}: saved from another scene or config ({keys} differ; resume with the "
+                          "same scene and --set options: only render.* but render.fps may differ)")
+
+
 def load_state(sim, path: str | Path) -> int:
     """Restore ``sim`` (built from the same scene) from ``path``; returns the video frame the state shows.
     Raises ConfigError naming the file when it is unreadable or belongs to another scene or config."""
@@ -218,13 +256,7 @@ def load_state(sim, path: str | Path) -> int:
     with _open(path) as data:
         meta = _meta(path, data)
         model = "direct" if _is_direct(sim) else "springs"
-        if meta["model"] != model:
-            raise ConfigError(f"--resume {path}: saved from a {meta['model']} model scene, this one is {model}")
-        current = _physics_config(sim.cfg)
-        if meta["config"] != current:
-            keys = _differing_keys(meta["config"], current)
-            raise ConfigError(f"--resume {path}: saved from another scene or config ({keys} differ; resume with the "
-                              "same scene and --set options: only render.* but render.fps may differ)")
+        _same_scene(path, meta, sim.cfg)
         if meta["n_particles"] != sim.n_particles:
             raise ConfigError(f"--resume {path}: saved with {meta['n_particles']} particles, the scene has "
                               f"{sim.n_particles}")
@@ -234,7 +266,10 @@ def load_state(sim, path: str | Path) -> int:
             if arrays[name].dtype != to_numpy_type(field.dtype):
                 raise ConfigError(f"--resume {path}: field {name} was saved as {arrays[name].dtype} (another "
                                   "precision)")
-        host = _springs_host(sim, meta, data, path) if model == "springs" else _direct_host(sim, meta, path)
+        if model == "springs" and meta["n_springs"] != sim.arrays.n_springs:
+            raise ConfigError(f"--resume {path}: saved with {meta['n_springs']} springs, the scene has "
+                              f"{sim.arrays.n_springs}")
+        host = _springs_host(meta, data, path) if model == "springs" else _direct_host(sim, meta, path)
         targets, values = list(fields.values()), list(arrays.values())
         contact = _saved_contact(sim, meta, data, path) if model == "springs" else None
         if contact is not None:
@@ -287,13 +322,12 @@ def _components(field) -> tuple:
     return ()
 
 
-def _springs_host(sim, meta: dict, data, path) -> tuple[np.ndarray, np.ndarray]:
-    """The saved masses and stiffness, checked (with the meta's springs, dt and damping) before anything is written."""
+def _springs_host(meta: dict, data, path) -> tuple[np.ndarray, np.ndarray]:
+    """The saved masses and stiffness, checked (with the meta's particles, springs, dt and damping) before anything
+    is written."""
     what = f"--resume {path}:"
-    if meta["n_springs"] != sim.arrays.n_springs:
-        raise ConfigError(f"{what} saved with {meta['n_springs']} springs, the scene has {sim.arrays.n_springs}")
     host = []
-    for key, n, low in (("host/masses", sim.n_particles, "> 0"), ("host/stiffness", sim.arrays.n_springs, ">= 0")):
+    for key, n, low in (("host/masses", meta["n_particles"], "> 0"), ("host/stiffness", meta["n_springs"], ">= 0")):
         a = data[key] if key in data.files else None
         if a is None or a.shape != (n,) or a.dtype.kind != "f":
             raise ConfigError(f"{what} {key} is missing or is not ({n},) floats")

@@ -119,6 +119,10 @@ def _run(args) -> int:
             problem = window.display_problem()
             if problem:
                 raise BadInput(f"{problem}; render headless instead: python main.py {scene} --headless")
+        if args.resume:  # a bad or foreign checkpoint is refused before the scene is built
+            from crushfx.checkpoint import check_file
+
+            _resume_start(args, check_file(args.resume, cfg)["frame"], cfg, headless)
         runtime.init(args.arch, threads=args.threads)
         from crushfx.simulation import Simulation
 
@@ -212,18 +216,23 @@ def writable(option: str, path: Path, folder: bool = False) -> None:
         raise BadInput(f"{option} {path}: cannot write in {where} ({exc.strerror or exc})") from None
 
 
+def _resume_start(args, start: int, cfg, headless: bool) -> None:
+    """BadInput when a headless run resumed at frame ``start`` has nothing to render (the window plays on)."""
+    frames = args.frames or cfg.render.frames
+    if headless and start >= frames:  # a checkpoint at frame k renders from k
+        given = f"--frames {frames}" if args.frames else f"the scene's render.frames {frames} (give --frames)"
+        raise BadInput(f"--resume {args.resume}: the checkpoint is at frame {start}, nothing to render before "
+                       f"{given}")
+
+
 def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
     """Resume if asked, then render headless or open the window."""
     start = 0
     if args.resume:
         from crushfx.checkpoint import load_state
 
-        start = load_state(sim, args.resume)
+        start = load_state(sim, args.resume)  # at the frame _run checked (check_file)
     frames = args.frames or cfg.render.frames
-    if headless and start >= frames:  # a checkpoint at frame k renders from k; the window plays on regardless
-        given = f"--frames {frames}" if args.frames else f"the scene's render.frames {frames} (give --frames)"
-        raise BadInput(f"--resume {args.resume}: the checkpoint is at frame {start}, nothing to render before "
-                       f"{given}")
     if headless:
         from crushfx.headless import nothing_starts, render_headless
 

@@ -161,10 +161,16 @@ def _put(key, value):
     (None, lambda a: a.pop("host/stiffness"), "host/stiffness is missing"),
     (None, lambda a: a.update({"host/stiffness": a["host/stiffness"][:5]}), "host/stiffness is missing or is not"),
 ])
-def test_hand_edited_spring_checkpoint_is_one_line_and_exit_2(checkpoint_dir, tmp_path, capsys, meta, arrays, needle):
-    """A checkpoint whose meta record or host arrays were edited by hand is refused, naming the key, before any
-    field is written: never a traceback."""
+def test_hand_edited_spring_checkpoint_is_one_line_and_exit_2(checkpoint_dir, tmp_path, capsys, monkeypatch, meta,
+                                                            arrays, needle):
+    """A checkpoint whose meta record or host arrays were edited by hand is refused, naming the key, before the
+    scene is built (it was refused after its kernels compiled, seconds later): never a traceback."""
     bad = edited(checkpoint_dir / "b.npz", tmp_path / "bad.npz", meta, arrays)
+
+    def built(*_args, **_kwargs):
+        raise AssertionError("the scene was built before the checkpoint was refused")
+
+    monkeypatch.setattr(crushfx.simulation, "Simulation", built)
     capsys.readouterr()
     code = main(["configs/can_crush.toml", "--resume", str(bad), "--headless", "--frames", "4", "--out",
                  str(tmp_path / "o.mp4"), *SMALL])

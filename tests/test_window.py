@@ -294,12 +294,18 @@ def test_space_pauses_n_steps_one_frame_r_resets(display, tmp_path):
     assert shown - 1 / fps <= frames / fps <= wall[-1] - wall[0] + 0.25, (frames, wall[0], wall[-1])
 
 
-def test_the_direct_models_right_button_restarts_the_traces_frames(display, tmp_path):
-    """In a direct scene the right button resets the crush (seed 000's mouse), as R does: time starts again from 0
-    and so do the trace's frame numbers (they kept counting: frame 276 at t = 0.033 s)."""
+def test_the_direct_models_mouse_pauses_and_restarts_the_traces_frames(display, tmp_path):
+    """In a direct scene the left button pauses the crush and the right one resets it (seed 000's mouse). Paused,
+    time stands still and no frame of the state is counted (the frame numbers went on: rows at one time with frames
+    one apart); after the reset time starts again from 0 and so do the frame numbers (they kept counting: frame 276
+    at t = 0.033 s)."""
     s = Session(display, tmp_path, scene=ROOT / "configs" / "direct_barrel.toml")
     xdo(display, "mousemove", "--window", s.window, WIDTH // 2, HEIGHT // 2)  # the view, not the panel
     time.sleep(0.2)
+    xdo(display, "click", "1")  # pause the crush
+    time.sleep(1.0)
+    xdo(display, "click", "1")  # and go on
+    time.sleep(0.3)
     xdo(display, "click", "3")
     s.wait_until(lambda rows: any(b["time"] < a["time"] for a, b in zip(rows, rows[1:], strict=False))
                  and rows[-1]["time"] > 0.1, "frames after the right button's reset")
@@ -307,6 +313,7 @@ def test_the_direct_models_right_button_restarts_the_traces_frames(display, tmp_
     t = np.array([r["time"] for r in rows])
     frame_dt = t[0]  # the first row is one frame in
     assert np.any(np.diff(t) < 0)
+    assert np.max(np.diff([r["wall"] for r in rows])) > 0.6, "no pause: the crush went on through the clicks"
     assert [r["frame"] for r in rows] == [round(x / frame_dt) for x in t]
 
 

@@ -310,15 +310,18 @@ class Sandbox:
         if self.paused and not self.step_once:
             return None
         self.step_once = False
+        crushing = getattr(self.sim, "running", True)  # the direct model's crush, paused by its left button
         t0 = time.perf_counter()
         try:
-            self.sim.step(self.tuning.substeps)
+            self.sim.step(self.tuning.substeps)  # paused, the direct model only redraws with the panel's clamp
         except UnstableError as exc:
             self.paused = True
             self.message, self.alert = "non-finite state: R resets (lower stiffness or dt)", True
             print(f"unstable: {exc}", file=sys.stderr)
             return None
         ti.sync()
+        if not crushing:  # time stood still: no frame of the state (the trace's frame k stays k frames from t = 0)
+            return None
         self.sim_frames += 1
         self.frame += 1
         return 1e3 * (time.perf_counter() - t0)
