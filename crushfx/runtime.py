@@ -70,9 +70,8 @@ def init(arch: str = "cpu", threads: int | None = None, debug: bool = False) -> 
     global _ARCH, _THREADS
     if arch not in ARCHS:
         raise ConfigError(f"--arch: must be one of {', '.join(ARCHS)}, got {arch!r}")
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, numbers.Integral)
-                                or not 1 <= threads <= MAX_THREADS):
-        raise ConfigError(f"--threads: must be an integer from 1 to {MAX_THREADS}, got {threads!r}")
+    if threads is not None:
+        check_threads(threads)
     if _ARCH is not None:
         _check_same_setup(arch, threads)
         return _ARCH
@@ -139,10 +138,11 @@ def compile_env() -> dict[str, str]:
     return {} if value is None else {CFG_ENV: "1" if value else "0"}
 
 
-def check_threads(threads: int) -> None:
-    """ConfigError "--threads: must be from 1 to MAX_THREADS" for a thread count given on a command line."""
-    if not 1 <= threads <= MAX_THREADS:
-        raise ConfigError(f"--threads: must be from 1 to {MAX_THREADS}, got {threads}")
+def check_threads(threads) -> None:
+    """ConfigError "--threads: must be an integer from 1 to MAX_THREADS" unless ``threads`` is one (init's argument
+    and the command lines' option alike)."""
+    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or not 1 <= threads <= MAX_THREADS:
+        raise ConfigError(f"--threads: must be an integer from 1 to {MAX_THREADS}, got {threads!r}")
 
 
 def env_int(name: str, minimum: int, default: int | None = None, maximum: int | None = None) -> int | None:

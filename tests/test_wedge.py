@@ -105,7 +105,7 @@ def test_toml_writer_round_trips_every_scene():
     (["--param", "springs.stiffness=[1, 2]", "--mode", "random"], "--samples"),
     (["--param", "springs.stiffness=[1, 2]", "--seed", "3"], "--seed: only with --mode random (the mode is product)"),
     (["--param", "springs.stiffness=[1, 2]", "--workers", "0"], "--workers: must be >= 1"),
-    (["--param", "springs.stiffness=[1, 2]", "--threads", "100000"], "--threads: must be from 1 to 256"),
+    (["--param", "springs.stiffness=[1, 2]", "--threads", "100000"], "--threads: must be an integer from 1 to 256"),
     (["--param", "springs.stiffness=[1, 2]", "--address", "auto"], "--address: only with --engine ray"),
     (["--param", "springs.stiffness=[1]", "--set", "render.width=3"], "render.width"),
     (["--param", "springs.stiffness=[1]", "--set", "render.width=161"], "render.width: 161 is odd"),  # video.mp4
