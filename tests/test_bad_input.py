@@ -317,18 +317,25 @@ def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
 
 def test_bench_errors_of_the_run_are_one_line_and_exit_2(capsys, tmp_path, monkeypatch):
     """A value the run itself refuses (an unknown accuracy scene, a thread count past 256) is one line, exit 2 (a
-    traceback and exit 1 before); the bench finds its scenes from any folder (configs/ paths were relative to the
-    current folder: 'no such scene file')."""
+    traceback and exit 1 before), before anything runs (an unknown scene after a known one was refused once the known
+    one's run was done); the bench finds its scenes from any folder (configs/ paths were relative to the current
+    folder: 'no such scene file')."""
     from crushfx.bench.__main__ import main as bench_main
     from crushfx.bench.determinism import CASES
 
     monkeypatch.chdir(tmp_path)
     assert all(path.is_file() for path, _, _ in CASES.values())
     for argv, needle in ((["accuracy", "--scenes", "foo"], "unknown scene 'foo'"),
+                         (["accuracy", "--scenes", "oscillator,foo"], "unknown scene 'foo'"),
                          (["contact", "--threads", "100000"], "--threads: must be")):
-        assert bench_main(argv) == 2
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and needle in err[0], err
+        try:
+            code = bench_main(argv)
+        except SystemExit as exc:  # refused by the parser
+            code = exc.code
+        assert code == 2
+        out, err = capsys.readouterr()
+        err = err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0] and not out, (out, err)
 
 
 def test_bench_scenes_are_names_or_files(capsys):

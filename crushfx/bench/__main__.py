@@ -12,7 +12,7 @@ import argparse
 import importlib
 import sys
 
-from crushfx.bench.accuracy import ACCURACY_SCENES, bench_accuracy
+from crushfx.bench.accuracy import ACCURACY_SCENES, SCENE_NAMES, bench_accuracy
 from crushfx.bench.common import INTEGRATORS
 from crushfx.bench.stability import bench_stability
 from crushfx.bench.throughput import _throughput_child, bench_throughput
@@ -50,6 +50,14 @@ def _sizes(text: str) -> str:
     return text
 
 
+def _scenes(text: str) -> str:
+    """--scenes (accuracy): a comma list of its scenes (checked here, not when the run reaches the name)."""
+    unknown = [name for name in text.split(",") if name not in SCENE_NAMES]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown scene {unknown[0]!r} (a comma list of {', '.join(SCENE_NAMES)})")
+    return text
+
+
 def _run(argv: list) -> int:
     if argv and argv[0] in STANDALONE:
         return importlib.import_module(STANDALONE[argv[0]]).main(argv[1:]) or 0
@@ -58,7 +66,8 @@ def _run(argv: list) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     for name in ("accuracy", "stability", "throughput", "all", "_child"):
         s = sub.add_parser(name)
-        s.add_argument("--scenes", default=ACCURACY_SCENES, help="accuracy: comma list of oscillator,sheet,can")
+        s.add_argument("--scenes", type=_scenes, default=ACCURACY_SCENES,
+                       help="accuracy: comma list of oscillator,sheet,can")
         s.add_argument("--steps", type=at_least(1), default=200, help="stability: steps per cell")
         s.add_argument("--bisect", type=at_least(0), default=5, help="stability: bisections of each explicit boundary")
         s.add_argument("--sizes", type=_sizes, default="32,64,128",

@@ -10,6 +10,7 @@ import numpy as np
 from crushfx.bench.common import CONFIGS, INTEGRATORS, OUT, pyplot, save, save_figure, sim_from_mesh, table
 from crushfx.errors import ConfigError
 
+SCENE_NAMES = ("oscillator", "sheet", "can")
 ACCURACY_SCENES = "oscillator,sheet"  # the default set; the can (slow: a 2e-8 s reference) is asked for by name
 
 
