@@ -250,9 +250,10 @@ class Sandbox:
                 if not self.panel.contains(self.window.get_cursor_pos()):
                     from crushfx.direct.controls import on_mouse_press
 
-                    on_mouse_press(self.sim, key)  # left: start/pause the crush, right: reset (seed 000)
                     if key == ti.ui.RMB:
-                        self.frame = 0  # back to the start, as R: the trace's rows start again at 1
+                        self._reset()  # seed 000's right button: the crush back to its start, as R
+                    else:
+                        on_mouse_press(self.sim, key)  # left: start or pause the crush
             elif key == ti.ui.LMB:
                 self._start_pick()
 
