@@ -153,7 +153,8 @@ def test_pick_spring_stays_inside_the_explicit_limits():
 def test_the_readout_averages_frame_intervals_not_rates():
     """fps is the inverse of the average frame interval: frames of 17 and 500 ms in turn are 3.9 fps (an average of
     1 / dt read 29); steps/s and the real-time factor follow it; a paused frame steps nothing and keeps the factor
-    (the panel then says paused, not a stale factor)."""
+    (the panel then says paused, not a stale factor). With the worker, a frame's steps are those it was submitted
+    with (the slider may have moved since: frames in flight)."""
     import types
 
     from crushfx.render.panel import Readout
@@ -161,7 +162,7 @@ def test_the_readout_averages_frame_intervals_not_rates():
 
     app = types.SimpleNamespace(readout=Readout(), sim_ms=[], draw_ms=[], avg_frame_s=None, avg_steps=0.0,
                                 tuning=types.SimpleNamespace(substeps=10), sim=types.SimpleNamespace(dt=1e-3),
-                                paused=False, message="", alert=False)
+                                paused=False, message="", alert=False, worker=None, shown=None)
     stats = {"time": 0.0, "kinetic_energy": 0.0, "plastic_springs": 0, "fractures": 0}
     for k in range(400):
         Sandbox._update_readout(app, 5.0, 1.0, (0.017, 0.5)[k % 2], stats)
@@ -172,3 +173,7 @@ def test_the_readout_averages_frame_intervals_not_rates():
     for _ in range(100):  # paused: no step ran
         Sandbox._update_readout(app, None, 1.0, 0.016, stats)
     assert r.steps_per_s < 0.1 and abs(r.real_time - factor) < 1e-12 and abs(r.fps - 62.5) < 1.0
+    app.worker, app.shown = object(), {"substeps": 20}  # the frames shown were submitted with 20, the slider says 10
+    for _ in range(400):
+        Sandbox._update_readout(app, 5.0, 1.0, 0.02, stats)
+    assert abs(r.steps_per_s - 1000.0) < 1.0 and abs(r.real_time - 1.0) < 1e-3

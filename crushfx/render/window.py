@@ -477,9 +477,11 @@ class Sandbox:
             self.avg_frame_s = frame_s if old is None else (1 - SMOOTH) * old + SMOOTH * frame_s
         fps = 1.0 / self.avg_frame_s if self.avg_frame_s else 0.0
         r.fps = fps
-        self.avg_steps = (1 - SMOOTH) * self.avg_steps + SMOOTH * (self.tuning.substeps if ran else 0)
+        # the shown frame's substeps: with the worker, the slider's value when it was submitted (frames in flight)
+        steps = self.shown["substeps"] if self.worker is not None and self.shown else self.tuning.substeps
+        self.avg_steps = (1 - SMOOTH) * self.avg_steps + SMOOTH * (steps if ran else 0)
         r.steps_per_s = self.avg_steps * fps
-        real = self.tuning.substeps * self.sim.dt * fps if ran else r.real_time
+        real = steps * self.sim.dt * fps if ran else r.real_time
         r.real_time = (1 - SMOOTH) * r.real_time + SMOOTH * real
         r.sim_ms = (1 - SMOOTH) * r.sim_ms + SMOOTH * (sim_ms or 0.0) if ran else r.sim_ms
         r.draw_ms = (1 - SMOOTH) * r.draw_ms + SMOOTH * draw_ms
