@@ -30,6 +30,7 @@ from taichi.lang.util import to_numpy_type
 
 from crushfx.direct.simulation import DirectSimulation, unit_vector
 from crushfx.errors import ConfigError
+from crushfx.physics.contact.pieces import MAX_SLOTS
 from crushfx.physics.fields import FieldReader, FieldWriter
 
 FORMAT = 2  # 2: the config compared on resume holds render.fps
@@ -269,10 +270,13 @@ def load_state(sim, path: str | Path) -> int:
         if model == "springs" and meta["n_springs"] != sim.arrays.n_springs:
             raise ConfigError(f"--resume {path}: saved with {meta['n_springs']} springs, the scene has "
                               f"{sim.arrays.n_springs}")
+        _check_state_values(path, arrays)
         host = _springs_host(meta, data, path) if model == "springs" else _direct_host(sim, meta, path)
         targets, values = list(fields.values()), list(arrays.values())
         contact = _saved_contact(sim, meta, data, path) if model == "springs" else None
         if contact is not None:
+            _check_contact_values(path, sim.solver.contact, dict(zip(_fields(sim.solver.contact), contact[1],
+                                                                     strict=True)))
             targets += contact[0]
             values += contact[1]
         FieldWriter(targets).write(values)  # everything checked first, then one launch and one compile
@@ -289,6 +293,50 @@ def load_state(sim, path: str | Path) -> int:
                 c, cc = meta["contact"], sim.solver.contact
                 cc.detections, cc.stale, cc.cell = int(c["detections"]), bool(c["stale"]), float(c["cell"])
     return int(meta["frame"])
+
+
+# state fields whose values a step relies on beyond being finite: (least, greatest), None for no bound
+_STATE_RANGES = {"particle_pinned": (0, 1), "spring_rest_length": (0.0, None), "spring_plastic_strain": (0.0, None)}
+
+
+def _check_state_values(path, arrays: dict) -> None:
+    """ConfigError naming the first saved state field with a NaN or Inf, or a value out of its range (a pin flag
+    other than 0 and 1, a negative rest length or plastic strain): a hand-edited state, refused before the step
+    (a NaN position was reported as the scene going unstable, with a smaller dt to try)."""
+    for name, a in arrays.items():
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise ConfigError(f"--resume {path}: field {name} holds NaN or Inf")
+        low, high = _STATE_RANGES.get(name, (None, None))
+        if (low is not None and np.any(a < low)) or (high is not None and np.any(a > high)):
+            bounds = f"from {low} to {high}" if high is not None else f">= {low}"
+            raise ConfigError(f"--resume {path}: field {name} must be {bounds}")
+
+
+def _check_contact_values(path, contact, arrays: dict) -> None:
+    """ConfigError unless self-contact's saved counts and the indices a step reads before its next detection (the
+    cached and active pairs, the edges, the topological filter, the pieces' slots) lie within the scene's: an index
+    out of range would read past a field."""
+    def count(name, most):
+        value = int(arrays[name])
+        if not 0 <= value <= most:
+            raise ConfigError(f"--resume {path}: contact field {name} must be from 0 to {most}, got {value}")
+        return value
+
+    n = count("n_live", contact.model.n_particles)
+    n_tris, n_edges = count("n_tris", contact.model.n_triangles), count("n_edges", contact.edge_ends.shape[0])
+    count("n_slots", MAX_SLOTS)
+    starts = arrays["near_start"][:n + 1]
+    if starts[0] != 0 or np.any(np.diff(starts) < 0) or starts[-1] > len(arrays["near_other"]):
+        raise ConfigError(f"--resume {path}: contact field near_start is not a list of offsets")
+    cap = contact.capacity
+    rows = (("vt_pairs", count("n_vt", cap), (n, n_tris)), ("ee_pairs", count("n_ee", cap), (n_edges, n_edges)),
+            ("vt_active", count("n_vt_active", cap), (n,) * 4), ("ee_active", count("n_ee_active", cap), (n,) * 4),
+            ("edge_ends", n_edges, (n, n)), ("near_other", int(starts[-1]), (n,)), ("piece", n, (MAX_SLOTS,)),
+            ("slot_group", MAX_SLOTS, (MAX_SLOTS,)))
+    for name, used, bounds in rows:  # each row's columns below their bounds
+        a = arrays[name][:used].reshape(used, len(bounds))
+        if np.any(a < 0) or np.any(a >= np.array(bounds)):
+            raise ConfigError(f"--resume {path}: contact field {name} holds an index out of range")
 
 
 def _saved_arrays(data, prefix: str, fields: dict, what: str) -> dict:

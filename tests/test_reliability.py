@@ -178,6 +178,40 @@ def test_hand_edited_spring_checkpoint_is_one_line_and_exit_2(checkpoint_dir, tm
     assert code == 2 and len(err) == 1 and needle in err[0] and str(bad) in err[0], err
 
 
+def _set_row(key, row, value):
+    def edit(a):
+        a[key] = a[key].copy()
+        a[key][row] = value
+    return edit
+
+
+def test_hand_edited_state_is_refused_before_anything_is_written(checkpoint_dir, tmp_path, capsys):
+    """Values of the saved state a step relies on are checked before any field is written: NaN positions (they were
+    reported as the scene going unstable, with a smaller dt to try), pin flags, negative rest lengths, and
+    self-contact's counts and indices (an index out of range reads past a field). The scene, refused each time,
+    still holds its own state."""
+    edits = [(_set_row("state/particle_x", (5, 0), np.nan), "field particle_x holds NaN or Inf"),
+             (_set_row("state/particle_pinned", 3, 7), "field particle_pinned must be from 0 to 1"),
+             (_set_row("state/spring_rest_length", 2, -1.0), "field spring_rest_length must be >= 0.0"),
+             (_set_row("contact/vt_pairs", (0, 1), 10 ** 6), "contact field vt_pairs holds an index out of range"),
+             (_set_row("contact/ee_active", (0, 3), -1), "contact field ee_active holds an index out of range"),
+             (_set_row("contact/n_ee", (), 10 ** 9), "contact field n_ee must be from 0 to"),
+             (_set_row("contact/near_start", 1, -5), "contact field near_start is not a list of offsets")]
+    with crushfx.Simulation(crushfx.load_config("configs/can_crush.toml")) as sim:
+        x = sim.positions()
+        for k, (edit, needle) in enumerate(edits):
+            bad = edited(checkpoint_dir / "b.npz", tmp_path / f"bad{k}.npz", arrays=edit)
+            with pytest.raises(crushfx.ConfigError, match=re.escape(needle)):
+                checkpoint.load_state(sim, bad)
+        assert np.array_equal(sim.positions(), x) and sim.time == 0.0
+    capsys.readouterr()
+    bad = tmp_path / "bad0.npz"
+    assert main(["configs/can_crush.toml", "--resume", str(bad), "--headless", "--frames", "4", "--out",
+                 str(tmp_path / "o.mp4"), *SMALL]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "particle_x holds NaN or Inf" in err[0], err
+
+
 def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
     """The direct model's saved panel values and direction are checked as the panel's setters check them."""
     base = ["configs/direct_bobbing.toml", "--headless", *SMALL]
