@@ -66,7 +66,7 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
             path = _beside_the_scene(cfg, path)
         vertices, triangles = geo.load_mesh(path)
         if body.fit:
-            vertices = geo.fit(vertices, body.size, body.position, body.rotation)
+            vertices = geo.fit(vertices, body.size, body.position, body.rotation, used=np.unique(triangles))
         else:
             vertices = geo.place(vertices, body.scale, body.position, body.rotation)
     if body.subdivide:

@@ -6,9 +6,11 @@ import re
 import numpy as np
 import pytest
 
+import crushfx
+from crushfx.builder import load_surface
 from crushfx.cli import main
 from crushfx.errors import MeshError
-from crushfx.geometry import is_watertight, load_mesh, triangle_areas
+from crushfx.geometry import cube, is_watertight, load_mesh, triangle_areas
 from crushfx.geometry.meshio_io import _one_line
 
 # A unit cube written the way modelling tools write it: 8 positions, 14 texture coordinates (a UV cross with
@@ -173,3 +175,19 @@ def test_the_reason_is_never_empty(tmp_path):
         message = str(err.value)
         assert message.startswith(str(path)) and "()" not in message and "\n" not in message
         assert len(message) > len(str(path)) + 10, message
+
+
+def test_a_loaded_mesh_is_sized_by_its_triangles_not_its_unused_points(tmp_path):
+    """body.fit takes the box of the triangles' corners: two unused points 5 m away (free particles) move with the
+    body but do not size it (the unit cube came out 0.033 m instead of body.size)."""
+    v, t = cube(2)
+    far = np.array([[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]])
+    path = tmp_path / "unused.obj"
+    path.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in np.vstack([v, far]))
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in t))
+    cfg = crushfx.load_config({"body": {"mesh": str(path), "size": 0.2, "position": [0.0, 1.0, 0.0]}})
+    x, tris = load_surface(cfg)
+    body = x[np.unique(tris)]
+    assert np.allclose(body.max(axis=0) - body.min(axis=0), 0.2)
+    assert np.allclose(0.5 * (body.max(axis=0) + body.min(axis=0)), [0.0, 1.0, 0.0])
+    assert len(x) == len(v) + 2 and np.allclose(x[-1] - x[-2], 0.2)  # the free points at the body's scale

@@ -32,9 +32,11 @@ def _bbox_centre(v: np.ndarray) -> np.ndarray:
     return 0.5 * (v.min(axis=0) + v.max(axis=0))
 
 
-def fit(vertices: np.ndarray, size: float, position, rotation_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
+def fit(vertices: np.ndarray, size: float, position, rotation_deg=(0.0, 0.0, 0.0), used=None) -> np.ndarray:
     """Rotate ``vertices`` (V, 3) about their bounding-box centre, scale uniformly so the largest extent of the
-    rotated bounding box is ``size`` (m), and move that box's centre to ``position`` (3,) m.
+    rotated bounding box is ``size`` (m), and move that box's centre to ``position`` (3,) m. ``used``: the indices
+    of the vertices the box is taken over (a mesh's triangle corners: its unused points, free particles, move with
+    it but do not size it; they made a unit cube 0.033 m for two points 5 m away); None: all of them.
 
     Returns (V, 3) float64. Used for loaded meshes, whose units and origin are arbitrary.
     """
@@ -44,12 +46,14 @@ def fit(vertices: np.ndarray, size: float, position, rotation_deg=(0.0, 0.0, 0.0
     if not np.isfinite(size) or size <= 0:
         raise MeshError(f"fit: size must be a finite number > 0 m, got {size!r}")
     pos = _vec3(position, "fit: position")
-    rotated = (v - _bbox_centre(v)) @ rotation_matrix(rotation_deg).T
+    box = v if used is None or len(used) == 0 else v[np.asarray(used)]
+    rotation = rotation_matrix(rotation_deg).T
+    rotated = (box - _bbox_centre(box)) @ rotation
     extent = float((rotated.max(axis=0) - rotated.min(axis=0)).max())
     if extent <= 0.0:
         raise MeshError("fit: the mesh has zero extent (all vertices coincide), cannot scale it to a size")
-    rotated -= _bbox_centre(rotated)
-    return rotated * (float(size) / extent) + pos
+    centre = _bbox_centre(rotated)
+    return ((v - _bbox_centre(box)) @ rotation - centre) * (float(size) / extent) + pos
 
 
 def place(vertices: np.ndarray, scale=1.0, position=(0.0, 0.0, 0.0), rotation_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
