@@ -191,3 +191,45 @@ def test_a_loaded_mesh_is_sized_by_its_triangles_not_its_unused_points(tmp_path)
     assert np.allclose(body.max(axis=0) - body.min(axis=0), 0.2)
     assert np.allclose(0.5 * (body.max(axis=0) + body.min(axis=0)), [0.0, 1.0, 0.0])
     assert len(x) == len(v) + 2 and np.allclose(x[-1] - x[-2], 0.2)  # the free points at the body's scale
+
+
+def test_off_files_with_quads_polygons_and_colours_load(tmp_path):
+    """OFF as modelling tools and shape benchmarks write it: quads and n-gons (meshio 5.3 reads triangles only and
+    exits: "no reader accepts its contents"), COFF's vertex colours, a face colour, comments, the counts on the
+    header's line. Fan-triangulated in file order; a file shorter than its counts says so."""
+    cube_off = """COFF 8 7 0  # a unit cube: five quads and the top as two triangles
+0 0 0 255 0 0 255
+1 0 0 255 0 0 255
+1 1 0 255 0 0 255
+0 1 0 255 0 0 255
+0 0 1 0 255 0 255
+1 0 1 0 255 0 255
+1 1 1 0 255 0 255
+0 1 1 0 255 0 255
+4 0 3 2 1
+4 0 1 5 4 0.5 0.5 0.5
+4 1 2 6 5
+4 2 3 7 6
+4 3 0 4 7
+3 4 5 6
+3 4 6 7
+"""
+    path = tmp_path / "cube.off"
+    path.write_text(cube_off)
+    v, t = load_mesh(path)
+    assert v.shape == (8, 3) and len(t) == 12 and is_watertight(t)
+    assert np.isclose(triangle_areas(v, t).sum(), 6.0)
+    assert t[:2].tolist() == [[0, 3, 2], [0, 2, 1]]  # the first quad, fanned keeping its winding
+    pentagon = tmp_path / "pentagon.off"
+    pentagon.write_text("OFF\n# a comment line\n5 1 0\n0 0 0\n1 0 0\n1.5 1 0\n0.5 1.5 0\n-0.5 1 0\n5 0 1 2 3 4\n")
+    v, t = load_mesh(pentagon)
+    assert t.tolist() == [[0, 1, 2], [0, 2, 3], [0, 3, 4]]
+    short = tmp_path / "short.off"
+    short.write_text("OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n")
+    with pytest.raises(MeshError, match=r"short\.off: the file ends after 1 faces \(its size line gives 4 vertices "
+                                        r"and 2 faces\)"):
+        load_mesh(short)
+    two = tmp_path / "two.off"
+    two.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n")
+    with pytest.raises(MeshError, match=r"two\.off: line 6: a face needs a corner count >= 3"):
+        load_mesh(two)

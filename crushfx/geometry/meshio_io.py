@@ -1,5 +1,5 @@
-"""Loading and saving surface meshes with meshio (OBJ with CrushFX's own reader, crushfx.geometry.obj); every
-failure becomes one MeshError line naming the file and saying why."""
+"""Loading and saving surface meshes with meshio (OBJ and OFF with CrushFX's own readers, geometry/obj.py and
+geometry/off.py); every failure becomes one MeshError line naming the file and saying why."""
 
 from __future__ import annotations
 
@@ -14,10 +14,13 @@ import numpy as np
 
 from crushfx.errors import MeshError
 from crushfx.geometry.obj import read_obj
+from crushfx.geometry.off import read_off
 
 # meshio cell types whose first k nodes are the corners of a k-gon (higher-order nodes follow the corners).
 _CORNERS = {"triangle": 3, "triangle6": 3, "triangle7": 3, "quad": 4, "quad8": 4, "quad9": 4}
 
+# formats read by CrushFX's own readers: meshio 5.3 refuses OBJ with UV seams and OFF with quads or n-gons
+_OWN_READERS = {".obj": read_obj, ".off": read_off}
 SAVE_FORMATS = {".ply": "ply", ".obj": "obj", ".vtu": "vtu", ".stl": "stl", ".off": "off"}
 
 
@@ -30,18 +33,15 @@ def _fan(polys: np.ndarray) -> np.ndarray:
 
 
 def _check_header(path: str) -> None:
-    """Refuse PLY and OFF files whose header ends early: meshio 5's readers of both formats skip blank lines in
-    an endless loop at end of file (``readline`` keeps returning ``b""``), so such a file would hang the load.
-    PLY needs an ``end_header`` line and OFF a size line after ``OFF``, both within the first 64 KiB."""
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in (".ply", ".off"):
+    """Refuse PLY files whose header ends early: meshio 5's reader skips blank lines in an endless loop at end of
+    file (``readline`` keeps returning ``b""``), so such a file would hang the load. PLY needs an ``end_header``
+    line within the first 64 KiB. (OFF, which had the same loop, is read by geometry/off.py.)"""
+    if os.path.splitext(path)[1].lower() != ".ply":
         return
     with open(path, "rb") as f:
         lines = [line.strip() for line in f.read(1 << 16).split(b"\n")]
-    if ext == ".ply" and lines[0] == b"ply" and b"end_header" not in lines:
+    if lines[0] == b"ply" and b"end_header" not in lines:
         raise MeshError(f"{path}: PLY header has no end_header line")
-    if ext == ".off" and lines[0] == b"OFF" and not any(line and line[:1] != b"#" for line in lines[1:]):
-        raise MeshError(f"{path}: OFF file has no size line after its OFF header")
 
 
 def _one_line(exc: BaseException) -> str:
@@ -54,17 +54,19 @@ def _one_line(exc: BaseException) -> str:
 def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     """Read a surface mesh with meshio: vertices (V, 3) float64 (2D points get z = 0) and triangles (T, 3) int64.
 
-    OBJ files are read by :func:`crushfx.geometry.obj.read_obj` (meshio 5.3 refuses any OBJ with UV seams), in
-    file order. Every triangle, quad and polygon cell block (and the corner nodes of higher-order triangles/quads)
-    is kept; quads and polygons are fan-triangulated; disconnected parts stay in one array. Other cells are ignored.
+    OBJ and OFF files are read by :func:`crushfx.geometry.obj.read_obj` and :func:`crushfx.geometry.off.read_off`
+    (meshio 5.3 refuses any OBJ with UV seams and any OFF with quads or n-gons), in file order. Every triangle,
+    quad and polygon cell block (and the corner nodes of higher-order triangles/quads) is kept; quads and polygons
+    are fan-triangulated; disconnected parts stay in one array. Other cells are ignored.
     Raises MeshError starting with the path for a missing or unparsable file, no triangle-like cells,
     non-finite coordinates, or out-of-range indices.
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise MeshError(f"{path}: mesh file not found")
-    if os.path.splitext(path)[1].lower() == ".obj":
-        pts, t = read_obj(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext in _OWN_READERS:
+        pts, t = _OWN_READERS[ext](path)
         return _checked(path, pts, t)
     _check_header(path)
     chatter = io.StringIO()  # meshio prints its own error messages; keep them out of the user's terminal
