@@ -65,10 +65,13 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
         if not path.is_file() and not path.is_absolute():
             path = _beside_the_scene(cfg, path)
         vertices, triangles = geo.load_mesh(path)
-        if body.fit:
-            vertices = geo.fit(vertices, body.size, body.position, body.rotation, used=np.unique(triangles))
-        else:
-            vertices = geo.place(vertices, body.scale, body.position, body.rotation)
+        try:
+            if body.fit:
+                vertices = geo.fit(vertices, body.size, body.position, body.rotation, used=np.unique(triangles))
+            else:
+                vertices = geo.place(vertices, body.scale, body.position, body.rotation)
+        except MeshError as exc:  # a mesh of one point, say: the line names the file
+            raise MeshError(f"body.mesh {path}: {exc}") from None
     if body.subdivide:
         vertices, triangles = subdivide_surface(vertices, triangles, body.subdivide)
     return vertices, triangles
@@ -96,12 +99,13 @@ def spring_stiffness(cfg: Config, ring: np.ndarray) -> np.ndarray:
 
 def build_from_surface(
     cfg: Config, vertices: np.ndarray, triangles: np.ndarray | None, edges: np.ndarray | None = None,
-    weld: bool = True,
+    weld: bool = True, source: str = "triangles",
 ) -> BodyArrays:
     """Weld, clean, and make springs and masses for a surface.
 
     ``edges`` given: exactly those springs (ring 0), no welding. Otherwise springs come from the n-ring rule on the
-    welded triangles. Degenerate triangles are dropped with a warning that says how many.
+    welded triangles. Degenerate triangles are dropped with a warning that says how many. ``source`` names the
+    triangles in the error when none is usable (a scene's "body.mesh FILE").
     """
     vertices = _as_array(vertices, np.float64, "vertices")
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
@@ -131,7 +135,9 @@ def build_from_surface(
         ring = np.zeros(len(springs), np.int64)
     else:
         if len(particle_tris) == 0:
-            raise MeshError("mesh: no usable triangles, so no springs can be made")
+            given = f"all {len(keep_mask)} degenerate: zero area, repeated or duplicate vertices" if len(keep_mask) \
+                else "none given"
+            raise MeshError(f"{source}: no usable triangles ({given}), so no springs can be made")
         springs, ring = geo.ring_springs(len(points), particle_tris, cfg.springs.bending_rings)
         springs, ring = springs.astype(np.int64), ring.astype(np.int64)
     masses = _masses(cfg, points, particle_tris)
@@ -146,7 +152,7 @@ def build_from_surface(
 def build_body(cfg: Config) -> BodyArrays:
     """The body of a scene: its surface from ``cfg.body`` turned into particles and springs."""
     vertices, triangles = load_surface(cfg)
-    return build_from_surface(cfg, vertices, triangles)
+    return build_from_surface(cfg, vertices, triangles, source=f"body.mesh {cfg.body.mesh}")
 
 
 def _nondegenerate_mask(points: np.ndarray, tris: np.ndarray, rel_area: float = 1e-12) -> np.ndarray:

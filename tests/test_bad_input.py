@@ -214,8 +214,8 @@ def test_named_mesh_defects_through_body_mesh_and_the_cli(tmp_path, capsys, name
                  "--set", "render.height=48"])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
     assert code in (0, 2), err
-    if code == 2:
-        assert len(err) == 1 and err[0].startswith("error: "), err
+    if code == 2:  # naming the file (a mesh of degenerate triangles only was "mesh: no usable triangles")
+        assert len(err) == 1 and err[0].startswith("error: ") and str(path) in err[0], err
     else:
         assert (tmp_path / "o.gif").exists()
 
