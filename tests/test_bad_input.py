@@ -315,6 +315,27 @@ def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
     assert argv[-1] in err[0] or argv[-2] in err[0], err
 
 
+def test_bench_help_shows_each_command_its_own_options(capsys):
+    """`bench --help` lists the public commands (not the internal _child) and each command's help its own options
+    (every one listed the options of all: --scenes "accuracy: ..." under throughput)."""
+    from crushfx.bench.__main__ import main as bench_main
+
+    def help_of(*argv):
+        with pytest.raises(SystemExit) as exit_info:
+            bench_main([*argv, "--help"])
+        assert exit_info.value.code == 0
+        return capsys.readouterr().out
+
+    assert "_child" not in help_of() and "throughput" in help_of()
+    options = {"accuracy": {"--scenes", "--threads"}, "stability": {"--steps", "--bisect", "--threads"},
+               "throughput": {"--sizes", "--grid", "--seconds", "--repeats", "--integrators"}}
+    every = set().union(*options.values())
+    for command, own in options.items():
+        text = help_of(command)
+        assert all(o in text for o in own) and not any(o in text for o in every - own), (command, text)
+    assert all(o in help_of("all") for o in every)
+
+
 def test_bench_errors_of_the_run_are_one_line_and_exit_2(capsys, tmp_path, monkeypatch):
     """A value the run itself refuses (an unknown accuracy scene, a thread count past 256) is one line, exit 2 (a
     traceback and exit 1 before), before anything runs (an unknown scene after a known one was refused once the known

@@ -58,27 +58,42 @@ def _scenes(text: str) -> str:
     return text
 
 
+_HELP = {"accuracy": "error against wall time per integrator, dt and precision",
+         "stability": "the stable region of each integrator over stiffness and dt",
+         "throughput": "steps per second against size, CrushFX against hand-written Taichi", "all": "the three"}
+# (the commands that take it, option, argparse keywords); "all" takes every one but the child's
+_OPTIONS = (
+    (("accuracy",), "--scenes", dict(type=_scenes, default=ACCURACY_SCENES, help="comma list of oscillator,sheet,can")),
+    (("stability",), "--steps", dict(type=at_least(1), default=200, help="steps per cell")),
+    (("stability",), "--bisect", dict(type=at_least(0), default=5, help="bisections of each explicit boundary")),
+    (("throughput", "_child"), "--sizes", dict(type=_sizes, default="32,64,128",
+                                               help="grid sides (32, 100, 316, 632: 1k-400k vertices)")),
+    (("throughput",), "--grid", dict(type=at_least(0), default=0, help="only this grid side (Warp set-up: 128)")),
+    (("throughput", "_child"), "--seconds", dict(type=at_least(0.01, float), default=1.0,
+                                                 help="timing per case, s")),
+    (("accuracy", "stability", "_child"), "--threads", dict(type=at_least(1), default=None,
+                                                            help="CPU threads of accuracy and stability "
+                                                                 "(default: all cores; throughput times 1 and 2)")),
+    (("throughput",), "--repeats", dict(type=at_least(1), default=3, help="runs to take medians over")),
+    (("_child",), "--can", dict(action="store_true", default=False, help="time can_crush too")),
+    (("throughput", "_child"), "--integrators", dict(default=",".join(INTEGRATORS), help="comma list to time")),
+)
+
+
 def _run(argv: list) -> int:
     if argv and argv[0] in STANDALONE:
         return importlib.import_module(STANDALONE[argv[0]]).main(argv[1:]) or 0
     p = OneLineParser(prog="python -m crushfx.bench", description=first_paragraph(__doc__),
                epilog="also: " + ", ".join(STANDALONE) + " (each with its own --help)")
-    sub = p.add_subparsers(dest="cmd", required=True)
-    for name in ("accuracy", "stability", "throughput", "all", "_child"):
-        s = sub.add_parser(name)
-        s.add_argument("--scenes", type=_scenes, default=ACCURACY_SCENES,
-                       help="accuracy: comma list of oscillator,sheet,can")
-        s.add_argument("--steps", type=at_least(1), default=200, help="stability: steps per cell")
-        s.add_argument("--bisect", type=at_least(0), default=5, help="stability: bisections of each explicit boundary")
-        s.add_argument("--sizes", type=_sizes, default="32,64,128",
-                       help="throughput: grid sides (32, 100, 316, 632: 1k-400k vertices)")
-        s.add_argument("--grid", type=at_least(0), default=0, help="throughput: only this grid side (Warp set-up: 128)")
-        s.add_argument("--seconds", type=at_least(0.01, float), default=1.0, help="throughput: timing per case, s")
-        s.add_argument("--threads", type=at_least(1), default=None,
-                       help="accuracy, stability: CPU threads (default: all cores; throughput always times 1 and 2)")
-        s.add_argument("--repeats", type=at_least(1), default=3, help="throughput: runs to take medians over")
-        s.add_argument("--can", action="store_true")
-        s.add_argument("--integrators", default=",".join(INTEGRATORS), help="throughput: comma list to time")
+    commands = ("accuracy", "stability", "throughput", "all")
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="{" + ",".join(commands) + "}")  # _child: internal
+    defaults = {option.lstrip("-"): kwargs.get("default") for _, option, kwargs in _OPTIONS}
+    for name in (*commands, "_child"):
+        s = sub.add_parser(name, **({"help": _HELP[name]} if name in _HELP else {}))  # no help: not listed
+        s.set_defaults(**defaults)  # every attribute there for every command; each takes its own options only
+        for owners, option, kwargs in _OPTIONS:
+            if name in owners or (name == "all" and "_child" != owners[0]):
+                s.add_argument(option, **kwargs)
     args = p.parse_args(argv)
     if args.grid and args.grid < 2:
         p.error(f"--grid: a grid side >= 2, got {args.grid}")
