@@ -148,6 +148,29 @@ def test_ctrl_c_is_exit_130(tmp_path, capsys, monkeypatch):
     assert "interrupted: 0 of 1 variants complete" in capsys.readouterr().err
 
 
+def test_a_second_interrupt_while_the_workers_stop_still_removes_the_unfinished_folders(tmp_path):
+    """Ctrl-C stops the engine, then removes every unfinished .tmp-<id>; a second Ctrl-C during the stop (the
+    workers finish their frame first) skipped the removal."""
+    from crushfx.wedge.__main__ import run_variants
+
+    class Engine:
+        capacity = 2
+
+        def submit(self, job):
+            (tmp_path / f".tmp-{job['id']}").mkdir()
+            return job["id"]
+
+        def wait(self, handles):
+            raise KeyboardInterrupt  # the first Ctrl-C
+
+        def stop(self, handles):
+            raise KeyboardInterrupt  # the second, while the workers stop
+
+    with pytest.raises(KeyboardInterrupt):
+        run_variants(Engine(), [{"id": "a"}, {"id": "b"}], tmp_path, progress=False)
+    assert not list(tmp_path.iterdir())
+
+
 def test_sigterm_before_the_variants_run_is_exit_143_and_the_handler_is_restored(tmp_path, capsys, monkeypatch):
     """SIGTERM while the variants are planned (a mesh being read) or the engine starts: exit 143, one line, no
     traceback; the process's own SIGTERM handler is back afterwards."""

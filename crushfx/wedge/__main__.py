@@ -128,9 +128,11 @@ def run_variants(engine, jobs: list[dict], out: Path, progress: bool) -> dict[st
                 bar.set_postfix(done=done, failed=len(failed), remaining=len(jobs) - done - len(failed), refresh=False)
                 bar.update(1)
     except KeyboardInterrupt:
-        engine.stop(list(inflight))
-        for job in jobs:
-            shutil.rmtree(out / f".tmp-{job['id']}", ignore_errors=True)
+        try:
+            engine.stop(list(inflight))
+        finally:  # a second Ctrl-C (or a SIGTERM) while the workers stop still removes the unfinished folders
+            for job in jobs:
+                shutil.rmtree(out / f".tmp-{job['id']}", ignore_errors=True)
         raise
     finally:
         bar.close()
