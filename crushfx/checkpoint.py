@@ -225,13 +225,16 @@ def _finite(value) -> bool:
 def check_file(path: str | Path, cfg) -> dict:
     """What ``--resume`` checks with the scene's config alone, before the scene is built (a hand-edited or foreign
     checkpoint is refused at once, not after the scene's kernels compiled): the meta record, the model and config
-    it was saved from and, for the spring model, its host arrays against the meta record's own counts. ConfigError
-    naming the file; returns the meta record. :func:`load_state` checks it again, then against the built scene."""
+    it was saved from, and its host values (the spring model's masses and stiffness against the meta record's own
+    counts, the direct model's panel values, direction and timeline position). ConfigError naming the file;
+    returns the meta record. :func:`load_state` checks it again, then against the built scene."""
     with _open(path) as data:
         meta = _meta(path, data)
         _same_scene(path, meta, cfg, built=False)
         if meta["model"] == "springs":
             _springs_host(meta, data, path)
+        else:
+            _direct_host(cfg, meta, path)
     return meta
 
 
@@ -271,7 +274,7 @@ def load_state(sim, path: str | Path) -> int:
             raise ConfigError(f"--resume {path}: saved with {meta['n_springs']} springs, the scene has "
                               f"{sim.arrays.n_springs}")
         _check_state_values(path, arrays)
-        host = _springs_host(meta, data, path) if model == "springs" else _direct_host(sim, meta, path)
+        host = _springs_host(meta, data, path) if model == "springs" else _direct_host(sim.cfg, meta, path)
         targets, values = list(fields.values()), list(arrays.values())
         contact = _saved_contact(sim, meta, data, path) if model == "springs" else None
         if contact is not None:
@@ -387,11 +390,11 @@ def _springs_host(meta: dict, data, path) -> tuple[np.ndarray, np.ndarray]:
     return host[0], host[1]
 
 
-def _direct_host(sim, meta: dict, path) -> dict:
-    """The direct model's saved direction, panel values and timeline position, checked as its setters check them
-    (ConfigError)."""
+def _direct_host(cfg, meta: dict, path) -> dict:
+    """The direct model's saved direction, panel values and timeline position (against ``cfg``'s timeline),
+    checked as its setters check them (ConfigError)."""
     _check_meta(path, meta["params"], dict.fromkeys(DirectSimulation.CONTROLS, _NUMBER), "params.")
-    keys = len(sim.cfg.direct.timeline)
+    keys = len(cfg.direct.timeline)
     if not 0 <= meta["next_key"] <= keys:  # the next timeline key to apply: -1 indexed from the end
         raise ConfigError(f"--resume {path}: meta record: next_key must be from 0 to {keys} (the scene's timeline "
                           f"keys), got {meta['next_key']}")

@@ -166,16 +166,16 @@ def test_hand_edited_spring_checkpoint_is_one_line_and_exit_2(checkpoint_dir, tm
     """A checkpoint whose meta record or host arrays were edited by hand is refused, naming the key, before the
     scene is built (it was refused after its kernels compiled, seconds later): never a traceback."""
     bad = edited(checkpoint_dir / "b.npz", tmp_path / "bad.npz", meta, arrays)
-
-    def built(*_args, **_kwargs):
-        raise AssertionError("the scene was built before the checkpoint was refused")
-
-    monkeypatch.setattr(crushfx.simulation, "Simulation", built)
+    monkeypatch.setattr(crushfx.simulation, "Simulation", _not_built)
     capsys.readouterr()
     code = main(["configs/can_crush.toml", "--resume", str(bad), "--headless", "--frames", "4", "--out",
                  str(tmp_path / "o.mp4"), *SMALL])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert code == 2 and len(err) == 1 and needle in err[0] and str(bad) in err[0], err
+
+
+def _not_built(*_args, **_kwargs):
+    raise AssertionError("the scene was built before the checkpoint was refused")
 
 
 def _set_row(key, row, value):
@@ -212,8 +212,9 @@ def test_hand_edited_state_is_refused_before_anything_is_written(checkpoint_dir,
     assert len(err) == 1 and "particle_x holds NaN or Inf" in err[0], err
 
 
-def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
-    """The direct model's saved panel values and direction are checked as the panel's setters check them."""
+def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    """The direct model's saved panel values and direction are checked as the panel's setters check them, before
+    the scene is built."""
     base = ["configs/direct_bobbing.toml", "--headless", *SMALL]
     good = tmp_path / "d.npz"
     assert main([*base, "--frames", "1", "--out", str(tmp_path / "d.gif"), "--save-state", str(good)]) == 0
@@ -228,7 +229,9 @@ def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
                          (_drop("next_key"), "meta record: next_key is missing")]:
         bad = edited(good, tmp_path / "bad.npz", meta)
         capsys.readouterr()
-        code = main([*base, "--frames", "3", "--resume", str(bad), "--out", str(tmp_path / "o.gif")])
+        with monkeypatch.context() as mp:
+            mp.setattr(crushfx.simulation, "Simulation", _not_built)
+            code = main([*base, "--frames", "3", "--resume", str(bad), "--out", str(tmp_path / "o.gif")])
         err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
         assert code == 2 and len(err) == 1 and needle in err[0], (needle, err)
     assert main([*base, "--frames", "3", "--resume", str(edited(good, tmp_path / "same.npz")), "--out",
