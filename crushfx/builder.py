@@ -67,7 +67,7 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
         vertices, triangles = geo.load_mesh(path)
         try:
             if body.fit:
-                vertices = geo.fit(vertices, body.size, body.position, body.rotation, used=np.unique(triangles))
+                vertices = geo.fit(vertices, body.size, body.position, body.rotation, used=_corners(triangles))
             else:
                 vertices = geo.place(vertices, body.scale, body.position, body.rotation)
         except MeshError as exc:  # a mesh of one point, say: the line names the file
@@ -75,6 +75,13 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     if body.subdivide:
         vertices, triangles = subdivide_surface(vertices, triangles, body.subdivide)
     return vertices, triangles
+
+
+def _corners(triangles: np.ndarray) -> np.ndarray:
+    """The vertices of the triangles with three distinct corners (what body.fit sizes; the builder drops the rest)."""
+    t = np.asarray(triangles).reshape(-1, 3)
+    t = t[(t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])]
+    return np.unique(t)
 
 
 def subdivide_surface(vertices: np.ndarray, triangles: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:

@@ -114,10 +114,16 @@ def resumable(sim) -> bool:
 
 def check_resumable(sim) -> None:
     """Raise ConfigError when this simulation's state cannot be checkpointed faithfully."""
-    if getattr(getattr(sim, "solver", None), "bending", None) is not None:
+    solver = getattr(sim, "solver", None)
+    _refuse(getattr(solver, "bending", None) is not None, getattr(solver, "fracture", None) is not None)
+
+
+def _refuse(hinges: bool, fracture: bool) -> None:
+    """ConfigError for a scene with xpbd's dihedral hinges or with fracture: their state is not all saved."""
+    if hinges:
         raise ConfigError("--save-state/--resume: scenes with springs.dihedral_stiffness > 0 cannot be checkpointed "
                           "(the hinges' plastic rest angles are not saved)")
-    if getattr(getattr(sim, "solver", None), "fracture", None) is not None:
+    if fracture:
         raise ConfigError("--save-state/--resume: fracture scenes cannot be checkpointed (the cracked topology "
                           "is not saved); run them without --save-state, --checkpoint-every and --resume")
 
@@ -228,6 +234,8 @@ def check_file(path: str | Path, cfg) -> dict:
     it was saved from, and its host values (the spring model's masses and stiffness against the meta record's own
     counts, the direct model's panel values, direction and timeline position). ConfigError naming the file;
     returns the meta record. :func:`load_state` checks it again, then against the built scene."""
+    if cfg.model == "springs":  # what check_resumable refuses once built (xpbd makes hinges of dihedral springs)
+        _refuse(cfg.solver.integrator == "xpbd" and cfg.springs.dihedral_stiffness > 0, cfg.fracture.enabled)
     with _open(path) as data:
         meta = _meta(path, data)
         _same_scene(path, meta, cfg, built=False)
@@ -239,13 +247,13 @@ def check_file(path: str | Path, cfg) -> dict:
 
 
 def _same_scene(path, meta: dict, cfg, built: bool = True) -> None:
-    """ConfigError unless ``meta`` was saved from ``cfg``'s model and physics config. Before the scene is built
-    (``built`` false) solver.substeps is left out: xpbd's dt = "auto" sets it when the solver is made."""
+    """ConfigError unless ``meta`` was saved from ``cfg``'s model and physics config. Before an xpbd scene with
+    dt = "auto" is built (``built`` false) its solver.substeps is left out: the solver sets it when it is made."""
     model = str(cfg.model)
     if meta["model"] != model:
         raise ConfigError(f"--resume {path}: saved from a {meta['model']} model scene, this one is {model}")
     saved, current = meta["config"], _physics_config(cfg)
-    if not built:
+    if not built and cfg.solver.integrator == "xpbd" and cfg.solver.dt == "auto":
         saved, current = _without_substeps(saved), _without_substeps(current)
     if saved != current:
         keys = _differing_keys(saved, current)

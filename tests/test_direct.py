@@ -233,9 +233,9 @@ class _FakeGui:
 
 
 def test_panel_and_mouse_controls(make_sim):
-    import taichi as ti
-
-    from crushfx.direct.controls import DirectPanel, on_mouse_press
+    """The panel's sliders and what seed 000's mouse buttons call (the window's left button toggles, its right one
+    resets through the window's R: tests/test_window.py)."""
+    from crushfx.direct.controls import DirectPanel
 
     sim = make_sim(direct_cfg(strength=0.3, max_deviation=0.01))
     for _ in range(10):
@@ -245,8 +245,10 @@ def test_panel_and_mouse_controls(make_sim):
     assert sim.max_deviation == pytest.approx(0.005) and sim.strength == pytest.approx(0.15)
     dev1 = np.linalg.norm(sim.positions() - sim.original(), axis=1).max()
     assert dev1 <= 0.005 + tol("f32", 0.07) < dev0
-    assert on_mouse_press(sim, ti.ui.LMB) and not sim.running
-    assert on_mouse_press(sim, ti.ui.RMB) and np.array_equal(sim.positions(), sim.original())
+    sim.toggle()
+    assert not sim.running
+    sim.reset()
+    assert np.array_equal(sim.positions(), sim.original())
 
 
 def test_a_headless_render_that_nothing_starts_is_refused(tmp_path, capsys, monkeypatch):

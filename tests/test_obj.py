@@ -183,11 +183,12 @@ def test_a_loaded_mesh_is_sized_by_its_triangles_not_its_unused_points(tmp_path)
     v, t = cube(2)
     far = np.array([[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]])
     path = tmp_path / "unused.obj"
+    sliver = [[0, 0, len(v) + 1]]  # a triangle of repeated corners, which the builder drops, reaching a far point
     path.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in np.vstack([v, far]))
-                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in t))
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in [*t, *sliver]))
     cfg = crushfx.load_config({"body": {"mesh": str(path), "size": 0.2, "position": [0.0, 1.0, 0.0]}})
     x, tris = load_surface(cfg)
-    body = x[np.unique(tris)]
+    body = x[np.unique(t)]
     assert np.allclose(body.max(axis=0) - body.min(axis=0), 0.2)
     assert np.allclose(0.5 * (body.max(axis=0) + body.min(axis=0)), [0.0, 1.0, 0.0])
     assert len(x) == len(v) + 2 and np.allclose(x[-1] - x[-2], 0.2)  # the free points at the body's scale
@@ -229,6 +230,10 @@ def test_off_files_with_quads_polygons_and_colours_load(tmp_path):
     with pytest.raises(MeshError, match=r"short\.off: the file ends after 1 faces \(its size line gives 4 vertices "
                                         r"and 2 faces\)"):
         load_mesh(short)
+    four = tmp_path / "four.off"
+    four.write_text("C4OFF\n3 1 0\n0 0 0 1 0 0 0 1\n1 0 0 1 0 0 0 1\n0 1 0 1 0 0 0 1\n3 0 1 2\n")
+    with pytest.raises(MeshError, match=r"four\.off: line 1: C4OFF OFF is not read \(only ASCII 3D OFF\)"):
+        load_mesh(four)  # its w coordinates would have been taken for colours
     two = tmp_path / "two.off"
     two.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n")
     with pytest.raises(MeshError, match=r"two\.off: line 6: a face needs a corner count >= 3"):

@@ -240,6 +240,10 @@ def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys, 
 
 @pytest.mark.parametrize("args,needle", [
     (["configs/glass_pane.toml", "--save-state", "{d}/x.npz"], "fracture scenes cannot be checkpointed"),
+    # before the build too (it was "saved from another scene or config", which no checkpoint could mend)
+    (["configs/glass_pane.toml", "--resume", "{d}/b.npz"], "fracture scenes cannot be checkpointed"),
+    (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--set", "springs.dihedral_stiffness=0.01"],
+     "dihedral_stiffness > 0 cannot be checkpointed"),
     (["configs/can_crush.toml", "--resume", "{d}/missing.npz"], "no such checkpoint"),
     (["configs/can_crush.toml", "--resume", "{d}/junk.npz"], "not a CrushFX checkpoint"),
     (["configs/can_crush.toml", "--resume", "{d}/b.npz", "--set", "springs.stiffness=61"],

@@ -63,7 +63,8 @@ _HELP = {"accuracy": "error against wall time per integrator, dt and precision",
          "throughput": "steps per second against size, CrushFX against hand-written Taichi", "all": "the three"}
 # (the commands that take it, option, argparse keywords); "all" takes every one but the child's
 _OPTIONS = (
-    (("accuracy",), "--scenes", dict(type=_scenes, default=ACCURACY_SCENES, help="comma list of oscillator,sheet,can")),
+    (("accuracy",), "--scenes", dict(type=_scenes, default=ACCURACY_SCENES,
+                                          help="comma list of " + ",".join(SCENE_NAMES))),
     (("stability",), "--steps", dict(type=at_least(1), default=200, help="steps per cell")),
     (("stability",), "--bisect", dict(type=at_least(0), default=5, help="bisections of each explicit boundary")),
     (("throughput", "_child"), "--sizes", dict(type=_sizes, default="32,64,128",
@@ -92,7 +93,7 @@ def _run(argv: list) -> int:
         s = sub.add_parser(name, **({"help": _HELP[name]} if name in _HELP else {}))  # no help: not listed
         s.set_defaults(**defaults)  # every attribute there for every command; each takes its own options only
         for owners, option, kwargs in _OPTIONS:
-            if name in owners or (name == "all" and "_child" != owners[0]):
+            if name in owners or (name == "all" and set(owners) != {"_child"}):
                 s.add_argument(option, **kwargs)
     args = p.parse_args(argv)
     if args.grid and args.grid < 2:

@@ -42,7 +42,7 @@ def _scene(name: str, integrator: str, dt, precision: str):
         cfg = crushfx.load_config(CONFIGS / "can_crush.toml", overrides=[
             f"solver.integrator=\"{integrator}\"", f"solver.dt={dt}", f"solver.precision=\"{precision}\""])
         return crushfx.Simulation(cfg), 0.01  # the press reaches the can at 1.7 ms and crushes for the rest
-    raise ConfigError(f"--scenes: unknown scene {name!r} (oscillator, sheet, can)")
+    raise ConfigError(f"--scenes: unknown scene {name!r} ({', '.join(SCENE_NAMES)})")
 
 
 def _run_to(sim, t_end: float) -> float:

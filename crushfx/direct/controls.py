@@ -1,12 +1,10 @@
 """Window controls of the direct model: a panel with the same ``contains`` / ``draw`` surface as
-:class:`crushfx.render.panel.Panel`, and the mouse mapping of seed 000 (left button starts/pauses the crush,
-right button resets it). W A S D / Q E need nothing here: the window's ``sim.apply_acceleration(push)`` turns the
-force direction of a :class:`DirectSimulation` (a zero push keeps it).
+:class:`crushfx.render.panel.Panel`. Seed 000's mouse (left button starts/pauses the crush, right button resets
+it) is the window's (render/window.py ``_events``). W A S D / Q E need nothing here: the window's
+``sim.apply_acceleration(push)`` turns the force direction of a :class:`DirectSimulation` (a zero push keeps it).
 """
 
 import math
-
-import taichi as ti
 
 # (attribute of DirectSimulation, label, low, high as multiples of the scene's own value); a label beside its slider
 # shows about 12 characters of the panel's width
@@ -63,14 +61,3 @@ class DirectPanel:
                 clicked.add("reset")
             w.text("WASD / Q E turn the force")
         return set(), clicked
-
-
-def on_mouse_press(sim, key) -> bool:
-    """Seed 000's mouse: left button toggles the crush, right button resets. Returns whether ``key`` was one."""
-    if key == ti.ui.LMB:
-        sim.toggle()
-        return True
-    if key == ti.ui.RMB:
-        sim.reset()
-        return True
-    return False

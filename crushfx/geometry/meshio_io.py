@@ -52,7 +52,7 @@ def _one_line(exc: BaseException) -> str:
 
 
 def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a surface mesh with meshio: vertices (V, 3) float64 (2D points get z = 0) and triangles (T, 3) int64.
+    """Read a surface mesh: vertices (V, 3) float64 (2D points get z = 0) and triangles (T, 3) int64.
 
     OBJ and OFF files are read by :func:`crushfx.geometry.obj.read_obj` and :func:`crushfx.geometry.off.read_off`
     (meshio 5.3 refuses any OBJ with UV seams and any OFF with quads or n-gons), in file order. Every triangle,

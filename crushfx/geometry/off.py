@@ -27,7 +27,7 @@ def _header(path: str, lines) -> tuple[int, int]:
     key = tokens[0] if tokens else ""
     if not key.endswith("OFF"):
         raise MeshError(f"{path}: not an OFF file (its first line is not OFF, COFF, NOFF, STOFF ...)")
-    if key.startswith(("4", "n")) or "BINARY" in tokens[1:]:
+    if "4" in key[:-3] or "n" in key[:-3] or "BINARY" in tokens[1:]:  # [ST][C][N][4][n]OFF: 4D, nD, binary
         raise MeshError(f"{path}: line {number}: {' '.join(tokens)[:40]} OFF is not read (only ASCII 3D OFF)")
     counts = tokens[1:]
     if not counts:
@@ -66,9 +66,10 @@ def _face(path: str, number: int, tokens: list) -> list[int]:
 def read_off(path: str) -> tuple[np.ndarray, np.ndarray]:
     """Read ``path``: vertices (V, 3) float64 in file order and triangles (T, 3) int64 (0-based, as OFF counts).
 
-    Raises MeshError naming the file (and the line) for a missing header or size line, a vertex or face that
-    cannot be read, a face of fewer than 3 corners, or a file shorter than its counts. Out-of-range indices and
-    non-finite coordinates are left to the caller's checks."""
+    One vertex or face per line (as every writer puts them; the format allows records across lines). Raises
+    MeshError naming the file (and the line) for a missing header or size line, a vertex or face that cannot be
+    read, a face of fewer than 3 corners, or a file shorter than its counts. Out-of-range indices and non-finite
+    coordinates are left to the caller's checks."""
     with open(path, "rb") as f:
         text = f.read().decode("utf-8", errors="replace")
     lines = _lines(text)

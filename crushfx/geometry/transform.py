@@ -51,7 +51,8 @@ def fit(vertices: np.ndarray, size: float, position, rotation_deg=(0.0, 0.0, 0.0
     rotated = (box - _bbox_centre(box)) @ rotation
     extent = float((rotated.max(axis=0) - rotated.min(axis=0)).max())
     if extent <= 0.0:
-        raise MeshError("fit: the mesh has zero extent (all vertices coincide), cannot scale it to a size")
+        raise MeshError("fit: the mesh has zero extent (all its triangles' corners coincide), cannot scale it to a "
+                        "size")
     centre = _bbox_centre(rotated)
     return ((v - _bbox_centre(box)) @ rotation - centre) * (float(size) / extent) + pos
 

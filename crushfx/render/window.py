@@ -161,7 +161,7 @@ class Sandbox:
         self.pick_ray = None  # (origin, direction) of the current mouse ray while picking
         self.orbit_from = None  # cursor where the current right-drag was last seen
         self.frames = 0  # drawn
-        self.sim_frames = 0  # simulated in this session
+        self.sim_frames = 0  # stepped in this session (the direct model's paused crush too)
         # the frame the shown state is at: frames simulated since t = 0 (the trace's "frame", as headless numbers it:
         # frame k is the state after k frames; a resumed checkpoint's frame counts, R goes back to 0)
         self.frame = start_frame
@@ -247,13 +247,11 @@ class Sandbox:
             elif key in ("p", "P"):
                 self.screenshot = True
             elif self.direct and key in (ti.ui.LMB, ti.ui.RMB):
-                if not self.panel.contains(self.window.get_cursor_pos()):
-                    from crushfx.direct.controls import on_mouse_press
-
+                if not self.panel.contains(self.window.get_cursor_pos()):  # seed 000's mouse
                     if key == ti.ui.RMB:
-                        self._reset()  # seed 000's right button: the crush back to its start, as R
+                        self._reset()  # right: the crush back to its start, as R
                     else:
-                        on_mouse_press(self.sim, key)  # left: start or pause the crush
+                        self.sim.toggle()  # left: start or pause the crush
             elif key == ti.ui.LMB:
                 self._start_pick()
 
@@ -321,9 +319,9 @@ class Sandbox:
             print(f"unstable: {exc}", file=sys.stderr)
             return None
         ti.sync()
+        self.sim_frames += 1  # stepped (the recording starts after the first: the kernels have compiled)
         if not crushing:  # time stood still: no frame of the state (the trace's frame k stays k frames from t = 0)
             return None
-        self.sim_frames += 1
         self.frame += 1
         return 1e3 * (time.perf_counter() - t0)
 
