@@ -99,3 +99,20 @@ def test_a_blow_up_on_the_worker_is_an_unstable_error_in_the_window(pair):
     with pytest.raises(crushfx.UnstableError, match="non-finite"):
         worker.collect(mirror)
     assert np.isfinite(mirror.positions()).all()  # the mirror keeps the last good frame
+
+
+def test_closing_with_frames_in_flight_stops_the_worker_cleanly():
+    """Closing the window with frames in flight: their replies are drained, so the worker reads "close" and exits
+    by itself (a reply larger than the pipe's buffer, left unread, blocked the worker in its send: closing the
+    can's window took the 10 s join timeout, then a terminate)."""
+    import time
+
+    crushfx.init("cpu")
+    cfg = crushfx.load_config({**SCENE, "body": {**SCENE["body"], "params": {"radius": 0.1, "subdivisions": 4}}})
+    with crushfx.Simulation(cfg) as mirror:
+        worker = pipeline.SimWorker(mirror)
+        for _ in range(pipeline.DEPTH):
+            worker.submit(1, (0.0, 0.0, 0.0), (-1, (0.0, 0.0, 0.0), 0.0, 0.0), {})
+        t0 = time.perf_counter()
+        worker.close()
+        assert worker.proc.exitcode == 0 and time.perf_counter() - t0 < 5.0, worker.proc.exitcode

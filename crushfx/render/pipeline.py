@@ -181,7 +181,11 @@ class SimWorker:
             pass
 
     def close(self) -> None:
+        """Stop the worker: the frames in flight received and dropped first (their replies, unread, filled the
+        pipe, so the worker blocked sending one and never read "close": closing the can's window took the 10 s
+        timeout below), then "close"."""
         if self.proc.is_alive():
+            self.discard()
             try:
                 self.conn.send(("close",))
             except (BrokenPipeError, OSError):
