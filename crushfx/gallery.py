@@ -25,15 +25,15 @@ def render_strip(scene: Path, out_dir: Path, frames: int | None, gif: bool, widt
     n = frames or cfg.render.frames
     picks = set(np.linspace(0, n - 1, 4).astype(int).tolist())
     offscreen = Offscreen(sim, cfg.render)
-    writer = VideoWriter(out_dir / f"{scene.stem}.gif", min(cfg.render.fps, 20)) if gif else None
+    writer = VideoWriter(out_dir / f"{scene.stem}.gif", cfg.render.fps) if gif else None
     shots = []
     try:
         for frame in range(n):
             image = offscreen.frame()
             if frame in picks:
                 shots.append(image)
-            if writer is not None and frame % 2 == 0:
-                writer.append(image)
+            if writer is not None and frame % 2 == 0:  # every second frame, shown for two: the GIF plays in real
+                writer.append(image, copies=2)  # time (it was written at min(fps, 20): 1.33x fast)
             sim.step_frame()
     finally:
         offscreen.close()

@@ -177,3 +177,23 @@ def test_the_readout_averages_frame_intervals_not_rates():
     for _ in range(400):
         Sandbox._update_readout(app, 5.0, 1.0, 0.02, stats)
     assert abs(r.steps_per_s - 1000.0) < 1.0 and abs(r.real_time - 1.0) < 1e-3
+
+
+def test_the_panels_reset_waits_for_the_next_frame_as_r_does():
+    """The panel is drawn after the frame's step and before its trace row: its reset button, done at once, made that
+    row frame 0 at t = 0 with the discarded frame's ms (R's rows start again at 1). The click is kept and done at
+    the next frame's start, where R is."""
+    import types
+
+    from crushfx.render.window import Sandbox
+
+    resets = []
+    app = types.SimpleNamespace(reset_asked=False, tuning=None, worker=None, paused=False,
+                                _reset=lambda: resets.append(1),
+                                window=types.SimpleNamespace(get_events=lambda kind: []))
+    Sandbox._apply(app, set(), {"reset"})
+    assert not resets and app.reset_asked  # the frame's row is written before it
+    Sandbox._events(app)
+    assert resets == [1] and not app.reset_asked
+    Sandbox._events(app)
+    assert resets == [1]

@@ -333,3 +333,19 @@ def test_the_held_gif_is_imageios_where_its_delays_were_exact(tmp_path):
     ours.finish()
     theirs.close()
     assert (tmp_path / "ours.gif").read_bytes() == (tmp_path / "theirs.gif").read_bytes()
+
+
+def test_the_gallerys_gif_plays_in_real_time(tmp_path):
+    """The gallery keeps every second frame of its GIF, each shown for two frames of the scene: 12 frames at 30 fps
+    play 0.4 s (they were written at 20 fps: 0.3 s, 1.33x fast)."""
+    from PIL import Image
+
+    from crushfx.gallery import render_strip
+
+    render_strip(Path(__file__).resolve().parent.parent / "configs" / "bouncy.toml", tmp_path, 12, True, 160, 90)
+    with Image.open(tmp_path / "bouncy.gif") as gif:
+        delays = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            delays.append(gif.info["duration"])
+    assert len(delays) == 6 and sum(delays) == 400, delays

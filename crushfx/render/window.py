@@ -154,6 +154,7 @@ class Sandbox:
         self.step_once = False
         self.quit = False
         self.screenshot = False
+        self.reset_asked = False  # the panel's reset button: done at the next frame's start, as R is
         self.message = ""
         self.alert = False  # the message is an error
         self.pick = -1  # picked particle, -1 none
@@ -234,6 +235,9 @@ class Sandbox:
                 break
 
     def _events(self) -> None:
+        if self.reset_asked:  # clicked while the last frame was drawn, after its step: its trace row came first
+            self.reset_asked = False
+            self._reset()
         for e in self.window.get_events(ti.ui.PRESS):
             key = e.key
             if key == ti.ui.ESCAPE:
@@ -413,8 +417,8 @@ class Sandbox:
                 self.worker.call("tune", self.tuning, live)
         if changed & set(REBUILD_NOW):
             self._rebuild(carry_state=True)
-        if "reset" in clicked:
-            self._reset()
+        if "reset" in clicked:  # at the next frame's start (reset here, the frame's row read 0 with the old ms)
+            self.reset_asked = True
         if "pause" in clicked:
             self.paused = not self.paused
 
