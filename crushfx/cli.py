@@ -10,7 +10,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
-from crushfx.errors import OneLineParser
+from crushfx.errors import OneLineParser, at_least
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "configs" / "can_crush.toml"
@@ -53,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Taichi backend: cpu, gpu (the best GPU backend there is), vulkan, cuda or auto (default cpu)")
     p.add_argument("--threads", type=int, help="CPU threads for Taichi, 1 to 256 (default: all cores)")
     p.add_argument("--record", metavar="FILE.mp4", help="interactive: record the session as shown")
-    p.add_argument("--benchmark-frames", type=int, help=argparse.SUPPRESS)  # interactive: quit after N frames
+    # interactive: quit after N >= 1 frames (0 ran one frame and reported "0.0 fps after the first 10")
+    p.add_argument("--benchmark-frames", type=at_least(1), help=argparse.SUPPRESS)
     p.add_argument("--no-progress", action="store_true", help="headless: no progress bar")
     p.add_argument("--save-state", metavar="FILE.npz", help="headless: write a state checkpoint at the end")
     p.add_argument("--checkpoint-every", type=int, metavar="K", help="headless: also every K frames (--save-state)")

@@ -67,6 +67,7 @@ def test_export_formats(tmp_path, fmt):
     (["configs/can_crush.toml", "--out", "x.avi"], "--out"),
     (["configs/can_crush.toml", "--record", "x.avi"], "--record"),
     (["configs/can_crush.toml", "--frames", "0"], "--frames"),
+    (["configs/can_crush.toml", "--benchmark-frames", "0"], "--benchmark-frames"),  # it ran one frame
     (["configs/can_crush.toml", "--threads", "100000"], "--threads: must be an integer from 1 to 256"),  # not 100k
     (["configs/can_crush.toml", "--bogus"], "--bogus"),
     (["configs/can_crush.toml", "--export", "x", "--export-format", "ply,fbx"], "--export-format"),

@@ -429,7 +429,7 @@ class Sandbox:
         path = RECORDINGS / f"{self.scene_path.stem}_{stamp}_{self.frames:05d}.png"
         with into_place(path) as tmp:
             imageio.imwrite(tmp, image)
-        self.message, self.alert = f"saved {path.name}", False
+        self.message, self.alert = f"saved {path}", False  # the folder too: recordings/ of the project
 
     def _stats(self) -> dict:
         """What the panel and the trace show of ``sim.stats()``: two kernels instead of its one summary of four
