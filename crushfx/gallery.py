@@ -33,7 +33,7 @@ def render_strip(scene: Path, out_dir: Path, frames: int | None, gif: bool, widt
             if frame in picks:
                 shots.append(image)
             if writer is not None and frame % 2 == 0:  # every second frame, shown for two: the GIF plays in real
-                writer.append(image, copies=2)  # time (it was written at min(fps, 20): 1.33x fast)
+                writer.append(image, copies=min(2, n - frame))  # time (it was written at min(fps, 20): 1.33x fast)
             sim.step_frame()
     finally:
         offscreen.close()

@@ -187,9 +187,10 @@ def test_the_panels_reset_waits_for_the_next_frame_as_r_does():
 
     from crushfx.render.window import Sandbox
 
-    resets = []
-    app = types.SimpleNamespace(reset_asked=False, tuning=None, worker=None, paused=False,
+    resets, rebuilds = [], []
+    app = types.SimpleNamespace(reset_asked=False, rebuild_asked=False, tuning=None, worker=None, paused=False,
                                 _reset=lambda: resets.append(1),
+                                _rebuild=lambda carry_state: rebuilds.append(carry_state),
                                 window=types.SimpleNamespace(get_events=lambda kind: []))
     Sandbox._apply(app, set(), {"reset"})
     assert not resets and app.reset_asked  # the frame's row is written before it
@@ -197,3 +198,8 @@ def test_the_panels_reset_waits_for_the_next_frame_as_r_does():
     assert resets == [1] and not app.reset_asked
     Sandbox._events(app)
     assert resets == [1]
+    # the integrator switch too (at once, the frame's row had the carried frames' state with its own ms)
+    Sandbox._apply(app, {"integrator"}, set())
+    assert not rebuilds and app.rebuild_asked
+    Sandbox._events(app)
+    assert rebuilds == [True] and not app.rebuild_asked

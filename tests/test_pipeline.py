@@ -105,14 +105,25 @@ def test_closing_with_frames_in_flight_stops_the_worker_cleanly():
     """Closing the window with frames in flight: their replies are drained, so the worker reads "close" and exits
     by itself (a reply larger than the pipe's buffer, left unread, blocked the worker in its send: closing the
     can's window took the 10 s join timeout, then a terminate)."""
+    import signal
     import time
 
     crushfx.init("cpu")
     cfg = crushfx.load_config({**SCENE, "body": {**SCENE["body"], "params": {"radius": 0.1, "subdivisions": 4}}})
     with crushfx.Simulation(cfg) as mirror:
         worker = pipeline.SimWorker(mirror)
-        for _ in range(pipeline.DEPTH):
-            worker.submit(1, (0.0, 0.0, 0.0), (-1, (0.0, 0.0, 0.0), 0.0, 0.0), {})
+        try:
+            for _ in range(pipeline.DEPTH):
+                worker.submit(1, (0.0, 0.0, 0.0), (-1, (0.0, 0.0, 0.0), 0.0, 0.0), {})
+        finally:
+            worker.close()
+        assert worker.proc.exitcode == 0, worker.proc.exitcode  # -SIGTERM: it had to be terminated
+        # a worker that does not answer in time (a frame of a million steps here, as a hung kernel would be) is
+        # terminated after the timeout: the close does not wait for it without end
+        worker = pipeline.SimWorker(mirror)
+        worker.submit(1, (0.0, 0.0, 0.0), (-1, (0.0, 0.0, 0.0), 0.0, 0.0), {})
+        worker.collect(mirror)
+        worker.submit(10 ** 6, (0.0, 0.0, 0.0), (-1, (0.0, 0.0, 0.0), 0.0, 0.0), {})
         t0 = time.perf_counter()
-        worker.close()
-        assert worker.proc.exitcode == 0 and time.perf_counter() - t0 < 5.0, worker.proc.exitcode
+        worker.close(timeout=1.0)
+        assert time.perf_counter() - t0 < 5.0 and worker.proc.exitcode == -signal.SIGTERM

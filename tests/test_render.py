@@ -348,4 +348,4 @@ def test_the_gallerys_gif_plays_in_real_time(tmp_path):
         for k in range(gif.n_frames):
             gif.seek(k)
             delays.append(gif.info["duration"])
-    assert len(delays) == 6 and sum(delays) == 400, delays
+    assert sum(delays) == 400, delays

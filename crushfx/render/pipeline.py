@@ -180,21 +180,38 @@ class SimWorker:
         except OSError:
             pass
 
-    def close(self) -> None:
+    def close(self, timeout: float = 10.0) -> None:
         """Stop the worker: the frames in flight received and dropped first (their replies, unread, filled the
-        pipe, so the worker blocked sending one and never read "close": closing the can's window took the 10 s
-        timeout below), then "close"."""
+        pipe, so the worker blocked sending one and never read "close": closing the can's window took the whole
+        join below), then "close"; a worker still busy after ``timeout`` s (a hung kernel) is terminated."""
+        deadline = time.perf_counter() + timeout
         if self.proc.is_alive():
-            self.discard()
+            self._drain(deadline)
             try:
                 self.conn.send(("close",))
             except (BrokenPipeError, OSError):
                 pass
-            self.proc.join(timeout=10)
+            self.proc.join(timeout=max(deadline - time.perf_counter(), 0.1))
             if self.proc.is_alive():
                 self.proc.terminate()
+                self.proc.join(timeout=2)
+            if self.proc.is_alive():  # SIGTERM held off (a stopped process): SIGKILL
+                self.proc.kill()
                 self.proc.join()
         self.conn.close()
+
+    def _drain(self, deadline: float) -> None:
+        """Receive and drop the replies of the frames in flight until ``deadline`` (perf_counter s)."""
+        while self.pending and time.perf_counter() < deadline:
+            try:
+                if self.conn.poll(min(0.5, max(deadline - time.perf_counter(), 0.0))):
+                    self.conn.recv()
+                    self.pending.popleft()
+                elif not self.proc.is_alive():
+                    break
+            except (EOFError, OSError):
+                break
+        self.pending.clear()
 
     def _recv(self) -> dict:
         try:

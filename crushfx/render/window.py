@@ -154,7 +154,9 @@ class Sandbox:
         self.step_once = False
         self.quit = False
         self.screenshot = False
-        self.reset_asked = False  # the panel's reset button: done at the next frame's start, as R is
+        # the panel's reset button and integrator switch: done at the next frame's start (as R is), not while the
+        # panel is drawn, after the frame's step and before its trace row
+        self.reset_asked = self.rebuild_asked = False
         self.message = ""
         self.alert = False  # the message is an error
         self.pick = -1  # picked particle, -1 none
@@ -235,7 +237,10 @@ class Sandbox:
                 break
 
     def _events(self) -> None:
-        if self.reset_asked:  # clicked while the last frame was drawn, after its step: its trace row came first
+        if self.rebuild_asked:  # the frames on the worker are carried into the new simulation (not drawn)
+            self.rebuild_asked = False
+            self._rebuild(carry_state=True)
+        if self.reset_asked:
             self.reset_asked = False
             self._reset()
         for e in self.window.get_events(ti.ui.PRESS):
@@ -415,9 +420,9 @@ class Sandbox:
             self.tuning.apply(self.sim, live)
             if self.worker is not None:
                 self.worker.call("tune", self.tuning, live)
-        if changed & set(REBUILD_NOW):
-            self._rebuild(carry_state=True)
-        if "reset" in clicked:  # at the next frame's start (reset here, the frame's row read 0 with the old ms)
+        if changed & set(REBUILD_NOW):  # at the next frame's start (here, the frame's row mixed two frames)
+            self.rebuild_asked = True
+        if "reset" in clicked:  # at the next frame's start (here, the frame's row read 0 with the old ms)
             self.reset_asked = True
         if "pause" in clicked:
             self.paused = not self.paused
@@ -565,8 +570,8 @@ class Sandbox:
         sim = float(np.median(self.sim_ms[WARMUP:] or self.sim_ms or [0.0]))
         draw = float(np.median(self.draw_ms[WARMUP:] or self.draw_ms or [0.0]))
         t = self.frame_end
-        fps = (len(t) - 1 - WARMUP) / (t[-1] - t[WARMUP]) if len(t) > WARMUP + 1 else 0.0
-        return (f"interactive: {self.frames} frames, {fps:.1f} fps after the first {WARMUP}; per frame (median): "
+        fps = f"{(len(t) - 1 - WARMUP) / (t[-1] - t[WARMUP]):.1f}" if len(t) > WARMUP + 1 else "n/a"
+        return (f"interactive: {self.frames} frames, {fps} fps after the first {WARMUP}; per frame (median): "
                 f"sim {sim:.1f} ms, draw {draw:.1f} ms; {self.tuning.substeps} steps a frame at the end")
 
 
