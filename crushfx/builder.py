@@ -78,10 +78,15 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _corners(triangles: np.ndarray) -> np.ndarray:
-    """The vertices of the triangles with three distinct corners (what body.fit sizes; the builder drops the rest)."""
+    """The vertices of the triangles with three distinct corners: what body.fit sizes (a triangle with a repeated
+    corner, which the builder drops, does not)."""
     t = np.asarray(triangles).reshape(-1, 3)
-    t = t[(t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])]
-    return np.unique(t)
+    return np.unique(t[_distinct(t)])
+
+
+def _distinct(tris: np.ndarray) -> np.ndarray:
+    """(T,) bool: the triangles whose three indices differ."""
+    return (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])
 
 
 def subdivide_surface(vertices: np.ndarray, triangles: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +176,7 @@ def _nondegenerate_mask(points: np.ndarray, tris: np.ndarray, rel_area: float = 
     area = 0.5 * np.linalg.norm(
         np.cross(points[tris[:, 1]] - points[tris[:, 0]], points[tris[:, 2]] - points[tris[:, 0]]), axis=1
     )
-    distinct = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])
+    distinct = _distinct(tris)
     first = np.zeros(len(tris), bool)
     first[np.unique(np.sort(tris, axis=1), axis=0, return_index=True)[1]] = True
     return distinct & (area > rel_area * diag * diag) & first

@@ -56,7 +56,8 @@ CPU_CFG_OPTIMIZATION = False
 
 def _ti_init(**kwargs) -> None:
     """ti.init without the line it prints to stdout, "[Taichi] Starting on arch=x64" (the backend is in
-    ``stats()["backend"]`` and every trace line; crushfx/__init__.py leaves out Taichi's import banner the same way)."""
+    ``stats()["backend"]`` and every trace line; crushfx/__init__.py leaves out Taichi's import banner by setting
+    ENABLE_TAICHI_HEADER_PRINT)."""
     with contextlib.redirect_stdout(io.StringIO()):
         ti.init(**kwargs)
 

@@ -32,12 +32,10 @@ def _fan(polys: np.ndarray) -> np.ndarray:
     return tris.reshape(-1, 3).astype(np.int64)
 
 
-def _check_header(path: str) -> None:
+def _check_ply_header(path: str) -> None:
     """Refuse PLY files whose header ends early: meshio 5's reader skips blank lines in an endless loop at end of
     file (``readline`` keeps returning ``b""``), so such a file would hang the load. PLY needs an ``end_header``
     line within the first 64 KiB. (OFF, which had the same loop, is read by geometry/off.py.)"""
-    if os.path.splitext(path)[1].lower() != ".ply":
-        return
     with open(path, "rb") as f:
         lines = [line.strip() for line in f.read(1 << 16).split(b"\n")]
     if lines[0] == b"ply" and b"end_header" not in lines:
@@ -68,7 +66,8 @@ def load_mesh(path) -> tuple[np.ndarray, np.ndarray]:
     if ext in _OWN_READERS:
         pts, t = _OWN_READERS[ext](path)
         return _checked(path, pts, t)
-    _check_header(path)
+    if ext == ".ply":
+        _check_ply_header(path)
     chatter = io.StringIO()  # meshio prints its own error messages; keep them out of the user's terminal
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"):

@@ -14,6 +14,17 @@ import numpy as np
 from crushfx.errors import MeshError
 
 
+def read_text(path: str) -> str:
+    """The file as text (bytes that are not UTF-8 replaced: a stray byte in a comment is not an error)."""
+    with open(path, "rb") as f:
+        return f.read().decode("utf-8", errors="replace")
+
+
+def fan(corners: list[int]):
+    """The triangles (c0, ci, ci+1) of one polygon's corners, keeping its winding."""
+    return ((corners[0], corners[j], corners[j + 1]) for j in range(1, len(corners) - 1))
+
+
 def _logical_lines(text: str):
     """(line number, stripped line) pairs; a trailing backslash joins a line with the next one."""
     pending, start = "", 0
@@ -40,8 +51,7 @@ def read_obj(path: str) -> tuple[np.ndarray, np.ndarray]:
     vertex defined so far; quads and n-gons are fan-triangulated keeping their winding. Raises MeshError naming
     the file and the line for a vertex or face that cannot be read or names a vertex the file does not have, and
     for a file with no vertices or faces. Non-finite coordinates are left to the caller's checks."""
-    with open(path, "rb") as f:
-        text = f.read().decode("utf-8", errors="replace")
+    text = read_text(path)
     vertices: list[tuple[float, float, float]] = []
     triangles: list[tuple[int, int, int]] = []
     highest = (0, 0)  # the largest positive face index and its line
@@ -74,7 +84,7 @@ def read_obj(path: str) -> tuple[np.ndarray, np.ndarray]:
                 if i > highest[0]:
                     highest = (i, number)
                 corners.append(i - 1 if i > 0 else len(vertices) + i)  # negative: relative to the vertices so far
-            triangles.extend((corners[0], corners[j], corners[j + 1]) for j in range(1, len(corners) - 1))
+            triangles.extend(fan(corners))
     if not vertices:
         raise MeshError(f"{path}: the file has no points (no 'v' lines)")
     if not triangles:

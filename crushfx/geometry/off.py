@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from crushfx.errors import MeshError
+from crushfx.geometry.obj import fan, read_text
 
 
 def _lines(text: str):
@@ -70,9 +71,7 @@ def read_off(path: str) -> tuple[np.ndarray, np.ndarray]:
     MeshError naming the file (and the line) for a missing header or size line, a vertex or face that cannot be
     read, a face of fewer than 3 corners, or a file shorter than its counts. Out-of-range indices and non-finite
     coordinates are left to the caller's checks."""
-    with open(path, "rb") as f:
-        text = f.read().decode("utf-8", errors="replace")
-    lines = _lines(text)
+    lines = _lines(read_text(path))
     n_vertices, n_faces = _header(path, lines)
     vertices, triangles = [], []
     for i in range(n_vertices + n_faces):
@@ -84,6 +83,5 @@ def read_off(path: str) -> tuple[np.ndarray, np.ndarray]:
         if i < n_vertices:
             vertices.append(_vertex(path, number, tokens))
         else:
-            corners = _face(path, number, tokens)
-            triangles.extend((corners[0], corners[j], corners[j + 1]) for j in range(1, len(corners) - 1))
+            triangles.extend(fan(_face(path, number, tokens)))
     return np.asarray(vertices, dtype=np.float64).reshape(-1, 3), np.asarray(triangles, dtype=np.int64).reshape(-1, 3)

@@ -46,15 +46,15 @@ def fit(vertices: np.ndarray, size: float, position, rotation_deg=(0.0, 0.0, 0.0
     if not np.isfinite(size) or size <= 0:
         raise MeshError(f"fit: size must be a finite number > 0 m, got {size!r}")
     pos = _vec3(position, "fit: position")
-    box = v if used is None or len(used) == 0 else v[np.asarray(used)]
-    rotation = rotation_matrix(rotation_deg).T
-    rotated = (box - _bbox_centre(box)) @ rotation
-    extent = float((rotated.max(axis=0) - rotated.min(axis=0)).max())
+    some = used is not None and len(used) > 0
+    box = v[np.asarray(used)] if some else v
+    rotated = (v - _bbox_centre(box)) @ rotation_matrix(rotation_deg).T
+    inside = rotated[np.asarray(used)] if some else rotated  # the box's points, rotated
+    extent = float((inside.max(axis=0) - inside.min(axis=0)).max())
     if extent <= 0.0:
         raise MeshError("fit: the mesh has zero extent (all its triangles' corners coincide), cannot scale it to a "
                         "size")
-    centre = _bbox_centre(rotated)
-    return ((v - _bbox_centre(box)) @ rotation - centre) * (float(size) / extent) + pos
+    return (rotated - _bbox_centre(inside)) * (float(size) / extent) + pos
 
 
 def place(vertices: np.ndarray, scale=1.0, position=(0.0, 0.0, 0.0), rotation_deg=(0.0, 0.0, 0.0)) -> np.ndarray:

@@ -88,7 +88,7 @@ def xpbd_substeps(cfg: Config, arrays: BodyArrays, contact_gap: float | None = N
     if cfg.fracture.enabled:
         needs[f"the membrane's wave under {XPBD_MEMBRANE_CFL} of an edge a substep"] = \
             membrane_wave_speed(cfg, arrays) / (cfg.render.fps * XPBD_MEMBRANE_CFL * edge)
-    why, need = max(needs.items(), key=lambda item: item[1] if item[1] == item[1] else math.inf)  # NaN: the worst
+    why, need = max(needs.items(), key=lambda item: math.inf if math.isnan(item[1]) else item[1])  # NaN: the worst
     if not need <= MAX_SUBSTEPS:  # also inf or NaN (a speed past float range)
         raise ConfigError(f'solver.dt = "auto": xpbd would cut a frame into {need:.3g} substeps (at most '
                           f"{MAX_SUBSTEPS}) to keep {why}; lower those speeds, or give solver.dt")
