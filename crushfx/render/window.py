@@ -318,7 +318,7 @@ class Sandbox:
         if self.paused and not self.step_once:
             return None
         self.step_once = False
-        crushing = not self.direct or self.sim.running  # the direct model's crush, paused by its left button
+        crushing = getattr(self.sim, "running", True)  # the direct model's crush, paused by its left button
         t0 = time.perf_counter()
         try:
             self.sim.step(self.tuning.substeps)  # paused, the direct model only redraws with the panel's clamp
