@@ -171,3 +171,36 @@ def test_arrow_keys_move_camera_and_lookat_together_on_the_ground():
     np.testing.assert_allclose(p - POS, look - LOOK, atol=1e-15)
     assert (p - POS)[1] == 0.0
     assert math.isclose(np.linalg.norm(p - POS), math.hypot(0.1, 0.05), rel_tol=1e-12)
+
+
+def test_follow_translates_the_camera_with_the_centre_of_mass_except_while_dragging():
+    """F (window.Sandbox._follow): each frame the camera and lookat move by the centre of mass's change since the
+    last frame; while a particle is picked they stay (the drag's target is on a camera ray: following would carry
+    it along), and the frame after the release moves by the change since the last frame only; a non-finite state
+    moves nothing."""
+    from types import SimpleNamespace
+
+    from crushfx.render.window import Sandbox
+
+    coms = iter([np.array(c, float) for c in ([0.1, 0, 0], [0.1, 0.2, 0], [0.4, 0.2, 0], [np.nan, 0, 0],
+                                               [0.5, 0.2, 0])])
+    cam = inp.OrbitCamera(np.array([0.0, 1.0, 2.0]), np.zeros(3))
+    app = SimpleNamespace(follow_com=np.zeros(3), pick=-1, camera=cam, sim=SimpleNamespace(
+        center_of_mass=lambda: next(coms)))
+    Sandbox._follow(app)  # followed: +0.1 in x
+    np.testing.assert_array_equal(cam.lookat, [0.1, 0, 0])
+    np.testing.assert_array_equal(cam.position - cam.lookat, [0, 1, 2])  # a translation
+    app.pick = 7
+    Sandbox._follow(app)  # dragged: the camera stays
+    np.testing.assert_array_equal(cam.lookat, [0.1, 0, 0])
+    app.pick = -1
+    Sandbox._follow(app)  # released: +0.3 in x since the last frame, not the drag's 0.2 in y
+    np.testing.assert_allclose(cam.lookat, [0.4, 0, 0], atol=1e-15)
+    Sandbox._follow(app)  # NaN
+    np.testing.assert_allclose(cam.lookat, [0.4, 0, 0], atol=1e-15)
+    Sandbox._follow(app)  # finite again: from the last finite centre
+    np.testing.assert_allclose(cam.lookat, [0.5, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(cam.position, [0.5, 1, 2], atol=1e-15)
+    app.follow_com = None  # F again: off
+    Sandbox._follow(app)
+    np.testing.assert_allclose(cam.lookat, [0.5, 0, 0], atol=1e-15)

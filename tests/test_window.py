@@ -166,14 +166,21 @@ def camera_right():
     return right / np.linalg.norm(right)
 
 
-def test_holding_d_pushes_the_body_to_the_camera_right(display, tmp_path):
+def test_holding_d_pushes_the_body_to_the_camera_right_and_f_follows_it(display, tmp_path):
+    """D pushes along the camera's right (momentum: the centre of mass moves as one particle would). F, pressed
+    before D and again after it, makes the camera follow: while on, its lookat keeps its offset from the centre of
+    mass to rounding; after the second F it stays put while the body drifts on."""
     s = Session(display, tmp_path)
     xdo(display, "mousemove", "--window", s.window, WIDTH - 20, 20)  # off the body and off the panel
+    xdo(display, "key", "f")
+    s.wait_until(lambda rows: rows and rows[-1]["follow"], "a frame following the body after F")
     xdo(display, "keydown", "d")
     time.sleep(1.0)
     xdo(display, "keyup", "d")
     time.sleep(0.5)
     s.wait_until(lambda rows: any(any(r["accel"]) for r in rows) and not any(rows[-1]["accel"]), "a frame after D")
+    xdo(display, "key", "f")
+    s.wait_until(lambda rows: len(rows) > 3 and not any(r["follow"] for r in rows[-3:]), "frames after F again")
     rows = s.finish()
 
     accel = np.array([r["accel"] for r in rows])
@@ -208,6 +215,17 @@ def test_holding_d_pushes_the_body_to_the_camera_right(display, tmp_path):
     after = com[last + 1 :] - com[last]
     t_after = np.array([r["time"] for r in rows[last + 1 :]]) - rows[last]["time"]
     np.testing.assert_allclose(after @ camera_right(), PUSH * n * dt * t_after, rtol=1e-3)
+
+    # F: the camera translates with the centre of mass (the push's axes above are the unmoved camera's: a
+    # translation keeps them); before the first F and after the second, its lookat does not move
+    follow = np.array([r["follow"] for r in rows])
+    lookat = np.array([r["lookat"] for r in rows])
+    on = np.nonzero(follow)[0]
+    assert len(on) and np.all(np.diff(on) == 1) and on[0] < first and on[-1] > last, "F on before D, off after"
+    np.testing.assert_allclose(lookat[on] - com[on], np.tile(lookat[on[0]] - com[on[0]], (len(on), 1)), atol=1e-9)
+    assert np.linalg.norm(com[on[-1]] - com[on[0]]) > 0.1, "the body moved while followed"
+    assert np.all(lookat[: on[0]] == LOOKAT) and np.all(lookat[on[-1] + 1 :] == lookat[on[-1]])
+    assert np.linalg.norm(com[-1] - com[on[-1]]) > 1e-3, "the body drifts on after the second F"
 
 
 def test_click_and_drag_pulls_the_picked_particle_toward_the_mouse(display, tmp_path):

@@ -178,6 +178,10 @@ class OrbitCamera:
     def move(self, forward: float, right: float) -> None:
         self.position, self.lookat = move(self.position, self.lookat, forward, right, self.up)
 
+    def translate(self, delta) -> None:
+        """Move camera and lookat together by ``delta`` (3,) m (F: following the body)."""
+        self.position, self.lookat = self.position + delta, self.lookat + delta
+
     def ray(self, cursor, size) -> tuple[np.ndarray, np.ndarray]:
         return pick_ray(cursor, size, self.position, self.lookat, self.up, self.fov)
 

@@ -179,6 +179,7 @@ class Panel:
                 clicked.add("pause")
             w.text("WASD push, Q/E down/up")
             w.text("right-drag orbit, Z/X zoom, arrows move")
+            w.text("F camera follows the body")
             w.text("left-drag pulls, P screenshot, Esc quit")
         return changed, clicked
 

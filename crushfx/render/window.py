@@ -5,9 +5,9 @@ Drawing goes through the same SceneView, camera and lights as the offscreen reco
 and the simulation's step are decoupled: each drawn frame runs ``substeps`` solver steps of ``dt``.
 
 Keys: W A S D push along the camera's ground axes, Q / E down / up; right-drag orbits, Z / X zoom in / out
-(GGUI 1.7 reports no mouse-wheel events to Python), arrow keys move the camera; left-click picks the particle
-under the mouse and dragging pulls it with a spring; Space pauses, N steps one frame while paused, R resets,
-P saves a PNG to recordings/, Esc quits.
+(GGUI 1.7 reports no mouse-wheel events to Python), arrow keys move the camera, F makes it follow the body;
+left-click picks the particle under the mouse and dragging pulls it with a spring; Space pauses, N steps one frame
+while paused, R resets, P saves a PNG to recordings/, Esc quits.
 
 Spring scenes on the CPU step on a worker process two frames ahead of the drawing (crushfx.render.pipeline), so a
 frame costs max(simulate, draw) rather than their sum; ``self.sim`` is then the mirror the worker's state is
@@ -163,6 +163,7 @@ class Sandbox:
         self.pick_depth = 0.0  # m along the ray at the moment of the pick
         self.pick_ray = None  # (origin, direction) of the current mouse ray while picking
         self.orbit_from = None  # cursor where the current right-drag was last seen
+        self.follow_com = None  # F: the body's centre of mass the camera last followed to (None: not following)
         self.frames = 0  # drawn
         self.sim_frames = 0  # stepped in this session (the direct model's paused crush too)
         # the frame the shown state is at: frames simulated since t = 0 (the trace's "frame", as headless numbers it:
@@ -223,6 +224,7 @@ class Sandbox:
             t1 = time.perf_counter()
             # worker: frame k + 1 simulates there while frame k is drawn; else simulate frame k here
             sim_ms = self._exchange() if self.worker is not None else self._simulate()
+            self._follow()
             t2 = time.perf_counter()
             draw_ms = self._draw()
             t3 = time.perf_counter()
@@ -255,6 +257,8 @@ class Sandbox:
                 self._reset()
             elif key in ("p", "P"):
                 self.screenshot = True
+            elif key in ("f", "F"):
+                self.follow_com = None if self.follow_com is not None else self.sim.center_of_mass()
             elif self.direct and key in (ti.ui.LMB, ti.ui.RMB):
                 if not self.panel.contains(self.window.get_cursor_pos()):  # seed 000's mouse
                     if key == ti.ui.RMB:
@@ -282,6 +286,20 @@ class Sandbox:
         zoom = w.is_pressed("x") - w.is_pressed("z")
         if zoom:
             self.camera.zoom(math.exp(ZOOM_RATE * zoom * wall_dt))
+
+    def _follow(self) -> None:
+        """F: the camera and its lookat translate with the body's centre of mass since the last frame, so the body
+        stays where it is in the view (a translation: the view's direction, and so W A S D's axes, do not change).
+        Held while a particle is dragged (its target is on a ray from the camera: a camera following the body
+        would carry the target along, and the body would chase it) and while the state is not finite."""
+        if self.follow_com is None:
+            return
+        com = self.sim.center_of_mass()
+        delta = com - self.follow_com
+        if self.pick < 0 and np.isfinite(delta).all():
+            self.camera.translate(delta)
+        if np.isfinite(com).all():
+            self.follow_com = com
 
     # -- picking ---------------------------------------------------------------------------------------------
     def _start_pick(self) -> None:
@@ -461,6 +479,7 @@ class Sandbox:
                          worker_idle_ms=round(self.shown["idle_ms"], 3),
                          worker_extra_ms=round(self.shown["extra_ms"], 3))
         extra["paused"] = paused  # True on a frame stepped with N while paused
+        extra.update(lookat=self.camera.lookat.tolist(), follow=self.follow_com is not None)
         # this frame in the window: input, step (the worker: waiting for it and loading the mirror; else the
         # simulation), view update, scene set-up, panel, show (rasterize + present), stats; ms
         extra["split"] = {k: round(1e3 * v, 3) for k, v in self.split.items()}
