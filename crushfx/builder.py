@@ -115,9 +115,10 @@ def build_from_surface(
 ) -> BodyArrays:
     """Weld, clean, and make springs and masses for a surface.
 
-    ``edges`` given: exactly those springs (ring 0), no welding. Otherwise springs come from the n-ring rule on the
-    welded triangles. Degenerate triangles are dropped with a warning that says how many. ``source`` names the
-    triangles in the error when none is usable (a scene's "body.mesh FILE").
+    ``edges`` given: exactly those springs (ring 0), their vertex indices mapped onto the welded particles when
+    ``weld``. Otherwise springs come from the n-ring rule on the (welded) triangles. Degenerate triangles are
+    dropped with a warning that says how many. ``source`` names the triangles in the error when none is usable (a
+    scene's "body.mesh FILE").
     """
     vertices = _as_array(vertices, np.float64, "vertices")
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
@@ -132,7 +133,7 @@ def build_from_surface(
         raise MeshError(f"triangles: index out of range [0, {len(vertices)})")
     if edges is None:  # before welding and ring springs: a body too big for this machine fails here, up front
         memory.check_surface(len(vertices), cfg.springs.bending_rings, f"body.mesh {cfg.body.mesh}")
-    if edges is None and weld:
+    if weld:
         points, display_to_particle = geo.weld(vertices)
         particle_tris = geo.weld_triangles(tris, display_to_particle)
     else:
@@ -143,7 +144,10 @@ def build_from_surface(
         warn(f"dropped {n_dropped} degenerate triangle(s) (zero area, repeated or duplicate vertices)", stacklevel=2)
     particle_tris, tris = particle_tris[keep_mask], tris[keep_mask]
     if edges is not None:
-        springs = _clean_edges(_index_array(edges, "edges"), len(points))
+        given = _index_array(edges, "edges")
+        if weld:  # the rows name vertices: checked as given, then as the particles they weld into
+            given = display_to_particle[_clean_edges(given, len(vertices), keep_order=True)]
+        springs = _clean_edges(given, len(points), " after weld=True merged coincident vertices" if weld else "")
         ring = np.zeros(len(springs), np.int64)
     else:
         if len(particle_tris) == 0:
@@ -218,7 +222,9 @@ def _beside_the_scene(cfg: Config, path: Path) -> Path:
                     f"{' and '.join(map(str, places))})")
 
 
-def _clean_edges(edges: np.ndarray, n: int) -> np.ndarray:
+def _clean_edges(edges: np.ndarray, n: int, welded: str = "", keep_order: bool = False) -> np.ndarray:
+    """The (S, 2) int64 springs of ``edges`` over n particles, each row sorted (unless ``keep_order``), else a
+    MeshError; ``welded``: the rows were mapped onto welded particles (said in the errors that can follow it)."""
     if edges.size == 0:
         return np.zeros((0, 2), np.int64)
     if edges.ndim != 2 or edges.shape[1] != 2 or not np.issubdtype(edges.dtype, np.integer):
@@ -226,15 +232,16 @@ def _clean_edges(edges: np.ndarray, n: int) -> np.ndarray:
     if edges.min() < 0 or edges.max() >= n:
         raise MeshError(f"edges: index out of range [0, {n})")
     if np.any(edges[:, 0] == edges[:, 1]):
-        raise MeshError("edges: a spring joins a particle to itself")
+        row = int(np.flatnonzero(edges[:, 0] == edges[:, 1])[0])
+        raise MeshError(f"edges: a spring joins a particle to itself (row {row}{welded})")
     springs = np.sort(edges.astype(np.int64), axis=1)
     pairs, counts = np.unique(springs, axis=0, return_counts=True)
     if np.any(counts > 1):  # two springs on one pair would double its stiffness unnoticed
         twice = int(np.flatnonzero(counts > 1)[0])
         rows = np.flatnonzero((springs == pairs[twice]).all(axis=1))[:2].tolist()
-        raise MeshError(f"edges: the pair {pairs[twice].tolist()} is given twice (rows {rows[0]} and {rows[1]}); give "
-                        "each spring once, e.g. np.unique(np.sort(edges, axis=1), axis=0)")
-    return springs
+        raise MeshError(f"edges: the pair {pairs[twice].tolist()} is given twice (rows {rows[0]} and {rows[1]}"
+                        f"{welded}); give each spring once, e.g. np.unique(np.sort(edges, axis=1), axis=0)")
+    return edges.astype(np.int64) if keep_order else springs
 
 
 def _masses(cfg: Config, points: np.ndarray, tris: np.ndarray) -> np.ndarray:

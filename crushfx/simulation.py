@@ -127,6 +127,7 @@ class Simulation(OwnsSolver):
 
     def springs(self) -> np.ndarray:
         """(S, 2) int64 particle pairs."""
+        self.check_open()
         return self.arrays.springs.copy()
 
     def rest_lengths(self) -> np.ndarray:

@@ -87,7 +87,12 @@ def test_good_index_forms_still_pin(make_sim):
 def test_a_closed_simulation_says_so(make_sim):
     sim = make_sim({"gravity": [0, 0, 0]}, **TWO)
     sim.close()
-    for use in (lambda: sim.step(1), sim.positions, sim.stats):
+    x = np.zeros((2, 3))
+    # every call of the README's API table (springs() read a host copy and answered after close)
+    for use in (lambda: sim.step(1), sim.step_frame, sim.positions, sim.velocities, lambda: sim.set_positions(x),
+                lambda: sim.set_velocities(x), lambda: sim.pin([0]), lambda: sim.unpin([0]), sim.pinned, sim.springs,
+                sim.rest_lengths, sim.plastic_strain, sim.mesh, sim.stats, lambda: sim.apply_acceleration([0, 0, 0]),
+                sim.center_of_mass, sim.reset):
         with pytest.raises(RuntimeError, match="this Simulation is closed"):
             use()
     sim.close()  # twice is fine
@@ -112,6 +117,32 @@ def test_from_mesh_weld_is_a_bool(make_sim):
         make_sim({"gravity": [0, 0, 0]}, weld="no", **TWO)
     with pytest.raises(crushfx.ConfigError, match="got list"):
         make_sim([1], **TWO)
+
+
+def test_from_mesh_weld_maps_the_given_edges_onto_the_welded_particles():
+    """weld=True with edges (the springs of Simulation.from_mesh, numpy only): coincident vertices become one
+    particle and each edge joins the particles its vertices weld into, the same body as the welded arrays given
+    directly; an edge whose two ends weld together, or two edges that become one pair, are refused naming the rows
+    and the weld (it was ignored: 6 particles and no refusal)."""
+    from crushfx import builder
+
+    cfg = crushfx.load_config({"gravity": [0, 0, 0]})
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    v = np.concatenate([square[:3], square[[0, 2, 3]]])  # two triangles, corners 0 and 2 given twice
+    tris = np.array([[0, 1, 2], [3, 4, 5]])
+    edges = np.array([[0, 1], [1, 2], [2, 0], [4, 5], [5, 3]])
+    welded = builder.build_from_surface(cfg, v, tris, edges, weld=True)
+    direct = builder.build_from_surface(cfg, square, np.array([[0, 1, 2], [0, 2, 3]]),
+                                        np.array([[0, 1], [1, 2], [2, 0], [2, 3], [3, 0]]), weld=False)
+    np.testing.assert_array_equal(welded.positions, direct.positions)
+    np.testing.assert_array_equal(welded.springs, direct.springs)
+    np.testing.assert_array_equal(welded.rest_lengths, direct.rest_lengths)
+    np.testing.assert_array_equal(welded.display_to_particle, [0, 1, 2, 0, 2, 3])
+    with pytest.raises(crushfx.MeshError, match=r"the pair \[0, 2\] is given twice \(rows 2 and 5 after weld=True"):
+        builder.build_from_surface(cfg, v, tris, np.concatenate([edges, [[3, 4]]]), weld=True)
+    with pytest.raises(crushfx.MeshError, match=r"joins a particle to itself \(row 1 after weld=True"):
+        builder.build_from_surface(cfg, v, tris, np.array([[0, 1], [0, 3]]), weld=True)
+    assert len(builder.build_from_surface(cfg, v, tris, edges, weld=False).positions) == 6  # one to one
 
 
 @pytest.mark.parametrize("arch, threads, needle", [
