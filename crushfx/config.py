@@ -51,7 +51,7 @@ class Remesh(StrEnum):
 
 def _f(default, **limits):
     """A field with validation limits: gt, ge, lt, le (numbers), choices (strings), length (vectors); inf=True
-    also takes +inf (TOML ``inf``)."""
+    also takes +inf (TOML ``inf``); required=True: a table that leaves it out is refused (_build)."""
     if isinstance(default, list | tuple | dict):
         return field(default_factory=lambda: type(default)(default), metadata=limits)
     return field(default=default, metadata=limits)
@@ -218,8 +218,8 @@ class DirectFilter(StrEnum):
 
 @dataclass(frozen=True)
 class DirectKey:
-    time: float = _f(0.0, ge=0.0)  # s: from this time on the force points along direction
-    direction: Vec3 = _f((0.0, -1.0, 0.0))
+    time: float = _f(0.0, ge=0.0, required=True)  # s: from this time on the force points along direction
+    direction: Vec3 = _f((0.0, -1.0, 0.0), required=True)  # a key without one turned the force down unasked
 
 
 @dataclass(frozen=True)
@@ -363,6 +363,9 @@ def _build(cls, data, prefix: str = ""):
             valid = ", ".join(sorted(_ATTR_ALIASES.get(n, n) for n in fields))
             raise ConfigError(f"unknown key {key!r} (valid keys here: {valid})")
         kwargs[name] = _convert(key, value, hints[name], dict(fields[name].metadata))
+    missing = [_ATTR_ALIASES.get(n, n) for n, f in fields.items() if f.metadata.get("required") and n not in kwargs]
+    if missing:  # a key whose default would be a silent guess (a timeline key's direction)
+        raise ConfigError(f"{prefix or 'config'}: needs {' and '.join(missing)} (no default)")
     return cls(**kwargs)
 
 

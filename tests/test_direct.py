@@ -176,7 +176,11 @@ def test_subdivide_on_the_config_path(make_sim, model):
     ({"direct": {"force": [0, 0, 0]}}, "direct.force"),
     ({"direct": {"axes": [1, 0.5, 0]}}, "direct.axes"),
     ({"direct": {"clamp": "cube"}}, "direct.clamp"),
-    ({"direct": {"timeline": [{"time": 1.0}, {"time": 1.0}]}}, "direct.timeline[1].time"),
+    ({"direct": {"timeline": [{"time": 1.0, "direction": [1, 0, 0]}, {"time": 1.0, "direction": [0, 0, 1]}]}},
+     "direct.timeline[1].time"),
+    # a key needs both: without a direction it turned the force down, without a time it turned it at t = 0
+    ({"direct": {"timeline": [{"time": 1.0}]}}, "direct.timeline[0]: needs direction"),
+    ({"direct": {"timeline": [{"direction": [1, 0, 0]}]}}, "direct.timeline[0]: needs time"),
     ({"direct": {"radius": 0}}, "direct.radius"),
     ({"direct": {"wobble": 1}}, "direct.wobble"),
     ({"body": {"subdivide": -1}}, "body.subdivide"),
