@@ -146,8 +146,8 @@ def build_from_surface(
     if edges is not None:
         given = _index_array(edges, "edges")
         if weld:  # the rows name vertices: checked as given, then as the particles they weld into
-            given = display_to_particle[_clean_edges(given, len(vertices), keep_order=True)]
-        springs = _clean_edges(given, len(points), " after weld=True merged coincident vertices" if weld else "")
+            given = _welded_edges(_clean_edges(given, len(vertices)), display_to_particle)
+        springs = _clean_edges(given, len(points))
         ring = np.zeros(len(springs), np.int64)
     else:
         if len(particle_tris) == 0:
@@ -222,9 +222,27 @@ def _beside_the_scene(cfg: Config, path: Path) -> Path:
                     f"{' and '.join(map(str, places))})")
 
 
-def _clean_edges(edges: np.ndarray, n: int, welded: str = "", keep_order: bool = False) -> np.ndarray:
-    """The (S, 2) int64 springs of ``edges`` over n particles, each row sorted (unless ``keep_order``), else a
-    MeshError; ``welded``: the rows were mapped onto welded particles (said in the errors that can follow it)."""
+def _welded_edges(edges: np.ndarray, display_to_particle: np.ndarray) -> np.ndarray:
+    """``edges`` (S, 2) of vertices as the particles they weld into, else a MeshError naming the rows: an edge whose
+    two ends weld into one particle, or two edges that weld into one pair."""
+    mapped = display_to_particle[edges]
+    loops = np.flatnonzero(mapped[:, 0] == mapped[:, 1])
+    if len(loops):
+        k = int(loops[0])
+        raise MeshError(f"edges: row {k} {edges[k].tolist()} joins two vertices that weld=True merges into particle "
+                        f"{int(mapped[k, 0])}; leave it out, or weld=False")
+    pairs, inverse, counts = np.unique(np.sort(mapped, axis=1), axis=0, return_inverse=True, return_counts=True)
+    if np.any(counts > 1):
+        twice = int(np.flatnonzero(counts > 1)[0])
+        i, j = np.flatnonzero(inverse.ravel() == twice)[:2].tolist()
+        raise MeshError(f"edges: rows {i} {edges[i].tolist()} and {j} {edges[j].tolist()} weld into one pair of "
+                        f"particles {pairs[twice].tolist()}; give one of them, or weld=False")
+    return mapped
+
+
+def _clean_edges(edges: np.ndarray, n: int) -> np.ndarray:
+    """The (S, 2) int64 springs of ``edges`` over n particles (indices in range, no self-loop, each pair once),
+    each row sorted, else a MeshError naming the row."""
     if edges.size == 0:
         return np.zeros((0, 2), np.int64)
     if edges.ndim != 2 or edges.shape[1] != 2 or not np.issubdtype(edges.dtype, np.integer):
@@ -233,15 +251,15 @@ def _clean_edges(edges: np.ndarray, n: int, welded: str = "", keep_order: bool =
         raise MeshError(f"edges: index out of range [0, {n})")
     if np.any(edges[:, 0] == edges[:, 1]):
         row = int(np.flatnonzero(edges[:, 0] == edges[:, 1])[0])
-        raise MeshError(f"edges: a spring joins a particle to itself (row {row}{welded})")
+        raise MeshError(f"edges: a spring joins a particle to itself (row {row})")
     springs = np.sort(edges.astype(np.int64), axis=1)
     pairs, counts = np.unique(springs, axis=0, return_counts=True)
     if np.any(counts > 1):  # two springs on one pair would double its stiffness unnoticed
         twice = int(np.flatnonzero(counts > 1)[0])
         rows = np.flatnonzero((springs == pairs[twice]).all(axis=1))[:2].tolist()
-        raise MeshError(f"edges: the pair {pairs[twice].tolist()} is given twice (rows {rows[0]} and {rows[1]}"
-                        f"{welded}); give each spring once, e.g. np.unique(np.sort(edges, axis=1), axis=0)")
-    return edges.astype(np.int64) if keep_order else springs
+        raise MeshError(f"edges: the pair {pairs[twice].tolist()} is given twice (rows {rows[0]} and {rows[1]}); give "
+                        "each spring once, e.g. np.unique(np.sort(edges, axis=1), axis=0)")
+    return springs
 
 
 def _masses(cfg: Config, points: np.ndarray, tris: np.ndarray) -> np.ndarray:

@@ -14,16 +14,16 @@ class OwnsSolver:
     _solver = None
     _closed = False
 
-    @property
-    def solver(self):
-        self.check_open()
-        return self._solver
-
     def check_open(self) -> None:
         """RuntimeError once closed (the methods that read only host arrays call it: they would still answer)."""
         if self._closed:
             raise RuntimeError(f"this {type(self).__name__} is closed: close() (or the end of its with block) "
                                "freed its fields; build a new one")
+
+    @property
+    def solver(self):
+        self.check_open()
+        return self._solver
 
     @solver.setter
     def solver(self, solver) -> None:

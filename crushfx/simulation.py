@@ -45,7 +45,8 @@ class Simulation(OwnsSolver):
         """A body from arrays: vertices (N, 3) m; triangles (T, 3) int, optional; edges (S, 2) int, optional.
 
         ``edges`` given: exactly those springs. Triangles only: springs from the n-ring rule. Vertices become
-        particles one to one unless ``weld`` merges coincident ones (then ``positions()`` has the welded count)."""
+        particles one to one unless ``weld`` merges coincident ones (then ``positions()`` has the welded count, and
+        the edges' vertex indices are mapped onto the particles they weld into)."""
         cfg = config if isinstance(config, Config) else load_config({} if config is None else config)
         if not isinstance(weld, bool | np.bool_):
             raise ValueError(f"from_mesh: weld must be True or False, got {weld!r}")

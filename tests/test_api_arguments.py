@@ -119,7 +119,7 @@ def test_from_mesh_weld_is_a_bool(make_sim):
         make_sim([1], **TWO)
 
 
-def test_from_mesh_weld_maps_the_given_edges_onto_the_welded_particles():
+def test_from_mesh_weld_maps_the_given_edges_onto_the_welded_particles(make_sim):
     """weld=True with edges (the springs of Simulation.from_mesh, numpy only): coincident vertices become one
     particle and each edge joins the particles its vertices weld into, the same body as the welded arrays given
     directly; an edge whose two ends weld together, or two edges that become one pair, are refused naming the rows
@@ -138,11 +138,15 @@ def test_from_mesh_weld_maps_the_given_edges_onto_the_welded_particles():
     np.testing.assert_array_equal(welded.springs, direct.springs)
     np.testing.assert_array_equal(welded.rest_lengths, direct.rest_lengths)
     np.testing.assert_array_equal(welded.display_to_particle, [0, 1, 2, 0, 2, 3])
-    with pytest.raises(crushfx.MeshError, match=r"the pair \[0, 2\] is given twice \(rows 2 and 5 after weld=True"):
+    with pytest.raises(crushfx.MeshError, match=r"rows 2 \[0, 2\] and 5 \[3, 4\] weld into one pair of particles "
+                                                r"\[0, 2\]; give one of them"):
         builder.build_from_surface(cfg, v, tris, np.concatenate([edges, [[3, 4]]]), weld=True)
-    with pytest.raises(crushfx.MeshError, match=r"joins a particle to itself \(row 1 after weld=True"):
+    with pytest.raises(crushfx.MeshError, match=r"row 1 \[0, 3\] joins two vertices that weld=True merges into "
+                                                r"particle 0"):
         builder.build_from_surface(cfg, v, tris, np.array([[0, 1], [0, 3]]), weld=True)
     assert len(builder.build_from_surface(cfg, v, tris, edges, weld=False).positions) == 6  # one to one
+    sim = make_sim(cfg, vertices=v, triangles=tris, edges=edges, weld=True)  # the API passes weld on
+    assert sim.positions().shape == (4, 3) and sim.springs().tolist() == direct.springs.tolist()
 
 
 @pytest.mark.parametrize("arch, threads, needle", [

@@ -190,6 +190,17 @@ def test_bad_direct_config_names_the_key(bad, key):
         crushfx.load_config({"model": "direct", **bad})
 
 
+def test_a_closed_direct_simulation_says_so(make_sim):
+    """Every call of the direct model's API after close() raises, as the spring model's do (start, pause, toggle and
+    velocities answered: they read no field)."""
+    sim = make_sim({"model": "direct", "body": SMALL_CAN})
+    sim.close()
+    for use in (lambda: sim.step(1), sim.step_frame, sim.positions, sim.velocities, sim.mesh, sim.stats, sim.reset,
+                sim.start, sim.pause, sim.toggle, sim.center_of_mass, lambda: sim.apply_acceleration([0, 0, 0])):
+        with pytest.raises(RuntimeError, match="this DirectSimulation is closed"):
+            use()
+
+
 def test_direct_model_rejects_walls():
     with pytest.raises(crushfx.ConfigError, match="walls"):
         crushfx.Simulation({"model": "direct", "body": SMALL_CAN, "walls": [{"type": "plane"}]})

@@ -174,33 +174,23 @@ def test_arrow_keys_move_camera_and_lookat_together_on_the_ground():
 
 
 def test_follow_translates_the_camera_with_the_centre_of_mass_except_while_dragging():
-    """F (window.Sandbox._follow): each frame the camera and lookat move by the centre of mass's change since the
-    last frame; while a particle is picked they stay (the drag's target is on a camera ray: following would carry
-    it along), and the frame after the release moves by the change since the last frame only; a non-finite state
-    moves nothing."""
-    from types import SimpleNamespace
-
-    from crushfx.render.window import Sandbox
-
-    coms = iter([np.array(c, float) for c in ([0.1, 0, 0], [0.1, 0.2, 0], [0.4, 0.2, 0], [np.nan, 0, 0],
-                                               [0.5, 0.2, 0])])
+    """F (input.follow, once a frame): the camera and lookat move by the centre of mass's change since the last
+    frame; while a particle is dragged they stay, and the frame after the release moves by the change since the last
+    frame only; a non-finite centre, or a move past the limit (a diverged state), moves nothing."""
     cam = inp.OrbitCamera(np.array([0.0, 1.0, 2.0]), np.zeros(3))
-    app = SimpleNamespace(follow_com=np.zeros(3), pick=-1, camera=cam, sim=SimpleNamespace(
-        center_of_mass=lambda: next(coms)))
-    Sandbox._follow(app)  # followed: +0.1 in x
+    last = inp.follow(cam, [0.1, 0, 0], np.zeros(3), False, 1.0)  # followed: +0.1 in x
     np.testing.assert_array_equal(cam.lookat, [0.1, 0, 0])
     np.testing.assert_array_equal(cam.position - cam.lookat, [0, 1, 2])  # a translation
-    app.pick = 7
-    Sandbox._follow(app)  # dragged: the camera stays
+    last = inp.follow(cam, [0.1, 0.2, 0], last, True, 1.0)  # dragged: the camera stays
     np.testing.assert_array_equal(cam.lookat, [0.1, 0, 0])
-    app.pick = -1
-    Sandbox._follow(app)  # released: +0.3 in x since the last frame, not the drag's 0.2 in y
+    last = inp.follow(cam, [0.4, 0.2, 0], last, False, 1.0)  # released: +0.3 in x since the last frame, not +0.2 y
     np.testing.assert_allclose(cam.lookat, [0.4, 0, 0], atol=1e-15)
-    Sandbox._follow(app)  # NaN
+    last = inp.follow(cam, [np.nan, 0, 0], last, False, 1.0)  # not finite: nothing
     np.testing.assert_allclose(cam.lookat, [0.4, 0, 0], atol=1e-15)
-    Sandbox._follow(app)  # finite again: from the last finite centre
+    last = inp.follow(cam, [0.5, 0.2, 0], last, False, 1.0)  # finite again: from the last finite centre
     np.testing.assert_allclose(cam.lookat, [0.5, 0, 0], atol=1e-15)
     np.testing.assert_allclose(cam.position, [0.5, 1, 2], atol=1e-15)
-    app.follow_com = None  # F again: off
-    Sandbox._follow(app)
+    last = inp.follow(cam, [1e20, 0.2, 0], last, False, 1.0)  # diverged: past the limit, not followed
+    last = inp.follow(cam, [0.5, 0.2, 0], last, False, 1.0)  # reset (R): back, and the camera where it was
     np.testing.assert_allclose(cam.lookat, [0.5, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(cam.position, [0.5, 1, 2], atol=1e-15)

@@ -190,18 +190,22 @@ class DirectSimulation(OwnsSolver):
 
     def apply_acceleration(self, a) -> None:
         """What WASD calls on a spring body: here a non-zero ``a`` (3,) turns the force direction; zero keeps it."""
+        self.check_open()
         a = vector3(a, "apply_acceleration: a")
         if np.linalg.norm(a) > 1e-12:
             self.set_direction(a)
 
     def start(self) -> None:
+        self.check_open()
         self.running = True
 
     def pause(self) -> None:
+        self.check_open()
         self.running = False
 
     def toggle(self) -> None:
         """Start a paused crush or pause a running one (left mouse button)."""
+        self.check_open()
         self.running = not self.running
 
     def reset(self) -> None:
@@ -276,6 +280,7 @@ class DirectSimulation(OwnsSolver):
         return self.positions()[self.arrays.display_to_particle]
 
     def velocities(self) -> np.ndarray:
+        self.check_open()
         return np.zeros((self.n_particles, 3))
 
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:

@@ -191,3 +191,17 @@ class OrbitCamera:
         cam.lookat(*map(float, self.lookat))
         cam.up(*map(float, self.up))
         cam.fov(self.fov)
+
+
+def follow(camera: OrbitCamera, com, last, hold: bool, limit: float) -> np.ndarray:
+    """F, once a frame: translate ``camera`` (position and lookat) by the body's centre of mass ``com`` less the
+    ``last`` one followed, so the body stays where it is in the view (a translation: the view's direction, and so
+    W A S D's axes, do not change; all three axes, so a bouncing ball bounces the view). Not while ``hold`` (a
+    particle is dragged: its target is on a camera ray, and a camera following the body would carry the target
+    along, the body chasing it), nor by a move that is not finite or longer than ``limit`` m (a diverged state).
+    Returns the centre to follow from next frame (``last`` while ``com`` is not finite)."""
+    com = np.asarray(com, float)
+    delta = com - last
+    if not hold and np.isfinite(delta).all() and np.linalg.norm(delta) <= limit:
+        camera.translate(delta)
+    return com if np.isfinite(com).all() else last

@@ -49,6 +49,7 @@ ORBIT_PITCH = 0.5 * math.pi  # radians of pitch for a drag across the whole heig
 MOVE_SPEED = 0.5  # arrow keys: camera distances per second
 ZOOM_RATE = 1.0  # Z / X: e-folds of distance per second
 SMOOTH = 0.1  # weight of the newest frame in the panel's moving averages
+FOLLOW_LIMIT = 1e3  # F: the longest move of the body's centre in one frame that the camera follows, in body sizes
 WARMUP = 10  # frames left out of the summary's figures (kernel compilation)
 
 
@@ -288,18 +289,11 @@ class Sandbox:
             self.camera.zoom(math.exp(ZOOM_RATE * zoom * wall_dt))
 
     def _follow(self) -> None:
-        """F: the camera and its lookat translate with the body's centre of mass since the last frame, so the body
-        stays where it is in the view (a translation: the view's direction, and so W A S D's axes, do not change).
-        Held while a particle is dragged (its target is on a ray from the camera: a camera following the body
-        would carry the target along, and the body would chase it) and while the state is not finite."""
-        if self.follow_com is None:
-            return
-        com = self.sim.center_of_mass()
-        delta = com - self.follow_com
-        if self.pick < 0 and np.isfinite(delta).all():
-            self.camera.translate(delta)
-        if np.isfinite(com).all():
-            self.follow_com = com
+        """F: the camera moves with the body (input.follow); a frame's move past FOLLOW_LIMIT body sizes is a
+        diverged state's, not followed."""
+        if self.follow_com is not None:
+            self.follow_com = inp.follow(self.camera, self.sim.center_of_mass(), self.follow_com, self.pick >= 0,
+                                         FOLLOW_LIMIT * self.extent)
 
     # -- picking ---------------------------------------------------------------------------------------------
     def _start_pick(self) -> None:
