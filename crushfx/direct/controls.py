@@ -60,4 +60,5 @@ class DirectPanel:
             if w.button("reset (right mouse)"):
                 clicked.add("reset")
             w.text("WASD / Q E turn the force")
+            w.text("F camera follows the body")
         return set(), clicked
