@@ -218,8 +218,9 @@ class DirectFilter(StrEnum):
 
 @dataclass(frozen=True)
 class DirectKey:
-    time: float = _f(0.0, ge=0.0, required=True)  # s: from this time on the force points along direction
-    direction: Vec3 = _f((0.0, -1.0, 0.0), required=True)  # a key without one turned the force down unasked
+    # no defaults (a key without a direction turned the force down unasked): required in a scene or a dict too
+    time: float = field(metadata={"ge": 0.0, "required": True})  # s: from this time on the force points along direction
+    direction: Vec3 = field(metadata={"required": True})
 
 
 @dataclass(frozen=True)
