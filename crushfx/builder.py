@@ -81,12 +81,7 @@ def _corners(triangles: np.ndarray) -> np.ndarray:
     """The vertices of the triangles with three distinct corners: what body.fit sizes (a triangle with a repeated
     corner, which the builder drops, does not)."""
     t = np.asarray(triangles).reshape(-1, 3)
-    return np.unique(t[_distinct(t)])
-
-
-def _distinct(tris: np.ndarray) -> np.ndarray:
-    """(T,) bool: the triangles whose three indices differ."""
-    return (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])
+    return np.unique(t[geo.distinct_corners(t)])
 
 
 def subdivide_surface(vertices: np.ndarray, triangles: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
@@ -144,10 +139,9 @@ def build_from_surface(
         warn(f"dropped {n_dropped} degenerate triangle(s) (zero area, repeated or duplicate vertices)", stacklevel=2)
     particle_tris, tris = particle_tris[keep_mask], tris[keep_mask]
     if edges is not None:
-        given = _index_array(edges, "edges")
+        springs = _clean_edges(_index_array(edges, "edges"), len(vertices))
         if weld:  # the rows name vertices: checked as given, then as the particles they weld into
-            given = _welded_edges(_clean_edges(given, len(vertices)), display_to_particle)
-        springs = _clean_edges(given, len(points))
+            springs = _welded_edges(springs, display_to_particle)
         ring = np.zeros(len(springs), np.int64)
     else:
         if len(particle_tris) == 0:
@@ -180,7 +174,7 @@ def _nondegenerate_mask(points: np.ndarray, tris: np.ndarray, rel_area: float = 
     area = 0.5 * np.linalg.norm(
         np.cross(points[tris[:, 1]] - points[tris[:, 0]], points[tris[:, 2]] - points[tris[:, 0]]), axis=1
     )
-    distinct = _distinct(tris)
+    distinct = geo.distinct_corners(tris)
     first = np.zeros(len(tris), bool)
     first[np.unique(np.sort(tris, axis=1), axis=0, return_index=True)[1]] = True
     return distinct & (area > rel_area * diag * diag) & first
@@ -223,21 +217,23 @@ def _beside_the_scene(cfg: Config, path: Path) -> Path:
 
 
 def _welded_edges(edges: np.ndarray, display_to_particle: np.ndarray) -> np.ndarray:
-    """``edges`` (S, 2) of vertices as the particles they weld into, else a MeshError naming the rows: an edge whose
-    two ends weld into one particle, or two edges that weld into one pair."""
+    """``edges`` (S, 2) of vertices (checked by _clean_edges) as the particles they weld into, each row sorted, else
+    a MeshError naming the rows: an edge whose two ends weld into one particle, or two edges that weld into one
+    pair."""
     mapped = display_to_particle[edges]
     loops = np.flatnonzero(mapped[:, 0] == mapped[:, 1])
     if len(loops):
         k = int(loops[0])
         raise MeshError(f"edges: row {k} {edges[k].tolist()} joins two vertices that weld=True merges into particle "
                         f"{int(mapped[k, 0])}; leave it out, or weld=False")
-    pairs, inverse, counts = np.unique(np.sort(mapped, axis=1), axis=0, return_inverse=True, return_counts=True)
+    springs = np.sort(mapped, axis=1)
+    pairs, inverse, counts = np.unique(springs, axis=0, return_inverse=True, return_counts=True)
     if np.any(counts > 1):
         twice = int(np.flatnonzero(counts > 1)[0])
         i, j = np.flatnonzero(inverse.ravel() == twice)[:2].tolist()
         raise MeshError(f"edges: rows {i} {edges[i].tolist()} and {j} {edges[j].tolist()} weld into one pair of "
                         f"particles {pairs[twice].tolist()}; give one of them, or weld=False")
-    return mapped
+    return springs
 
 
 def _clean_edges(edges: np.ndarray, n: int) -> np.ndarray:

@@ -51,7 +51,7 @@ class Remesh(StrEnum):
 
 def _f(default, **limits):
     """A field with validation limits: gt, ge, lt, le (numbers), choices (strings), length (vectors); inf=True
-    also takes +inf (TOML ``inf``); required=True: a table that leaves it out is refused (_build)."""
+    also takes +inf (TOML ``inf``). A field without a default is one a table must give (_build)."""
     if isinstance(default, list | tuple | dict):
         return field(default_factory=lambda: type(default)(default), metadata=limits)
     return field(default=default, metadata=limits)
@@ -219,8 +219,8 @@ class DirectFilter(StrEnum):
 @dataclass(frozen=True)
 class DirectKey:
     # no defaults (a key without a direction turned the force down unasked): required in a scene or a dict too
-    time: float = field(metadata={"ge": 0.0, "required": True})  # s: from this time on the force points along direction
-    direction: Vec3 = field(metadata={"required": True})
+    time: float = field(metadata={"ge": 0.0})  # s: from this time on the force points along direction
+    direction: Vec3
 
 
 @dataclass(frozen=True)
@@ -364,7 +364,8 @@ def _build(cls, data, prefix: str = ""):
             valid = ", ".join(sorted(_ATTR_ALIASES.get(n, n) for n in fields))
             raise ConfigError(f"unknown key {key!r} (valid keys here: {valid})")
         kwargs[name] = _convert(key, value, hints[name], dict(fields[name].metadata))
-    missing = [_ATTR_ALIASES.get(n, n) for n, f in fields.items() if f.metadata.get("required") and n not in kwargs]
+    missing = [_ATTR_ALIASES.get(n, n) for n, f in fields.items()
+               if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING and n not in kwargs]
     if missing:  # a key whose default would be a silent guess (a timeline key's direction)
         raise ConfigError(f"{prefix or 'config'}: needs {' and '.join(missing)} (no default)")
     return cls(**kwargs)

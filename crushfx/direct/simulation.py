@@ -31,7 +31,7 @@ def direct_arrays(cfg: Config, vertices: np.ndarray, triangles: np.ndarray) -> B
     vertices = np.asarray(vertices, dtype=np.float64)
     points, to_point = geo.weld(vertices)
     tris = geo.weld_triangles(np.asarray(triangles, dtype=np.int64).reshape(-1, 3), to_point)
-    keep = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])
+    keep = geo.distinct_corners(tris)
     if not keep.any():
         raise MeshError(f"{cfg.body.mesh}: no usable triangles for the direct model")
     display_tris = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)[keep]

@@ -19,6 +19,7 @@ from crushfx.geometry.subdivide import catmull_clark, quads_to_triangles
 from crushfx.geometry.topology import (
     boundary_edges,
     csr_adjacency,
+    distinct_corners,
     drop_degenerate,
     is_watertight,
     lumped_masses,
@@ -40,6 +41,7 @@ __all__ = [
     "csr_adjacency",
     "cube",
     "default_tolerance",
+    "distinct_corners",
     "drop_degenerate",
     "fit",
     "icosphere",

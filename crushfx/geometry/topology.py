@@ -28,6 +28,12 @@ def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(cross, axis=1)
 
 
+def distinct_corners(triangles: np.ndarray) -> np.ndarray:
+    """(T,) bool: the triangles (T, 3) whose three indices differ."""
+    t = np.asarray(triangles)
+    return (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
+
+
 def drop_degenerate(points: np.ndarray, triangles: np.ndarray, rel_area: float = 1e-12) -> tuple[np.ndarray, int]:
     """Remove triangles with a repeated index, an area below ``rel_area * diag^2`` (diag = bounding-box diagonal
     of ``points``), or the same vertex set as an earlier triangle (whatever the winding).
@@ -40,8 +46,7 @@ def drop_degenerate(points: np.ndarray, triangles: np.ndarray, rel_area: float =
     if len(t) == 0:
         return t.copy(), 0
     diag = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) if len(p) else 0.0
-    repeated = (t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])
-    keep = ~repeated & (triangle_areas(p, t) >= rel_area * diag * diag)
+    keep = distinct_corners(t) & (triangle_areas(p, t) >= rel_area * diag * diag)
     _, first = np.unique(np.sort(t, axis=1), axis=0, return_index=True)
     unique_mask = np.zeros(len(t), dtype=bool)
     unique_mask[first] = True
