@@ -17,6 +17,7 @@ crack; the direct model and the GPU backends keep the in-process loop). ``CRUSHF
 """
 
 import collections
+import math
 import multiprocessing as mp
 import os
 import signal
@@ -162,15 +163,17 @@ class SimWorker:
         load(sim, got[0]["state"])
         return got[0]["ms"], got[1]
 
-    def discard(self) -> None:
-        """Wait for the frames in flight, if any, and drop them (before a reset). A dead worker is found by the
-        next :meth:`submit`."""
+    def discard(self, deadline: float = math.inf) -> None:
+        """Wait for the frames in flight, if any, and drop them (before a reset; at :meth:`close`, only until
+        ``deadline``, perf_counter s). A dead worker is found by the next :meth:`submit`."""
         while self.pending:
             self.pending.popleft()
             try:
-                self._recv()
+                if self._recv(deadline) is None:
+                    break
             except RuntimeError:
-                self.pending.clear()
+                break
+        self.pending.clear()
 
     def call(self, op: str, *args) -> None:
         """Run ``op`` on the worker after the frames in flight (``tune``: Tuning.apply; ``reset``). A dead worker
@@ -186,7 +189,7 @@ class SimWorker:
         join below), then "close"; a worker still busy after ``timeout`` s (a hung kernel) is terminated."""
         deadline = time.perf_counter() + timeout
         if self.proc.is_alive():
-            self._drain(deadline)
+            self.discard(deadline)
             try:
                 self.conn.send(("close",))
             except (BrokenPipeError, OSError):
@@ -200,24 +203,14 @@ class SimWorker:
                 self.proc.join()
         self.conn.close()
 
-    def _drain(self, deadline: float) -> None:
-        """Receive and drop the replies of the frames in flight until ``deadline`` (perf_counter s)."""
-        while self.pending and time.perf_counter() < deadline:
-            try:
-                if self.conn.poll(min(0.5, max(deadline - time.perf_counter(), 0.0))):
-                    self.conn.recv()
-                    self.pending.popleft()
-                elif not self.proc.is_alive():
-                    break
-            except (EOFError, OSError):
-                break
-        self.pending.clear()
-
-    def _recv(self) -> dict:
+    def _recv(self, deadline: float = math.inf) -> dict | None:
+        """The worker's next reply, or None once ``deadline`` (perf_counter s) has passed without one."""
         try:
-            while not self.conn.poll(0.5):
+            while not self.conn.poll(min(0.5, max(deadline - time.perf_counter(), 0.0))):
                 if not self.proc.is_alive():
                     raise EOFError
+                if time.perf_counter() >= deadline:
+                    return None
             reply = self.conn.recv()
         except (EOFError, OSError):
             self.proc.join(timeout=1)
