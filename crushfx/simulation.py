@@ -164,7 +164,8 @@ class Simulation(OwnsSolver):
         c = self.solver.contact
         if c is None:
             return {}
-        return {"contact_thickness": c.thickness, "contact_pairs": c.pairs(), "contact_detections": c.detections}
+        return {"contact_thickness": c.thickness, "contact_pairs": c.pairs(), "contact_detections": c.detections,
+                "contact_gap_passes": int(c.refreshes[None])}
 
     def center_of_mass(self) -> np.ndarray:
         return np.average(self.positions(), axis=0, weights=self.arrays.masses)

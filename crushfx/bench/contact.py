@@ -1,4 +1,5 @@
-"""``python -m crushfx.bench contact [--frames 100] [--drag 30] [--sheet 316] [--repeats 3]``: the cost of self-contact.
+"""``python -m crushfx.bench contact [--frames 100] [--drag 30] [--push 45] [--sheet 316] [--repeats 3]``: the cost
+of self-contact.
 
 1. The default can over its crush (``--frames`` frames from the start, press down and back): ms per frame with
    ``contact.self`` on and off, same process, runs alternated; the ratio is the median of per-pair ratios. The same
@@ -7,6 +8,9 @@
    Then the crushed can dragged as the window's mouse does (``--drag`` frames): its top vertex on the pick spring
    (render/panel.py pick_spring, 4 Hz) toward a target moving along x and a little up at 0.3 m/s; ms per frame,
    detections per frame, and how far the can went toward the target.
+   And, in a run of its own, the crushed can pushed as W A S D push it (``--push`` frames): ``controls.acceleration``
+   (20 m/s^2) along x on top of gravity, on the floor's friction; ms per frame, detections and gap measurements
+   (``stats()["contact_gap_passes"]``) per frame, and the speed it reached.
 2. A sheet of ``--sheet`` x ``--sheet`` vertices folded in two (a lower and an upper layer 1.5 thicknesses apart,
    joined by a half circle), falling onto the floor under gravity so its layers press together: ms per step on
    and off. Detections and cached pairs are reported with the "on" figures.
@@ -71,10 +75,32 @@ def _drag(sim, frames: int) -> dict:
             "target_m": DRAG_SPEED * frames * sim.frame_dt}
 
 
-def _time_can(contact: bool, frames: int, drag: int) -> tuple[float, dict]:
+def _push(sim, frames: int) -> dict:
+    """The crushed can pushed along x at ``controls.acceleration`` for ``frames`` frames, as the D key does with the
+    default camera: ms per frame (median), detections and gap measurements per frame, the speed reached (m/s)."""
+    st0, com0 = sim.stats(), sim.center_of_mass()
+    sim.apply_acceleration((sim.cfg.controls.acceleration, 0.0, 0.0))
+    ms = []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        sim.step_frame()
+        ms.append((time.perf_counter() - t0) * 1e3)
+    sim.apply_acceleration((0.0, 0.0, 0.0))
+    st = sim.stats()
+    per_frame = {f"{key}_per_frame": (st.get(f"contact_{key}", 0) - st0.get(f"contact_{key}", 0)) / frames
+                 for key in ("detections", "gap_passes")}
+    speed = float(np.average(sim.velocities()[:, 0], weights=sim.arrays.masses))
+    return {"ms": statistics.median(ms), **per_frame, "speed_m_s": speed,
+            "moved_mm": 1e3 * float(sim.center_of_mass()[0] - com0[0])}
+
+
+AFTER_CRUSH = {"drag": _drag, "push": _push}
+
+
+def _time_can(contact: bool, frames: int, after: str | None = None, after_frames: int = 0) -> tuple[float, dict]:
     """ms per frame over frames 2..``frames`` of the default can (the first compiles), and what the frames took:
     solver steps per frame (``dt = "auto"`` takes more with contact), detections in the timed frames, cached pairs;
-    then ``drag`` frames of the crushed can dragged (_drag, under "drag")."""
+    then ``after_frames`` frames of the crushed can dragged or pushed (AFTER_CRUSH[after], under its name)."""
     cfg = crushfx.load_config(CONFIGS / "can_crush.toml", overrides=[f"contact.self={str(contact).lower()}"])
     sim = crushfx.Simulation(cfg)
     try:
@@ -89,8 +115,8 @@ def _time_can(contact: bool, frames: int, drag: int) -> tuple[float, dict]:
         if contact:
             info.update(contact_pairs=st["contact_pairs"],
                         detections_per_frame=(st["contact_detections"] - before) / (frames - 1))
-        if drag > 0:
-            info["drag"] = _drag(sim, drag)
+        if after is not None and after_frames > 0:
+            info[after] = AFTER_CRUSH[after](sim, after_frames)
         return ms, info
     finally:
         sim.close()
@@ -117,6 +143,8 @@ def main(argv=None) -> int:
     p = OneLineParser(prog="python -m crushfx.bench contact", description=first_paragraph(__doc__))
     p.add_argument("--frames", type=at_least(2), default=100, help="can frames from the start (the crush is 0-80)")
     p.add_argument("--drag", type=at_least(0), default=30, help="frames the crushed can is then dragged (0: none)")
+    p.add_argument("--push", type=at_least(0), default=45,
+                   help="frames the crushed can is pushed, in a run of its own (0: none)")
     p.add_argument("--sheet", type=at_least(2), default=100, help="folded sheet side in vertices (316: 100k vertices)")
     p.add_argument("--steps", type=at_least(1), default=200, help="sheet steps timed")
     p.add_argument("--repeats", type=at_least(1), default=3)
@@ -124,16 +152,18 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)
     rows = []
-    can, drag = {True: [], False: []}, {True: [], False: []}
+    can, drag, push = {True: [], False: []}, {True: [], False: []}, {True: [], False: []}
     sheet = {True: [], False: []}
     info, can_info = {}, {True: {}, False: {}}
     for _ in range(args.repeats):
         for on in (False, True):
-            ms, extra = _time_can(on, args.frames, args.drag)
+            ms, extra = _time_can(on, args.frames, "drag", args.drag)
             can[on].append(ms)
             if args.drag > 0:
                 drag[on].append(extra.pop("drag"))
             can_info[on].update(extra)
+            if args.push > 0:
+                push[on].append(_time_can(on, args.frames, "push", args.push)[1]["push"])
             ms, extra = _time_sheet(on, args.sheet, args.steps)
             sheet[on].append(ms)
             info.update(extra)
@@ -160,8 +190,18 @@ def main(argv=None) -> int:
                      "along_mm_off": 1e3 * statistics.median(d["along_m"] for d in drag[False]),
                      "along_mm_on": 1e3 * statistics.median(d["along_m"] for d in drag[True]),
                      "target_mm": 1e3 * drag[True][0]["target_m"]})
+    if args.push > 0:  # the crushed can pushed, in runs of its own
+        runs = {on: [d["ms"] for d in push[on]] for on in (False, True)}
+        rows.append({"case": f"can_crush pushed, {args.push} frames (frame)", "unit": "ms_per_frame",
+                     "off": statistics.median(runs[False]), "on": statistics.median(runs[True]),
+                     "x_off": statistics.median(a / b for a, b in zip(runs[True], runs[False], strict=True)),
+                     **{key: statistics.median(d[key] for d in push[True])
+                        for key in ("detections_per_frame", "gap_passes_per_frame")},
+                     **{f"{key}_{name}": statistics.median(d[key] for d in push[on])
+                        for key in ("speed_m_s", "moved_mm") for on, name in ((False, "off"), (True, "on"))}})
     print(table(rows, ["case", "unit", "off", "on", "x_off", "steps_off", "steps_on", "detections_per_frame",
-                       "contact_pairs", "contact_detections", "along_mm_off", "along_mm_on", "target_mm"]))
+                       "gap_passes_per_frame", "contact_pairs", "contact_detections", "along_mm_off", "along_mm_on",
+                       "target_mm", "speed_m_s_off", "speed_m_s_on"]))
     print(f"medians of {args.repeats} run(s), {args.threads} thread(s); x_off = median of per-run on/off ratios")
     save("contact", rows)
     return 0
