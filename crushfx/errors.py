@@ -37,12 +37,28 @@ def at_least(minimum: float, kind=int):
     return parse
 
 
+class DefaultsHelp(argparse.HelpFormatter):
+    """--help with each option's default after its help, where the help does not state one already."""
+
+    def _get_help_string(self, action):
+        text, default = action.help or "", action.default
+        empty = default is None or default is False or default == argparse.SUPPRESS or \
+            (isinstance(default, (list, tuple, str)) and not default)
+        if action.option_strings and not empty and "default" not in text:
+            text += " (default: %(default)s)"
+        return text
+
+
 class OneLineParser(argparse.ArgumentParser):
     """A bad option or value is one line and exit code 2, without the usage dump: raised as ``failure`` (the
     command's own error, which its main prints and turns into exit 2) or, when that is None, printed to stderr and
-    exited at once."""
+    exited at once. --help states each option's default (DefaultsHelp)."""
 
     failure: type[Exception] | None = None
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", DefaultsHelp)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         line = f"{self.prog}: {message} (see --help)"

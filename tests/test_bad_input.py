@@ -301,6 +301,9 @@ def test_cfg_passes_variable_is_read_and_handed_to_workers(monkeypatch, value, e
     ["throughput", "--sizes", "abc"], ["headless", "--frames", "0"], ["determinism", "--threads", "0"],
     ["contact", "--repeats", "0"], ["realtime", "--seconds", "nan"], ["stability", "--steps", "-1"],
     ["fracture", "--frames", "x"],
+    # a second audit: a traceback, a crash on an empty list, a window scene refused only after the whole sweep
+    ["throughput", "--integrators", "nope"], ["headless", "--scenes", ","], ["startup", "--scenes", ","],
+    ["backend", "--scenes", ","], ["realtime", "--window", "nope"], ["realtime", "--integrators", ","],
     *([name, "--no-such-option"] for name in ("fracture", "determinism", "contact", "headless", "realtime", "backend")),
 ])
 def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
@@ -313,6 +316,7 @@ def test_bench_bad_arguments_are_one_line_and_exit_2(capsys, argv):
     err = capsys.readouterr().err.strip().splitlines()
     assert exit_info.value.code == 2 and len(err) == 1, err
     assert argv[-1] in err[0] or argv[-2] in err[0], err
+    assert "_child" not in err[0], err  # the internal command is not offered
 
 
 def test_bench_help_shows_each_command_its_own_options(capsys):

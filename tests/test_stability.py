@@ -130,3 +130,14 @@ def test_huge_push_inside_a_box(make_sim, integrator):
         assert "stable dt" in str(exc)
         return
     assert sim.stats()["finite"]
+
+
+def test_stability_bench_runs_every_step_it_is_given():
+    """The stability bench's cell runs exactly its steps (a user audit: below 50 it ran none and called every cell
+    stable): the 4 x 4 grid at k = 1e7 N/m and dt = 1e-2 s (about 300x the explicit limit) blows up within 5 steps,
+    and stays stable at dt = 1e-6 s."""
+    from crushfx.bench.stability import _stable_cell
+
+    v, t, e = cloth_grid(4, 0.1)
+    assert _stable_cell("symplectic_euler", 1e7, 1e-2, v, t, e, 0.1, 5)[0] is False
+    assert _stable_cell("symplectic_euler", 1e7, 1e-6, v, t, e, 0.1, 5)[0] is True

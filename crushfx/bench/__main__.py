@@ -1,9 +1,11 @@
 """``python -m crushfx.bench {accuracy,stability,throughput,all}`` and the standalone ``fracture``, ``determinism``,
 ``contact``, ``headless``, ``realtime``, ``startup``, ``backend``: the speed/accuracy trade, measured.
 
-Each subcommand prints its table, writes ``recordings/bench/<name>.json`` and a PNG plot next to it. Defaults run in
-a few minutes on 2 cores; flags make bigger sweeps (``--sizes``, ``--scenes``). Bodies are built with
-:meth:`crushfx.Simulation.from_mesh` or from configs, never by hand.
+Each subcommand prints its table. accuracy, stability, throughput, realtime, startup, backend and ``fracture --scenes``
+write ``recordings/bench/<name>.json`` and a PNG plot next to it, contact and headless the JSON only, determinism
+and fracture without ``--scenes`` nothing. Defaults run in a few minutes on 2 cores; flags make bigger sweeps
+(``--sizes``, ``--scenes``). Bodies are built with :meth:`crushfx.Simulation.from_mesh` or from configs, never by
+hand.
 """
 
 from __future__ import annotations
@@ -58,6 +60,16 @@ def _scenes(text: str) -> str:
     return text
 
 
+def _integrators(text: str) -> str:
+    """--integrators (throughput): a comma list of integrators (checked here: the child processes would fail on it)."""
+    names = text.split(",")
+    unknown = [name for name in names if name not in INTEGRATORS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown integrator {unknown[0]!r} (a comma list of "
+                                         f"{', '.join(INTEGRATORS)})")
+    return text
+
+
 _HELP = {"accuracy": "error against wall time per integrator, dt and precision",
          "stability": "the stable region of each integrator over stiffness and dt",
          "throughput": "steps per second against size, CrushFX against hand-written Taichi", "all": "the three"}
@@ -77,7 +89,8 @@ _OPTIONS = (
                                                                  "(default: all cores; throughput times 1 and 2)")),
     (("throughput",), "--repeats", dict(type=at_least(1), default=3, help="runs to take medians over")),
     (("_child",), "--can", dict(action="store_true", default=False, help="time can_crush too")),
-    (("throughput", "_child"), "--integrators", dict(default=",".join(INTEGRATORS), help="comma list to time")),
+    (("throughput", "_child"), "--integrators", dict(type=_integrators, default=",".join(INTEGRATORS),
+                                                     help="comma list to time")),
 )
 
 
@@ -87,6 +100,8 @@ def _run(argv: list) -> int:
     p = OneLineParser(prog="python -m crushfx.bench", description=first_paragraph(__doc__),
                epilog="also: " + ", ".join(STANDALONE) + " (each with its own --help)")
     commands = ("accuracy", "stability", "throughput", "all")
+    if argv and not argv[0].startswith("-") and argv[0] not in (*commands, "_child"):
+        p.error(f"unknown command {argv[0]!r} (choose from {', '.join((*commands, *STANDALONE))})")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="{" + ",".join(commands) + "}")  # _child: internal
     defaults = {option.lstrip("-"): kwargs.get("default") for _, option, kwargs in _OPTIONS}
     for name in (*commands, "_child"):

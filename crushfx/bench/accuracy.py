@@ -45,17 +45,19 @@ def _scene(name: str, integrator: str, dt, precision: str):
     raise ConfigError(f"--scenes: unknown scene {name!r} ({', '.join(SCENE_NAMES)})")
 
 
-def _run_to(sim, t_end: float) -> float:
-    """Step to t_end (s) in chunks; returns wall seconds."""
+def _run_to(sim, t_end: float) -> tuple[float, int]:
+    """Step to t_end (s) in chunks: (wall seconds, steps) of all but the first step, which compiles the scene's
+    kernels (a new simulation compiles its own: its fields are compiled into them) and is not timed."""
     n = max(1, int(round(t_end / sim.dt)))
-    chunk = max(1, min(n, 200))
-    t0 = time.perf_counter()
-    done = 0
+    sim.step(1)
+    done, wall = 1, 0.0
     while done < n:
-        k = min(chunk, n - done)
+        k = min(200, n - done)
+        t0 = time.perf_counter()
         sim.step(k)
+        wall += time.perf_counter() - t0
         done += k
-    return time.perf_counter() - t0
+    return wall, n - 1
 
 
 def _stable_dt(name: str) -> float:
@@ -83,12 +85,13 @@ def bench_accuracy(args) -> list[dict]:
             for precision in ("f32", "f64"):
                 for dt in grid:
                     sim, t_end = _scene(name, integrator, float(dt), precision)
-                    _run_to(sim, min(t_end, 2 * sim.dt))  # compile outside the timing
-                    sim.close()
-                    sim, t_end = _scene(name, integrator, float(dt), precision)
                     try:
-                        wall = _run_to(sim, t_end)
-                        x = sim.positions()
+                        wall, timed = _run_to(sim, t_end)
+                        x, t_x = sim.positions(), sim.time
+                        if timed == 0:  # one step of dt reaches t_end: time one more, after x is taken
+                            t0 = time.perf_counter()
+                            sim.step(1)
+                            wall, timed = time.perf_counter() - t0, 1
                     except Exception as exc:  # UnstableError: record it, never a silent NaN
                         rows.append({"scene": name, "integrator": integrator, "precision": precision,
                                      "dt": float(dt), "error": math.inf, "cost": math.nan, "note": type(exc).__name__})
@@ -96,18 +99,18 @@ def bench_accuracy(args) -> list[dict]:
                         continue
                     if ref is None:
                         w = math.sqrt(200.0)
-                        exact = 0.1 * math.cos(w * sim.time)
+                        exact = 0.1 * math.cos(w * t_x)
                         err = abs(x[1, 0] - x[0, 0] - 1.0 - exact)
                     else:
                         err = float(np.sqrt(np.mean(np.sum((x - ref) ** 2, axis=1))))
-                        if abs(sim.time - ref_t) > 0.5 * sim.dt:
+                        if abs(t_x - ref_t) > 0.5 * sim.dt:
                             err = math.nan
                     rows.append({"scene": name, "integrator": integrator, "precision": precision, "dt": float(dt),
-                                 "error": err, "cost": wall / sim.time, "note": ""})
+                                 "error": err, "cost": wall / (timed * sim.dt), "note": ""})
                     sim.close()
     print(table(rows, ["scene", "integrator", "precision", "dt", "error", "cost", "note"]))
     print("error: m (oscillator: |x - x_exact| of the spring extension; else RMS position error against an f64 "
-          "Verlet run at dt_min / 16); cost: wall seconds per simulated second")
+          "Verlet run at dt_min / 16); cost: wall seconds per simulated second, the first step (it compiles) not timed")
     scenes = sorted({r["scene"] for r in rows}, key=args.scenes.split(",").index)
     out_name = "accuracy" if args.scenes == ACCURACY_SCENES else "accuracy_" + "_".join(scenes)
     save(out_name, rows)

@@ -50,7 +50,8 @@ def measure(path, steps: int, detections: int) -> dict:
 
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m crushfx.bench backend", description=first_paragraph(__doc__))
-    p.add_argument("--arch", default="vulkan", help="Taichi backend (as the CLI's --arch): vulkan, gpu, cuda, cpu")
+    p.add_argument("--arch", default="vulkan",
+                   help="Taichi backend (as the CLI's --arch): vulkan, gpu, cuda, cpu or auto")
     p.add_argument("--scenes", default=SCENES, help="comma list of configs/ names or scene files")
     p.add_argument("--steps", type=at_least(1), default=20, help="single steps timed per scene")
     p.add_argument("--detections", type=at_least(1), default=5, help="self-contact detections timed per scene")

@@ -13,10 +13,11 @@ OUT = Path("recordings/bench")
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-def scene_files(parser, text: str, configs_only: bool = False) -> list[Path]:
+def scene_files(parser, text: str, configs_only: bool = False, option: str = "--scenes",
+                empty_ok: bool = False) -> list[Path]:
     """``--scenes``: a comma list, each a configs/ name (``can_crush``) or a scene file (``configs/can_crush.toml``).
-    The first that is neither (or, with ``configs_only``, a file outside configs/) is ``parser.error``: one line,
-    exit 2."""
+    The first that is neither (or, with ``configs_only``, a file outside configs/), or an empty list unless
+    ``empty_ok``, is ``parser.error`` naming ``option``: one line, exit 2."""
     paths = []
     for item in (s.strip() for s in text.split(",")):
         if not item:
@@ -24,8 +25,10 @@ def scene_files(parser, text: str, configs_only: bool = False) -> list[Path]:
         path = Path(item) if Path(item).is_file() else CONFIGS / f"{item.removesuffix('.toml')}.toml"
         if not path.is_file() or (configs_only and path.resolve().parent != CONFIGS):
             where = "a scene of configs/" if configs_only else "a configs/ name such as can_crush, or a .toml file"
-            parser.error(f"--scenes: no scene {item!r} ({where})")
+            parser.error(f"{option}: no scene {item!r} ({where})")
         paths.append(path)
+    if not paths and not empty_ok:
+        parser.error(f"{option}: no scene given (a comma list of configs/ names or .toml files)")
     return paths
 
 

@@ -1,4 +1,4 @@
-"""``python -m crushfx.bench contact [--frames 100] [--drag 30] [--push 45] [--sheet 316] [--repeats 3]``: the cost
+"""``python -m crushfx.bench contact [--frames 100] [--drag 30] [--push 45] [--sheet 100] [--repeats 3]``: the cost
 of self-contact.
 
 1. The default can over its crush (``--frames`` frames from the start, press down and back): ms per frame with
@@ -147,8 +147,8 @@ def main(argv=None) -> int:
                    help="frames the crushed can is pushed, in a run of its own (0: none)")
     p.add_argument("--sheet", type=at_least(2), default=100, help="folded sheet side in vertices (316: 100k vertices)")
     p.add_argument("--steps", type=at_least(1), default=200, help="sheet steps timed")
-    p.add_argument("--repeats", type=at_least(1), default=3)
-    p.add_argument("--threads", type=at_least(1), default=2)
+    p.add_argument("--repeats", type=at_least(1), default=3, help="runs to take medians over")
+    p.add_argument("--threads", type=at_least(1), default=2, help="CPU threads")
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)
     rows = []

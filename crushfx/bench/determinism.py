@@ -5,7 +5,8 @@ both forms (BENCHMARKS.md "Determinism").
   adds in the parallel loops, on a can crushed by a press (f64, so the difference is visible in the positions);
 - fracture: the node loop (separation tensors, eigenvalues, crack candidates) serialized against parallel, on a
   framed pane punched until it cracks.
-Each row: ms per step (best of 3 after a warm-up) and whether the positions match bit for bit.
+Each row: ms per step (best of 3 after a warm-up) and whether the two forms' positions match bit for bit (they need
+not: the atomics sum in another order).
 """
 
 import hashlib
@@ -40,19 +41,21 @@ def run(scene, overrides: list[str], steps: int) -> tuple[float, str, dict]:
 
 def main(argv=None) -> None:
     p = OneLineParser(prog="python -m crushfx.bench determinism", description=first_paragraph(__doc__))
-    p.add_argument("--threads", type=at_least(1), default=2)
+    p.add_argument("--threads", type=at_least(1), default=2, help="CPU threads (default 2)")
     args = p.parse_args(argv)
     crushfx.init("cpu", threads=args.threads)
     print(f"threads = {args.threads}")
-    print("| case | size | particles | springs | deterministic ms/step | atomics ms/step | cost |")
-    print("|---|---|---|---|---|---|---|")
+    print("| case | size | particles | springs | deterministic ms/step | atomics ms/step | cost | same bits |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, (scene, overrides, steps) in CASES.items():
         for label, size in SIZES[name]:
-            ms = {}
+            ms, sha = {}, {}
             for det in (True, False):
-                ms[det], _sha, stats = run(scene, [*overrides, size, f"solver.deterministic={str(det).lower()}"], steps)
+                ms[det], sha[det], stats = run(scene, [*overrides, size, f"solver.deterministic={str(det).lower()}"],
+                                               steps)
+            same = "yes" if sha[True] == sha[False] else "no"
             print(f"| {name} | {label} | {stats['particles']} | {stats['springs']} | {ms[True]:.3f} | {ms[False]:.3f} "
-                  f"| {100 * (ms[True] / ms[False] - 1):+.1f} % |", flush=True)
+                  f"| {100 * (ms[True] / ms[False] - 1):+.1f} % | {same} |", flush=True)
 
 
 if __name__ == "__main__":

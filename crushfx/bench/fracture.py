@@ -147,10 +147,10 @@ def scenes(repeats: int, frames: int) -> None:
 
 def main(argv=None) -> None:
     p = OneLineParser(prog="python -m crushfx.bench fracture", description=first_paragraph(__doc__))
-    p.add_argument("--repeats", type=at_least(1), default=5)
-    p.add_argument("--steps", type=at_least(1), default=2000)
+    p.add_argument("--repeats", type=at_least(1), default=5, help="runs to take medians over")
+    p.add_argument("--steps", type=at_least(1), default=2000, help="steps timed per run (without --scenes)")
     p.add_argument("--scenes", action="store_true", help="sheet_tear and glass_pane, fracture on vs off, per frame")
-    p.add_argument("--frames", type=at_least(2), default=90)
+    p.add_argument("--frames", type=at_least(2), default=90, help="frames per run (with --scenes)")
     args = p.parse_args(argv)
     crushfx.init("cpu")
     if args.scenes:

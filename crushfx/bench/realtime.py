@@ -174,11 +174,11 @@ def plot(rows: list[dict], path: Path) -> None:
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m crushfx.bench realtime", description=first_paragraph(__doc__))
     p.add_argument("--scenes", default="", help="comma list of configs/ stems (default: every spring scene)")
-    p.add_argument("--integrators", default=",".join(INTEGRATORS))
+    p.add_argument("--integrators", default=",".join(INTEGRATORS), help="comma list (default: all four)")
     p.add_argument("--seconds", type=at_least(0.01, float), default=2.0, help="wall time per case, s")
     p.add_argument("--frames", type=at_least(1), default=60, help="most frames per case")
     p.add_argument("--window", default=",".join(WINDOW_SCENES), help="scenes run in the window (empty: none)")
-    p.add_argument("--window-frames", type=at_least(1), default=150)
+    p.add_argument("--window-frames", type=at_least(1), default=150, help="frames each window run plays")
     p.add_argument("--in-process", action="store_true",
                    help="also run each window scene with the simulation in the window's process, just before")
     p.add_argument("--bending", action="store_true", help="only: the can under n-ring springs vs dihedral hinges")
@@ -193,9 +193,14 @@ def main(argv=None) -> int:
         print(f"wrote {save('realtime_bending', rows)}")
         return 0
     known = spring_scenes()
-    scenes = [path.stem for path in scene_files(p, args.scenes, configs_only=True)] or known
+    scenes = [path.stem for path in scene_files(p, args.scenes, configs_only=True, empty_ok=True)] or known
+    windows = [path.stem for path in scene_files(p, args.window, configs_only=True, option="--window",
+                                                 empty_ok=True)]
     integrators = [s for s in args.integrators.split(",") if s]
-    for name, values, valid in (("--scenes", scenes, known), ("--integrators", integrators, INTEGRATORS)):
+    if not integrators:
+        p.error(f"--integrators: none given (a comma list of {', '.join(INTEGRATORS)})")
+    for name, values, valid in (("--scenes", scenes, known), ("--window", windows, known),
+                                ("--integrators", integrators, INTEGRATORS)):
         bad = [v for v in values if v not in valid]
         if bad:
             print(f"{name}: unknown {', '.join(bad)} (valid: {', '.join(valid)})", file=sys.stderr)
@@ -204,7 +209,7 @@ def main(argv=None) -> int:
     print(table(rows, ["scene", "integrator", "particles", "springs", "dt", "substeps", "frames", "ms_per_frame",
                        "realtime", "ms_mean", "realtime_mean", "cpu_ms", "cpu_ms_mean", "note"]))
     modes = (True, False) if args.in_process else (False,)
-    wrows = [window(s, args.window_frames, m) for s in args.window.split(",") if s for m in modes]
+    wrows = [window(s, args.window_frames, m) for s in windows for m in modes]
     if wrows:
         print(table(wrows, ["scene", "mode", "frames", "sim_ms", "draw_ms", "frame_ms", *SPLIT, "wait_ms",
                             "worker_idle_ms", "fps", "realtime", "note"]))

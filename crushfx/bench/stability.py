@@ -24,8 +24,8 @@ def _stable_cell(integrator: str, k: float, dt: float, v, t, e, mass: float, ste
     e0 = s["kinetic_energy"] + s["elastic_energy"]
     stable = True
     try:
-        for _ in range(steps // 50):
-            sim.step(50)
+        for done in range(0, steps, 50):  # every one of the steps, the energy checked every 50
+            sim.step(min(50, steps - done))
             s = sim.stats()
             if not s["kinetic_energy"] + s["elastic_energy"] <= 10 * e0:
                 stable = False
