@@ -175,10 +175,16 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
 
         if (problem := config_problem(args.export_format or (), cfg)) is not None:
             raise BadInput(problem)
+        formats, name = args.export_format or ("ply",), scene_name(cfg)
         for option, path in files:
-            fmt = written_by(path, args.export, args.export_format or ("ply",), scene_name(cfg))
+            fmt = written_by(path, args.export, formats, name)
             if fmt is not None:
                 raise BadInput(f"{option} {path}: the --export-format {fmt} export writes that file")
+        folder = Path(args.export)
+        for entry in sorted(folder.iterdir()) if folder.is_dir() else ():  # found after every frame, once
+            if entry.is_dir() and (fmt := written_by(entry, folder, formats, name)) is not None:
+                raise BadInput(f"--export {folder}: {entry.name} is a folder where the --export-format {fmt} export "
+                               "writes a file")
 
 
 def _not_on_a_file(option: str, path: Path, files: list, same: bool = True) -> None:

@@ -78,7 +78,7 @@ def render_closeup(scene: Path, out_dir: Path, frames: tuple[int, ...], camera, 
 def main(argv=None) -> int:
     p = OneLineParser(prog="crushfx.gallery", description=first_paragraph(__doc__))
     p.add_argument("scenes", nargs="*", help="scene files (default: configs/*.toml)")
-    p.add_argument("--out", default=str(ROOT / "recordings" / "gallery"))
+    p.add_argument("--out", default=str(ROOT / "recordings" / "gallery"), help="folder the pictures go in")
     p.add_argument("--frames", type=int, help="frames per scene (default: render.frames)")
     p.add_argument("--gif", action="store_true", help="also write an animated GIF per scene")
     p.add_argument("--width", type=int, default=None, help="strip frame width (default 480)")

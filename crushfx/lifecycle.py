@@ -90,5 +90,6 @@ def particle_indices(idx, n: int) -> np.ndarray:
         raise ValueError(f"indices: expected integer particle indices (np.nonzero(mask)[0] for a mask), got "
                          f"{a.dtype}")
     if a.min() < 0 or a.max() >= n:
-        raise IndexError(f"particle index out of range [0, {n})")
+        bad = int(a[(a < 0) | (a >= n)][0])
+        raise IndexError(f"indices: particle index {bad} out of range [0, {n})")
     return a.astype(np.int64)

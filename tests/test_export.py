@@ -317,6 +317,21 @@ def test_an_output_on_an_export_file_is_refused(tmp_path, capsys, option, name, 
     assert not (tmp_path / "s.gif").exists() and not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("name, fmt", [("scene.usda", "usda"), ("frame_00000.ply", "ply"), ("scene.obj", "pc2")])
+def test_a_folder_where_an_export_file_goes_is_refused_before_the_run(tmp_path, capsys, name, fmt):
+    """A folder in the export folder on the path of one of the export's files (the USD file, a frame, a point
+    cache's rest mesh) is one line and exit 2 before anything runs (a user audit: found after every frame, the video
+    already written)."""
+    (tmp_path / "scene.toml").write_text((Path("configs/bouncy.toml")).read_text())
+    (tmp_path / "out" / name).mkdir(parents=True)
+    code = main([str(tmp_path / "scene.toml"), *SMALL, "--frames", "1", "--out", str(tmp_path / "s.gif"),
+                 "--export", str(tmp_path / "out"), "--export-format", fmt])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    assert code == 2 and len(err) == 1, err
+    assert f"{name} is a folder where the --export-format {fmt} export writes a file" in err[0], err
+    assert not (tmp_path / "s.gif").exists() and [p.name for p in (tmp_path / "out").iterdir()] == [name]
+
+
 def test_a_shorter_run_into_the_same_folder_leaves_none_of_the_longer_ones_frames(tmp_path):
     """frame_$F5.ply read after a 2-frame run into a folder that held a 4-frame one shows 2 frames, not 2 of this
     run and 2 of the other; files that are not this format's frames stay."""

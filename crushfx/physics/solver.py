@@ -510,8 +510,9 @@ class Solver:
             fastest = int(np.argmax(np.linalg.norm(self.state.particle_v.to_numpy()[: self.model.n_particles], axis=1)))
             what = (f"divergent (particle {fastest} moves {speed * self.dt:.3g} m per step, the body is "
                     f"{self._body_size:.3g} m)")
-        raise UnstableError(
-            f"simulation became {what} at t = {self.time:.6g} s (step {self.n_steps}{self._worst_spring()}) "
+        raise UnstableError(  # the state is checked after each step() call and frame, not each step within one
+            f"simulation became {what} at t = {self.time:.6g} s (step {self.n_steps}, where it was checked: the end "
+            f"of the step() call or frame{self._worst_spring()}) "
             f"with dt = {self.dt:.3g} s; the explicit stable dt for this scene is about {self.dt_stable:.3g} s "
             f"(try --set solver.dt={0.5 * self.dt_stable:.3g} or solver.dt=\"auto\")"
         )
