@@ -139,6 +139,13 @@ def _time_sheet(contact: bool, n: int, steps: int) -> tuple[float, dict]:
         sim.close()
 
 
+def _on_off_row(case: str, unit: str, runs: dict) -> dict:
+    """A table row of ``runs`` {True: [with self-contact], False: [without]}: their medians and the median of the
+    per-run on/off ratios."""
+    return {"case": case, "unit": unit, "off": statistics.median(runs[False]), "on": statistics.median(runs[True]),
+            "x_off": statistics.median(a / b for a, b in zip(runs[True], runs[False], strict=True))}
+
+
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m crushfx.bench contact", description=first_paragraph(__doc__))
     p.add_argument("--frames", type=at_least(2), default=100, help="can frames from the start (the crush is 0-80)")
@@ -173,28 +180,21 @@ def main(argv=None) -> int:
     cases = ((f"can_crush, {args.frames - 1} frames (frame)", can, "ms_per_frame"),
              ("can_crush, the same runs (step)", can_step, "ms_per_step"),
              (f"folded sheet {args.sheet}x{args.sheet} (step)", sheet, "ms_per_step"))
-    for name, runs, unit in cases:
-        ratio = statistics.median(a / b for a, b in zip(runs[True], runs[False], strict=True))
-        rows.append({"case": name, "unit": unit, "off": statistics.median(runs[False]),
-                     "on": statistics.median(runs[True]), "x_off": ratio})
+    rows += [_on_off_row(name, unit, runs) for name, runs, unit in cases]
     for row in rows[:2]:
         row.update(steps_off=steps[False], steps_on=steps[True], contact_pairs=can_info[True]["contact_pairs"],
                    detections_per_frame=can_info[True]["detections_per_frame"])
     rows[-1].update(info)
     if args.drag > 0:  # the crushed can dragged: on and off each crushed and dragged in its own run
         runs = {on: [d["ms"] for d in drag[on]] for on in (False, True)}
-        rows.append({"case": f"can_crush dragged, {args.drag} frames (frame)", "unit": "ms_per_frame",
-                     "off": statistics.median(runs[False]), "on": statistics.median(runs[True]),
-                     "x_off": statistics.median(a / b for a, b in zip(runs[True], runs[False], strict=True)),
+        rows.append({**_on_off_row(f"can_crush dragged, {args.drag} frames (frame)", "ms_per_frame", runs),
                      "detections_per_frame": statistics.median(d["detections_per_frame"] for d in drag[True]),
                      "along_mm_off": 1e3 * statistics.median(d["along_m"] for d in drag[False]),
                      "along_mm_on": 1e3 * statistics.median(d["along_m"] for d in drag[True]),
                      "target_mm": 1e3 * drag[True][0]["target_m"]})
     if args.push > 0:  # the crushed can pushed, in runs of its own
         runs = {on: [d["ms"] for d in push[on]] for on in (False, True)}
-        rows.append({"case": f"can_crush pushed, {args.push} frames (frame)", "unit": "ms_per_frame",
-                     "off": statistics.median(runs[False]), "on": statistics.median(runs[True]),
-                     "x_off": statistics.median(a / b for a, b in zip(runs[True], runs[False], strict=True)),
+        rows.append({**_on_off_row(f"can_crush pushed, {args.push} frames (frame)", "ms_per_frame", runs),
                      **{key: statistics.median(d[key] for d in push[True])
                         for key in ("detections_per_frame", "gap_passes_per_frame")},
                      **{f"{key}_{name}": statistics.median(d[key] for d in push[on])
