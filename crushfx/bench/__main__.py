@@ -15,7 +15,7 @@ import importlib
 import sys
 
 from crushfx.bench.accuracy import ACCURACY_SCENES, SCENE_NAMES, bench_accuracy
-from crushfx.bench.common import INTEGRATORS
+from crushfx.bench.common import INTEGRATORS, integrators_list
 from crushfx.bench.stability import bench_stability
 from crushfx.bench.throughput import _throughput_child, bench_throughput
 from crushfx.errors import ConfigError, MeshError, OneLineParser, at_least, first_paragraph
@@ -60,16 +60,6 @@ def _scenes(text: str) -> str:
     return text
 
 
-def _integrators(text: str) -> str:
-    """--integrators (throughput): a comma list of integrators (checked here: the child processes would fail on it)."""
-    names = text.split(",")
-    unknown = [name for name in names if name not in INTEGRATORS]
-    if unknown:
-        raise argparse.ArgumentTypeError(f"unknown integrator {unknown[0]!r} (a comma list of "
-                                         f"{', '.join(INTEGRATORS)})")
-    return text
-
-
 _HELP = {"accuracy": "error against wall time per integrator, dt and precision",
          "stability": "the stable region of each integrator over stiffness and dt",
          "throughput": "steps per second against size, CrushFX against hand-written Taichi", "all": "the three"}
@@ -89,7 +79,7 @@ _OPTIONS = (
                                                                  "(default: all cores; throughput times 1 and 2)")),
     (("throughput",), "--repeats", dict(type=at_least(1), default=3, help="runs to take medians over")),
     (("_child",), "--can", dict(action="store_true", default=False, help="time can_crush too")),
-    (("throughput", "_child"), "--integrators", dict(type=_integrators, default=",".join(INTEGRATORS),
+    (("throughput", "_child"), "--integrators", dict(type=integrators_list, default=",".join(INTEGRATORS),
                                                      help="comma list to time")),
 )
 

@@ -45,9 +45,10 @@ def _scene(name: str, integrator: str, dt, precision: str):
     raise ConfigError(f"--scenes: unknown scene {name!r} ({', '.join(SCENE_NAMES)})")
 
 
-def _run_to(sim, t_end: float) -> tuple[float, int]:
-    """Step to t_end (s) in chunks: (wall seconds, steps) of all but the first step, which compiles the scene's
-    kernels (a new simulation compiles its own: its fields are compiled into them) and is not timed."""
+def _run_to(sim, t_end: float) -> tuple[float, int, np.ndarray, float]:
+    """Step to t_end (s) in chunks: (wall seconds and steps timed, the positions and the time at t_end). The first
+    step compiles the scene's kernels (a new simulation compiles its own: its fields are compiled into them) and is
+    not timed; when it alone reaches t_end, one more step after it is timed instead."""
     n = max(1, int(round(t_end / sim.dt)))
     sim.step(1)
     done, wall = 1, 0.0
@@ -57,7 +58,12 @@ def _run_to(sim, t_end: float) -> tuple[float, int]:
         sim.step(k)
         wall += time.perf_counter() - t0
         done += k
-    return wall, n - 1
+    x, t_x = sim.positions(), sim.time
+    if n == 1:
+        t0 = time.perf_counter()
+        sim.step(1)
+        wall = time.perf_counter() - t0
+    return wall, max(n - 1, 1), x, t_x
 
 
 def _stable_dt(name: str) -> float:
@@ -76,8 +82,7 @@ def bench_accuracy(args) -> list[dict]:
         ref = None
         if name != "oscillator":  # f64 Verlet (second order) at dt 16x below the smallest tested
             sim, t_end = _scene(name, "verlet", float(dts[-1] / 16), "f64")
-            _run_to(sim, t_end)
-            ref, ref_t = sim.positions(), sim.time
+            _, _, ref, ref_t = _run_to(sim, t_end)
             sim.close()
         for integrator in INTEGRATORS:
             large = integrator in ("implicit_euler", "xpbd")  # unconditionally stable: larger steps too
@@ -86,12 +91,7 @@ def bench_accuracy(args) -> list[dict]:
                 for dt in grid:
                     sim, t_end = _scene(name, integrator, float(dt), precision)
                     try:
-                        wall, timed = _run_to(sim, t_end)
-                        x, t_x = sim.positions(), sim.time
-                        if timed == 0:  # one step of dt reaches t_end: time one more, after x is taken
-                            t0 = time.perf_counter()
-                            sim.step(1)
-                            wall, timed = time.perf_counter() - t0, 1
+                        wall, timed, x, t_x = _run_to(sim, t_end)
                     except Exception as exc:  # UnstableError: record it, never a silent NaN
                         rows.append({"scene": name, "integrator": integrator, "precision": precision,
                                      "dt": float(dt), "error": math.inf, "cost": math.nan, "note": type(exc).__name__})

@@ -3,6 +3,7 @@ recordings/bench/, text tables."""
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -30,6 +31,16 @@ def scene_files(parser, text: str, configs_only: bool = False, option: str = "--
     if not paths and not empty_ok:
         parser.error(f"{option}: no scene given (a comma list of configs/ names or .toml files)")
     return paths
+
+
+def integrators_list(text: str) -> str:
+    """--integrators: a comma list of INTEGRATORS, no empty item (an argparse ``type``: checked before anything
+    runs; the commands split it as it is)."""
+    unknown = [name for name in text.split(",") if name not in INTEGRATORS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown integrator {unknown[0]!r} (a comma list of "
+                                         f"{', '.join(INTEGRATORS)})")
+    return text
 
 
 def sim_from_mesh(cfg: dict, vertices, edges=None, triangles=None):

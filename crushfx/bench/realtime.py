@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crushfx.bench.common import OUT, pyplot, save, save_figure, scene_files, table
+from crushfx.bench.common import OUT, integrators_list, pyplot, save, save_figure, scene_files, table
 from crushfx.errors import OneLineParser, at_least, first_paragraph
 
 INTEGRATORS = ("symplectic_euler", "verlet", "implicit_euler", "xpbd")
@@ -174,7 +174,8 @@ def plot(rows: list[dict], path: Path) -> None:
 def main(argv=None) -> int:
     p = OneLineParser(prog="python -m crushfx.bench realtime", description=first_paragraph(__doc__))
     p.add_argument("--scenes", default="", help="comma list of configs/ stems (default: every spring scene)")
-    p.add_argument("--integrators", default=",".join(INTEGRATORS), help="comma list (default: all four)")
+    p.add_argument("--integrators", type=integrators_list, default=",".join(INTEGRATORS),
+                   help="comma list (default: all four)")
     p.add_argument("--seconds", type=at_least(0.01, float), default=2.0, help="wall time per case, s")
     p.add_argument("--frames", type=at_least(1), default=60, help="most frames per case")
     p.add_argument("--window", default=",".join(WINDOW_SCENES), help="scenes run in the window (empty: none)")
@@ -197,10 +198,7 @@ def main(argv=None) -> int:
     windows = [path.stem for path in scene_files(p, args.window, configs_only=True, option="--window",
                                                  empty_ok=True)]
     integrators = [s for s in args.integrators.split(",") if s]
-    if not integrators:
-        p.error(f"--integrators: none given (a comma list of {', '.join(INTEGRATORS)})")
-    for name, values, valid in (("--scenes", scenes, known), ("--window", windows, known),
-                                ("--integrators", integrators, INTEGRATORS)):
+    for name, values, valid in (("--scenes", scenes, known), ("--window", windows, known)):
         bad = [v for v in values if v not in valid]
         if bad:
             print(f"{name}: unknown {', '.join(bad)} (valid: {', '.join(valid)})", file=sys.stderr)
