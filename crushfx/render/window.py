@@ -225,7 +225,8 @@ class Sandbox:
             t1 = time.perf_counter()
             # worker: frame k + 1 simulates there while frame k is drawn; else simulate frame k here
             sim_ms = self._exchange() if self.worker is not None else self._simulate()
-            self._follow()
+            if sim_ms is not None:  # a frame that moved the body (a paused one reads no positions)
+                self._follow()
             t2 = time.perf_counter()
             draw_ms = self._draw()
             t3 = time.perf_counter()
