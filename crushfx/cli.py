@@ -171,7 +171,7 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
     if headless and args.export:
         writable("--export", Path(args.export), folder=True)
         _not_on_a_file("--export", Path(args.export), files)
-        from crushfx.export import config_problem, scene_name, written_by
+        from crushfx.export import config_problem, folder_in_the_way, scene_name, written_by
 
         if (problem := config_problem(args.export_format or (), cfg)) is not None:
             raise BadInput(problem)
@@ -180,11 +180,9 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
             fmt = written_by(path, args.export, formats, name)
             if fmt is not None:
                 raise BadInput(f"{option} {path}: the --export-format {fmt} export writes that file")
-        folder = Path(args.export)
-        for entry in sorted(folder.iterdir()) if folder.is_dir() else ():  # found after every frame, once
-            if entry.is_dir() and (fmt := written_by(entry, folder, formats, name)) is not None:
-                raise BadInput(f"--export {folder}: {entry.name} is a folder where the --export-format {fmt} export "
-                               "writes a file")
+        if (in_the_way := folder_in_the_way(args.export, formats, name)) is not None:
+            raise BadInput(f"--export {args.export}: {in_the_way[0]} is a folder where the --export-format "
+                           f"{in_the_way[1]} export writes a file")
 
 
 def _not_on_a_file(option: str, path: Path, files: list, same: bool = True) -> None:

@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from crushfx.config import Model, odd_size_problem
 from crushfx.errors import ConfigError, UnstableError
-from crushfx.export import check_format, open_exporter
+from crushfx.export import ExportError, check_format, folder_in_the_way, open_exporter, scene_name
 
 
 class TraceWriter:
@@ -186,6 +186,9 @@ class _Exporters:
         formats = (formats,) if isinstance(formats, str) else formats
         for fmt in formats:  # every format checked before any of them creates a file or the folder
             check_format(fmt, sim)
+        if (in_the_way := folder_in_the_way(directory, formats, scene_name(sim.cfg))) is not None:
+            raise ExportError(f"export_dir {directory}: {in_the_way[0]} is a folder where the {in_the_way[1]} "
+                              "export writes a file")
         try:
             for fmt in formats:
                 self.parts.append(open_exporter(directory, fmt, sim, start_frame))

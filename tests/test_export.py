@@ -332,6 +332,21 @@ def test_a_folder_where_an_export_file_goes_is_refused_before_the_run(tmp_path, 
     assert not (tmp_path / "s.gif").exists() and [p.name for p in (tmp_path / "out").iterdir()] == [name]
 
 
+def test_an_api_export_into_a_folder_where_its_file_goes_is_refused_before_the_run(tmp_path):
+    """The same check for render_headless called from Python: ExportError (one line) before a frame is rendered,
+    nothing written."""
+    from crushfx.export import ExportError
+    from crushfx.headless import render_headless
+
+    (tmp_path / "out" / "bouncy.usda").mkdir(parents=True)
+    with crushfx.Simulation(str(ROOT / "configs" / "bouncy.toml")) as sim:
+        with pytest.raises(ExportError, match=r"bouncy\.usda is a folder where the usda export writes a file$"):
+            render_headless(sim, tmp_path / "s.gif", frames=2, export_dir=tmp_path / "out", export_format="usda",
+                            progress=False)
+        assert sim.stats()["steps"] == 0
+    assert not (tmp_path / "s.gif").exists() and [p.name for p in (tmp_path / "out").iterdir()] == ["bouncy.usda"]
+
+
 def test_a_shorter_run_into_the_same_folder_leaves_none_of_the_longer_ones_frames(tmp_path):
     """frame_$F5.ply read after a 2-frame run into a folder that held a 4-frame one shows 2 frames, not 2 of this
     run and 2 of the other; files that are not this format's frames stay."""

@@ -54,6 +54,16 @@ def written_by(path, directory, formats, name: str) -> str | None:
     return None
 
 
+def folder_in_the_way(directory, formats, name: str) -> tuple[str, str] | None:
+    """(entry, format) for a folder inside ``directory`` on the path of a file the export of ``formats`` under the
+    scene name ``name`` writes (found otherwise after every frame, unable to write it), else None."""
+    directory = Path(directory)
+    for entry in sorted(directory.iterdir()) if directory.is_dir() else ():
+        if entry.is_dir() and (fmt := written_by(entry, directory, formats, name)) is not None:
+            return entry.name, fmt
+    return None
+
+
 def open_exporter(directory, fmt: str, sim, start_frame: int = 0, name: str | None = None) -> Exporter:
     """The exporter of ``fmt`` writing under ``directory`` (created). ``name`` (default: the scene file's stem)
     names single-file exports. Raises ExportError (one line) when the format cannot hold this scene."""
@@ -75,5 +85,5 @@ def open_exporter(directory, fmt: str, sim, start_frame: int = 0, name: str | No
     return exporter
 
 
-__all__ = ["EXPORT_FORMATS", "ExportError", "Exporter", "check_format", "config_problem", "open_exporter",
-           "scene_name", "written_by"]
+__all__ = ["EXPORT_FORMATS", "ExportError", "Exporter", "check_format", "config_problem",
+           "folder_in_the_way", "open_exporter", "scene_name", "written_by"]
