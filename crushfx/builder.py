@@ -133,7 +133,7 @@ def build_from_surface(
         particle_tris = geo.weld_triangles(tris, display_to_particle)
     else:
         points, display_to_particle, particle_tris = vertices, np.arange(len(vertices), dtype=np.int64), tris
-    keep_mask = _nondegenerate_mask(points, particle_tris)
+    keep_mask = geo.nondegenerate(points, particle_tris)
     n_dropped = int((~keep_mask).sum())
     if n_dropped and (keep_mask.any() or edges is not None):  # else the error below says it, in one line
         warn(f"dropped {n_dropped} degenerate triangle(s) (zero area, repeated or duplicate vertices)", stacklevel=2)
@@ -163,21 +163,6 @@ def build_body(cfg: Config) -> BodyArrays:
     """The body of a scene: its surface from ``cfg.body`` turned into particles and springs."""
     vertices, triangles = load_surface(cfg)
     return build_from_surface(cfg, vertices, triangles, source=f"body.mesh {cfg.body.mesh}")
-
-
-def _nondegenerate_mask(points: np.ndarray, tris: np.ndarray, rel_area: float = 1e-12) -> np.ndarray:
-    """(T,) bool: True for triangles with distinct indices, area above ``rel_area * diag**2`` and no earlier
-    duplicate (same vertex set)."""
-    if len(tris) == 0:
-        return np.zeros(0, bool)
-    diag = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0))) or 1.0
-    area = 0.5 * np.linalg.norm(
-        np.cross(points[tris[:, 1]] - points[tris[:, 0]], points[tris[:, 2]] - points[tris[:, 0]]), axis=1
-    )
-    distinct = geo.distinct_corners(tris)
-    first = np.zeros(len(tris), bool)
-    first[np.unique(np.sort(tris, axis=1), axis=0, return_index=True)[1]] = True
-    return distinct & (area > rel_area * diag * diag) & first
 
 
 def _as_array(a, dtype, name: str) -> np.ndarray:

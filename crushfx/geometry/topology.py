@@ -34,23 +34,26 @@ def distinct_corners(triangles: np.ndarray) -> np.ndarray:
     return (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
 
 
-def drop_degenerate(points: np.ndarray, triangles: np.ndarray, rel_area: float = 1e-12) -> tuple[np.ndarray, int]:
-    """Remove triangles with a repeated index, an area below ``rel_area * diag^2`` (diag = bounding-box diagonal
-    of ``points``), or the same vertex set as an earlier triangle (whatever the winding).
-
-    ``points`` (N, 3) float, ``triangles`` (T, 3) int. Returns the kept triangles (K, 3) int64 in their original
-    order and the number dropped, ``T - K``.
-    """
+def nondegenerate(points: np.ndarray, triangles: np.ndarray, rel_area: float = 1e-12) -> np.ndarray:
+    """(T,) bool: the triangles with three distinct indices, an area above ``rel_area * diag^2`` (diag = the
+    bounding-box diagonal of ``points``, 1 m when they all coincide) and no earlier triangle on the same vertex set
+    (whatever the winding)."""
     p = np.asarray(points, dtype=np.float64)
     t = _as_triangles(triangles)
     if len(t) == 0:
-        return t.copy(), 0
-    diag = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) if len(p) else 0.0
-    keep = distinct_corners(t) & (triangle_areas(p, t) >= rel_area * diag * diag)
-    _, first = np.unique(np.sort(t, axis=1), axis=0, return_index=True)
-    unique_mask = np.zeros(len(t), dtype=bool)
-    unique_mask[first] = True
-    keep &= unique_mask
+        return np.zeros(0, bool)
+    diag = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) or 1.0
+    first = np.zeros(len(t), bool)
+    first[np.unique(np.sort(t, axis=1), axis=0, return_index=True)[1]] = True
+    return distinct_corners(t) & (triangle_areas(p, t) > rel_area * diag * diag) & first
+
+
+def drop_degenerate(points: np.ndarray, triangles: np.ndarray, rel_area: float = 1e-12) -> tuple[np.ndarray, int]:
+    """Remove the triangles :func:`nondegenerate` refuses. ``points`` (N, 3) float, ``triangles`` (T, 3) int.
+    Returns the kept triangles (K, 3) int64 in their original order and the number dropped, ``T - K``.
+    """
+    t = _as_triangles(triangles)
+    keep = nondegenerate(points, t, rel_area)
     return t[keep].copy(), int(len(t) - keep.sum())
 
 
