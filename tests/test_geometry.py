@@ -228,6 +228,9 @@ def test_drop_degenerate():
     # repeated index (row 1), zero area (0,1,3 are collinear), two duplicates of row 0 (any winding)
     assert dropped == 4
     assert np.array_equal(kept, [[0, 1, 2], [1, 4, 2]])
+    # every point at one place: no triangle has an area (the bounding box is 0, the tolerance falls back to 1 m)
+    kept, dropped = drop_degenerate(np.ones((3, 3)), [[0, 1, 2]])
+    assert dropped == 1 and kept.shape == (0, 3)
 
 
 def test_unique_edges_and_csr():
