@@ -12,14 +12,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from test_physics import oscillation, stretch, two_body
 
 import crushfx
 from crushfx import runtime
 from crushfx.physics.solver import press_speed
 
 ROOT = Path(__file__).resolve().parent.parent
-TWO = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
-EDGE = np.array([[0, 1]])
 # steps after which every scene's positions are kept: 5 (before any crack, yield or strain-limit sweep moves
 # anything; the resting bodies already touch the floor), then 1 and 3 frames (contact, plasticity, the strain
 # limit and cracks at work, in the scenes that have them by then)
@@ -28,45 +27,23 @@ FRAMES = (1, 3)
 
 
 def _two_body(k=100.0, c=0.0, dt=1e-4, **extra):
-    cfg = {"gravity": [0, 0, 0], "body": {"mass": 2.0}, "springs": {"stiffness": k, "damping": c,
-                                                                    "strain_iterations": 0},
-           "solver": {"dt": dt, "precision": "f32"}}
-    for section, values in extra.items():
-        cfg.setdefault(section, {}).update(values)
-    return crushfx.Simulation.from_mesh(config=cfg, vertices=TWO, edges=EDGE)
-
-
-def _stretch(sim, length):
-    x = sim.positions()
-    x[1] = x[0] + [length, 0.0, 0.0]
-    sim.set_positions(x)
+    return two_body(lambda cfg, **arrays: crushfx.Simulation.from_mesh(config=cfg, **arrays), k=k, c=c, dt=dt,
+                    precision="f32", **extra)
 
 
 def oscillator() -> dict:
     """Two 1 kg particles on k = 100 N/m stretched by 0.1 m: period from zero crossings, energy band / E0."""
     k, dt = 100.0, 1e-4
     with _two_body(k=k, dt=dt) as sim:
-        _stretch(sim, 1.1)
-        n = int(round(3 * 2 * math.pi / math.sqrt(2 * k) / dt))
-        sep, energy = [], []
-        for _ in range(n // 50):
-            sim.step(50)
-            x = sim.positions()
-            s = sim.stats()
-            sep.append(x[1, 0] - x[0, 0])
-            energy.append(s["kinetic_energy"] + s["elastic_energy"])
-    sep = np.array(sep) - 1.0
-    t = 50 * dt * np.arange(1, len(sep) + 1)
-    up = np.nonzero((sep[:-1] < 0) & (sep[1:] >= 0))[0]
-    crossings = t[up] - sep[up] * (t[up + 1] - t[up]) / (sep[up + 1] - sep[up])
-    return {"period": float(np.diff(crossings).mean()), "band": float(np.ptp(energy) / (0.5 * k * 0.1**2)),
-            "backend": s["backend"]}
+        period, energy = oscillation(sim, k, dt)
+        backend = sim.stats()["backend"]
+    return {"period": period, "band": float(np.ptp(energy) / (0.5 * k * 0.1**2)), "backend": backend}
 
 
 def plasticity(s=0.2, yield_strain=0.05) -> dict:
     """A spring stretched by s past yield, held 5 steps, released 2000: its rest length and final length."""
     with _two_body(c=10.0, plasticity={"enabled": True, "yield_strain": yield_strain, "hardening": 0.0}) as sim:
-        _stretch(sim, 1.0 + s)
+        stretch(sim, 1.0 + s)
         sim.pin([0, 1])
         sim.step(5)
         held = float(sim.rest_lengths()[0])
@@ -108,7 +85,7 @@ def strain_limit() -> dict:
     """One spring stretched to 3 m with max_strain 0.1 and one sweep (exact: 1.1 m); an 8x8 sheet stretched to
     1.6x with max_strain 0.2 and 60 sweeps: its largest strain after one step."""
     with _two_body(k=0.0, springs={"max_strain": 0.1, "strain_iterations": 1}) as sim:
-        _stretch(sim, 3.0)
+        stretch(sim, 3.0)
         sim.step(1)
         x = sim.positions()
         one = float(np.linalg.norm(x[1] - x[0]))
@@ -140,8 +117,6 @@ def fracture() -> dict:
 def elastic_membrane(frames: int = 10) -> dict:
     """The same strip with fracture.toughness = inf (the crack test compiled out): its fractures, whether it stayed
     finite, and its positions (N, 3) m after ``frames`` frames."""
-    import math
-
     from test_fracture import strip_cfg
 
     with crushfx.Simulation(strip_cfg(toughness=math.inf)) as sim:

@@ -34,16 +34,12 @@ def stretch(sim, length):
     sim.set_positions(x)
 
 
-@pytest.mark.parametrize("precision", ["f32", "f64"])
-def test_oscillator_period_and_energy_band(make_sim, precision):
-    """Two particles of m = 1 kg on a spring: omega = sqrt(k (1/m1 + 1/m2)); symplectic Euler keeps the total
-    energy in a band of relative width about omega dt / 2 (a modified-energy argument), no drift."""
-    k, dt = 100.0, 1e-4
-    sim = two_body(make_sim, k=k, dt=dt, precision=precision)
+def oscillation(sim, k: float, dt: float) -> tuple[float, list]:
+    """The two-body ``sim`` stretched by 0.1 m on a spring of k N/m, run for 3 periods at dt: its measured period
+    (s, the mean spacing of the separation's upward zero crossings, linearly interpolated) and its total energy
+    (J) every 50 steps."""
     stretch(sim, 1.1)
-    omega = math.sqrt(k * 2.0)
-    period = 2 * math.pi / omega
-    n = int(round(3 * period / dt))
+    n = int(round(3 * 2 * math.pi / math.sqrt(2 * k) / dt))
     sep, energy = [], []
     for _ in range(n // 50):
         sim.step(50)
@@ -54,9 +50,19 @@ def test_oscillator_period_and_energy_band(make_sim, precision):
     sep = np.array(sep) - 1.0
     t = 50 * dt * np.arange(1, len(sep) + 1)
     up = np.nonzero((sep[:-1] < 0) & (sep[1:] >= 0))[0]
-    # linear interpolation of upward zero crossings
     crossings = t[up] - sep[up] * (t[up + 1] - t[up]) / (sep[up + 1] - sep[up])
-    measured = np.diff(crossings).mean()
+    return float(np.diff(crossings).mean()), energy
+
+
+@pytest.mark.parametrize("precision", ["f32", "f64"])
+def test_oscillator_period_and_energy_band(make_sim, precision):
+    """Two particles of m = 1 kg on a spring: omega = sqrt(k (1/m1 + 1/m2)); symplectic Euler keeps the total
+    energy in a band of relative width about omega dt / 2 (a modified-energy argument), no drift."""
+    k, dt = 100.0, 1e-4
+    sim = two_body(make_sim, k=k, dt=dt, precision=precision)
+    omega = math.sqrt(k * 2.0)
+    period = 2 * math.pi / omega
+    measured, energy = oscillation(sim, k, dt)
     assert measured == pytest.approx(period, rel=2e-3)
     e0 = 0.5 * k * 0.1**2
     band = np.ptp(energy) / e0
