@@ -431,6 +431,9 @@ def _validate(cfg: Config) -> None:
     if cfg.springs.dihedral_stiffness > 0 and cfg.solver.integrator is not Integrator.XPBD:
         raise ConfigError("springs.dihedral_stiffness: dihedral hinges are an xpbd constraint; set "
                           "solver.integrator = \"xpbd\" or leave it 0 (the n-ring springs bend the other integrators)")
+    if cfg.render.camera_position == cfg.render.camera_lookat:
+        raise ConfigError(f"render.camera_lookat: the camera looks at its own position "
+                          f"{list(cfg.render.camera_lookat)}; it must look at another point")
     for key, rgb in (("render.color", cfg.render.color), ("render.background", cfg.render.background),
                      ("fracture.crack_color", cfg.fracture.crack_color)):
         if any(not 0.0 <= c <= 1.0 for c in rgb):

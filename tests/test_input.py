@@ -21,11 +21,11 @@ SIZE = (960, 540)
 EPS = 1e-6  # float64 vector algebra on O(1) numbers; Taichi's matrices are float32 (1e-7 relative), so 1e-6
 
 
-def taichi_camera(pos=POS, look=LOOK, fov=FOV):
+def taichi_camera(pos=POS, look=LOOK, fov=FOV, up=(0.0, 1.0, 0.0)):
     cam = ti.ui.Camera()
     cam.position(*pos)
     cam.lookat(*look)
-    cam.up(0.0, 1.0, 0.0)
+    cam.up(*up)
     cam.fov(fov)
     view = np.array(cam.get_view_matrix(), float)  # row-vector convention: clip = p @ V @ P
     proj = np.array(cam.get_projection_matrix(SIZE[0] / SIZE[1]), float)
@@ -92,6 +92,26 @@ def test_pick_ray_through_screen_centre_is_the_view_direction():
     np.testing.assert_allclose(origin, POS)
     np.testing.assert_allclose(d, -view[:3, 2], atol=EPS)
     np.testing.assert_allclose(d, (LOOK - POS) / np.linalg.norm(LOOK - POS), atol=1e-12)
+
+
+@pytest.mark.parametrize("height", [1.0, -1.0])
+def test_a_camera_looking_straight_down_or_up_has_a_screen_up_and_w_pushes_toward_it(height):
+    """A top-down (or bottom-up) view: world up is along the view, which gave GGUI no up vector (a blank frame)
+    and pick_ray a zero-length right axis. screen_up is then the ground forward that W pushes along: a point a
+    little along W's push projects above the screen centre, and the ray through a cursor above the centre leans
+    that way too."""
+    pos, look = np.array([0.0, height, 0.0]), np.zeros(3)
+    up = inp.screen_up(pos, look)
+    w = inp.push_acceleration({"w"}, pos, look, 1.0)
+    np.testing.assert_allclose(up, w, atol=1e-12)
+    assert abs(float(np.dot(up, [0.0, 1.0, 0.0]))) < 1e-12
+    view, proj = taichi_camera(pos, look, up=up)
+    centre, ahead = project(np.array([look, look + 0.01 * w]), view, proj)
+    np.testing.assert_allclose(centre, [0.5, 0.5], atol=EPS)
+    assert ahead[1] > 0.5 + 1e-3 and abs(ahead[0] - 0.5) < EPS
+    _, d = inp.pick_ray((0.5, 0.9), SIZE, pos, look, fov=FOV)
+    assert float(np.dot(d, w)) > 0.1
+    np.testing.assert_allclose(inp.screen_up(POS, LOOK), [0.0, 1.0, 0.0])  # any other view keeps the world's up
 
 
 def fibonacci_sphere(n, radius, centre):

@@ -30,6 +30,19 @@ def test_scene_renders(tmp_path, path):
     assert (np.abs(frames[-1].astype(int) - frames[0].astype(int)).max(axis=2) > 40).mean() > 1e-4
 
 
+def test_a_top_down_camera_shows_the_body(tmp_path):
+    """A camera straight above the body (a configuration audit: GGUI given the world's up along the view drew only
+    the background, exit 0)."""
+    cfg = crushfx.load_config("configs/bouncy.toml", ["render.width=96", "render.height=64",
+                                                      "render.camera_position=[0.0, 1.0, 0.0]",
+                                                      "render.camera_lookat=[0.0, -0.05, 0.0]"])
+    with crushfx.Simulation(cfg) as sim:
+        out = render_headless(sim, tmp_path / "top.gif", frames=1, progress=False)
+    frame = iio.imread(out, index=0)[..., :3].astype(np.int16)
+    bg = (np.asarray(cfg.render.background) * 255).astype(np.int16)
+    assert (np.abs(frame - bg).max(axis=2) > 8).mean() > 0.02  # the ball covers some of the frame
+
+
 def test_no_frame_loses_the_body(tmp_path):
     """GGUI offscreen sometimes drops the body's mesh from a draw (measured: a few frames in a hundred); the
     recorder redraws such frames. Over 60 frames of the bouncing metal ball no frame's coverage dips below 90 % of

@@ -4,13 +4,14 @@ import numpy as np
 import taichi as ti
 
 from crushfx.config import RenderConfig
+from crushfx.render.input import screen_up
 
 
 def make_camera(render: RenderConfig):
     cam = ti.ui.Camera()
     cam.position(*render.camera_position)
     cam.lookat(*render.camera_lookat)
-    cam.up(0.0, 1.0, 0.0)
+    cam.up(*map(float, screen_up(render.camera_position, render.camera_lookat)))
     cam.fov(render.fov)
     return cam
 

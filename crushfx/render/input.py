@@ -44,6 +44,15 @@ def ground_axes(position, lookat, up=UP) -> tuple[np.ndarray, np.ndarray, np.nda
     return forward, right, up
 
 
+def screen_up(position, lookat, up=UP) -> np.ndarray:
+    """The camera's up vector (3,): ``up`` (the world's), or, when the camera looks straight along it (a top-down
+    view), ground_axes' forward, so that W still pushes toward the top of the screen. (GGUI given an up vector
+    along the view drew nothing: a blank frame.)"""
+    up = _unit(np.asarray(up, float))
+    view = _unit(np.asarray(lookat, float) - np.asarray(position, float))
+    return ground_axes(position, lookat, up)[0] if abs(float(np.dot(view, up))) > 1.0 - 1e-9 else up
+
+
 def push_direction(keys: Iterable[str], position, lookat, up=UP) -> np.ndarray:
     """Sum of the axes of the held push keys (W A S D Q E), (3,): opposite keys cancel; not normalised."""
     forward, right, upv = ground_axes(position, lookat, up)
@@ -117,7 +126,7 @@ def pick_ray(cursor, size, position, lookat, up=UP, fov: float = 45.0) -> tuple[
     width, height = size
     eye = np.asarray(position, float)
     f = _unit(np.asarray(lookat, float) - eye)
-    r = _unit(np.cross(f, _unit(np.asarray(up, float))))
+    r = _unit(np.cross(f, screen_up(position, lookat, up)))
     u = np.cross(r, f)
     half_h = math.tan(math.radians(fov) / 2.0)
     half_w = half_h * float(width) / float(height)
@@ -189,7 +198,7 @@ class OrbitCamera:
         """Copy onto a ``ti.ui.Camera``."""
         cam.position(*map(float, self.position))
         cam.lookat(*map(float, self.lookat))
-        cam.up(*map(float, self.up))
+        cam.up(*map(float, screen_up(self.position, self.lookat, self.up)))
         cam.fov(self.fov)
 
 
