@@ -50,18 +50,21 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     """The display mesh of ``cfg.body``: (vertices (V, 3) float64, triangles (T, 3) int64), placed in the scene."""
     body = cfg.body
     if body.mesh in geo.PRIMITIVES:
-        vertices, triangles = geo.make_primitive(body.mesh, body.params)
+        try:
+            vertices, triangles = geo.make_primitive(body.mesh, body.params)
+        except MeshError as exc:  # the line names the scene and the key, as a config error does
+            raise MeshError(f"{cfg.source}: body.params: {exc}") from None
         vertices = geo.place(vertices, body.scale, body.position, body.rotation)
     else:
         path = Path(body.mesh)
         if not path.suffix:
             raise MeshError(
-                f"body.mesh: {body.mesh!r} is neither a procedural mesh ({', '.join(sorted(geo.PRIMITIVES))}) "
-                "nor a mesh file path"
+                f"{cfg.source}: body.mesh: {body.mesh!r} is neither a procedural mesh "
+                f"({', '.join(sorted(geo.PRIMITIVES))}) nor a mesh file path"
             )
         if body.params:
-            raise MeshError(f"body.params: only procedural meshes take parameters; body.mesh = {body.mesh!r} names a "
-                            "file (remove body.params)")
+            raise MeshError(f"{cfg.source}: body.params: only procedural meshes take parameters; body.mesh = "
+                            f"{body.mesh!r} names a file (remove body.params)")
         if not path.is_file() and not path.is_absolute():
             path = _beside_the_scene(cfg, path)
         vertices, triangles = geo.load_mesh(path)
@@ -73,7 +76,7 @@ def load_surface(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
         except MeshError as exc:  # a mesh of one point, say: the line names the file
             raise MeshError(f"body.mesh {path}: {exc}") from None
     if body.subdivide:
-        vertices, triangles = subdivide_surface(vertices, triangles, body.subdivide)
+        vertices, triangles = subdivide_surface(vertices, triangles, body.subdivide, f"{cfg.source}: body.subdivide")
     return vertices, triangles
 
 
@@ -84,15 +87,21 @@ def _corners(triangles: np.ndarray) -> np.ndarray:
     return np.unique(t[geo.distinct_corners(t)])
 
 
-def subdivide_surface(vertices: np.ndarray, triangles: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+def subdivide_surface(vertices: np.ndarray, triangles: np.ndarray, iterations: int,
+                      key: str = "body.subdivide") -> tuple[np.ndarray, np.ndarray]:
     """``body.subdivide``: weld, drop degenerate triangles, ``iterations`` Catmull-Clark steps, split the quads.
 
     Returns (points (N', 3) float64, triangles (2Q, 3) int64) of a welded mesh: the result has one display
-    vertex per point (duplicated seam vertices are merged before subdividing, so no seam can open)."""
+    vertex per point (duplicated seam vertices are merged before subdividing, so no seam can open). MeshError
+    (naming ``key``) before anything is subdivided when the result would pass geometry.MAX_VERTICES."""
     points, to_point = geo.weld(vertices)
     tris, _ = geo.drop_degenerate(points, geo.weld_triangles(triangles, to_point))
     if len(tris) == 0:
-        raise MeshError("body.subdivide: the mesh has no usable triangles to subdivide")
+        raise MeshError(f"{key}: the mesh has no usable triangles to subdivide")
+    count = geo.catmull_clark_vertices(len(points), tris, iterations)
+    if count > geo.MAX_VERTICES:
+        raise MeshError(f"{key}: {iterations} subdivisions of this mesh make {count:,} vertices, more than "
+                        f"MAX_VERTICES={geo.MAX_VERTICES:,}; use fewer")
     points, quads = geo.catmull_clark(points, tris, iterations)
     return points, geo.quads_to_triangles(quads)
 

@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import os
 import tomllib
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
+
+import numpy as np
 
 from crushfx.errors import ConfigError
 
@@ -61,6 +64,11 @@ Vec3 = tuple[float, float, float]
 
 
 MAX_SUBSTEPS = 100_000  # solver steps per rendered frame, given (solver.substeps) or chosen (xpbd's dt = "auto")
+# every number of a scene is at most this in magnitude (inf where a key allows it): past it, products and squares
+# (a weld tolerance, a stable dt, float32 fields) overflow, and the error came from far downstream without the key
+MAX_MAGNITUDE = 1e12
+MIN_LENGTH_OR_TIME = 1e-12  # solver.dt (s) and contact.thickness (m) when given: below it, 0 in float32
+MIN_MASS = 1e-12  # kg, body.mass: a float32 particle mass of a lighter body underflows to 0
 
 
 @dataclass(frozen=True)
@@ -148,7 +156,7 @@ class ContactConfig:
 @dataclass(frozen=True)
 class BodyConfig:
     mesh: str = "can"  # a procedural name or a path to any mesh file meshio reads
-    mass: float = _f(0.05, gt=0.0)  # kg, total
+    mass: float = _f(0.05, ge=MIN_MASS)  # kg, total
     mass_distribution: str = _f("uniform", choices=("uniform", "area"))
     position: Vec3 = _f((0.0, 0.0, 0.0))
     rotation: Vec3 = _f((0.0, 0.0, 0.0))  # XYZ Euler angles, degrees
@@ -292,13 +300,16 @@ def _type_name(tp) -> str:
 
 
 def _check_number(key: str, value, meta: dict, want_int: bool):
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    # numbers.Real: Python's and numpy's numbers (np.int64, np.float32) alike; bools (numpy's too) are not numbers
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
         raise ConfigError(f"{key}: expected {'an integer' if want_int else 'a number'}, got {value!r}")
-    if want_int and not (isinstance(value, int) or float(value).is_integer()):
+    if want_int and not (isinstance(value, numbers.Integral) or float(value).is_integer()):
         raise ConfigError(f"{key}: expected an integer, got {value!r}")
     value = int(value) if want_int else float(value)
     if not math.isfinite(value) and not (meta.get("inf") and value == math.inf):
         raise ConfigError(f"{key}: must be finite{' or inf' if meta.get('inf') else ''}, got {value!r}")
+    if math.isfinite(value) and abs(value) > MAX_MAGNITUDE:
+        raise ConfigError(f"{key}: must be within +-{MAX_MAGNITUDE:g}, got {value!r}")
     for op, test, word in (("gt", lambda a, b: a > b, ">"), ("ge", lambda a, b: a >= b, ">="),
                            ("lt", lambda a, b: a < b, "<"), ("le", lambda a, b: a <= b, "<=")):
         if op in meta and not test(value, meta[op]):
@@ -310,9 +321,9 @@ def _convert(key: str, value, tp, meta: dict):
     """Convert a TOML value to the annotated type ``tp``, raising ConfigError naming ``key``."""
     origin = get_origin(tp)
     if tp is bool:
-        if not isinstance(value, bool):
+        if not isinstance(value, bool | np.bool_):
             raise ConfigError(f"{key}: expected true or false, got {value!r}")
-        return value
+        return bool(value)
     if tp is int or tp is float:
         return _check_number(key, value, meta, want_int=tp is int)
     if tp is str:
@@ -327,8 +338,10 @@ def _convert(key: str, value, tp, meta: dict):
             raise ConfigError(f"{key}: must be one of {', '.join(valid)}; got {value!r}")
         return tp(value)
     if tp == Vec3:
+        if isinstance(value, np.ndarray) and value.ndim == 1:
+            value = value.tolist()
         if not isinstance(value, list | tuple) or len(value) != 3:
-            raise ConfigError(f"{key}: expected a list of 3 numbers, got {value!r}")
+            raise ConfigError(f"{key}: expected a list of 3 numbers, got {' '.join(repr(value).split())}")
         return tuple(_check_number(f"{key}[{i}]", v, {}, want_int=False) for i, v in enumerate(value))
     if tp is dict:
         if not isinstance(value, dict):
@@ -347,7 +360,7 @@ def _convert(key: str, value, tp, meta: dict):
             if value != "auto":
                 raise ConfigError(f"{key}: expected a number or \"auto\", got {value!r}")
             return value
-        return _check_number(key, value, {"gt": 0.0}, want_int=False)
+        return _check_number(key, value, {"ge": MIN_LENGTH_OR_TIME}, want_int=False)
     raise ConfigError(f"{key}: unsupported type {_type_name(tp)}")
 
 
@@ -360,7 +373,7 @@ def _build(cls, data, prefix: str = ""):
     for raw_key, value in data.items():
         name = _KEY_ALIASES.get(raw_key, raw_key)
         key = f"{prefix}.{raw_key}" if prefix else raw_key
-        if name not in fields:
+        if name not in fields or raw_key in _ATTR_ALIASES:  # "lam", "self_": Python's names, not the keys
             valid = ", ".join(sorted(_ATTR_ALIASES.get(n, n) for n in fields))
             raise ConfigError(f"unknown key {key!r} (valid keys here: {valid})")
         kwargs[name] = _convert(key, value, hints[name], dict(fields[name].metadata))
@@ -381,6 +394,10 @@ def _set_dotted(data: dict, dotted: str, value) -> None:
             node = node[int(part)]
             continue
         nxt = node.get(part)
+        if nxt is None and parts[i + 1].isdigit():  # an item of a list the scene does not have
+            whole = ".".join(parts[: i + 1])
+            raise ConfigError(f"--set {dotted}: the scene has no {whole}, so no item {parts[i + 1]}; give the whole "
+                              f"list: --set '{whole}=[{{...}}]'")
         if nxt is None:
             nxt = node[part] = {}
         if not isinstance(nxt, dict | list):
@@ -420,6 +437,12 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(f"{key}: box min must be below max on every axis, got {w.min} and {w.max}")
         if w.type is not WallType.PRESS and math.hypot(*w.velocity) > 0:
             raise ConfigError(f"{key}.velocity: only a press moves (type = \"press\"); a {w.type.value} stands still")
+        for name, given in (("travel", w.travel > 0), ("retract", w.retract)):
+            if w.type is not WallType.PRESS and given:
+                raise ConfigError(f"{key}.{name}: only a press travels (type = \"press\"); a {w.type.value} stands "
+                                  "still")
+        if w.type is WallType.BOX and w.size > 0:
+            raise ConfigError(f"{key}.size: the drawn size of a plane or press; a box is drawn at its min and max")
         if w.type is WallType.PRESS and w.travel > 0 and math.hypot(*w.velocity) == 0:
             raise ConfigError(f"{key}.velocity: a press with travel needs a non-zero velocity")
     for i, p in enumerate(cfg.pins):
@@ -428,9 +451,13 @@ def _validate(cfg: Config) -> None:
     if not cfg.body.mesh:
         raise ConfigError("body.mesh: must name a procedural mesh or a file")
     _validate_direct(cfg.direct)
-    if cfg.springs.dihedral_stiffness > 0 and cfg.solver.integrator is not Integrator.XPBD:
-        raise ConfigError("springs.dihedral_stiffness: dihedral hinges are an xpbd constraint; set "
-                          "solver.integrator = \"xpbd\" or leave it 0 (the n-ring springs bend the other integrators)")
+    for name in ("dihedral_stiffness", "dihedral_damping"):
+        if getattr(cfg.springs, name) > 0 and cfg.solver.integrator is not Integrator.XPBD:
+            raise ConfigError(f"springs.{name}: dihedral hinges are an xpbd constraint; set solver.integrator = "
+                              "\"xpbd\" or leave it 0 (the n-ring springs bend the other integrators)")
+    if cfg.springs.dihedral_damping > 0 and cfg.springs.dihedral_stiffness == 0:
+        raise ConfigError("springs.dihedral_damping: the hinges' dashpot, and there are no hinges: give "
+                          "springs.dihedral_stiffness > 0 too, or leave it 0")
     if cfg.render.camera_position == cfg.render.camera_lookat:
         raise ConfigError(f"render.camera_lookat: the camera looks at its own position "
                           f"{list(cfg.render.camera_lookat)}; it must look at another point")

@@ -226,6 +226,46 @@ def test_primitive_vertex_requests_out_of_range_fail_up_front(make_sim, params):
         make_sim({"body": {"mesh": "cube", "params": params}})
 
 
+def test_subdivisions_past_the_vertex_cap_fail_up_front():
+    """body.subdivide is counted before it subdivides: 6 iterations of the default can (7,864,322 vertices, 12 s
+    of work before) are refused naming the key, like a primitive's request past MAX_VERTICES."""
+    import time
+
+    from crushfx.builder import load_surface
+
+    cfg = load_config("configs/can_crush.toml", ["body.subdivide=6"])
+    t0 = time.perf_counter()
+    with pytest.raises(crushfx.MeshError, match=r"configs/can_crush.toml: body.subdivide: 6 subdivisions of this "
+                                                 r"mesh make 7,864,322 vertices, more than MAX_VERTICES=5,000,000"):
+        load_surface(cfg)
+    assert time.perf_counter() - t0 < 2.0
+    assert len(load_surface(load_config("configs/can_crush.toml", ["body.subdivide=1"]))[0]) == 7682
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["body.params={radius = -1.0}"], "configs/bouncy.toml: body.params: primitive 'sphere': parameter 'radius' "
+                                      "must be > 0"),
+    (["body.params={foo = 1}"], "configs/bouncy.toml: body.params: primitive 'sphere': unknown parameter 'foo'"),
+    (["body.mesh=teapot"], "configs/bouncy.toml: body.mesh: 'teapot' is neither a procedural mesh"),
+])
+def test_body_errors_name_the_scene_and_the_key(capsys, overrides, message):
+    """As a config error does (a configuration audit: they named neither)."""
+    args = ["configs/bouncy.toml", "--headless", "--no-progress", "--frames", "1"]
+    assert main([*args, *(a for o in overrides for a in ("--set", o))]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("[Taichi]")]
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_a_blow_up_without_a_finite_stable_dt_suggests_no_dt(make_sim):
+    """Springs of stiffness 0 have no explicit stable dt (inf): the unstable message said "try --set
+    solver.dt=inf", a value that is refused."""
+    sim = make_sim({"gravity": [0, 0, 0], "springs": {"stiffness": 0.0, "damping": 0.0, "strain_iterations": 0},
+                    "body": {"mesh": "sphere", "velocity": [1e9, 0, 0]}, "solver": {"dt": 1.0, "substeps": 1}})
+    with pytest.raises(crushfx.UnstableError) as err:
+        sim.step(1)
+    assert "no finite explicit stable dt" in str(err.value) and "solver.dt=inf" not in str(err.value)
+
+
 def test_sphere_request_beyond_memory_fails_up_front(make_sim):
     """A request that cannot fit this machine's memory is refused before anything big is allocated."""
     with pytest.raises((crushfx.MeshError, crushfx.ConfigError)) as err:

@@ -72,8 +72,9 @@ def test_export_formats(tmp_path, fmt):
     (["configs/can_crush.toml", "--bogus"], "--bogus"),
     (["configs/can_crush.toml", "--export", "x", "--export-format", "ply,fbx"], "--export-format"),
     (["configs/can_crush.toml", "--export", "x", "--export-format", "ply,ply"], "--export-format"),
-    # xpbd's dt = "auto" for a fall at 1e20 m/s^2: 5e10 substeps a frame (a hang, or an overflow traceback)
-    (["configs/bouncy.toml", "--set", "gravity=[0,0,1e20]"], 'solver.dt = "auto": xpbd would cut a frame into 5.1e+10'),
+    # xpbd's dt = "auto" for a fall at 1e12 m/s^2: 5e6 substeps a frame (a hang, or an overflow traceback)
+    (["configs/bouncy.toml", "--set", "gravity=[0,0,1e12]"], 'solver.dt = "auto": xpbd would cut a frame into 5.1e+06'),
+    (["configs/bouncy.toml", "--set", "gravity=[0,0,1e20]"], "gravity[2]: must be within +-1e+12"),  # overflows later
 ])
 def test_bad_input_is_one_line_and_exit_2(capsys, args, needle):
     assert main([*args, "--headless", "--no-progress"]) == 2

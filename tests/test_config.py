@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from crushfx.config import Config, ConfigError, WallType, load_config, parse_override
@@ -43,6 +44,20 @@ def test_defaults_fill_missing_keys():
     ({"fracture": {"toughness": float("nan")}}, "fracture.toughness"),
     ({"fracture": {"toughness": float("-inf")}}, "fracture.toughness"),
     ({"body": {"mass_distribution": "volume"}}, "body.mass_distribution"),
+    # a configuration audit: keys that were ignored, spellings that leaked, values that overflowed downstream
+    ({"render": {"camera_position": [1, 2, 3], "camera_lookat": [1, 2, 3]}}, "render.camera_lookat"),
+    ({"fracture": {"lam": 5.0}}, "fracture.lam"),  # the key is "lambda"; lam is Python's name for it
+    ({"contact": {"self_": True}}, "contact.self_"),
+    ({"springs": {"dihedral_damping": 1.0}}, "springs.dihedral_damping"),  # hinges are xpbd's
+    ({"solver": {"integrator": "xpbd"}, "springs": {"dihedral_damping": 1.0}}, "springs.dihedral_damping"),  # none
+    ({"walls": [{"type": "plane", "travel": 0.1}]}, "walls[0].travel"),
+    ({"walls": [{"type": "box", "retract": True}]}, "walls[0].retract"),
+    ({"walls": [{"type": "box", "size": 1.0}]}, "walls[0].size"),
+    ({"body": {"scale": 1e300}}, "body.scale"),  # the weld tolerance overflowed
+    ({"gravity": [0, -1e300, 0]}, "gravity[1]"),
+    ({"body": {"mass": 1e-300}}, "body.mass"),  # 0 in float32: a stable dt of nan
+    ({"solver": {"dt": 1e-300}}, "solver.dt"),
+    ({"contact": {"thickness": 1e-300}}, "contact.thickness"),
 ])
 def test_bad_values_name_the_key(data, key):
     with pytest.raises(ConfigError) as info:
@@ -78,3 +93,24 @@ def test_overrides():
         load_config({}, ["springs.nope=1"])
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         load_config({}, ["springs.stiffness"])
+
+
+def test_numpy_values_are_numbers_in_a_dict_config():
+    """numpy's integers, floats, bools and (3,) arrays are what a script computes: taken as Python's (np.int64 was
+    refused while np.float64 passed); numpy bools are still not numbers, nor a (3, 1) array a vector."""
+    cfg = load_config({"solver": {"substeps": np.int64(30)}, "gravity": np.array([0.0, -1.0, 0.0]),
+                       "plasticity": {"enabled": np.bool_(True)}, "springs": {"stiffness": np.float32(5.0)}})
+    assert cfg.solver.substeps == 30 and type(cfg.solver.substeps) is int
+    assert cfg.gravity == (0.0, -1.0, 0.0) and cfg.plasticity.enabled is True
+    assert cfg.springs.stiffness == 5.0 and type(cfg.springs.stiffness) is float
+    for data, key in (({"solver": {"substeps": np.bool_(True)}}, "solver.substeps"),
+                      ({"gravity": np.zeros((3, 1))}, "gravity")):
+        with pytest.raises(ConfigError, match=key) as info:
+            load_config(data)
+        assert "\n" not in str(info.value)
+
+
+def test_set_on_an_item_of_a_list_the_scene_lacks_says_so():
+    with pytest.raises(ConfigError, match=r"--set pins.0.min: the scene has no pins, so no item 0; give the whole "
+                                          r"list: --set 'pins=\[\{\.\.\.\}\]'"):
+        load_config("configs/bouncy.toml", ["pins.0.min=[0, 0, 0]"])

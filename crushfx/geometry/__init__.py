@@ -15,7 +15,7 @@ from crushfx.geometry.primitives import (
     sheet,
     uv_sphere,
 )
-from crushfx.geometry.subdivide import catmull_clark, quads_to_triangles
+from crushfx.geometry.subdivide import catmull_clark, catmull_clark_vertices, quads_to_triangles
 from crushfx.geometry.topology import (
     boundary_edges,
     csr_adjacency,
@@ -38,6 +38,7 @@ __all__ = [
     "boundary_edges",
     "can",
     "catmull_clark",
+    "catmull_clark_vertices",
     "count_intersecting_pairs",
     "csr_adjacency",
     "cube",

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from crushfx.errors import MeshError
+from crushfx.geometry.topology import unique_edges
 
 
 def _flatten_faces(faces) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
@@ -118,6 +119,17 @@ def catmull_clark(points: np.ndarray, faces, iterations: int = 1) -> tuple[np.nd
     for _ in range(int(iterations)):
         p, out = _one_iteration(p, out)
     return p, out
+
+
+def catmull_clark_vertices(n_points: int, triangles, iterations: int) -> int:
+    """The points :func:`catmull_clark` makes of ``n_points`` points and ``triangles`` (T, 3) in ``iterations``
+    iterations, counted without subdividing: each iteration adds a point per face and per edge (V + E + F); a k-gon
+    becomes k quads with 2 new edges each and every edge splits in two (E' = 2 E + k F, F' = k F)."""
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    v, e, f, k = int(n_points), len(unique_edges(t)), len(t), 3
+    for _ in range(int(iterations)):
+        v, e, f, k = v + e + f, 2 * e + k * f, k * f, 4
+    return v
 
 
 def quads_to_triangles(quads: np.ndarray) -> np.ndarray:

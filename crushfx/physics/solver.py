@@ -513,9 +513,16 @@ class Solver:
         raise UnstableError(  # the state is checked after each step() call and frame, not each step within one
             f"simulation became {what} at t = {self.time:.6g} s (step {self.n_steps}, where it was checked: the end "
             f"of the step() call or frame{self._worst_spring()}) "
-            f"with dt = {self.dt:.3g} s; the explicit stable dt for this scene is about {self.dt_stable:.3g} s "
-            f"(try --set solver.dt={0.5 * self.dt_stable:.3g} or solver.dt=\"auto\")"
+            f"with dt = {self.dt:.3g} s; {self._dt_advice()}"
         )
+
+    def _dt_advice(self) -> str:
+        """What the unstable message suggests: half the explicit stable dt, when the scene has a finite one."""
+        if math.isfinite(self.dt_stable) and self.dt_stable > 0:
+            return (f"the explicit stable dt for this scene is about {self.dt_stable:.3g} s (try --set "
+                    f"solver.dt={0.5 * self.dt_stable:.3g} or solver.dt=\"auto\")")
+        return (f"this scene has no finite explicit stable dt ({self.dt_stable:.3g} s: check its masses, stiffnesses "
+                "and velocities)")
 
     def _worst_spring(self) -> str:
         """", most strained spring S (i-j)" from host copies: only called once, when the run has failed."""
