@@ -406,7 +406,7 @@ def _set_dotted(data: dict, dotted: str, value) -> None:
     last = parts[-1]
     if isinstance(node, list):
         if not last.isdigit() or int(last) >= len(node):
-            raise ConfigError(f"--set {dotted}: no item {last}")
+            raise ConfigError(f"--set {dotted}: {'.'.join(parts[:-1])} has no item {last}")
         node[int(last)] = value
     else:
         node[last] = value

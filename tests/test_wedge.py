@@ -2,7 +2,9 @@
 files, and bad input (one line, exit 2, nothing written)."""
 
 import csv
+import hashlib
 import importlib.util
+import json
 import tomllib
 from pathlib import Path
 
@@ -11,10 +13,11 @@ import pytest
 from PIL import Image
 
 import crushfx
+from crushfx.config import load_config
 from crushfx.wedge import report, tomlw
 from crushfx.wedge.__main__ import main
 from crushfx.wedge.spec import Mode, SpecError, expand, key_type, parse_param
-from crushfx.wedge.variant import resolve
+from crushfx.wedge.variant import _resolved_dict, is_complete, place, resolve
 
 ROOT = Path(__file__).resolve().parent.parent
 CAN = ROOT / "configs" / "can_crush.toml"
@@ -73,6 +76,34 @@ def test_bad_specs_name_the_param(text, mode, words):
     assert words in str(err.value)
 
 
+def test_a_varied_frame_count_is_each_variants_own_and_the_backend_is_part_of_the_id():
+    """render.frames in a --param runs each variant its own frames (every variant ran the scene's); a GPU run is
+    not the CPU's result (the CPU's ids stay as they were)."""
+    rows = expand([parse_param("render.frames=[2, 3]", Mode.PRODUCT)], Mode.PRODUCT)
+    variants, _ = resolve(CAN, [], rows, {"render.frames": "render.frames=[2, 3]"}, None, None)
+    assert [v.frames for v in variants] == [2, 3]
+    one = [{"springs.stiffness": 60}]
+    cpu, _ = resolve(CAN, [], one, {}, 4, None)
+    gpu, _ = resolve(CAN, [], one, {}, 4, None, arch="gpu")
+    old = {"scene": _resolved_dict(load_config(CAN, ["springs.stiffness=60"])), "frames": 4, "export": None}
+    assert cpu[0].id == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:12]  # the old hash
+    assert gpu[0].id != cpu[0].id and cpu[0].frames == gpu[0].frames == 4
+
+
+def test_log_ranges_are_the_values_a_user_reads():
+    """geomspace's last bits (0.020000000000000004) are not written into the variants' scenes and the csv."""
+    assert parse_param("solver.dt=log:0.005:0.04:4", Mode.PRODUCT).values == (0.005, 0.01, 0.02, 0.04)
+
+
+def test_a_failed_rerun_of_a_complete_variant_leaves_it_failed(tmp_path):
+    """--force, then a failure: the variant's folder was kept beside failed/<id>, and wedge.csv said ok."""
+    (tmp_path / "abc" / "metrics.json").parent.mkdir()
+    (tmp_path / "abc" / "metrics.json").write_text("{}")
+    (tmp_path / ".tmp-abc").mkdir()
+    assert place(tmp_path / ".tmp-abc", tmp_path, "abc", ok=False) == tmp_path / "failed" / "abc"
+    assert not is_complete(tmp_path, "abc") and not (tmp_path / "abc").exists()
+
+
 def test_ids_ignore_order_and_scenes_resolve():
     a = [parse_param("springs.stiffness=[40, 80]", Mode.PRODUCT), parse_param("plasticity.yield_strain=[0.01, 0.03]",
                                                                                    Mode.PRODUCT)]
@@ -121,6 +152,16 @@ def test_toml_writer_round_trips_every_scene():
      "needs pip install 'ray[client]'" if importlib.util.find_spec("grpc") is None else "nothing answers at"),
     (["--param", "springs.stiffness=[1]", "--engine", "ray", "--address", "[::1]:1"], "nothing answers at ::1:1"),
     (["--param", "springs.stiffness=[1]", "--engine", "ray", "--address", "nohost"], "expected auto, ray://"),
+    # a user audit of the wedge: tracebacks, keys that did nothing, messages that named the wrong thing
+    (["--param", "springs.stiffness=[1, 2]", "--set", "springs.stiffness=5"],
+     "--param springs.stiffness=[1, 2]: --set springs.stiffness fixes that key for every variant"),
+    (["--param", "render.frames=[2, 3]", "--frames", "2"], "--frames 2 sets every variant's frame count"),
+    (["--param", "springs.stiffness=[1, 2]", "--mode", "random", "--samples", "1", "--seed", "-1"],
+     "--seed: must be >= 0, got -1"),
+    (["--param", "solver.substeps=1.2:1.8", "--mode", "random", "--samples", "2"],
+     "solver.substeps takes integers, and none lies from 1.2 to 1.8"),
+    (["--param", "solver.substeps=1:1e30", "--mode", "random", "--samples", "2"], "within +-1e+12"),
+    (["--param", "gravity.3=[1, 2]"], "--param gravity.3=[1, 2]: gravity has no item 3"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, words):
     out = tmp_path / "w"
@@ -188,6 +229,25 @@ def test_sigterm_before_the_variants_run_is_exit_143_and_the_handler_is_restored
     assert not (tmp_path / "w").exists()
 
 
+def test_an_empty_out_is_exit_2_and_writes_nothing_here(tmp_path, capsys, monkeypatch):
+    """``--out ""`` is the current folder to pathlib: the whole wedge was written where it was started."""
+    monkeypatch.chdir(tmp_path)
+    assert main([str(CAN), "--param", "springs.stiffness=[1]", "--out", ""]) == 2
+    assert capsys.readouterr().err.strip() == "error: --out: an empty path"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_folder_for_a_scene_and_a_scene_without_its_mesh_name_the_scene(tmp_path, capsys):
+    assert main([str(ROOT / "configs"), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "w")]) == 2
+    assert capsys.readouterr().err.strip().endswith("configs: a folder, not a scene file")
+    scene = tmp_path / "nomesh.toml"
+    scene.write_text('[body]\nmesh = "nosuch.obj"\n')
+    assert main([str(scene), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "w")]) == 2
+    err = capsys.readouterr().err.strip()  # the scene's own mesh: not "--param: the variant springs.stiffness=1"
+    assert err.startswith(f"error: {scene}: body.mesh nosuch.obj: mesh file not found") and "--param" not in err
+    assert not (tmp_path / "w").exists()
+
+
 def test_missing_scene_is_exit_2(tmp_path, capsys):
     assert main([str(tmp_path / "none.toml"), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "w")]) == 2
     assert "none.toml: no such scene file" in capsys.readouterr().err
@@ -218,3 +278,51 @@ def test_csv_and_contact_sheet(tmp_path):
     got = list(csv.DictReader(open(tmp_path / "w.csv")))
     assert [r["id"] for r in got] == ["a", "b"] and got[0]["crushed_height"] == "0.5" and got[1]["exit_code"] == "3"
     assert got[1]["message"] == "unstable: x" and got[1]["crushed_height"] == ""
+
+
+def test_plots_of_an_earlier_wedge_into_the_folder_go(tmp_path):
+    """A rerun with other --param keys left the old *_vs_<key>.png beside the new ones; other files stay."""
+    (tmp_path / "plots").mkdir()
+    (tmp_path / "plots" / "crushed_height_vs_springs.stiffness.png").write_bytes(b"old")
+    (tmp_path / "plots" / "notes.txt").write_text("mine")
+    rows = [{"id": i, "status": "ok", "k": k, "crushed_height": 0.1 * k} for i, k in (("a", 1), ("b", 2))]
+    written = report.plots(tmp_path / "plots", rows, ["k"])
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted([*(p.name for p in written), "notes.txt"])
+    assert (tmp_path / "plots" / "crushed_height_vs_k.png") in written
+
+
+class _ScriptedEngine:
+    """run_variants' engine with scripted exit codes per job id (each attempt takes the next), writing the
+    temporary folder a worker would."""
+
+    capacity = 1
+
+    def __init__(self, out, codes):
+        self.out, self.codes, self.runs = out, {k: list(v) for k, v in codes.items()}, []
+
+    def submit(self, job):
+        self.runs.append(job["id"])
+        return job["id"]
+
+    def wait(self, handles):
+        return handles[:1]
+
+    def result(self, handle, job):
+        tmp = self.out / f".tmp-{job['id']}"
+        tmp.mkdir()
+        rc = self.codes[job["id"]].pop(0)
+        (tmp / "metrics.json").write_text(json.dumps({"exit_code": rc, "message": f"rc {rc}"}))
+        return rc, tmp
+
+
+def test_a_crash_is_retried_once_and_a_refusal_or_blow_up_is_not(tmp_path):
+    """A killed worker (-9) may not fail again: one retry; the worker's exit 2 (the scene refused) and 3 (unstable)
+    would: they cost a whole second run each before."""
+    from crushfx.wedge.__main__ import run_variants
+
+    codes = {"aaaaaaaaaaaa": [-9, 0], "bbbbbbbbbbbb": [-9, -9], "cccccccccccc": [3], "dddddddddddd": [2]}
+    engine = _ScriptedEngine(tmp_path, codes)
+    failed = run_variants(engine, [{"id": k} for k in codes], tmp_path, progress=False)
+    assert sorted(engine.runs) == sorted(["aaaaaaaaaaaa"] * 2 + ["bbbbbbbbbbbb"] * 2 + ["cccccccccccc", "dddddddddddd"])
+    assert is_complete(tmp_path, "aaaaaaaaaaaa") and set(failed) == {"bbbbbbbbbbbb", "cccccccccccc", "dddddddddddd"}
+    assert failed["cccccccccccc"] == "exit 3: rc 3"

@@ -101,12 +101,29 @@ def test_local_2x2_wedge(local_wedge):
 def test_rerun_runs_nothing(local_wedge):
     out, _ = local_wedge
     stamps = {f: (out / f / "metrics.json").stat().st_mtime_ns for f in folders(out)}
+    (out / ".tmp-notes").mkdir()  # the user's: not a variant's temporary folder (.tmp-<12 hex>), which a rerun removes
+    (out / ".tmp-notes" / "keep.txt").write_text("mine")
+    (out / ".tmp-0123456789ab").mkdir()
     start = time.perf_counter()
     again = wedge(out, params=[*PARAMS[2:], *PARAMS[:2]])
     assert again.returncode == 0, again.stderr
     assert time.perf_counter() - start < 30
     assert "0 to run, 4 already complete" in again.stderr  # the parameters given in the other order: same ids
     assert {f: (out / f / "metrics.json").stat().st_mtime_ns for f in folders(out)} == stamps
+    assert (out / ".tmp-notes" / "keep.txt").read_text() == "mine" and not (out / ".tmp-0123456789ab").exists()
+    check_complete_wedge(out)
+
+
+def test_a_second_wedge_into_a_running_ones_folder_is_exit_2(local_wedge):
+    """It would remove the first one's unfinished variants as stale: the running driver holds DIR/.wedge.lock."""
+    import fcntl
+
+    out, _ = local_wedge
+    with open(out / ".wedge.lock", "a") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running driver does
+        second = wedge(out)
+    assert second.returncode == 2
+    assert f"error: --out {out}: another wedge is running into this folder" in second.stderr
     check_complete_wedge(out)
 
 
@@ -163,7 +180,7 @@ def test_unstable_variant_is_recorded_as_failed(tmp_path):
     assert bad["message"].startswith("unstable: simulation became non-finite") and "dt = 0.002" in bad["message"]
     assert folders(out) == [ok["id"]]  # the failed variant is not complete: it lives in failed/
     assert json.loads((out / "failed" / bad["id"] / "metrics.json").read_text())["exit_code"] == 3
-    assert done.stderr.count(f"variant {bad['id']} failed (exit 3); retrying once") == 1
+    assert f"variant {bad['id']} failed" not in done.stderr  # unstable is deterministic: not retried
     assert re.search(rf"failed: {bad['id']} \(solver\.dt=0\.002\): exit 3: unstable", done.stderr)
 
 

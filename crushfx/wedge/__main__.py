@@ -8,6 +8,8 @@ SIGTERM: the workers are stopped, unfinished folders removed; a rerun finishes w
 from __future__ import annotations
 
 import argparse
+import fcntl
+import re
 import shutil
 import signal
 import sys
@@ -16,13 +18,17 @@ from pathlib import Path
 
 from crushfx import runtime
 from crushfx.cli import EXPORT_FORMATS, BadInput, writable
+from crushfx.config import parse_override
 from crushfx.errors import ConfigError, OneLineParser
 from crushfx.wedge import engines, report, tomlw
 from crushfx.wedge.engines import INTERRUPTED
 from crushfx.wedge.spec import Mode, SpecError, expand, parse_param
 from crushfx.wedge.variant import FAILED, Variant, is_complete, place, read_metrics, resolve
 
-ATTEMPTS = 2  # a failed variant is retried once
+ATTEMPTS = 2  # a failed variant is retried once (a crash, a killed worker), unless its exit says it would fail again
+SAME_AGAIN = (2, 3)  # the worker's exits for a scene it refused and an unstable run: deterministic, not retried
+STALE = re.compile(r"\.tmp-[0-9a-f]{12}")  # a variant's temporary folder (variant.py), left by a killed driver
+LOCK = ".wedge.lock"  # held by the driver running into DIR: a second one would remove the first one's folders
 
 
 class _Parser(OneLineParser):
@@ -64,11 +70,15 @@ def _check_options(args) -> None:
         runtime.check_threads(args.threads)
     if args.address and args.engine != "ray":
         raise SpecError("--address: only with --engine ray")
+    if not args.out.strip():  # Path("") is the current folder
+        raise SpecError("--out: an empty path")
     out = Path(args.out)
     try:
         writable("--out", out, folder=True)
     except BadInput as exc:
         raise SpecError(str(exc)) from None
+    if Path(args.scene).is_dir():
+        raise SpecError(f"{args.scene}: a folder, not a scene file")
     if not Path(args.scene).is_file():
         raise SpecError(f"{args.scene}: no such scene file")
 
@@ -79,9 +89,16 @@ def plan(args) -> tuple[list[Variant], int, list[str]]:
     _check_options(args)
     mode = Mode(args.mode)
     params = [parse_param(text, mode) for text in args.param]
+    try:
+        fixed = {parse_override(text)[0] for text in args.overrides}
+    except ConfigError as exc:
+        raise SpecError(str(exc)) from None
+    for p in params:
+        if p.key in fixed:  # the --param would win unsaid
+            raise SpecError(f"--param {p.text}: --set {p.key} fixes that key for every variant; leave one out")
     rows = expand(params, mode, args.samples, args.seed)
     variants, frames = resolve(Path(args.scene), args.overrides, rows, {p.key: p.text for p in params}, args.frames,
-                               args.export_format)
+                               args.export_format, args.arch)
     return variants, frames, [p.key for p in params]
 
 
@@ -117,7 +134,7 @@ def run_variants(engine, jobs: list[dict], out: Path, progress: bool) -> dict[st
                 if rc == 0:
                     place(tmp, out, job["id"], ok=True)
                     done += 1
-                elif attempts[job["id"]] < ATTEMPTS and rc not in INTERRUPTED:
+                elif attempts[job["id"]] < ATTEMPTS and rc not in INTERRUPTED + SAME_AGAIN:
                     shutil.rmtree(tmp, ignore_errors=True)
                     bar.write(f"variant {job['id']} failed (exit {rc}); retrying once", file=sys.stderr)
                     queue.append(job)
@@ -169,6 +186,26 @@ def write_reports(variants: list[Variant], out: Path, keys: list[str]) -> None:
     report.plots(out / "plots", rows, keys)
 
 
+def _dropped(args, variants: list[Variant]) -> str:
+    """", N duplicates dropped" when values resolved into the same scene (a random draw of a list repeats itself,
+    60 and 60.0), else ""."""
+    asked = len(expand([parse_param(t, Mode(args.mode)) for t in args.param], Mode(args.mode), args.samples,
+                       args.seed))
+    return f" ({asked - len(variants)} of {asked} were duplicates)" if asked > len(variants) else ""
+
+
+def _lock(out: Path):
+    """The open, exclusively locked DIR/.wedge.lock (released when this process ends), or None when another
+    driver holds it."""
+    handle = open(out / LOCK, "a")  # noqa: SIM115 - held for the life of the process
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        return None
+    return handle
+
+
 class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled as Ctrl-C is (exit 143 instead of 130)."""
 
@@ -203,15 +240,23 @@ def _run(argv: list[str] | None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     plural = "" if len(variants) == 1 else "s"
-    print(f"wedge: {len(variants)} variant{plural}, {len(todo)} to run, {len(variants) - len(todo)} already complete",
+    complete = sum(is_complete(out, v.id) for v in variants) if args.force else len(variants) - len(todo)
+    print(f"wedge: {len(variants)} variant{plural}{_dropped(args, variants)}, {len(todo)} to run"
+          + (f" (--force: {complete} complete before)" if args.force else f", {complete} already complete"),
           file=sys.stderr)
     failed: dict[str, str] = {}
     out.mkdir(parents=True, exist_ok=True)
-    for stale in out.glob(".tmp-*"):  # left by a driver that was killed
-        shutil.rmtree(stale, ignore_errors=True)
+    lock = _lock(out)
+    if lock is None:
+        print(f"error: --out {out}: another wedge is running into this folder ({out / LOCK} is held)",
+              file=sys.stderr)
+        return 2
+    for stale in out.iterdir():  # left by a driver that was killed (only this one runs here now)
+        if stale.is_dir() and STALE.fullmatch(stale.name):
+            shutil.rmtree(stale, ignore_errors=True)
     if engine is not None:
         print(f"wedge: {engine.describe()}, {threads} thread(s) per variant", file=sys.stderr)
-        jobs = [{"id": v.id, "scene_toml": v.scene_toml, "frames": frames, "export_format": args.export_format,
+        jobs = [{"id": v.id, "scene_toml": v.scene_toml, "frames": v.frames, "export_format": args.export_format,
                  "threads": threads, "arch": args.arch, "compile_env": compile_env} for v in todo]
         try:
             failed = run_variants(engine, jobs, out, progress=not args.no_progress)

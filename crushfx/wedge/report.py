@@ -120,7 +120,8 @@ def _numeric(v) -> float | None:
 
 def plots(folder: Path, rows: list[dict], param_keys: list[str]) -> list[Path]:
     """``folder/<metric>_vs_<param>.png`` for every plotted metric that has a value and every numeric parameter that
-    varies; failed variants are left out. Returns the written paths."""
+    varies; failed variants are left out, and the folder's other plots of that form removed. Returns the written
+    paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,4 +160,7 @@ def plots(folder: Path, rows: list[dict], param_keys: list[str]) -> list[Path]:
                 fig.savefig(tmp, format="png")
             plt.close(fig)
             written.append(path)
+    for old in folder.glob("*_vs_*.png"):  # an earlier wedge's into this folder: no longer what wedge.csv holds
+        if old not in written:
+            old.unlink()
     return written

@@ -19,7 +19,7 @@ from typing import get_args, get_origin, get_type_hints
 
 import numpy as np
 
-from crushfx.config import _KEY_ALIASES, Config
+from crushfx.config import _KEY_ALIASES, MAX_MAGNITUDE, Config
 
 
 class Mode(StrEnum):
@@ -109,9 +109,13 @@ def parse_param(text: str, mode: Mode) -> Param:
     start, stop = _number(parts[0], "start", text), _number(parts[1], "stop", text)
     if log and (start <= 0 or stop <= 0):
         raise SpecError(f"--param {text}: a log range needs start and stop > 0")
+    if integer and max(abs(start), abs(stop)) > MAX_MAGNITUDE:  # every number of a scene is within it (config)
+        raise SpecError(f"--param {text}: start and stop must be within +-{MAX_MAGNITUDE:g}")
     if mode is Mode.RANDOM:
         if start >= stop:
             raise SpecError(f"--param {text}: start must be below stop")
+        if integer and math.ceil(start) > math.floor(stop):
+            raise SpecError(f"--param {text}: {key} takes integers, and none lies from {start} to {stop}")
         return Param(key, text, low=float(start), high=float(stop), log=log, integer=integer)
     count = _number(parts[2], "count", text)
     if not isinstance(count, int) or count < 1:
@@ -119,8 +123,8 @@ def parse_param(text: str, mode: Mode) -> Param:
     points = np.geomspace(start, stop, count) if log else np.linspace(start, stop, count)
     if integer:
         values = tuple(dict.fromkeys(int(round(v)) for v in points))
-    else:
-        values = tuple(float(v) for v in points)
+    else:  # 12 digits: linspace's and geomspace's last bits (0.020000000000000004) are not the user's
+        values = tuple(float(f"{v:.12g}") for v in points)
     return Param(key, text, values=values, integer=integer)
 
 
@@ -148,6 +152,8 @@ def expand(params: list[Param], mode: Mode, samples: int | None = None, seed: in
     if mode is Mode.RANDOM:
         if samples is None or samples < 1:
             raise SpecError("--samples: --mode random needs --samples N >= 1")
+        if seed is not None and seed < 0:
+            raise SpecError(f"--seed: must be >= 0, got {seed}")
         columns = [_draw(p, samples, 0 if seed is None else seed) for p in params]
         return [dict(zip(keys, row, strict=True)) for row in zip(*columns, strict=True)]
     for option, value in (("--samples", samples), ("--seed", seed)):  # either would be ignored: said, not dropped

@@ -1,8 +1,9 @@
 """Variants: the resolved scene of each combination of parameters, its id, and its folder under the wedge.
 
-A variant's id is a hash of its resolved config (the scene with every override applied), the frame count and the
-export format: the same variant gets the same id whatever the order of ``--param`` or of the values, and an edit
-to the scene that changes nothing (a comment) keeps the ids. ``DIR/<id>/`` appears only when the variant is
+A variant's id is a hash of its resolved config (the scene with every override applied), the frame count, the
+export format and, other than the CPU, the backend (``--arch gpu`` computes other bits: not the CPU's results): the
+same variant gets the same id whatever the order of ``--param`` or of the values, and an edit to the scene that
+changes nothing (a comment) keeps the ids. ``DIR/<id>/`` appears only when the variant is
 complete (written as ``DIR/.tmp-<id>`` and renamed); a failed one is kept in ``DIR/failed/<id>/`` for inspection
 and is run again by the next wedge.
 """
@@ -33,6 +34,7 @@ class Variant:
     params: dict  # varied key -> value
     overrides: tuple[str, ...]  # every KEY=VALUE applied to the scene (--set first, then the params)
     scene_toml: str  # the resolved scene, a complete TOML document
+    frames: int = 0  # frames it runs: --frames, else its own render.frames (a varied one too)
 
     def label(self) -> str:
         return ", ".join(f"{k}={tomlw.value(v)}" for k, v in self.params.items())
@@ -46,31 +48,41 @@ def _resolved_dict(cfg) -> dict:
     return data
 
 
-def variant_id(resolved: dict, frames: int, export_format: str | None) -> str:
-    blob = json.dumps({"scene": resolved, "frames": frames, "export": export_format}, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+def variant_id(resolved: dict, frames: int, export_format: str | None, arch: str = "cpu") -> str:
+    ran = {"scene": resolved, "frames": frames, "export": export_format}
+    if arch != "cpu":  # the CPU's ids as before the backend counted
+        ran["arch"] = arch
+    return hashlib.sha256(json.dumps(ran, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, frames: int | None,
-            export_format: str | None) -> tuple[list[Variant], int]:
+            export_format: str | None, arch: str = "cpu") -> tuple[list[Variant], int]:
     """Validate and resolve every row of parameters into a Variant (duplicates dropped, first kept).
 
-    ``params_text``: key -> the ``--param`` text, for messages. Returns (variants, frames), frames defaulting to the
-    scene's ``render.frames``. Raises SpecError naming the parameter or the variant (nothing is run or written)."""
+    ``params_text``: key -> the ``--param`` text, for messages. Returns (variants, frames), frames (``--frames``)
+    defaulting to the scene's ``render.frames`` (a variant of a varied render.frames runs its own). Raises
+    SpecError naming the parameter or the variant (nothing is run or written)."""
     try:
         base_cfg = load_config(scene, base)
     except (ConfigError, MeshError) as exc:
         raise SpecError(str(exc)) from None
-    frames = frames or base_cfg.render.frames
+    if frames and "render.frames" in params_text:
+        raise SpecError(f"--param {params_text['render.frames']}: --frames {frames} sets every variant's frame "
+                        "count; leave one of them out")
     if (problem := odd_size_problem("video.mp4", base_cfg.render)) is not None:
+        raise SpecError(problem)
+    meshes = {}
+    if not any(key.startswith("body.") for key in params_text) and (
+            problem := _body_problem(base_cfg, meshes)) is not None:  # the scene's own body: no parameter's fault
         raise SpecError(problem)
     if rows:
         for key, value in rows[0].items():  # each key alone first: a bad key names its --param
             try:
                 load_config(scene, [*base, f"{key}={tomlw.value(value)}"])
             except ConfigError as exc:
-                raise SpecError(f"--param {params_text[key]}: {exc}") from None
-    variants, seen, meshes = [], set(), {}
+                text = str(exc).removeprefix(f"--set {key}: ")  # an item the scene lacks, as --set words it
+                raise SpecError(f"--param {params_text[key]}: {text}") from None
+    variants, seen = [], set()
     for row in rows:
         overrides = (*base, *(f"{k}={tomlw.value(v)}" for k, v in row.items()))
         try:
@@ -83,13 +95,14 @@ def resolve(scene: Path, base: list[str], rows: list[dict], params_text: dict, f
             label = ", ".join(f"{k}={tomlw.value(v)}" for k, v in row.items())
             raise SpecError(f"--param: the variant {label}: {problem}" if row else problem)
         resolved = _resolved_dict(cfg)
-        vid = variant_id(resolved, frames, export_format)
+        runs = frames or cfg.render.frames
+        vid = variant_id(resolved, runs, export_format, arch)
         if vid in seen:
             continue
         seen.add(vid)
         header = f"# wedge variant {vid} of {scene}\n" + "".join(f"# --set {o}\n" for o in overrides)
-        variants.append(Variant(vid, dict(row), overrides, header + tomlw.dumps(resolved)))
-    return variants, frames
+        variants.append(Variant(vid, dict(row), overrides, header + tomlw.dumps(resolved), runs))
+    return variants, frames or base_cfg.render.frames
 
 
 def _body_problem(cfg, checked: dict) -> str | None:
@@ -119,12 +132,14 @@ def read_metrics(folder: Path) -> dict:
 
 
 def place(tmp: Path, out: Path, vid: str, ok: bool) -> Path:
-    """Move a finished temporary folder into place: ``DIR/<id>`` when ok, else ``DIR/failed/<id>``."""
-    final = out / vid if ok else out / FAILED / vid
+    """Move a finished temporary folder into place: ``DIR/<id>`` when ok, else ``DIR/failed/<id>``; the other of the
+    two goes (a failed ``--force`` rerun of a complete variant leaves it failed, not complete with the old
+    results beside the failure)."""
+    final, other = (out / vid, out / FAILED / vid) if ok else (out / FAILED / vid, out / vid)
     final.parent.mkdir(parents=True, exist_ok=True)
     if final.exists():  # --force, or an earlier failure of the same variant
         shutil.rmtree(final)
     tmp.rename(final)
-    if ok and (out / FAILED / vid).exists():
-        shutil.rmtree(out / FAILED / vid)
+    if other.exists():
+        shutil.rmtree(other)
     return final
