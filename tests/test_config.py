@@ -114,3 +114,30 @@ def test_set_on_an_item_of_a_list_the_scene_lacks_says_so():
     with pytest.raises(ConfigError, match=r"--set pins.0.min: the scene has no pins, so no item 0; give the whole "
                                           r"list: --set 'pins=\[\{\.\.\.\}\]'"):
         load_config("configs/bouncy.toml", ["pins.0.min=[0, 0, 0]"])
+
+
+def test_every_key_is_in_the_readmes_configuration_reference():
+    """The README's table names every key of every section (an audit found fracture.* and direct.* without
+    defaults, direct.c not named at all); walls' and pins' keys are named in their rows and paragraph."""
+    import dataclasses
+    import typing
+
+    from crushfx import config as cfgmod
+
+    text = Path(__file__).resolve().parent.parent.joinpath("README.md").read_text(encoding="utf-8")
+    reference = text[text.index("## Configuration reference"):text.index("## The physics")]
+    hints = typing.get_type_hints(Config)
+    missing = []
+    for f in dataclasses.fields(Config):
+        if f.name == "source":
+            continue
+        tp = hints[f.name]
+        inner = typing.get_args(tp)[0] if typing.get_origin(tp) is tuple else tp
+        if not dataclasses.is_dataclass(inner):
+            names = [f"`{f.name}`"]
+        elif inner in (cfgmod.WallConfig, cfgmod.PinConfig):
+            names = [f"`{g.name}`" for g in dataclasses.fields(inner)]
+        else:
+            names = [f"`{f.name}.{cfgmod._ATTR_ALIASES.get(g.name, g.name)}`" for g in dataclasses.fields(inner)]
+        missing += [n for n in names if n not in reference]
+    assert missing == []
