@@ -187,6 +187,7 @@ def test_ctrl_c_is_exit_130(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(wedge_main, "run_variants", interrupted)
     assert main([str(CAN), "--param", "springs.stiffness=[1]", "--out", str(tmp_path / "w"), "--frames", "1"]) == 130
     assert "interrupted: 0 of 1 variants complete" in capsys.readouterr().err
+    assert [r["status"] for r in csv.DictReader(open(tmp_path / "w" / "wedge.csv"))] == ["not run"]
 
 
 def test_a_second_interrupt_while_the_workers_stop_still_removes_the_unfinished_folders(tmp_path):
@@ -326,3 +327,12 @@ def test_a_crash_is_retried_once_and_a_refusal_or_blow_up_is_not(tmp_path):
     assert sorted(engine.runs) == sorted(["aaaaaaaaaaaa"] * 2 + ["bbbbbbbbbbbb"] * 2 + ["cccccccccccc", "dddddddddddd"])
     assert is_complete(tmp_path, "aaaaaaaaaaaa") and set(failed) == {"bbbbbbbbbbbb", "cccccccccccc", "dddddddddddd"}
     assert failed["cccccccccccc"] == "exit 3: rc 3"
+
+
+def test_a_variant_not_run_is_a_grey_tile_not_a_failed_one(tmp_path):
+    layout = report.contact_sheet(tmp_path / "s.png", [(None, ["k=1", "abc not run"], False),
+                                                        (None, ["k=2", "abd FAILED exit 3"], True)])
+    sheet = np.asarray(Image.open(tmp_path / "s.png").convert("RGB")).astype(int)
+    for i, colour in ((0, report.NOT_RUN_TILE), (1, report.FAILED_TILE)):
+        left, top, right, bottom = layout.tile_box(i)
+        assert np.all(sheet[top:bottom, left:right] == colour)

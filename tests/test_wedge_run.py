@@ -160,6 +160,9 @@ def test_interrupted_wedge_rerun_completes_the_rest(tmp_path):
     assert _processes_naming(str(out)) == []
     assert "interrupted: 1 of 4 variants complete" in err
     assert folders(out) == first and not list(out.glob(".tmp-*"))  # nothing half-written left behind
+    rows = read_csv(out)  # the summary of what is done: the complete variant, the rest not run
+    assert sorted(r["status"] for r in rows) == ["not run"] * 3 + ["ok"]
+    assert [r["id"] for r in rows if r["status"] == "ok"] == first and (out / "contact_sheet.png").is_file()
     stamp = (out / first[0] / "metrics.json").stat().st_mtime_ns
     rerun = wedge(out, "--workers", "1")
     assert rerun.returncode == 0, rerun.stderr

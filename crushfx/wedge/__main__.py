@@ -157,12 +157,13 @@ def run_variants(engine, jobs: list[dict], out: Path, progress: bool) -> dict[st
 
 
 def _rows(variants: list[Variant], out: Path) -> list[dict]:
+    """A row per variant: ok (complete), failed (kept in failed/), or not run (an interrupted wedge's)."""
     rows = []
     for v in variants:
         ok = is_complete(out, v.id)
         folder = out / v.id if ok else out / FAILED / v.id
-        rows.append({"id": v.id, "status": "ok" if ok else "failed", **v.params, **read_metrics(folder),
-                     "_folder": folder})
+        status = "ok" if ok else "failed" if is_complete(out / FAILED, v.id) else "not run"
+        rows.append({"id": v.id, "status": status, **v.params, **read_metrics(folder), "_folder": folder})
     return rows
 
 
@@ -180,8 +181,9 @@ def write_reports(variants: list[Variant], out: Path, keys: list[str]) -> None:
     tiles = []
     for row, v in zip(rows, variants, strict=True):
         lines = [f"{k}={_label(val)}" for k, val in v.params.items()]
-        lines.append(v.id if row["status"] == "ok" else f"{v.id} FAILED exit {row.get('exit_code')}")
-        tiles.append((row["_folder"] / "last_frame.png", lines, row["status"] != "ok"))
+        lines.append({"ok": v.id, "not run": f"{v.id} not run"}.get(row["status"],
+                                                                       f"{v.id} FAILED exit {row.get('exit_code')}"))
+        tiles.append((row["_folder"] / "last_frame.png", lines, row["status"] == "failed"))
     report.contact_sheet(out / "contact_sheet.png", tiles)
     report.plots(out / "plots", rows, keys)
 
@@ -262,8 +264,9 @@ def _run(argv: list[str] | None) -> int:
             failed = run_variants(engine, jobs, out, progress=not args.no_progress)
         except KeyboardInterrupt as exc:
             complete = sum(is_complete(out, v.id) for v in variants)
-            print(f"interrupted: {complete} of {len(variants)} variants complete; rerun the same command to finish "
-                  "the rest", file=sys.stderr)
+            write_reports(variants, out, keys)  # what is done so far; the rest "not run"
+            print(f"interrupted: {complete} of {len(variants)} variants complete ({out / 'wedge.csv'}); rerun the "
+                  "same command to finish the rest", file=sys.stderr)
             return 143 if isinstance(exc, _Terminated) else 130
         engine.close()
     write_reports(variants, out, keys)

@@ -30,7 +30,7 @@ def _cell(v):
 
 
 def write_csv(path: Path, rows: list[dict], param_keys: list[str]) -> Path:
-    """One row per variant: id, status (ok / failed), the parameters, then METRIC_COLUMNS."""
+    """One row per variant: id, status (ok / failed / not run), the parameters, then METRIC_COLUMNS."""
     columns = ["id", "status", *param_keys, *METRIC_COLUMNS]
     with into_place(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
@@ -73,6 +73,7 @@ class SheetLayout:
 LINE_H = 13  # pixels per label line (Pillow's built-in bitmap font is 11 px high)
 BACKGROUND = (24, 26, 30)
 FAILED_TILE = (90, 20, 20)
+NOT_RUN_TILE = (70, 72, 78)  # a variant an interrupted wedge had not run: grey, no picture
 
 
 def sheet_layout(n: int, label_lines: int, aspect: float, tile_w: int = 192) -> SheetLayout:
@@ -83,7 +84,8 @@ def sheet_layout(n: int, label_lines: int, aspect: float, tile_w: int = 192) -> 
 
 def contact_sheet(path: Path, tiles: list[tuple[Path | None, list[str], bool]], tile_w: int = 192) -> SheetLayout:
     """A labelled grid: ``tiles`` is [(image or None, label lines, failed)], one per variant in order. A failed
-    variant's tile is tinted red (or plain red when it left no image). Returns the layout."""
+    variant's tile is tinted red (or plain red when it left no image); a tile without an image that did not fail
+    (not run yet) is grey. Returns the layout."""
     from PIL import Image, ImageDraw, ImageFont
 
     images = [Image.open(p).convert("RGB") if p is not None and p.is_file() else None for p, _, _ in tiles]
@@ -96,7 +98,7 @@ def contact_sheet(path: Path, tiles: list[tuple[Path | None, list[str], bool]], 
     for i, ((_, lines, failed), image) in enumerate(zip(tiles, images, strict=True)):
         left, top, right, bottom = layout.tile_box(i)
         if image is None:
-            thumb = Image.new("RGB", (layout.tile_w, layout.tile_h), FAILED_TILE)
+            thumb = Image.new("RGB", (layout.tile_w, layout.tile_h), FAILED_TILE if failed else NOT_RUN_TILE)
         else:
             thumb = image.resize((layout.tile_w, layout.tile_h), Image.Resampling.LANCZOS)
             if failed:
