@@ -189,8 +189,8 @@ def write_reports(variants: list[Variant], out: Path, keys: list[str]) -> None:
 
 
 def _dropped(args, variants: list[Variant]) -> str:
-    """", N duplicates dropped" when values resolved into the same scene (a random draw of a list repeats itself,
-    60 and 60.0), else ""."""
+    """" (N of M were duplicates)" when values resolved into the same scene (a random draw of a list that repeats
+    itself, 60 and 60.0), else ""."""
     asked = len(expand([parse_param(t, Mode(args.mode)) for t in args.param], Mode(args.mode), args.samples,
                        args.seed))
     return f" ({asked - len(variants)} of {asked} were duplicates)" if asked > len(variants) else ""
@@ -241,18 +241,20 @@ def _run(argv: list[str] | None) -> int:
     except (SpecError, ConfigError, engines.EngineError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    out.mkdir(parents=True, exist_ok=True)
+    lock = _lock(out)
+    if lock is None:
+        if engine is not None:  # a local Ray instance it started goes too
+            engine.close()
+        print(f"error: --out {out}: another wedge is running into this folder ({out / LOCK} is held)",
+              file=sys.stderr)
+        return 2
     plural = "" if len(variants) == 1 else "s"
     complete = sum(is_complete(out, v.id) for v in variants) if args.force else len(variants) - len(todo)
     print(f"wedge: {len(variants)} variant{plural}{_dropped(args, variants)}, {len(todo)} to run"
           + (f" (--force: {complete} complete before)" if args.force else f", {complete} already complete"),
           file=sys.stderr)
     failed: dict[str, str] = {}
-    out.mkdir(parents=True, exist_ok=True)
-    lock = _lock(out)
-    if lock is None:
-        print(f"error: --out {out}: another wedge is running into this folder ({out / LOCK} is held)",
-              file=sys.stderr)
-        return 2
     for stale in out.iterdir():  # left by a driver that was killed (only this one runs here now)
         if stale.is_dir() and STALE.fullmatch(stale.name):
             shutil.rmtree(stale, ignore_errors=True)
