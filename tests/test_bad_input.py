@@ -340,7 +340,7 @@ def test_cfg_passes_variable_is_read_and_handed_to_workers(monkeypatch, value, e
     # found by a user audit: a traceback from the child processes, a table of NaN, a bad thread count accepted
     ["throughput", "--sizes", "abc"], ["headless", "--frames", "0"], ["determinism", "--threads", "0"],
     ["contact", "--repeats", "0"], ["realtime", "--seconds", "nan"], ["stability", "--steps", "-1"],
-    ["fracture", "--frames", "x"],
+    ["fracture", "--frames", "x"], ["drift", "--drag", "0"],
     # a second audit: a traceback, a crash on an empty list, a window scene refused only after the whole sweep
     ["throughput", "--integrators", "nope"], ["headless", "--scenes", ","], ["startup", "--scenes", ","],
     ["backend", "--scenes", ","], ["realtime", "--window", "nope"], ["realtime", "--integrators", ","],
@@ -392,7 +392,8 @@ def test_bench_errors_of_the_run_are_one_line_and_exit_2(capsys, tmp_path, monke
     assert all(path.is_file() for path, _, _ in CASES.values())
     for argv, needle in ((["accuracy", "--scenes", "foo"], "unknown scene 'foo'"),
                          (["accuracy", "--scenes", "oscillator,foo"], "unknown scene 'foo'"),
-                         (["contact", "--threads", "100000"], "--threads: must be")):
+                         (["contact", "--threads", "100000"], "--threads: must be"),
+                         (["drift", "--threads", "100000"], "--threads: must be")):
         try:
             code = bench_main(argv)
         except SystemExit as exc:  # refused by the parser

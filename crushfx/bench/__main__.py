@@ -1,8 +1,8 @@
 """``python -m crushfx.bench {accuracy,stability,throughput,all}`` and the standalone ``fracture``, ``determinism``,
-``contact``, ``headless``, ``realtime``, ``startup``, ``backend``: the speed/accuracy trade, measured.
+``contact``, ``drift``, ``headless``, ``realtime``, ``startup``, ``backend``: the speed/accuracy trade, measured.
 
 Each subcommand prints its table. accuracy, stability, throughput, realtime, startup, backend and ``fracture --scenes``
-write ``recordings/bench/<name>.json`` and a PNG plot next to it, contact and headless the JSON only, determinism
+write ``recordings/bench/<name>.json`` and a PNG plot next to it, contact, drift and headless the JSON only, determinism
 and fracture without ``--scenes`` nothing. Defaults run in a few minutes on 2 cores; flags make bigger sweeps
 (``--sizes``, ``--scenes``). Bodies are built with :meth:`crushfx.Simulation.from_mesh` or from configs, never by
 hand.
@@ -25,6 +25,7 @@ STANDALONE = {
     "fracture": "crushfx.bench.fracture",  # fracture's cost against the same scene without it; split vs snap
     "determinism": "crushfx.bench.determinism",  # solver.deterministic against atomics
     "contact": "crushfx.bench.contact",  # self-contact on against off: the can, a folded sheet
+    "drift": "crushfx.bench.drift",  # what makes the dragged can detect again; a rotation followed too, replayed
     "headless": "crushfx.bench.headless",  # ms per headless frame: simulate / draw / read back / encode
     "realtime": "crushfx.bench.realtime",  # real-time factor per scene and integrator, simulation and window
     "startup": "crushfx.bench.startup",  # CPU seconds before a scene plays: build, first frame, view, checkpoint
