@@ -16,6 +16,7 @@ The file is written to a temporary name in the same directory and renamed into p
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -128,15 +129,18 @@ def _refuse(hinges: bool, fracture: bool) -> None:
                           "is not saved); run them without --save-state, --checkpoint-every and --resume")
 
 
-def save_state(sim, path: str | Path, frame: int) -> Path:
-    """Write ``sim``'s state, showing video frame ``frame``, to ``path`` (.npz) atomically; returns the path."""
+def save_state(sim, path: str | Path, frame: int, outputs: dict | None = None) -> Path:
+    """Write ``sim``'s state, showing video frame ``frame``, to ``path`` (.npz) atomically; returns the path.
+    ``outputs``: {option: path} of the files its run writes (--out, --trace, --export), recorded so that a run
+    resumed from it is refused writing over them (:func:`written_by_the_run`)."""
     check_resumable(sim)
     path = Path(path)
     if path.suffix.lower() != ".npz":
         raise ConfigError(f"--save-state {path}: must end in .npz")
     named = {f"state/{k}": f for k, f in _fields(sim.solver.state).items()}
     meta = {"format": FORMAT, "frame": int(frame), "config": _physics_config(sim.cfg),
-            "n_particles": int(sim.n_particles), "time": float(sim.time)}
+            "n_particles": int(sim.n_particles), "time": float(sim.time),
+            "outputs": {option: str(Path(p).resolve()) for option, p in (outputs or {}).items() if p is not None}}
     contact = getattr(getattr(sim, "solver", None), "contact", None)
     if contact is not None:  # the cached pairs and bounds: a resumed run detects when the uninterrupted one does
         named.update({f"contact/{k}": f for k, f in _fields(contact).items()})
@@ -168,6 +172,18 @@ def save_state(sim, path: str | Path, frame: int) -> Path:
     return path
 
 
+def written_by_the_run(meta: dict, outputs: dict) -> tuple[str, Path] | None:
+    """(option, path) of ``outputs`` ({option: path}) that the run which saved ``meta``'s checkpoint wrote too (its
+    video, trace or export folder) and that exists, else None: a resumed run writing there would replace the frames
+    before it (a run killed hard never put its outputs in place: nothing there to lose)."""
+    recorded = meta.get("outputs")  # older checkpoints have none; a hand edit may hold anything
+    before = {p for p in recorded.values() if isinstance(p, str)} if isinstance(recorded, dict) else set()
+    for option, path in outputs.items():
+        if path is not None and str(Path(path).resolve()) in before and Path(path).exists():
+            return option, Path(path)
+    return None
+
+
 def read_meta(path: str | Path) -> dict:
     with _open(path) as data:
         return _meta(path, data)
@@ -175,12 +191,39 @@ def read_meta(path: str | Path) -> dict:
 
 def _open(path):
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"--resume {path}: a folder, not a checkpoint")
     if not path.is_file():
         raise ConfigError(f"--resume {path}: no such checkpoint")
     try:
-        return np.load(path, allow_pickle=False)
+        return _Members(path, np.load(path, allow_pickle=False))
     except Exception as exc:  # a truncated or foreign file: zipfile, OSError, ValueError ...
         raise ConfigError(f"--resume {path}: not a CrushFX checkpoint ({type(exc).__name__})") from None
+
+
+class _Members:
+    """A checkpoint's arrays (np.load's NpzFile) whose reads fail in one line: a damaged member (a bad CRC, a
+    truncated entry) raised zipfile's traceback from deep inside a check."""
+
+    def __init__(self, path: Path, npz):
+        self.path, self.npz, self.files = path, npz, npz.files
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.npz[name]
+        except KeyError:
+            raise
+        except Exception as exc:  # zipfile.BadZipFile, zlib.error, EOFError, ValueError of a damaged entry
+            raise ConfigError(f"--resume {self.path}: {name} is damaged ({type(exc).__name__}: {exc})") from None
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.npz
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.npz.close()
 
 
 def _meta(path, data) -> dict:
@@ -430,11 +473,22 @@ def _restore_springs(sim, meta: dict, masses: np.ndarray, stiffness: np.ndarray)
 class StopRequest:
     """While active, SIGINT and SIGTERM ask the run to stop at the end of the current frame instead of killing it
     mid-step (so the video and trace end on a whole frame, and the checkpoint holds the next one); a second signal
-    raises KeyboardInterrupt at once. ``signum`` is the first signal received, or None."""
+    raises :class:`Interrupted` at once (its own exit code: 143 for SIGTERM), except while :meth:`holding` (the
+    outputs being put in place: a signal then waits for them). ``signum`` is the first signal received, or None."""
 
     def __init__(self):
         self.signum = None
         self._old = {}
+        self._hold = False
+
+    @contextlib.contextmanager
+    def holding(self):
+        """Every signal only recorded (none raises) inside: the outputs of the frames so far are finished whole."""
+        before, self._hold = self._hold, True
+        try:
+            yield self
+        finally:
+            self._hold = before
 
     def __enter__(self):
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -445,9 +499,11 @@ class StopRequest:
         return self
 
     def _handle(self, signum, _frame):
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = signum
+        if self.signum is None:
+            self.signum = signum
+        elif not self._hold:
+            raise Interrupted(128 + int(signum), f"interrupted again by {signal.Signals(signum).name}: stopped at "
+                              "once, without a checkpoint; the video, trace and exports hold the frames so far")
 
     def __exit__(self, *exc):
         for sig, old in self._old.items():
@@ -473,14 +529,22 @@ class Interrupted(KeyboardInterrupt):
         self.exit_code, self.message = exit_code, message
 
 
-def interrupted(sim, stop: StopRequest, frame: int, state_path, out: Path) -> Interrupted:
+def interrupted_at_the_end(stop: StopRequest, frames: int, state_path) -> Interrupted:
+    """A signal while the outputs of a finished run were put in place (it waited for them): every output is whole."""
+    saved = f"; the checkpoint of frame {frames} is in {state_path}" if state_path is not None else ""
+    return Interrupted(stop.exit_code, f"interrupted by {signal.Signals(stop.signum).name} after the last frame: "
+                                       f"every frame rendered and every output complete{saved}")
+
+
+def interrupted(sim, stop: StopRequest, frame: int, state_path, out: Path, outputs: dict | None = None
+                ) -> Interrupted:
     """Write the checkpoint of an interrupted run, the state of ``frame`` (the first it did not render), to
-    ``save_state`` (else beside the video) and describe it."""
+    ``save_state`` (else beside the video) and describe it (``outputs``: as :func:`save_state` records them)."""
     name = signal.Signals(stop.signum).name
     if not resumable(sim):
         return Interrupted(stop.exit_code, f"interrupted by {name} before frame {frame}; no checkpoint (fracture "
                                            "scenes cannot be resumed)")
     path = save_state(sim, Path(state_path) if state_path is not None else Path(out).with_suffix(".interrupted.npz"),
-                      frame)
+                      frame, outputs)
     return Interrupted(stop.exit_code, f"interrupted by {name} before frame {frame}; its state saved to {path} "
                                        f"(continue with --resume {path})")

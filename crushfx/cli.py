@@ -10,7 +10,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
-from crushfx.errors import OneLineParser, at_least
+from crushfx.errors import ConfigError, OneLineParser, at_least
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = ROOT / "configs" / "can_crush.toml"
@@ -81,7 +81,7 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 def _run(args) -> int:
     from crushfx import runtime
     from crushfx.config import load_config
-    from crushfx.errors import ConfigError, MeshError, UnstableError
+    from crushfx.errors import MeshError, UnstableError
     from crushfx.export import ExportError
 
     for option in ("--out", "--trace", "--export", "--save-state", "--resume", "--record"):
@@ -103,8 +103,10 @@ def _run(args) -> int:
     for option, value in (("--out", args.out), ("--record", args.record)):
         if value and Path(value).suffix.lower() not in (".mp4", ".gif"):
             raise BadInput(f"{option} {value}: must end in .mp4 or .gif")
-    if args.checkpoint_every is not None and (args.checkpoint_every < 1 or not args.save_state):
-        raise BadInput("--checkpoint-every: needs --save-state FILE.npz and K >= 1")
+    if args.checkpoint_every is not None and args.checkpoint_every < 1:
+        raise BadInput(f"--checkpoint-every: K must be >= 1, got {args.checkpoint_every}")
+    if args.checkpoint_every is not None and not args.save_state:
+        raise BadInput("--checkpoint-every: needs --save-state FILE.npz (where the checkpoints go)")
     if args.save_state and Path(args.save_state).suffix.lower() != ".npz":
         raise BadInput(f"--save-state {args.save_state}: must end in .npz")
     if args.export_format and not args.export:
@@ -123,7 +125,9 @@ def _run(args) -> int:
         if args.resume:  # a bad or foreign checkpoint is refused before the scene is built
             from crushfx.checkpoint import check_file
 
-            _resume_start(args, check_file(args.resume, cfg)["frame"], cfg, headless)
+            meta = check_file(args.resume, cfg)
+            _resume_start(args, meta["frame"], cfg, headless)
+            _resume_outputs(args, meta, scene, headless)
         runtime.init(args.arch, threads=args.threads)
         from crushfx.simulation import Simulation
 
@@ -157,7 +161,7 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
                                  ("--save-state", args.save_state), ("--checkpoint-every", args.checkpoint_every)) if v]
         if unused:
             raise BadInput(f"{unused[0]}: a headless option (add --headless); the window records with --record")
-    video = ("--out", args.out or _default_out(scene)) if headless else ("--record", args.record)
+    video = ("--out", args.out or _default_out(scene, args.resume)) if headless else ("--record", args.record)
     if video[1] and (problem := odd_size_problem(video[1], cfg.render)) is not None:
         raise BadInput(problem)
     files = [(option, Path(value)) for option, value in (("--trace", args.trace), ("--save-state", args.save_state),
@@ -168,6 +172,7 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
         if same:
             raise BadInput(f"{option} {path}: the same file as {same[0]}")
         _not_on_a_file(option, path, files[:k] + files[k + 1:], same=False)  # the same file: said above
+    _not_on_a_checkpoint(args, files, headless, video[1])
     if headless and args.export:
         writable("--export", Path(args.export), folder=True)
         _not_on_a_file("--export", Path(args.export), files)
@@ -185,6 +190,18 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
                            f"{in_the_way[1]} export writes a file")
 
 
+def _not_on_a_checkpoint(args, files: list, headless: bool, video) -> None:
+    """BadInput when an output (not --save-state, which may update it) would be written over the checkpoint
+    --resume reads, or a trace where an interrupted run saves its checkpoint (the video's name, .interrupted.npz)."""
+    for option, path in files:
+        if args.resume and option != "--save-state" and path.resolve() == Path(args.resume).resolve():
+            raise BadInput(f"{option} {path}: the checkpoint that --resume reads")
+        if headless and option == "--trace" and not args.save_state and \
+                path.resolve() == Path(video).with_suffix(".interrupted.npz").resolve():
+            raise BadInput(f"{option} {path}: where an interrupted run saves its checkpoint (the video's name with "
+                           ".interrupted.npz); give another path")
+
+
 def _not_on_a_file(option: str, path: Path, files: list, same: bool = True) -> None:
     """BadInput when ``path`` is (``same``), or lies inside, the path of one of the other file outputs ``files``:
     the run would end, after every frame, unable to write one of them (the export folder made where the video
@@ -197,7 +214,16 @@ def _not_on_a_file(option: str, path: Path, files: list, same: bool = True) -> N
             raise BadInput(f"{option} {path}: inside {other} {file}, which is a file")
 
 
-def _default_out(scene: Path) -> Path:
+def _default_out(scene: Path, resume=None) -> Path:
+    """recordings/<scene>.mp4; a run resumed from a checkpoint at frame k: recordings/<scene>_from_<k>.mp4 (the
+    first part's video stays; the two play in sequence)."""
+    if resume:
+        from crushfx.checkpoint import read_meta
+
+        try:
+            return ROOT / "recordings" / f"{scene.stem}_from_{int(read_meta(resume)['frame']):05d}.mp4"
+        except ConfigError:  # a bad checkpoint: check_file says why, in one line
+            pass
     return ROOT / "recordings" / f"{scene.stem}.mp4"
 
 
@@ -230,6 +256,21 @@ def _resume_start(args, start: int, cfg, headless: bool) -> None:
                        f"{given}")
 
 
+def _resume_outputs(args, meta: dict, scene: Path, headless: bool) -> None:
+    """BadInput when a resumed headless run would write its video, trace or export where the run that saved the
+    checkpoint wrote them: the frames before it would be replaced, not continued."""
+    from crushfx.checkpoint import written_by_the_run
+
+    if not headless:
+        return
+    planned = {"--out": args.out or _default_out(scene, args.resume), "--trace": args.trace, "--export": args.export}
+    if (same := written_by_the_run(meta, planned)) is not None:
+        option, path = same
+        raise BadInput(f"{option} {path}: the run that saved {args.resume} wrote its frames before {meta['frame']} "
+                       f"there; this one renders from frame {meta['frame']}: give it another path (the two parts play "
+                       "in sequence)")
+
+
 def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
     """Resume if asked, then render headless or open the window."""
     start = 0
@@ -245,7 +286,7 @@ def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
             raise BadInput(problem)
         if not args.headless:
             print("no display: rendering headless (use --headless to say so)", file=sys.stderr)
-        out = Path(args.out) if args.out else _default_out(scene)
+        out = Path(args.out) if args.out else _default_out(scene, args.resume)
         render_headless(sim, out, frames=frames, export_dir=args.export,
                         export_format=args.export_format or ("ply",), trace=args.trace,
                         progress=not args.no_progress, start_frame=start, save_state=args.save_state,

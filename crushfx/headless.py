@@ -87,7 +87,6 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
     update / draw / wait / render / convert (Offscreen), simulate (the next frame's steps) and encode (handing the
     frame to the encoder thread)."""
     from crushfx import checkpoint
-    from crushfx.render.recorder import Offscreen, VideoWriter
 
     if not 0 <= start_frame < frames:
         raise ConfigError(f"render_headless: start_frame {start_frame} must be from 0 to frames - 1 ({frames - 1})")
@@ -98,59 +97,78 @@ def render_headless(sim, out: Path, frames: int, export_dir=None, export_format=
         raise ConfigError(problem)
     if (problem := nothing_starts(sim)) is not None:
         raise ConfigError(problem)
-    exporter = _Exporters(export_dir, export_format, sim, start_frame) if export_dir else None
-    offscreen = Offscreen(sim, cfg.render, timer)
-    writer = VideoWriter(out, cfg.render.fps)
-    tracer = TraceWriter(trace) if trace else None
-    bar = tqdm(total=frames - start_frame, desc=f"render {out.name}", unit="frame", disable=not progress)
-    shown = start_frame  # the frame whose state the simulation holds
     stop = checkpoint.StopRequest()
+    with stop:  # from before the first output opens: a signal during the set-up stops after the first frame
+        path = _render_frames(sim, out, frames, export_dir, export_format, trace, progress, start_frame, save_state,
+                              checkpoint_every, timer, stop)
+    if stop.requested:  # it came while the outputs were put in place, and waited for them
+        raise checkpoint.interrupted_at_the_end(stop, frames, save_state)
+    return path
+
+
+def _render_frames(sim, out, frames, export_dir, export_format, trace, progress, start_frame, save_state,
+                   checkpoint_every, timer, stop) -> Path | None:
+    """render_headless's frames under the active ``stop``; the outputs are put in place while it holds signals."""
+    from crushfx import checkpoint
+    from crushfx.render.recorder import Offscreen, VideoWriter
+
+    outputs = {"--out": out, "--trace": trace, "--export": export_dir}  # what a checkpoint records of this run
+    exporter = _Exporters(export_dir, export_format, sim, start_frame) if export_dir else None
+    writer = tracer = offscreen = bar = None
     try:
-        with stop:
-            for frame in range(start_frame, frames):
-                offscreen.submit()  # GGUI renders this frame on a worker thread while the next one simulates
-                if exporter is not None:
-                    exporter.add_frame(frame, sim)
-                if tracer is not None:
-                    tracer.write(frame, sim)
-                if frame + 1 < frames and not stop.requested:
-                    t0 = time.perf_counter()
-                    sim.step_frame()
-                    if timer is not None:
-                        ti.sync()
-                        timer.add("simulate", t0)
-                    shown = frame + 1
-                    if save_state is not None and checkpoint_every and shown % checkpoint_every == 0:
-                        checkpoint.save_state(sim, save_state, shown)
-                _write(offscreen, writer, timer)
-                bar.update(1)
+        offscreen = Offscreen(sim, sim.cfg.render, timer)
+        writer = VideoWriter(out, sim.cfg.render.fps)
+        tracer = TraceWriter(trace) if trace else None
+        bar = tqdm(total=frames - start_frame, desc=f"render {out.name}", unit="frame", disable=not progress)
+        shown = start_frame  # the frame whose state the simulation holds
+        for frame in range(start_frame, frames):
+            offscreen.submit()  # GGUI renders this frame on a worker thread while the next one simulates
+            if exporter is not None:
+                exporter.add_frame(frame, sim)
+            if tracer is not None:
+                tracer.write(frame, sim)
+            if frame + 1 < frames and not stop.requested:
+                t0 = time.perf_counter()
+                sim.step_frame()
                 if timer is not None:
-                    timer.next_frame()
-                if stop.requested:
-                    if shown == frame and checkpoint.resumable(sim):  # the signal came before this frame's step:
-                        sim.step_frame()  # the checkpoint holds the next frame, as at every other moment
-                        shown = frame + 1
-                    raise checkpoint.interrupted(sim, stop, shown, save_state, out)
+                    ti.sync()
+                    timer.add("simulate", t0)
+                shown = frame + 1
+                if save_state is not None and checkpoint_every and shown % checkpoint_every == 0:
+                    checkpoint.save_state(sim, save_state, shown, outputs)
+            _write(offscreen, writer, timer)
+            bar.update(1)
+            if timer is not None:
+                timer.next_frame()
+            if stop.requested:
+                if shown == frame and checkpoint.resumable(sim):  # the signal came before this frame's step:
+                    sim.step_frame()  # the checkpoint holds the next frame, as at every other moment
+                    shown = frame + 1
+                # frames start_frame..frame are written: frame + 1 is the first the run did not render
+                raise checkpoint.interrupted(sim, stop, frame + 1, save_state, out, outputs)
     except (UnstableError, KeyboardInterrupt):
-        try:
-            if offscreen.pending:  # the frame drawn before the failed step
-                _write(offscreen, writer, timer)
-        except BaseException:
-            abort_outputs(writer, exporter, tracer)
-            raise
-        finish_outputs(writer, exporter, tracer)
+        with stop.holding():  # a further signal waits: the outputs of the frames so far are finished whole
+            try:
+                if offscreen is not None and offscreen.pending:  # the frame drawn before the failed step
+                    _write(offscreen, writer, timer)
+            except BaseException:
+                abort_outputs(writer, exporter, tracer)
+                raise
+            finish_outputs(writer, exporter, tracer)
         raise
     except BaseException:
         abort_outputs(writer, exporter, tracer)
         raise
     finally:
-        bar.close()
-        offscreen.close()
-    path = finish_outputs(writer, exporter, tracer)
-    if save_state is not None:  # the frame after the last rendered one: a run resumed from it renders that first
-        with checkpoint.StopRequest():  # a signal now waits for the checkpoint: every frame is already written
+        if bar is not None:
+            bar.close()
+        if offscreen is not None:
+            offscreen.close()
+    with stop.holding():  # every frame is rendered: a signal now waits for the outputs and the checkpoint
+        path = finish_outputs(writer, exporter, tracer)
+        if save_state is not None:  # the frame after the last rendered one: a run resumed from it renders that first
             sim.step_frame()
-            checkpoint.save_state(sim, save_state, frames)
+            checkpoint.save_state(sim, save_state, frames, outputs)
     return path
 
 

@@ -103,6 +103,68 @@ def test_sigterm_finishes_video_trace_and_checkpoint_then_resume_matches(tmp_pat
     assert all(np.array_equal(ru[k], rr[k]) for k in ru)
 
 
+def _signal_during(monkeypatch, owner, name, *signums, when=lambda *a: True):
+    """Make ``owner.name`` send ``signums`` to this process (once, the first time ``when(args)`` holds) before it
+    runs: a signal at that moment of a headless run."""
+    original, sent = getattr(owner, name), []
+
+    def wrapped(*args, **kwargs):
+        if not sent and when(*args):
+            sent.append(True)
+            for signum in signums:
+                os.kill(os.getpid(), signum)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, wrapped)
+
+
+def _small_cfg(scene):
+    return crushfx.load_config(ROOT / "configs" / scene, ["render.width=96", "render.height=64"])
+
+
+def test_a_signal_while_the_outputs_are_put_in_place_waits_for_them(tmp_path, monkeypatch):
+    """A user audit: a Ctrl-C as the last frame's outputs were finished removed the USD, the trace and the
+    checkpoint (SIGTERM left partial files). The signal now waits: every output whole, then 143 saying so."""
+    from crushfx import headless
+
+    _signal_during(monkeypatch, headless.TraceWriter, "finish", signal.SIGTERM, signal.SIGTERM)  # twice: held
+    out, trace, ck = tmp_path / "v.gif", tmp_path / "t.jsonl", tmp_path / "ck.npz"
+    with crushfx.Simulation(_small_cfg("bouncy.toml")) as sim, pytest.raises(checkpoint.Interrupted) as exc:
+        headless.render_headless(sim, out, frames=3, trace=trace, save_state=ck, progress=False)
+    assert exc.value.exit_code == 143 and "after the last frame: every frame rendered and every output complete" \
+        in exc.value.message and str(ck) in exc.value.message
+    assert len(list(iio.imiter(out))) == 3 and len(trace.read_text().splitlines()) == 3
+    assert checkpoint.read_meta(ck)["frame"] == 3 and not list(tmp_path.glob(".*"))
+
+
+def test_a_second_sigterm_stops_at_once_with_143_and_the_frames_so_far(tmp_path, monkeypatch):
+    """The second signal ended the run with 130 whatever it was, and said only "interrupted"."""
+    from crushfx import headless
+
+    out, trace = tmp_path / "v.gif", tmp_path / "t.jsonl"
+    with crushfx.Simulation(_small_cfg("bouncy.toml")) as sim:
+        _signal_during(monkeypatch, type(sim), "step_frame", signal.SIGTERM, signal.SIGTERM,
+                       when=lambda s: s.solver.n_steps >= 2 * s.cfg.solver.substeps)  # in the third frame's step
+        with pytest.raises(checkpoint.Interrupted) as exc:
+            headless.render_headless(sim, out, frames=10, trace=trace, progress=False)
+    assert exc.value.exit_code == 143 and exc.value.message.startswith("interrupted again by SIGTERM: stopped at once")
+    rows = [json.loads(r)["frame"] for r in trace.read_text().splitlines()]
+    assert rows == [0, 1, 2] and len(list(iio.imiter(out))) == 3 and not list(tmp_path.glob(".*"))
+
+
+def test_an_interrupted_fracture_scene_names_the_first_frame_it_did_not_render(tmp_path, monkeypatch):
+    """Without a checkpoint (fracture), a signal before a frame's step said "before frame 2" of a run whose video and
+    trace held frames 0-2."""
+    from crushfx import headless
+
+    _signal_during(monkeypatch, headless.TraceWriter, "write", signal.SIGINT, when=lambda _self, frame, *_: frame == 2)
+    out, trace = tmp_path / "v.mp4", tmp_path / "t.jsonl"  # a gif merges the tear's first, alike frames
+    with crushfx.Simulation(_small_cfg("sheet_tear.toml")) as sim, pytest.raises(checkpoint.Interrupted) as exc:
+        headless.render_headless(sim, out, frames=10, trace=trace, progress=False)
+    assert exc.value.exit_code == 130 and "before frame 3; no checkpoint" in exc.value.message
+    assert len(trace.read_text().splitlines()) == 3 and len(list(iio.imiter(out))) == 3
+
+
 @pytest.fixture(scope="module")
 def checkpoint_dir(tmp_path_factory):
     """A folder with b.npz (the can after 3 frames) and junk.npz (random bytes), made once for the cases below."""
@@ -257,12 +319,57 @@ def test_hand_edited_direct_checkpoint_is_one_line_and_exit_2(tmp_path, capsys, 
                                                                                         "--frames)"),
     (["configs/can_crush.toml", "--checkpoint-every", "2"], "needs --save-state"),
     (["configs/can_crush.toml", "--save-state", "{d}/x.txt"], "must end in .npz"),
+    # a user audit: messages that named the wrong thing
+    (["configs/can_crush.toml", "--resume", "{d}"], "a folder, not a checkpoint"),
+    (["configs/can_crush.toml", "--checkpoint-every", "0", "--save-state", "{d}/x.npz"], "K must be >= 1, got 0"),
 ])
 def test_bad_checkpoint_use_is_one_line_and_exit_2(checkpoint_dir, tmp_path, capsys, args, needle):
     capsys.readouterr()
     code = main([a.format(d=checkpoint_dir) for a in args] + ["--headless", "--out", str(tmp_path / "o.mp4"), *SMALL])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert code == 2 and len(err) == 1 and needle in err[0], err
+
+
+def test_a_resumed_run_does_not_write_over_the_first_parts_outputs(checkpoint_dir, tmp_path, capsys):
+    """A user audit: a resume with the first run's --out (or trace, or export) replaced its frames, silently; a
+    trace written on the checkpoint being read destroyed it. Each is one line, exit 2, nothing written; a resume
+    without --out goes to <scene>_from_<frame>.mp4, beside the first part's <scene>.mp4."""
+    from crushfx import cli
+
+    d, base = checkpoint_dir, ["configs/can_crush.toml", "--headless", "--frames", "5", *SMALL]
+    ck, before = d / "b.npz", (d / "b.npz").read_bytes()
+    for extra, needle in (
+            (["--out", str(d / "b.mp4")], f"--out {d / 'b.mp4'}: the run that saved {ck} wrote its frames before 3 "
+                                          "there; this one renders from frame 3"),
+            (["--out", str(tmp_path / "c.mp4"), "--trace", str(ck)], f"--trace {ck}: the checkpoint that --resume "
+                                                                     "reads"),
+            (["--out", str(tmp_path / "c.mp4"), "--trace", str(tmp_path / "c.interrupted.npz")],
+             "where an interrupted run saves its checkpoint")):
+        capsys.readouterr()
+        code = main([*base, "--resume", str(ck), *extra])
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert code == 2 and len(err) == 1 and needle in err[0], err
+    assert ck.read_bytes() == before and not (tmp_path / "c.mp4").exists()
+    assert cli._default_out(Path("configs/can_crush.toml"), ck).name == "can_crush_from_00003.mp4"
+    assert cli._default_out(Path("configs/can_crush.toml")).name == "can_crush.mp4"
+
+
+def test_a_damaged_member_of_a_checkpoint_is_one_line(checkpoint_dir, tmp_path, capsys):
+    """A bad CRC inside a readable archive raised zipfile's traceback (exit 1) from the checks."""
+    import zipfile
+
+    bad = tmp_path / "bad.npz"
+    data = bytearray((checkpoint_dir / "b.npz").read_bytes())
+    with zipfile.ZipFile(checkpoint_dir / "b.npz") as z:
+        info = next(i for i in z.infolist() if i.filename == "state/particle_x.npy")
+    data[info.header_offset + 30 + len(info.filename) + len(info.extra) + 200] ^= 0xFF
+    bad.write_bytes(bytes(data))
+    capsys.readouterr()
+    code = main(["configs/can_crush.toml", "--headless", "--frames", "5", "--resume", str(bad), "--out",
+                 str(tmp_path / "o.mp4"), *SMALL])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 2 and len(err) == 1 and "state/particle_x is damaged (BadZipFile" in err[0], err
+    assert not (tmp_path / "o.mp4").exists()
 
 
 def probes(thread_counts, *names: str) -> list[dict]:
