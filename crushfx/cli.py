@@ -117,9 +117,9 @@ def _run(args) -> int:
         headless = args.headless or not os.environ.get("DISPLAY")
         _check_outputs(args, scene, headless, cfg)
         if not headless:
-            from crushfx.render import window
+            from crushfx.render.display import display_problem
 
-            problem = window.display_problem()
+            problem = display_problem()
             if problem:
                 raise BadInput(f"{problem}; render headless instead: python main.py {scene} --headless")
         if args.resume:  # a bad or foreign checkpoint is refused before the scene is built

@@ -214,3 +214,12 @@ def test_follow_translates_the_camera_with_the_centre_of_mass_except_while_dragg
     last = inp.follow(cam, [0.5, 0.2, 0], last, False, 1.0)  # reset (R): back, and the camera where it was
     np.testing.assert_allclose(cam.lookat, [0.5, 0, 0], atol=1e-15)
     np.testing.assert_allclose(cam.position, [0.5, 1, 2], atol=1e-15)
+
+
+def test_the_panel_keeps_its_first_size_in_pixels_when_the_window_is_resized():
+    """A window audit: GGUI keeps a sub-window's pixels (0.32 x 960 = 307 px) when the window shrinks to 640 px, so
+    the panel then covers 0.48 of it; the test by fractions let clicks at 0.33-0.46 pick particles behind it."""
+    rect, first = (0.0, 0.0, 0.32, 1.0), (960, 540)
+    assert inp.on_panel(rect, (0.31, 0.5)) and not inp.on_panel(rect, (0.33, 0.5))  # not resized
+    assert inp.on_panel(rect, (0.45, 0.5), (640, 360), first) and not inp.on_panel(rect, (0.49, 0.5), (640, 360), first)
+    assert not inp.on_panel(rect, (0.25, 0.5), (1920, 1080), first)  # a larger window: the panel is 0.16 of it

@@ -43,6 +43,21 @@ def test_a_top_down_camera_shows_the_body(tmp_path):
     assert (np.abs(frame - bg).max(axis=2) > 8).mean() > 0.02  # the ball covers some of the frame
 
 
+@pytest.mark.parametrize("suffix", [".mp4", ".gif"])
+def test_a_recording_keeps_its_first_frame_size(tmp_path, suffix):
+    """A window audit: resizing the window while recording an .mp4 ended the session ("All images in a movie
+    should have same size") and removed the recording and the trace; a .gif mixed sizes. Later frames are scaled
+    to the first one's size."""
+    from crushfx.render.recorder import VideoWriter
+
+    writer = VideoWriter(tmp_path / f"r{suffix}", 30)
+    for h, w, level in ((64, 96, 40), (36, 64, 120), (128, 192, 200)):
+        writer.append(np.full((h, w, 3), level, np.uint8))
+    frames = np.stack(list(iio.imiter(writer.finish())))
+    assert frames.shape[:3] == (3, 64, 96)
+    assert [int(np.median(f)) for f in frames] == pytest.approx([40, 120, 200], abs=3)
+
+
 def test_no_frame_loses_the_body(tmp_path):
     """GGUI offscreen sometimes drops the body's mesh from a draw (measured: a few frames in a hundred); the
     recorder redraws such frames. Over 60 frames of the bouncing metal ball no frame's coverage dips below 90 % of

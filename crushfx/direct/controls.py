@@ -6,6 +6,8 @@ it) is the window's (render/window.py ``_events``). W A S D / Q E need nothing h
 
 import math
 
+from crushfx.render.input import on_panel
+
 # (attribute of DirectSimulation, label, low, high as multiples of the scene's own value); a label beside its slider
 # shows about 12 characters of the panel's width
 SLIDERS = (
@@ -31,10 +33,8 @@ class DirectPanel:
             base = getattr(d, name) or 1.0  # a scene value of 0 (noise, bulge) still gets a usable range
             self.ranges[name] = (lo * base, hi * base)
 
-    def contains(self, cursor) -> bool:
-        x, y, w, h = self.rect
-        u, v = float(cursor[0]), 1.0 - float(cursor[1])
-        return x <= u <= x + w and y <= v <= y + h
+    def contains(self, cursor, shape=None, first_shape=None) -> bool:
+        return on_panel(self.rect, cursor, shape, first_shape)
 
     def draw(self, gui, tuning=None, r=None) -> tuple[set[str], set[str]]:
         """Draw the panel; returns (spring tunings changed: always empty, buttons clicked: "reset", "pause")."""

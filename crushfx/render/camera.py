@@ -16,10 +16,11 @@ def make_camera(render: RenderConfig):
     return cam
 
 
-def light_scene(scene, render: RenderConfig) -> None:
-    """Ambient plus a key light above and behind the camera."""
-    pos = np.asarray(render.camera_position, float)
-    look = np.asarray(render.camera_lookat, float)
+def light_scene(scene, render: RenderConfig, position=None, lookat=None) -> None:
+    """Ambient plus a key light above and behind the camera at ``position`` looking at ``lookat`` (default: the
+    scene's camera; the window passes its own, so an orbited view stays lit from behind the viewer)."""
+    pos = np.asarray(render.camera_position if position is None else position, float)
+    look = np.asarray(render.camera_lookat if lookat is None else lookat, float)
     dist = float(np.linalg.norm(pos - look)) or 1.0
     key = pos + np.array([0.3, 1.0, 0.2]) * dist
     scene.ambient_light((0.35, 0.35, 0.38))

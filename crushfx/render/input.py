@@ -214,3 +214,16 @@ def follow(camera: OrbitCamera, com, last, hold: bool, limit: float) -> np.ndarr
     if not hold and np.isfinite(delta).all() and np.linalg.norm(delta) <= limit:
         camera.translate(delta)
     return com if np.isfinite(com).all() else last
+
+
+def on_panel(rect, cursor, shape=None, first_shape=None) -> bool:
+    """Whether a cursor (u, v) in [0, 1]^2, origin bottom-left, lies on a GGUI sub-window of ``rect`` (x, y, w, h:
+    fractions of the window, y from the top). GGUI sizes a sub-window once, in pixels of the window's first size
+    ``first_shape`` (width, height), and keeps them when the window is resized to ``shape``: the fractions are
+    taken of the first size (after a resize to 640 px the panel of 0.32 x 960 px covered 0.48 of the window, and
+    clicks on its right part picked particles behind it)."""
+    x, y, w, h = rect
+    sx = first_shape[0] / shape[0] if shape is not None and first_shape is not None else 1.0
+    sy = first_shape[1] / shape[1] if shape is not None and first_shape is not None else 1.0
+    u, v = float(cursor[0]), 1.0 - float(cursor[1])
+    return x * sx <= u <= (x + w) * sx and y * sy <= v <= (y + h) * sy

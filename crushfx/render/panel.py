@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 from crushfx import builder
 from crushfx.config import Config, Integrator, replace
+from crushfx.render.input import on_panel
 
 # Live parameters; "bending_rings" is applied on reset, "integrator" by rebuilding at once (state carried over).
 LIVE = ("stiffness", "damping", "yield_strain", "hardening", "max_strain", "acceleration", "substeps", "gravity")
@@ -123,11 +124,10 @@ class Panel:
             "drag_hz": (0.5, 20.0),
         }
 
-    def contains(self, cursor) -> bool:
-        """Whether a cursor (u, v), origin bottom-left, lies on the panel (clicks there are not picks)."""
-        x, y, w, h = self.rect
-        u, v = float(cursor[0]), 1.0 - float(cursor[1])
-        return x <= u <= x + w and y <= v <= y + h
+    def contains(self, cursor, shape=None, first_shape=None) -> bool:
+        """Whether a cursor (u, v), origin bottom-left, lies on the panel (clicks there are not picks); see
+        :func:`on_panel`."""
+        return on_panel(self.rect, cursor, shape, first_shape)
 
     def draw(self, gui, tuning: Tuning, r: Readout) -> tuple[set[str], set[str]]:
         """Draw the panel; returns (names of the tuning values changed, buttons clicked: "reset", "pause")."""

@@ -308,6 +308,15 @@ class SessionClock:
         return n
 
 
+def resized(frame: np.ndarray, shape) -> np.ndarray:
+    """``frame`` (H, W, C) scaled to ``shape`` (H', W') by nearest neighbour (a recording of a resized window keeps
+    its first size; each pixel taken from the nearest one, no filtering)."""
+    h, w = frame.shape[:2]
+    rows = np.minimum((np.arange(shape[0]) + 0.5) * h / shape[0], h - 1).astype(np.intp)
+    cols = np.minimum((np.arange(shape[1]) + 0.5) * w / shape[1], w - 1).astype(np.intp)
+    return np.ascontiguousarray(frame[rows][:, cols])
+
+
 class VideoWriter:
     """Append frames to ``path`` (.mp4 or .gif); ``finish()`` renames the complete file into place.
     ``stream``: a .gif is written as the frames come (:class:`GifStream`: a recording of unknown length), not
@@ -335,6 +344,7 @@ class VideoWriter:
                                              pixelformat="yuv420p", ffmpeg_log_level="error",
                                              output_params=["-preset", "veryfast"])
         self.frames = 0  # appended
+        self.shape = None  # (H, W) of the first frame: every frame is encoded at it (a resized window's too)
         self.encoded = 0  # handed to the encoder by the worker
         self.encode_ms = 0.0  # worker time spent in the encoder
         self._queue: queue.Queue = queue.Queue(self.QUEUE)
@@ -377,6 +387,10 @@ class VideoWriter:
         if self._error is not None:
             self.abort()
             self._raise()
+        if self.shape is None:
+            self.shape = frame.shape[:2]
+        elif frame.shape[:2] != self.shape:  # the window was resized: the encoder takes one size (it failed)
+            frame = resized(frame, self.shape)
         self._queue.put((frame, int(copies)))
         self.frames += int(copies)
 

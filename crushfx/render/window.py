@@ -14,10 +14,7 @@ frame costs max(simulate, draw) rather than their sum; ``self.sim`` is then the 
 written into each frame, which the view, panel, picking and trace read.
 """
 
-import ctypes
-import ctypes.util
 import math
-import os
 import signal
 import sys
 import time
@@ -49,56 +46,9 @@ ORBIT_PITCH = 0.5 * math.pi  # radians of pitch for a drag across the whole heig
 MOVE_SPEED = 0.5  # arrow keys: camera distances per second
 ZOOM_RATE = 1.0  # Z / X: e-folds of distance per second
 SMOOTH = 0.1  # weight of the newest frame in the panel's moving averages
+NONFINITE = "non-finite state: R resets (lower stiffness or dt)"  # the panel's message on a blow-up
 FOLLOW_LIMIT = 1e3  # F: the longest move of the body's centre in one frame that the camera follows, in body sizes
 WARMUP = 10  # frames left out of the summary's figures (kernel compilation)
-
-
-# -- can a window be opened here? -------------------------------------------------------------------------
-class _VkInstanceCreateInfo(ctypes.Structure):
-    _fields_ = [("sType", ctypes.c_int), ("pNext", ctypes.c_void_p), ("flags", ctypes.c_uint32),
-                ("pApplicationInfo", ctypes.c_void_p), ("enabledLayerCount", ctypes.c_uint32),
-                ("ppEnabledLayerNames", ctypes.c_void_p), ("enabledExtensionCount", ctypes.c_uint32),
-                ("ppEnabledExtensionNames", ctypes.c_void_p)]
-
-
-def display_problem() -> str | None:
-    """None when a GGUI window can be opened (an X server answers and Vulkan has a device), else a one-line
-    reason. Checked through libX11 and libvulkan directly, before Taichi is initialised."""
-    display = os.environ.get("DISPLAY")
-    if not display:
-        return "no display (DISPLAY is not set)"
-    name = ctypes.util.find_library("X11")
-    if name is None:
-        return "no display: libX11 is not installed"
-    x11 = ctypes.CDLL(name)
-    x11.XOpenDisplay.restype = ctypes.c_void_p
-    x11.XOpenDisplay.argtypes = [ctypes.c_char_p]
-    x11.XCloseDisplay.argtypes = [ctypes.c_void_p]
-    handle = x11.XOpenDisplay(display.encode())
-    if not handle:
-        return f"no display: cannot connect to the X server at DISPLAY={display}"
-    x11.XCloseDisplay(handle)
-    return _vulkan_problem()
-
-
-def _vulkan_problem() -> str | None:
-    try:
-        vk = ctypes.CDLL("libvulkan.so.1")
-    except OSError:
-        return "no Vulkan driver: libvulkan.so.1 is not installed (apt-get install libvulkan1 mesa-vulkan-drivers)"
-    instance = ctypes.c_void_p()
-    info = _VkInstanceCreateInfo(sType=1)  # VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO
-    vk.vkCreateInstance.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    if vk.vkCreateInstance(ctypes.byref(info), None, ctypes.byref(instance)) != 0:
-        return "no Vulkan driver: vkCreateInstance failed (apt-get install mesa-vulkan-drivers)"
-    count = ctypes.c_uint32(0)
-    vk.vkEnumeratePhysicalDevices.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    vk.vkEnumeratePhysicalDevices(instance, ctypes.byref(count), None)
-    vk.vkDestroyInstance.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-    vk.vkDestroyInstance(instance, None)
-    if count.value == 0:
-        return "no Vulkan driver: no Vulkan device found (apt-get install mesa-vulkan-drivers)"
-    return None
 
 
 def run_interactive(sim, scene_path, record=None, trace=None, max_frames: int | None = None,
@@ -262,7 +212,7 @@ class Sandbox:
             elif key in ("f", "F"):
                 self.follow_com = None if self.follow_com is not None else self.sim.center_of_mass()
             elif self.direct and key in (ti.ui.LMB, ti.ui.RMB):
-                if not self.panel.contains(self.window.get_cursor_pos()):  # seed 000's mouse
+                if not self._on_panel(self.window.get_cursor_pos()):  # seed 000's mouse
                     if key == ti.ui.RMB:
                         self._reset()  # right: the crush back to its start, as R
                     else:
@@ -297,9 +247,14 @@ class Sandbox:
                                          FOLLOW_LIMIT * self.extent)
 
     # -- picking ---------------------------------------------------------------------------------------------
+    def _on_panel(self, cursor) -> bool:
+        """The cursor is on the panel, which GGUI keeps at its first size in pixels when the window is resized."""
+        render = self.sim.cfg.render
+        return self.panel.contains(cursor, self.window.get_window_shape(), (render.width, render.height))
+
     def _start_pick(self) -> None:
         cursor = self.window.get_cursor_pos()
-        if self.panel.contains(cursor):
+        if self._on_panel(cursor):
             return
         origin, d = self.camera.ray(cursor, self.window.get_window_shape())
         x = self.sim.positions()
@@ -336,9 +291,7 @@ class Sandbox:
         try:
             self.sim.step(self.tuning.substeps)  # paused, the direct model only redraws with the panel's clamp
         except UnstableError as exc:
-            self.paused = True
-            self.message, self.alert = "non-finite state: R resets (lower stiffness or dt)", True
-            print(f"unstable: {exc}", file=sys.stderr)
+            self._unstable(exc)
             return None
         ti.sync()
         self.sim_frames += 1  # stepped (the recording starts after the first: the kernels have compiled)
@@ -346,6 +299,13 @@ class Sandbox:
             return None
         self.frame += 1
         return 1e3 * (time.perf_counter() - t0)
+
+    def _unstable(self, exc) -> None:
+        """Pause on a non-finite state and say so, in the panel and once on stderr."""
+        if not (self.paused and self.message == NONFINITE):
+            print(f"unstable: {exc}", file=sys.stderr)
+        self.paused = True
+        self.message, self.alert = NONFINITE, True
 
     def _submit(self) -> None:
         """Start the next frame on the worker unless paused, with the push and pick just set on the mirror."""
@@ -363,10 +323,8 @@ class Sandbox:
         try:  # keep DEPTH frames in flight while running; drain them while paused
             got = self.worker.receive() if len(self.worker.pending) >= (pipeline.DEPTH if running else 1) else None
             self._submit()
-        except UnstableError as exc:
-            self.paused = True
-            self.message, self.alert = "non-finite state: R resets (lower stiffness or dt)", True
-            print(f"unstable: {exc}", file=sys.stderr)
+        except UnstableError as exc:  # the frame in flight behind it fails too: said once
+            self._unstable(exc)
             return None
         except RuntimeError as exc:  # the worker died or could not start: go on in this process from the mirror
             print(f"{exc}; simulating in the window's process", file=sys.stderr)
@@ -401,7 +359,7 @@ class Sandbox:
         self.canvas.set_background_color(tuple(render.background))
         self.camera.apply(self.ti_camera)
         self.scene.set_camera(self.ti_camera)
-        light_scene(self.scene, render)
+        light_scene(self.scene, render, self.camera.position, self.camera.lookat)
         self.view.draw(self.scene)
         if self.pick >= 0 and self.pick_ray is not None:
             target = inp.point_on_ray(*self.pick_ray, self.pick_depth)
