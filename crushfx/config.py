@@ -64,11 +64,14 @@ Vec3 = tuple[float, float, float]
 
 
 MAX_SUBSTEPS = 100_000  # solver steps per rendered frame, given (solver.substeps) or chosen (xpbd's dt = "auto")
-# every number of a scene is at most this in magnitude (inf where a key allows it): past it, products and squares
-# (a weld tolerance, a stable dt, float32 fields) overflow, and the error came from far downstream without the key
+# every number of a scene is at most this in magnitude (inf where a key allows it, a seed's 64 bits): past it,
+# products and squares (a weld tolerance, a stable dt, float32 fields) overflow, and the error came from far
+# downstream without the key
 MAX_MAGNITUDE = 1e12
-MIN_LENGTH_OR_TIME = 1e-12  # solver.dt (s) and contact.thickness (m) when given: below it, 0 in float32
-MIN_MASS = 1e-12  # kg, body.mass: a float32 particle mass of a lighter body underflows to 0
+# a given solver.dt (s) or contact.thickness (m), and body.mass (kg), at least this: far below any scene, and
+# before float32's underflow (a body.mass of 1e-300 was 0 in float32 and made the stable dt nan)
+MIN_LENGTH_OR_TIME = 1e-12
+MIN_MASS = 1e-12
 
 
 @dataclass(frozen=True)
@@ -244,7 +247,7 @@ class DirectConfig:
     bulge: float = _f(0.3, ge=0.0)  # sideways push per unit of push along the force
     noise: float = _f(0.3, ge=0.0)  # seeded random push per unit of push along the force
     noise_smoothing: int = _f(2, ge=0, le=50)  # 1-ring averaging passes of the noise vectors
-    seed: int = _f(0, ge=0)
+    seed: int = _f(0, ge=0, le=2**63 - 1, any_size=True)  # any 64-bit seed (not held to MAX_MAGNITUDE)
     axes: Vec3 = _f((1.0, 1.0, 1.0))  # per-axis mask (0 or 1) of the displayed residual
     filter: DirectFilter = DirectFilter.NONE
     autostart: bool = True  # crush from the first frame (the window's left mouse toggles it)
@@ -303,12 +306,14 @@ def _check_number(key: str, value, meta: dict, want_int: bool):
     # numbers.Real: Python's and numpy's numbers (np.int64, np.float32) alike; bools (numpy's too) are not numbers
     if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
         raise ConfigError(f"{key}: expected {'an integer' if want_int else 'a number'}, got {value!r}")
+    if isinstance(value, numbers.Integral) and abs(int(value)) > MAX_MAGNITUDE and not meta.get("any_size"):
+        raise ConfigError(f"{key}: must be within +-{MAX_MAGNITUDE:g}, got {value!r}")  # before float() overflows
     if want_int and not (isinstance(value, numbers.Integral) or float(value).is_integer()):
         raise ConfigError(f"{key}: expected an integer, got {value!r}")
     value = int(value) if want_int else float(value)
     if not math.isfinite(value) and not (meta.get("inf") and value == math.inf):
         raise ConfigError(f"{key}: must be finite{' or inf' if meta.get('inf') else ''}, got {value!r}")
-    if math.isfinite(value) and abs(value) > MAX_MAGNITUDE:
+    if math.isfinite(value) and abs(value) > MAX_MAGNITUDE and not meta.get("any_size"):
         raise ConfigError(f"{key}: must be within +-{MAX_MAGNITUDE:g}, got {value!r}")
     for op, test, word in (("gt", lambda a, b: a > b, ">"), ("ge", lambda a, b: a >= b, ">="),
                            ("lt", lambda a, b: a < b, "<"), ("le", lambda a, b: a <= b, "<=")):
@@ -441,6 +446,8 @@ def _validate(cfg: Config) -> None:
             if w.type is not WallType.PRESS and given:
                 raise ConfigError(f"{key}.{name}: only a press travels (type = \"press\"); a {w.type.value} stands "
                                   "still")
+        if w.type is WallType.PRESS and w.retract and w.travel == 0:
+            raise ConfigError(f"{key}.retract: a press retracts after its travel; give travel > 0 (0 never stops)")
         if w.type is WallType.BOX and w.size > 0:
             raise ConfigError(f"{key}.size: the drawn size of a plane or press; a box is drawn at its min and max")
         if w.type is WallType.PRESS and w.travel > 0 and math.hypot(*w.velocity) == 0:
@@ -458,7 +465,7 @@ def _validate(cfg: Config) -> None:
     if cfg.springs.dihedral_damping > 0 and cfg.springs.dihedral_stiffness == 0:
         raise ConfigError("springs.dihedral_damping: the hinges' dashpot, and there are no hinges: give "
                           "springs.dihedral_stiffness > 0 too, or leave it 0")
-    if cfg.render.camera_position == cfg.render.camera_lookat:
+    if math.dist(cfg.render.camera_position, cfg.render.camera_lookat) < 1e-9:  # no view direction
         raise ConfigError(f"render.camera_lookat: the camera looks at its own position "
                           f"{list(cfg.render.camera_lookat)}; it must look at another point")
     for key, rgb in (("render.color", cfg.render.color), ("render.background", cfg.render.background),

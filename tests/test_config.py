@@ -58,6 +58,9 @@ def test_defaults_fill_missing_keys():
     ({"body": {"mass": 1e-300}}, "body.mass"),  # 0 in float32: a stable dt of nan
     ({"solver": {"dt": 1e-300}}, "solver.dt"),
     ({"contact": {"thickness": 1e-300}}, "contact.thickness"),
+    ({"solver": {"substeps": 10**400}}, "solver.substeps"),  # float() of it raised OverflowError
+    ({"walls": [{"type": "press", "retract": True}]}, "walls[0].retract"),  # no travel: it never stops
+    ({"render": {"camera_position": [0.0, 0.0, 1e-13], "camera_lookat": [0, 0, 0]}}, "render.camera_lookat"),
 ])
 def test_bad_values_name_the_key(data, key):
     with pytest.raises(ConfigError) as info:
@@ -110,6 +113,10 @@ def test_numpy_values_are_numbers_in_a_dict_config():
         assert "\n" not in str(info.value)
 
 
+def test_a_seed_takes_any_64_bit_value():
+    assert load_config({"direct": {"seed": 2**63 - 1}}).direct.seed == 2**63 - 1
+
+
 def test_set_on_an_item_of_a_list_the_scene_lacks_says_so():
     with pytest.raises(ConfigError, match=r"--set pins.0.min: the scene has no pins, so no item 0; give the whole "
                                           r"list: --set 'pins=\[\{\.\.\.\}\]'"):
@@ -117,8 +124,9 @@ def test_set_on_an_item_of_a_list_the_scene_lacks_says_so():
 
 
 def test_every_key_is_in_the_readmes_configuration_reference():
-    """The README's table names every key of every section (an audit found fracture.* and direct.* without
-    defaults, direct.c not named at all); walls' and pins' keys are named in their rows and paragraph."""
+    """The README's reference names every key of every section (an audit found direct.c not named at all; names
+    only: the defaults and ranges beside them are read by hand); walls' and pins' keys are named in their rows and
+    paragraph."""
     import dataclasses
     import typing
 

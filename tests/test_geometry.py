@@ -16,6 +16,7 @@ from crushfx.geometry import (
     boundary_edges,
     can,
     catmull_clark,
+    catmull_clark_vertices,
     csr_adjacency,
     cube,
     drop_degenerate,
@@ -447,3 +448,13 @@ def test_fit_and_place():
     assert np.allclose(np.abs(moved - [0, 1, 0]).max(axis=0), 1.0)
     with pytest.raises(MeshError, match="size"):
         fit(v, 0.0, (0, 0, 0))
+
+
+@pytest.mark.parametrize("make", [lambda: make_primitive("sheet", {"nx": 5, "nz": 4}),
+                                  lambda: make_primitive("icosphere", {"subdivisions": 1})])
+def test_catmull_clark_vertices_counts_what_catmull_clark_makes(make):
+    """body.subdivide is checked against MAX_VERTICES by this count, before subdividing: an open sheet (boundary
+    edges) and a closed icosphere, 1-3 iterations."""
+    v, t = make()
+    for iterations in (1, 2, 3):
+        assert catmull_clark_vertices(len(v), t, iterations) == len(catmull_clark(v, t, iterations)[0])

@@ -16,6 +16,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
+from crushfx.config import MAX_MAGNITUDE  # every number of a scene, body.params too
 from crushfx.errors import MeshError
 
 MAX_VERTICES = 5_000_000
@@ -38,8 +39,8 @@ def _check_value(prim: str, key: str, kind: str, value) -> int | float:
     name = f"primitive '{prim}': parameter '{key}'"
     if isinstance(value, bool) or not isinstance(value, Real):
         raise MeshError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(float(value)):
-        raise MeshError(f"{name} must be finite, got {value!r}")
+    if abs(value) > MAX_MAGNITUDE or not math.isfinite(float(value)):  # abs first: float(10**400) overflows
+        raise MeshError(f"{name} must be finite and within +-{MAX_MAGNITUDE:g}, got {value!r}")
     if kind in ("count", "around", "subdivisions"):
         if not isinstance(value, Integral) and not float(value).is_integer():
             raise MeshError(f"{name} must be an integer, got {value!r}")
