@@ -16,7 +16,6 @@ The file is written to a temporary name in the same directory and renamed into p
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
@@ -175,7 +174,8 @@ def save_state(sim, path: str | Path, frame: int, outputs: dict | None = None) -
 def written_by_the_run(meta: dict, outputs: dict) -> tuple[str, Path] | None:
     """(option, path) of ``outputs`` ({option: path}) that the run which saved ``meta``'s checkpoint wrote too (its
     video, trace or export folder) and that exists, else None: a resumed run writing there would replace the frames
-    before it (a run killed hard never put its outputs in place: nothing there to lose)."""
+    before it. The caller leaves out an export of files per frame, which a resumed run continues in the same
+    folder (frame_00004.ply after frame_00003.ply)."""
     recorded = meta.get("outputs")  # older checkpoints have none; a hand edit may hold anything
     before = {p for p in recorded.values() if isinstance(p, str)} if isinstance(recorded, dict) else set()
     for option, path in outputs.items():
@@ -473,7 +473,7 @@ def _restore_springs(sim, meta: dict, masses: np.ndarray, stiffness: np.ndarray)
 class StopRequest:
     """While active, SIGINT and SIGTERM ask the run to stop at the end of the current frame instead of killing it
     mid-step (so the video and trace end on a whole frame, and the checkpoint holds the next one); a second signal
-    raises :class:`Interrupted` at once (its own exit code: 143 for SIGTERM), except while :meth:`holding` (the
+    raises :class:`Interrupted` at once (its own exit code: 143 for SIGTERM), except after :meth:`hold` (the
     outputs being put in place: a signal then waits for them). ``signum`` is the first signal received, or None."""
 
     def __init__(self):
@@ -481,14 +481,10 @@ class StopRequest:
         self._old = {}
         self._hold = False
 
-    @contextlib.contextmanager
-    def holding(self):
-        """Every signal only recorded (none raises) inside: the outputs of the frames so far are finished whole."""
-        before, self._hold = self._hold, True
-        try:
-            yield self
-        finally:
-            self._hold = before
+    def hold(self) -> None:
+        """From now until it ends, every signal is only recorded (none raises): the outputs of the frames so far are
+        being finished whole."""
+        self._hold = True
 
     def __enter__(self):
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -257,13 +257,16 @@ def _resume_start(args, start: int, cfg, headless: bool) -> None:
 
 
 def _resume_outputs(args, meta: dict, scene: Path, headless: bool) -> None:
-    """BadInput when a resumed headless run would write its video, trace or export where the run that saved the
-    checkpoint wrote them: the frames before it would be replaced, not continued."""
+    """BadInput when a resumed run would write its video, trace or single-file export (USD, a point cache) where the
+    run that saved the checkpoint wrote them: the frames before it would be replaced, not continued."""
     from crushfx.checkpoint import written_by_the_run
+    from crushfx.export import SEQUENCE_FORMATS
 
-    if not headless:
-        return
-    planned = {"--out": args.out or _default_out(scene, args.resume), "--trace": args.trace, "--export": args.export}
+    planned = {"--trace": args.trace}  # the window writes a trace too
+    if headless:
+        planned["--out"] = args.out or _default_out(scene, args.resume)
+        if any(fmt not in SEQUENCE_FORMATS for fmt in args.export_format or ("ply",)):  # one file of every frame
+            planned["--export"] = args.export  # (files per frame continue in the same folder)
     if (same := written_by_the_run(meta, planned)) is not None:
         option, path = same
         raise BadInput(f"{option} {path}: the run that saved {args.resume} wrote its frames before {meta['frame']} "

@@ -146,15 +146,10 @@ def _render_frames(sim, out, frames, export_dir, export_format, trace, progress,
                     shown = frame + 1
                 # frames start_frame..frame are written: frame + 1 is the first the run did not render
                 raise checkpoint.interrupted(sim, stop, frame + 1, save_state, out, outputs)
+        stop.hold()  # every frame is rendered: a signal now waits for the outputs and the checkpoint
     except (UnstableError, KeyboardInterrupt):
-        with stop.holding():  # a further signal waits: the outputs of the frames so far are finished whole
-            try:
-                if offscreen is not None and offscreen.pending:  # the frame drawn before the failed step
-                    _write(offscreen, writer, timer)
-            except BaseException:
-                abort_outputs(writer, exporter, tracer)
-                raise
-            finish_outputs(writer, exporter, tracer)
+        stop.hold()  # a further signal waits: the outputs of the frames so far are finished whole
+        _finish_stopped(offscreen, writer, exporter, tracer, timer)
         raise
     except BaseException:
         abort_outputs(writer, exporter, tracer)
@@ -164,12 +159,23 @@ def _render_frames(sim, out, frames, export_dir, export_format, trace, progress,
             bar.close()
         if offscreen is not None:
             offscreen.close()
-    with stop.holding():  # every frame is rendered: a signal now waits for the outputs and the checkpoint
-        path = finish_outputs(writer, exporter, tracer)
-        if save_state is not None:  # the frame after the last rendered one: a run resumed from it renders that first
-            sim.step_frame()
-            checkpoint.save_state(sim, save_state, frames, outputs)
+    path = finish_outputs(writer, exporter, tracer)
+    if save_state is not None:  # the frame after the last rendered one: a run resumed from it renders that first
+        sim.step_frame()
+        checkpoint.save_state(sim, save_state, frames, outputs)
     return path
+
+
+def _finish_stopped(offscreen, writer, exporter, tracer, timer) -> None:
+    """A run stopped by a blow-up or a signal: the frame drawn before it is written, then every output finished with
+    the frames so far (if one cannot be, none is left half-written)."""
+    try:
+        if offscreen is not None and offscreen.pending:
+            _write(offscreen, writer, timer)
+    except BaseException:
+        abort_outputs(writer, exporter, tracer)
+        raise
+    finish_outputs(writer, exporter, tracer)
 
 
 def finish_outputs(writer, exporter, tracer) -> Path | None:

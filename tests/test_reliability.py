@@ -354,6 +354,27 @@ def test_a_resumed_run_does_not_write_over_the_first_parts_outputs(checkpoint_di
     assert cli._default_out(Path("configs/can_crush.toml")).name == "can_crush.mp4"
 
 
+def test_a_resumed_run_continues_a_per_frame_export_and_keeps_a_single_file_ones(tmp_path, capsys):
+    """Files per frame (ply) continue in the first run's folder (frame_00002.ply after frame_00001.ply); a USD file
+    or point cache of the first part, and its trace, would be replaced: refused."""
+    base = ["configs/bouncy.toml", "--headless", *SMALL]
+    first = ["--out", str(tmp_path / "a.mp4"), "--trace", str(tmp_path / "a.jsonl"), "--save-state"]
+    assert main([*base, "--frames", "2", *first, str(tmp_path / "s.npz"), "--export", str(tmp_path / "seq")]) == 0
+    assert main([*base, "--frames", "4", "--resume", str(tmp_path / "s.npz"), "--out", str(tmp_path / "b.mp4"),
+                 "--export", str(tmp_path / "seq")]) == 0
+    assert sorted(p.name for p in (tmp_path / "seq").iterdir()) == [f"frame_{k:05d}.ply" for k in range(4)]
+    assert main([*base, "--frames", "2", *first, str(tmp_path / "u.npz"), "--export", str(tmp_path / "usd"),
+                 "--export-format", "usda"]) == 0
+    for extra, needle in ((["--export", str(tmp_path / "usd"), "--export-format", "usda"], "--export"),
+                          (["--trace", str(tmp_path / "a.jsonl")], "--trace")):
+        capsys.readouterr()
+        code = main([*base, "--frames", "4", "--resume", str(tmp_path / "u.npz"), "--out", str(tmp_path / "c.mp4"),
+                     *extra])
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert code == 2 and len(err) == 1 and err[0].startswith(f"error: {needle} ") and "wrote its frames" in err[0]
+    assert not (tmp_path / "c.mp4").exists()
+
+
 def test_a_damaged_member_of_a_checkpoint_is_one_line(checkpoint_dir, tmp_path, capsys):
     """A bad CRC inside a readable archive raised zipfile's traceback (exit 1) from the checks."""
     import zipfile
@@ -466,13 +487,17 @@ def test_direct_model_non_finite_names_step_and_vertex(make_sim):
     assert f"step {2 * sim.cfg.solver.substeps}," in msg and "vertex 0 " in msg and "dt = " in msg
 
 
-def test_window_pauses_and_shows_the_message_on_unstable():
-    """The window's frame step: an UnstableError pauses the session and sets the on-screen message."""
+def test_window_pauses_and_shows_the_message_on_unstable(capsys):
+    """The window's frame step: an UnstableError pauses the session and sets the on-screen message; the message
+    goes to stderr once (a window audit: the frame in flight behind it failed too and said it again)."""
 
     def boom(_n):
         raise crushfx.UnstableError("simulation became non-finite at t = 1 s (step 3)")
 
     w = types.SimpleNamespace(paused=False, step_once=False, message="", sim=types.SimpleNamespace(step=boom),
                               tuning=types.SimpleNamespace(substeps=4), sim_frames=0)
+    w._unstable = lambda exc: window.Sandbox._unstable(w, exc)
     assert window.Sandbox._simulate(w) is None
     assert w.paused and "non-finite" in w.message and w.sim_frames == 0
+    w._unstable(crushfx.UnstableError("the next frame's"))  # the worker's frame in flight
+    assert capsys.readouterr().err.count("unstable: ") == 1

@@ -35,7 +35,8 @@ def test_a_top_down_camera_shows_the_body(tmp_path):
     the background, exit 0)."""
     cfg = crushfx.load_config("configs/bouncy.toml", ["render.width=96", "render.height=64",
                                                       "render.camera_position=[0.0, 1.0, 0.0]",
-                                                      "render.camera_lookat=[0.0, -0.05, 0.0]"])
+                                                      "render.camera_lookat=[0.0, -0.05, 0.0]",
+                                                      "render.show_walls=false"])  # the ball alone
     with crushfx.Simulation(cfg) as sim:
         out = render_headless(sim, tmp_path / "top.gif", frames=1, progress=False)
     frame = iio.imread(out, index=0)[..., :3].astype(np.int16)
@@ -51,11 +52,14 @@ def test_a_recording_keeps_its_first_frame_size(tmp_path, suffix):
     from crushfx.render.recorder import VideoWriter
 
     writer = VideoWriter(tmp_path / f"r{suffix}", 30)
-    for h, w, level in ((64, 96, 40), (36, 64, 120), (128, 192, 200)):
-        writer.append(np.full((h, w, 3), level, np.uint8))
-    frames = np.stack(list(iio.imiter(writer.finish())))
+    for h, w in ((64, 96), (36, 64), (128, 192)):  # a left-to-right ramp: a wrong column mapping shows
+        ramp = np.linspace(0, 250, w)[None, :, None] * np.ones((h, 1, 3))
+        writer.append(ramp.astype(np.uint8))
+    frames = np.stack(list(iio.imiter(writer.finish())))[..., :3].astype(int)
     assert frames.shape[:3] == (3, 64, 96)
-    assert [int(np.median(f)) for f in frames] == pytest.approx([40, 120, 200], abs=3)
+    want = np.linspace(0, 250, 96)
+    for f in frames:  # each column's level where the ramp puts it (codec and nearest-neighbour error)
+        assert np.abs(np.median(f, axis=(0, 2)) - want).max() < 12
 
 
 def test_no_frame_loses_the_body(tmp_path):

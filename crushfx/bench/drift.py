@@ -3,15 +3,16 @@ detect again, and what following a rotation too would save.
 
 Self-contact measures each vertex's drift from its position at the last detection less a translation T common to
 its group (physics/contact/self_contact.py, 1.): a body that falls or slides as a whole is not detected again. The
-crushed can dragged by its top vertex (as ``bench contact`` drags it: the window's pick spring, 0.3 m/s) tilts and
-turns as well, and detects again several times a frame. This runs the default can's crush (``--frames``), then
-``--drag`` frames of the drag one solver step at a time, keeping every step's positions (host copies: an analysis,
-not a timing), and replays the detection rule on that trajectory: a detection once some free vertex's drift plus
-its last step's motion passes ``REDETECT`` x b_far, the drift measured (a) less the group's mean drift (the ideal
-translation: T follows it always) and (b) less the best rigid motion (Kabsch: the rotation and translation that
-fit the vertices' mass-weighted drift since the detection). Printed: the detections per frame the solver made,
-and the two replays'. The replays leave out the solver's other triggers (a fast group, T held back) and the
-feedback of detections on the motion, so they are the rule's own count, not a prediction of the solver's.
+crushed can dragged by its top vertex (as ``bench contact`` drags it: the window's pick spring, 0.3 m/s, the
+solver's steps per frame) tilts and turns as well, and detects again several times a frame. This runs the default
+can's crush (``--frames``), then ``--drag`` frames of the drag one solver step at a time, keeping every step's
+positions (host copies: an analysis, not a timing), and replays the detection rule on that trajectory: a detection
+once some free vertex's drift plus its last step's motion passes ``REDETECT`` x b_far, the drift and the step each
+measured (a) less the group's mean motion (the ideal translation: T follows it always) and (b) less the best rigid
+motion (Kabsch: the rotation and translation that fit the vertices' mass-weighted motion). Printed: the
+detections per frame the solver made, and the two replays'. The replays leave out the solver's other triggers (a
+fast group, T held back) and the feedback of detections on the motion, so they are the rule's own count, not a
+prediction of the solver's.
 """
 
 from __future__ import annotations
@@ -40,13 +41,13 @@ def _drag_trajectory(frames: int, drag: int) -> tuple[np.ndarray, np.ndarray, np
         before, xs = contact.detections, [x0]
         for frame in range(drag):
             sim.solver.set_pick(top, x0[top] + DRAG_DIRECTION * DRAG_SPEED * (frame + 1) * sim.frame_dt, k, damping)
-            for _ in range(cfg.solver.substeps):
+            for _ in range(sim.cfg.solver.substeps):  # the solver's (xpbd's dt = "auto" chooses them), not the file's
                 sim.step(1)
                 xs.append(sim.positions())
         free = np.ones(len(x0), bool)
         free[sim.pinned()] = False
-        b_far = 0.5 * (cfg.contact.query_radius - 1.0) * contact.thickness
-        return (np.array(xs), sim.arrays.masses, free, b_far, contact.detections - before, cfg.solver.substeps)
+        return (np.array(xs), sim.arrays.masses, free, contact.far, contact.detections - before,
+                sim.cfg.solver.substeps)
 
 
 def _less_translation(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -67,11 +68,11 @@ def _less_rigid(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 def replay(xs: np.ndarray, w: np.ndarray, limit: float, residual) -> int:
     """Detections of the rule on the trajectory ``xs`` (steps + 1, N, 3): one whenever some vertex's ``residual``
-    drift since the last detection plus its last step's motion passes ``limit`` (m)."""
+    drift since the last detection plus its last step's motion (less the same common motion, as the solver takes
+    the step less T's move) passes ``limit`` (m)."""
     count, at = 0, 0
     for s in range(1, len(xs)):
-        step = np.linalg.norm(xs[s] - xs[s - 1], axis=1)
-        if (residual(xs[at], xs[s], w) + step).max() > limit:
+        if (residual(xs[at], xs[s], w) + residual(xs[s - 1], xs[s], w)).max() > limit:
             count, at = count + 1, s
     return count
 

@@ -84,8 +84,9 @@ def _check_options(args) -> None:
 
 
 
-def plan(args) -> tuple[list[Variant], int, list[str]]:
-    """Parse, expand and validate everything; returns (variants, frames, varied keys). Raises SpecError."""
+def plan(args) -> tuple[list[Variant], int, list[str], int]:
+    """Parse, expand and validate everything; returns (variants, frames, varied keys, the combinations asked for:
+    more than the variants when some resolve into the same scene). Raises SpecError."""
     _check_options(args)
     mode = Mode(args.mode)
     params = [parse_param(text, mode) for text in args.param]
@@ -99,7 +100,7 @@ def plan(args) -> tuple[list[Variant], int, list[str]]:
     rows = expand(params, mode, args.samples, args.seed)
     variants, frames = resolve(Path(args.scene), args.overrides, rows, {p.key: p.text for p in params}, args.frames,
                                args.export_format, args.arch)
-    return variants, frames, [p.key for p in params]
+    return variants, frames, [p.key for p in params], len(rows)
 
 
 def _make_engine(args, out: Path, n_jobs: int):
@@ -109,8 +110,6 @@ def _make_engine(args, out: Path, n_jobs: int):
         threads = args.threads or min(runtime.MAX_THREADS, max(1, cores // workers))
         return engines.LocalEngine(out, workers), threads
     threads = args.threads or 1
-    if args.address:
-        engines.check_address(args.address)  # only when there is something to run: a finished wedge reruns offline
     return engines.RayEngine(out, args.address, args.workers, threads, args.arch), threads
 
 
@@ -188,17 +187,9 @@ def write_reports(variants: list[Variant], out: Path, keys: list[str]) -> None:
     report.plots(out / "plots", rows, keys)
 
 
-def _dropped(args, variants: list[Variant]) -> str:
-    """" (N of M were duplicates)" when values resolved into the same scene (a random draw of a list that repeats
-    itself, 60 and 60.0), else ""."""
-    asked = len(expand([parse_param(t, Mode(args.mode)) for t in args.param], Mode(args.mode), args.samples,
-                       args.seed))
-    return f" ({asked - len(variants)} of {asked} were duplicates)" if asked > len(variants) else ""
-
-
 def _lock(out: Path):
-    """The open, exclusively locked DIR/.wedge.lock (released when this process ends), or None when another
-    driver holds it."""
+    """The open, exclusively locked DIR/.wedge.lock (held while the handle is open: this driver's run), or None when
+    another driver holds it."""
     handle = open(out / LOCK, "a")  # noqa: SIM115 - held for the life of the process
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -233,25 +224,36 @@ def main(argv: list[str] | None = None) -> int:
 def _run(argv: list[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        variants, frames, keys = plan(args)
+        variants, _frames, keys, asked = plan(args)
         compile_env = runtime.compile_env()  # the workers compile as this process would (a Ray task's node too)
         out = Path(args.out)
-        todo = [v for v in variants if args.force or not is_complete(out, v.id)]
-        engine, threads = _make_engine(args, out, len(todo)) if todo else (None, 0)
+        if args.engine == "ray" and args.address and (args.force or not all(is_complete(out, v.id) for v in variants)):
+            engines.check_address(args.address)  # before anything is written; a finished wedge reruns offline
     except (SpecError, ConfigError, engines.EngineError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     lock = _lock(out)
     if lock is None:
-        if engine is not None:  # a local Ray instance it started goes too
-            engine.close()
         print(f"error: --out {out}: another wedge is running into this folder ({out / LOCK} is held)",
               file=sys.stderr)
         return 2
+    with lock:
+        return _run_locked(args, out, variants, keys, asked, compile_env)
+
+
+def _run_locked(args, out: Path, variants: list[Variant], keys: list[str], asked: int, compile_env: dict) -> int:
+    """The wedge, with DIR/.wedge.lock held: what is complete now, the engine, the variants, the reports."""
+    todo = [v for v in variants if args.force or not is_complete(out, v.id)]
+    try:
+        engine, threads = _make_engine(args, out, len(todo)) if todo else (None, 0)
+    except engines.EngineError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     plural = "" if len(variants) == 1 else "s"
+    dropped = f" ({asked - len(variants)} of {asked} were duplicates)" if asked > len(variants) else ""
     complete = sum(is_complete(out, v.id) for v in variants) if args.force else len(variants) - len(todo)
-    print(f"wedge: {len(variants)} variant{plural}{_dropped(args, variants)}, {len(todo)} to run"
+    print(f"wedge: {len(variants)} variant{plural}{dropped}, {len(todo)} to run"
           + (f" (--force: {complete} complete before)" if args.force else f", {complete} already complete"),
           file=sys.stderr)
     failed: dict[str, str] = {}
