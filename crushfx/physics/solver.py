@@ -485,9 +485,8 @@ class Solver:
         if self.cfg.solver.dt != "auto" and self.integrator.explicit and before >= self.dt > self.dt_stable:
             raise UnstableError(
                 f"fracture remeshing at t = {self.time:.6g} s (step {self.n_steps}, {self.fracture.fractures} "
-                f"fractures so far) made the fixed dt = {self.dt:.3g} s unstable: the explicit stable dt is now about "
-                f"{self.dt_stable:.3g} s (it was {before:.3g} s); try --set solver.dt={0.5 * self.dt_stable:.3g} "
-                f"or solver.dt=\"auto\"")
+                f"fractures so far) made the fixed dt = {self.dt:.3g} s unstable (the explicit stable dt was "
+                f"{before:.3g} s): {self._dt_advice('the explicit stable dt is now')}")
         return True
 
     # A particle that moves this many body sizes in one step is not being simulated, whatever walls keep it finite.
@@ -516,11 +515,11 @@ class Solver:
             f"with dt = {self.dt:.3g} s; {self._dt_advice()}"
         )
 
-    def _dt_advice(self) -> str:
-        """What the unstable message suggests: half the explicit stable dt, when the scene has a finite one."""
+    def _dt_advice(self, lead: str = "the explicit stable dt for this scene is") -> str:
+        """What an unstable message suggests: half the explicit stable dt, when the scene has a finite one."""
         if math.isfinite(self.dt_stable) and self.dt_stable > 0:
-            return (f"the explicit stable dt for this scene is about {self.dt_stable:.3g} s (try --set "
-                    f"solver.dt={0.5 * self.dt_stable:.3g} or solver.dt=\"auto\")")
+            return (f"{lead} about {self.dt_stable:.3g} s (try --set solver.dt={0.5 * self.dt_stable:.3g} or "
+                    "solver.dt=\"auto\")")
         return (f"this scene has no finite explicit stable dt ({self.dt_stable:.3g} s: check its masses, stiffnesses "
                 "and velocities)")
 
