@@ -115,7 +115,9 @@ def _run(args) -> int:
     try:
         cfg = load_config(scene, args.overrides)
         headless = args.headless or not os.environ.get("DISPLAY")
-        _check_outputs(args, scene, headless, cfg)
+        if headless and not args.out:  # the default video, once (a resumed run's names its checkpoint's frame)
+            args.out = str(_default_out(scene, args.resume))
+        _check_outputs(args, headless, cfg)
         if not headless:
             from crushfx.render.display import display_problem
 
@@ -127,7 +129,7 @@ def _run(args) -> int:
 
             meta = check_file(args.resume, cfg)
             _resume_start(args, meta["frame"], cfg, headless)
-            _resume_outputs(args, meta, scene, headless)
+            _resume_outputs(args, meta, headless)
         runtime.init(args.arch, threads=args.threads)
         from crushfx.simulation import Simulation
 
@@ -149,7 +151,7 @@ def _run(args) -> int:
     return 0
 
 
-def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
+def _check_outputs(args, headless: bool, cfg) -> None:
     """Every output the run will write can be written there, before anything is built or simulated."""
     from crushfx.config import odd_size_problem
 
@@ -161,7 +163,7 @@ def _check_outputs(args, scene: Path, headless: bool, cfg) -> None:
                                  ("--save-state", args.save_state), ("--checkpoint-every", args.checkpoint_every)) if v]
         if unused:
             raise BadInput(f"{unused[0]}: a headless option (add --headless); the window records with --record")
-    video = ("--out", args.out or _default_out(scene, args.resume)) if headless else ("--record", args.record)
+    video = ("--out", args.out) if headless else ("--record", args.record)
     if video[1] and (problem := odd_size_problem(video[1], cfg.render)) is not None:
         raise BadInput(problem)
     files = [(option, Path(value)) for option, value in (("--trace", args.trace), ("--save-state", args.save_state),
@@ -256,7 +258,7 @@ def _resume_start(args, start: int, cfg, headless: bool) -> None:
                        f"{given}")
 
 
-def _resume_outputs(args, meta: dict, scene: Path, headless: bool) -> None:
+def _resume_outputs(args, meta: dict, headless: bool) -> None:
     """BadInput when a resumed run would write its video, trace or single-file export (USD, a point cache) where the
     run that saved the checkpoint wrote them: the frames before it would be replaced, not continued."""
     from crushfx.checkpoint import written_by_the_run
@@ -264,7 +266,7 @@ def _resume_outputs(args, meta: dict, scene: Path, headless: bool) -> None:
 
     planned = {"--trace": args.trace}  # the window writes a trace too
     if headless:
-        planned["--out"] = args.out or _default_out(scene, args.resume)
+        planned["--out"] = args.out
         if any(fmt not in SEQUENCE_FORMATS for fmt in args.export_format or ("ply",)):  # one file of every frame
             planned["--export"] = args.export  # (files per frame continue in the same folder)
     if (same := written_by_the_run(meta, planned)) is not None:
@@ -289,7 +291,7 @@ def _drive(sim, args, scene: Path, cfg, headless: bool) -> None:
             raise BadInput(problem)
         if not args.headless:
             print("no display: rendering headless (use --headless to say so)", file=sys.stderr)
-        out = Path(args.out) if args.out else _default_out(scene, args.resume)
+        out = Path(args.out)
         render_headless(sim, out, frames=frames, export_dir=args.export,
                         export_format=args.export_format or ("ply",), trace=args.trace,
                         progress=not args.no_progress, start_frame=start, save_state=args.save_state,

@@ -84,8 +84,8 @@ def _check_options(args) -> None:
 
 
 
-def plan(args) -> tuple[list[Variant], int, list[str], int]:
-    """Parse, expand and validate everything; returns (variants, frames, varied keys, the combinations asked for:
+def plan(args) -> tuple[list[Variant], list[str], int]:
+    """Parse, expand and validate everything; returns (variants, varied keys, the combinations asked for:
     more than the variants when some resolve into the same scene). Raises SpecError."""
     _check_options(args)
     mode = Mode(args.mode)
@@ -98,9 +98,9 @@ def plan(args) -> tuple[list[Variant], int, list[str], int]:
         if p.key in fixed:  # the --param would win unsaid
             raise SpecError(f"--param {p.text}: --set {p.key} fixes that key for every variant; leave one out")
     rows = expand(params, mode, args.samples, args.seed)
-    variants, frames = resolve(Path(args.scene), args.overrides, rows, {p.key: p.text for p in params}, args.frames,
+    variants, _ = resolve(Path(args.scene), args.overrides, rows, {p.key: p.text for p in params}, args.frames,
                                args.export_format, args.arch)
-    return variants, frames, [p.key for p in params], len(rows)
+    return variants, [p.key for p in params], len(rows)
 
 
 def _make_engine(args, out: Path, n_jobs: int):
@@ -224,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run(argv: list[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        variants, _frames, keys, asked = plan(args)
+        variants, keys, asked = plan(args)
         compile_env = runtime.compile_env()  # the workers compile as this process would (a Ray task's node too)
         out = Path(args.out)
         if args.engine == "ray" and args.address and (args.force or not all(is_complete(out, v.id) for v in variants)):
